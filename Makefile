@@ -1,0 +1,44 @@
+# harmonic_nav: the two commands are `make run` and `make test`; both set up first.
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+WS := ros2_ws
+STAMP_VENV := $(VENV)/.requirements-stamp
+STAMP_WS := $(WS)/install/.build-stamp
+SRC_FILES := $(shell find src -name '*.py' -o -name 'package.xml' -o -name 'setup.cfg' -o -path '*/resource/*' | grep -v __pycache__)
+ENV ?= two_room
+TRIALS ?=
+PYTEST_ARGS ?=
+
+.PHONY: setup run test test-all bench clean
+
+setup: $(STAMP_WS)
+
+$(STAMP_VENV): requirements.txt
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	@echo "[setup] installing pinned requirements into $(VENV)" >&2
+	@$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
+	@touch $@
+
+$(STAMP_WS): $(STAMP_VENV) $(SRC_FILES)
+	@echo "[setup] colcon build in $(WS)" >&2
+	@cd $(WS) && ../$(VENV)/bin/colcon --log-base log build --symlink-install --base-paths ../src \
+		--event-handlers console_cohesion- summary- >/dev/null
+	@touch $@
+
+run: setup
+	./hnav run --env $(ENV) $(if $(TRIALS),--trials $(TRIALS))
+
+test: setup
+	./scripts/run_tests.sh $(PYTEST_ARGS)
+
+test-all: setup
+	./scripts/run_tests.sh --runslow $(PYTEST_ARGS)
+
+bench: setup
+	./scripts/with_env.sh python benchmarks/solver.py
+	./scripts/with_env.sh python benchmarks/loop.py
+
+clean:
+	rm -rf $(WS)/build $(WS)/install $(WS)/log

@@ -1,0 +1,1 @@
+"""Runner (no launch files), the hnav command line and the headless trainer."""

@@ -1,0 +1,1 @@
+"""PD-tracked mixture of the Dirichlet and Neumann harmonic controllers; learns the mixing coefficient online."""
