@@ -1,0 +1,572 @@
+"""Harmonic navigation fields on an occupancy map: the two potentials and their unit directions.
+
+:func:`compute_fields` builds the configuration space, solves the Dirichlet and
+Neumann problems (:mod:`harmonic_field.laplace`) and converts them into the
+canonical float32 grids the field node publishes and the headless trainer uses:
+unit *descent* directions ``(rows, cols, 2)`` (``[..., 0]`` = x along columns,
+``[..., 1]`` = y along rows, row 0 at the bottom) and the clearance in metres.
+
+Directions come from central differences:
+
+* Dirichlet: ascent of ``p = 1 - phi``; a blocked neighbour holds its boundary
+  value 0. The differences are divided by the cell's own ``p`` before
+  normalising (the gradient of ``log p``, the same direction), so cells where
+  ``p`` is 1e-200 get as exact a direction as cells next to the goal.
+* Neumann: descent of ``phi``; a blocked neighbour mirrors the cell's own value
+  (zero normal derivative).
+* Then (``wall_slip=True``, the default) a component pointing into a blocked
+  4-neighbour is removed and the vector renormalised: no penetration at the
+  wall face. The mirrored difference of a wall-adjacent Neumann cell can point
+  into the wall (its sign follows the curvature along the wall); following it
+  crashed 7% of the streamlines of the two-room test map (2% on the horseshoe),
+  and 0% with the projection. Dirichlet directions never needed it.
+
+Two acceptance measures are provided: :func:`descent_reaches_goal` (discrete
+steepest descent over 8-neighbours, on the float64 potentials) and
+:func:`streamline_reaches_goal` (integration of the float32 direction grids).
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from .grid import connected_to, geodesic_distance, goal_region, inflate
+from .laplace import default_neumann_source, solve_dirichlet, solve_neumann
+from .maps import OccupancyMap, obstacle_mask
+
+__all__ = [
+    'FieldError',
+    'HarmonicFields',
+    'compute_fields',
+    'descent_directions',
+    'descent_outcome',
+    'descent_reaches_goal',
+    'streamline_outcome',
+    'streamline_reaches_goal',
+]
+
+_KINDS = ('dirichlet', 'neumann')
+
+
+class FieldError(ValueError):
+    """The fields cannot be computed for this goal (off the map, inside an obstacle, ...)."""
+
+
+@dataclass(frozen=True, eq=False)
+class HarmonicFields:
+    """Both harmonic fields of one map and goal (see docs/CORES.md).
+
+    Attributes
+    ----------
+    omap : OccupancyMap
+    free : numpy.ndarray of bool
+        Configuration-space free cells 4-connected to the goal region.
+    goal : numpy.ndarray of bool
+        Goal cells (free cells within ``goal_radius`` of the goal, plus its own cell).
+    cut_off_cells : int
+        Configuration-space free cells not connected to the goal (treated as obstacles).
+    dead_end_cells : int
+        Free cells removed as one-cell-wide dead-end spurs (see :func:`prune_dead_ends`);
+        treated as obstacles by the fields, like cut-off cells.
+    p_dirichlet, phi_neumann : numpy.ndarray of float64
+        ``p = 1 - phi_D`` (1 on the goal, 0 on obstacles) and ``phi_N`` (0 on the
+        goal, 1 on the source); 0 outside ``free``.
+    dir_dirichlet, dir_neumann : numpy.ndarray of float32, shape (rows, cols, 2)
+        Unit descent directions; zero outside ``free``, inside the goal, and where
+        no direction could be computed (counted in ``stats``).
+    clearance : numpy.ndarray of float32
+        Metres from each free cell centre to the nearest blocked cell centre
+        (cells outside the map count as blocked); 0 outside ``free``.
+    solve_seconds : dict
+        ``{'dirichlet': s, 'neumann': s, 'both_wall': s}``: each field's solve
+        and the wall time of both (less than the sum when solved in parallel).
+    goal_xy : tuple of float
+    goal_radius : float
+    source : numpy.ndarray of bool
+        The Neumann source cells (phi = 1).
+    stats : dict
+        Solver statistics per field (``stats['dirichlet']``, ``stats['neumann']``,
+        see :func:`harmonic_field.laplace.solve_dirichlet`) plus direction facts:
+        ``zero_direction_cells`` (free non-goal cells whose direction is 0) and
+        ``min_gradient_norm`` (smallest raw central-difference gradient norm).
+    """
+
+    omap: OccupancyMap
+    free: np.ndarray
+    goal: np.ndarray
+    cut_off_cells: int
+    p_dirichlet: np.ndarray
+    phi_neumann: np.ndarray
+    dir_dirichlet: np.ndarray
+    dir_neumann: np.ndarray
+    clearance: np.ndarray
+    solve_seconds: dict
+    goal_xy: tuple
+    goal_radius: float
+    source: np.ndarray = None
+    stats: dict = field(default_factory=dict)
+    dead_end_cells: int = 0
+
+    def potential(self, which: str) -> np.ndarray:
+        """``p_dirichlet`` or ``phi_neumann``."""
+        return self.p_dirichlet if _kind(which) == 'dirichlet' else self.phi_neumann
+
+    def directions(self, which: str) -> np.ndarray:
+        """``dir_dirichlet`` or ``dir_neumann``."""
+        return self.dir_dirichlet if _kind(which) == 'dirichlet' else self.dir_neumann
+
+
+def _kind(which):
+    if which not in _KINDS:
+        raise ValueError(f"which must be 'dirichlet' or 'neumann', got {which!r}")
+    return which
+
+
+def descent_directions(values, free, goal, kind: str, *, wall_slip: bool = True,
+                       info=None) -> np.ndarray:
+    """Unit descent directions of a potential from central differences (float32).
+
+    Parameters
+    ----------
+    values : numpy.ndarray of float64, shape (rows, cols)
+        ``p`` (``kind='dirichlet'``, ascended) or ``phi`` (``kind='neumann'``, descended).
+    free, goal : numpy.ndarray of bool
+    kind : {'dirichlet', 'neumann'}
+        How a blocked (or off-map) neighbour is treated: value 0 for Dirichlet,
+        the cell's own value (mirror) for Neumann.
+    wall_slip : bool
+        Remove the component of the direction that points into a blocked
+        4-neighbour (then renormalise): the no-penetration condition at the wall
+        face. The mirrored central difference of a wall-adjacent Neumann cell can
+        point into the wall (its sign follows the curvature along the wall), and
+        a streamline that follows it crashes; see :func:`streamline_outcome`.
+        Dirichlet directions never point into a wall (p = 0 there), so for them
+        this changes nothing in practice. ``info['wall_slip_cells']`` counts the
+        cells changed.
+    info : dict, optional
+        Filled with ``zero_direction_cells`` (free non-goal cells without a
+        direction: zero gradient, or ``p`` underflowed to 0) and
+        ``min_gradient_norm`` (smallest norm of the raw central-difference
+        gradient ``(dv/dx, dv/dy)`` in value per cell over free non-goal cells).
+
+    Returns
+    -------
+    numpy.ndarray of float32, shape (rows, cols, 2)
+        ``[..., 0]`` along columns (x), ``[..., 1]`` along rows (y); zero outside
+        ``free`` and on ``goal``.
+
+    Examples
+    --------
+    >>> free = np.ones((1, 3), bool); goal = np.array([[True, False, False]])
+    >>> p = np.array([[1.0, 0.3, 0.1]])
+    >>> descent_directions(p, free, goal, 'dirichlet')[0, 1:]
+    array([[-1.,  0.],
+           [-1.,  0.]], dtype=float32)
+    """
+    kind = _kind(kind)
+    values = np.asarray(values, np.float64)
+    free = np.asarray(free, bool)
+    goal = np.asarray(goal, bool)
+    if values.shape != free.shape or goal.shape != free.shape:
+        raise ValueError('values, free and goal must have the same shape')
+    active = free & ~goal
+    v = np.where(free, values, 0.0)
+    padded = np.pad(v, 1)
+    pfree = np.pad(free, 1)
+    centre = v
+
+    def neighbour(dr, dc):
+        nb = padded[1 + dr:padded.shape[0] - 1 + dr, 1 + dc:padded.shape[1] - 1 + dc]
+        if kind == 'neumann':
+            nf = pfree[1 + dr:pfree.shape[0] - 1 + dr, 1 + dc:pfree.shape[1] - 1 + dc]
+            nb = np.where(nf, nb, centre)
+        return nb
+
+    gx = 0.5 * (neighbour(0, 1) - neighbour(0, -1))
+    gy = 0.5 * (neighbour(1, 0) - neighbour(-1, 0))
+    raw_norm = np.hypot(gx, gy)
+    if kind == 'dirichlet':
+        with np.errstate(divide='ignore', invalid='ignore'):
+            ok = active & (centre > 0)
+            sx = np.where(ok, gx / np.where(ok, centre, 1.0), 0.0)  # gradient of log p
+            sy = np.where(ok, gy / np.where(ok, centre, 1.0), 0.0)
+    else:
+        ok = active
+        sx, sy = -gx, -gy
+    slipped = np.zeros(free.shape, bool)
+    if wall_slip:
+        # no penetration: drop a component that points into a blocked 4-neighbour
+        for comp, (dr, dc), sign in ((0, (0, 1), 1), (0, (0, -1), -1), (1, (1, 0), 1),
+                                     (1, (-1, 0), -1)):
+            wall = ~pfree[1 + dr:pfree.shape[0] - 1 + dr, 1 + dc:pfree.shape[1] - 1 + dc]
+            if comp == 0:
+                into = ok & wall & (sign * sx > 0)
+                sx = np.where(into, 0.0, sx)
+            else:
+                into = ok & wall & (sign * sy > 0)
+                sy = np.where(into, 0.0, sy)
+            slipped |= into
+    norm = np.hypot(sx, sy)
+    ok = ok & (norm > 0) & np.isfinite(norm)
+    out = np.zeros(free.shape + (2,), np.float32)
+    safe = np.where(ok, norm, 1.0)
+    out[..., 0] = np.where(ok, sx / safe, 0.0)
+    out[..., 1] = np.where(ok, sy / safe, 0.0)
+    if info is not None:
+        info['zero_direction_cells'] = int(np.count_nonzero(active & ~ok))
+        info['wall_slip_cells'] = int(np.count_nonzero(slipped))
+        norms = raw_norm[active]
+        info['min_gradient_norm'] = float(norms.min()) if norms.size else math.nan
+    return out
+
+
+def _clearance(free, resolution):
+    padded = np.pad(free, 1, constant_values=False)
+    dist = ndimage.distance_transform_edt(padded)[1:-1, 1:-1]
+    return np.where(free, dist * resolution, 0.0).astype(np.float32)
+
+
+def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
+                   robot_radius: float = 0.2, neumann_source=None,
+                   method: str = 'direct', wall_slip: bool = True,
+                   parallel: bool = True) -> HarmonicFields:
+    """Solve both harmonic fields for a goal on a map.
+
+    Parameters
+    ----------
+    omap : OccupancyMap
+    goal_xy : (float, float)
+        Goal in the map frame, metres.
+    goal_radius : float
+        Cells whose centres lie within this distance of the goal form the goal region.
+    robot_radius : float
+        Obstacles are inflated by this radius (configuration space, the map border
+        is a wall).
+    neumann_source : numpy.ndarray of bool, optional
+        Cells held at phi = 1 in the Neumann problem; cells of it that are not
+        free or lie in the goal are dropped. Default:
+        :func:`harmonic_field.laplace.default_neumann_source`.
+    method : {'direct', 'sor'}
+    wall_slip : bool
+        Passed to :func:`descent_directions` (default True: directions never
+        point into a blocked 4-neighbour).
+    parallel : bool
+        Solve the two fields in two threads when more than one CPU is available
+        (SuperLU releases the GIL). The results are identical either way.
+
+    Returns
+    -------
+    HarmonicFields
+
+    Raises
+    ------
+    FieldError
+        When the goal is off the map or inside a (c-space) obstacle, or the
+        requested source has no usable cell.
+
+    Examples
+    --------
+    >>> data = np.zeros((10, 20), np.int8); data[:, 10] = 100; data[4:6, 10] = 0  # a door
+    >>> m = OccupancyMap(data, 0.1, (0.0, 0.0))
+    >>> f = compute_fields(m, (1.55, 0.55), goal_radius=0.1, robot_radius=0.0)
+    >>> f.cut_off_cells, int(f.goal.sum()), f.dir_dirichlet.dtype
+    (0, 5, dtype('float32'))
+    >>> descent_reaches_goal(f, 'dirichlet'), descent_reaches_goal(f, 'neumann')
+    (1.0, 1.0)
+    >>> compute_fields(m, (1.05, 0.05))
+    Traceback (most recent call last):
+    ...
+    harmonic_field.fields.FieldError: goal (1.05, 0.05) lies in an obstacle of the configuration space (robot_radius 0.2 m)
+    """
+    if not isinstance(omap, OccupancyMap):
+        raise TypeError(f'omap must be an OccupancyMap, got {type(omap).__name__}')
+    try:
+        gx, gy = (float(v) for v in goal_xy)
+    except (TypeError, ValueError) as exc:
+        raise FieldError(f'goal must be two numbers (x, y), got {goal_xy!r}') from exc
+    goal_radius = float(goal_radius)
+    robot_radius = float(robot_radius)
+    if not (math.isfinite(goal_radius) and goal_radius >= 0):
+        raise FieldError(f'goal_radius must be finite and >= 0, got {goal_radius}')
+    if not (math.isfinite(robot_radius) and robot_radius >= 0):
+        raise FieldError(f'robot_radius must be finite and >= 0, got {robot_radius}')
+    if not omap.contains(gx, gy):
+        raise FieldError(f'goal ({gx}, {gy}) lies outside the map (x in [{omap.origin[0]}, '
+                         f'{omap.origin[0] + omap.width_m}), y in [{omap.origin[1]}, '
+                         f'{omap.origin[1] + omap.height_m}))')
+    blocked = inflate(obstacle_mask(omap), robot_radius, omap.resolution)
+    cspace_free = ~blocked
+    cell = omap.cell_of(gx, gy)
+    if blocked[cell]:
+        raise FieldError(f'goal ({gx}, {gy}) lies in an obstacle of the configuration space '
+                         f'(robot_radius {robot_radius:g} m)')
+    seed = np.zeros(omap.shape, bool)
+    seed[cell] = True
+    free = connected_to(cspace_free, seed)
+    cut_off = int(cspace_free.sum() - free.sum())
+    goal = goal_region(omap, (gx, gy), goal_radius, free=free)
+    free, dead_ends = prune_dead_ends(free, goal)
+
+    if neumann_source is None:
+        source = default_neumann_source(free, goal) if (free & ~goal).any() else None
+    else:
+        source = np.asarray(neumann_source)
+        if source.shape != omap.shape or source.dtype != bool:
+            raise FieldError(f'neumann_source must be a boolean array of shape {omap.shape}')
+        source = source & free & ~goal
+        if not source.any():
+            raise FieldError('neumann_source has no free cell outside the goal region')
+    if source is None:
+        raise FieldError(f'goal ({gx}, {gy}): every reachable free cell is a goal cell')
+
+    stats = {'dirichlet': {}, 'neumann': {}}
+    seconds = {}
+
+    def timed(kind, solve, *masks):
+        start = time.perf_counter()
+        out = solve(*masks, method=method, stats=stats[kind])
+        seconds[kind] = time.perf_counter() - start
+        return out
+
+    start = time.perf_counter()
+    if parallel and (os.cpu_count() or 1) > 1:
+        # SuperLU releases the GIL: the two factorisations run side by side
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            p_job = pool.submit(timed, 'dirichlet', solve_dirichlet, free, goal)
+            phi_job = pool.submit(timed, 'neumann', solve_neumann, free, goal, source)
+            p, phi = p_job.result(), phi_job.result()
+    else:
+        p = timed('dirichlet', solve_dirichlet, free, goal)
+        phi = timed('neumann', solve_neumann, free, goal, source)
+    seconds['both_wall'] = time.perf_counter() - start
+    dir_info = {'dirichlet': {}, 'neumann': {}}
+    dir_d = descent_directions(p, free, goal, 'dirichlet', wall_slip=wall_slip,
+                               info=dir_info['dirichlet'])
+    dir_n = descent_directions(phi, free, goal, 'neumann', wall_slip=wall_slip,
+                               info=dir_info['neumann'])
+    for kind in _KINDS:
+        stats[kind].update(dir_info[kind])
+    clearance = _clearance(free, omap.resolution)
+    for array in (free, goal, source, p, phi, dir_d, dir_n, clearance):
+        array.flags.writeable = False  # the dataclass is frozen; so are its grids
+    return HarmonicFields(
+        omap=omap, free=free, goal=goal, cut_off_cells=cut_off, p_dirichlet=p, phi_neumann=phi,
+        dir_dirichlet=dir_d, dir_neumann=dir_n, clearance=clearance,
+        solve_seconds=seconds, goal_xy=(gx, gy),
+        goal_radius=goal_radius, source=source, stats=stats, dead_end_cells=dead_ends)
+
+
+def prune_dead_ends(free: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, int]:
+    """Remove one-cell-wide dead-end spurs: free non-goal cells with at most one free 4-neighbour.
+
+    In such a cell the Neumann problem has an exact tie (zero flux on three sides makes the
+    cell equal to its only neighbour), so no descent direction exists there; the same holds,
+    cell by cell, all along a one-cell-wide spur. Real scanned maps have such spurs after
+    inflation (jagged walls). They are removed repeatedly until none is left, and counted;
+    the robot cannot turn in them anyway. Goal cells are never removed.
+
+    >>> f = np.zeros((4, 6), bool); f[1:3, :] = True; f[0, 2] = True   # a corridor with a 1-cell spur
+    >>> g = np.zeros_like(f); g[1:3, 5] = True
+    >>> pruned, n = prune_dead_ends(f, g)
+    >>> n, bool(pruned[0].any()), bool(pruned[1:3].all())
+    (1, False, True)
+    """
+    free = free.copy()
+    removed = 0
+    while True:
+        padded = np.pad(free, 1, constant_values=False)
+        neighbours = (padded[:-2, 1:-1].astype(np.int8) + padded[2:, 1:-1] + padded[1:-1, :-2]
+                      + padded[1:-1, 2:])
+        leaves = free & ~goal & (neighbours <= 1)
+        n = int(leaves.sum())
+        if n == 0:
+            return free, removed
+        free &= ~leaves
+        removed += n
+
+
+# ----------------------------------------------------------------------------- acceptance
+
+# 8-neighbour offsets (dr, dc); diagonals need both orthogonal cells free (no corner cutting)
+_MOVES = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+
+
+def descent_outcome(fields: HarmonicFields, which: str) -> np.ndarray:
+    """Boolean grid: free cells from which the discrete steepest descent reaches the goal.
+
+    From each free cell the descent moves to the free 8-neighbour with the best
+    potential (highest ``p`` for Dirichlet, lowest ``phi`` for Neumann), provided
+    that strictly improves it; a diagonal move needs both orthogonal cells it
+    passes to be free. It succeeds on entering a goal cell and fails where no
+    neighbour is strictly better. Since every move strictly improves the
+    potential there are no cycles; all chains are resolved at once by pointer
+    jumping (``next = next[next]``, about log2(cells) rounds).
+    """
+    which = _kind(which)
+    free, goal = fields.free, fields.goal
+    rows, cols = free.shape
+    values = fields.potential(which)
+    score = np.where(free, values if which == 'dirichlet' else -values, -np.inf)
+    sp = np.pad(score, 1, constant_values=-np.inf)
+    fp = np.pad(free, 1)
+    n = rows * cols
+    flat = np.arange(n).reshape(rows, cols)
+    best = score.copy()
+    nxt = flat.copy()
+
+    def window(a, dr, dc):
+        return a[1 + dr:a.shape[0] - 1 + dr, 1 + dc:a.shape[1] - 1 + dc]
+
+    for dr, dc in _MOVES:
+        cand = window(sp, dr, dc)
+        if dr and dc:
+            cand = np.where(window(fp, dr, 0) & window(fp, 0, dc), cand, -np.inf)
+        better = cand > best
+        best = np.where(better, cand, best)
+        nxt = np.where(better, flat + dr * cols + dc, nxt)
+    nxt = np.where(free & ~goal, nxt, flat).ravel()
+    while True:
+        jumped = nxt[nxt]
+        if np.array_equal(jumped, nxt):
+            break
+        nxt = jumped
+    return free & goal.ravel()[nxt].reshape(rows, cols)
+
+
+def descent_reaches_goal(fields: HarmonicFields, which: str) -> float:
+    """Fraction of free cells (goal cells included) whose discrete descent reaches the goal.
+
+    See :func:`descent_outcome`. Runs on the float64 potentials.
+
+    Examples
+    --------
+    >>> data = np.zeros((6, 12), np.int8); data[2:4, 3:9] = 100  # a pillar
+    >>> f = compute_fields(OccupancyMap(data, 0.1, (0, 0)), (1.05, 0.35), robot_radius=0.0,
+    ...                    goal_radius=0.1)
+    >>> descent_reaches_goal(f, 'dirichlet'), descent_reaches_goal(f, 'neumann')
+    (1.0, 1.0)
+    """
+    reached = descent_outcome(fields, which)
+    return float(reached.sum() / fields.free.sum())
+
+
+def _sample(dirs, valid, x, y):
+    """Bilinear sample of ``dirs`` at points (cell units), using only ``valid`` corners."""
+    rows, cols = valid.shape
+    u = x - 0.5
+    v = y - 0.5
+    c0 = np.floor(u).astype(np.int64)
+    r0 = np.floor(v).astype(np.int64)
+    fx = u - c0
+    fy = v - r0
+    acc = np.zeros((x.size, 2))
+    wsum = np.zeros(x.size)
+    for dr, dc, w in ((0, 0, (1 - fx) * (1 - fy)), (0, 1, fx * (1 - fy)),
+                      (1, 0, (1 - fx) * fy), (1, 1, fx * fy)):
+        r = r0 + dr
+        c = c0 + dc
+        inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+        rc = np.clip(r, 0, rows - 1)
+        cc = np.clip(c, 0, cols - 1)
+        ok = inside & valid[rc, cc]
+        ww = np.where(ok, w, 0.0)
+        acc += ww[:, None] * dirs[rc, cc].astype(np.float64)
+        wsum += ww
+    with np.errstate(invalid='ignore', divide='ignore'):
+        acc /= np.where(wsum > 0, wsum, 1.0)[:, None]
+    return acc
+
+
+def streamline_outcome(fields: HarmonicFields, which: str, *, step: float = 0.5,
+                       max_steps=None) -> np.ndarray:
+    """Integer grid of streamline outcomes from every free cell centre.
+
+    The float32 unit directions are sampled bilinearly between cell centres
+    (corners that are not free are left out and the weights renormalised), the
+    sample is normalised, and the point moves ``step`` cells along it (explicit
+    Euler, all start points at once). Each segment is checked exactly against
+    the grid: it may cross into at most three cells, visited in order. Outcome
+    codes: 1 reached a goal cell, -1 entered a blocked or off-map cell, -2 the
+    sampled direction vanished, 0 still travelling after ``max_steps`` (default
+    ``4 * (largest geodesic distance to the goal) / step + 100``), ``-9`` outside
+    ``free`` (not started).
+    """
+    which = _kind(which)
+    step = float(step)
+    if not (math.isfinite(step) and 0 < step <= 1.0):
+        raise ValueError(f'step must lie in (0, 1] cell, got {step}')
+    free, goal = fields.free, fields.goal
+    rows, cols = free.shape
+    dirs = fields.directions(which)
+    if max_steps is None:
+        dist = geodesic_distance(free, goal)
+        max_steps = int(math.ceil(4.0 * dist[np.isfinite(dist)].max() / step)) + 100
+    outcome = np.full(free.shape, -9, np.int8)
+    outcome[free] = 0
+    outcome[goal] = 1
+    start_r, start_c = np.nonzero(free & ~goal)
+    ids = start_r * cols + start_c
+    x = start_c + 0.5
+    y = start_r + 0.5
+    flat_out = outcome.ravel()
+    passable = free.ravel()
+    target = goal.ravel()
+
+    def cell_state(r, c):
+        inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+        k = np.clip(r, 0, rows - 1) * cols + np.clip(c, 0, cols - 1)
+        return np.where(~inside | ~passable[k], -1, np.where(target[k], 1, 0))
+
+    for _ in range(int(max_steps)):
+        if ids.size == 0:
+            break
+        d = _sample(dirs, free, x, y)
+        norm = np.hypot(d[:, 0], d[:, 1])
+        stuck = ~(norm > 1e-6)
+        safe = np.where(stuck, 1.0, norm)
+        nx = x + step * d[:, 0] / safe
+        ny = y + step * d[:, 1] / safe
+        c0, r0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+        c1, r1 = np.floor(nx).astype(np.int64), np.floor(ny).astype(np.int64)
+        # the intermediate cell when the segment crosses a vertical and a horizontal grid line
+        both = (c1 != c0) & (r1 != r0)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            tx = (np.where(c1 > c0, c0 + 1, c0) - x) / (nx - x)
+            ty = (np.where(r1 > r0, r0 + 1, r0) - y) / (ny - y)
+        mid_r = np.where(tx < ty, r0, r1)  # x-line first: column changes first
+        mid_c = np.where(tx < ty, c1, c0)
+        result = np.zeros(ids.size, np.int8)
+        mid_state = np.where(both, cell_state(mid_r, mid_c), 0)
+        end_state = cell_state(r1, c1)
+        result = np.where(mid_state != 0, mid_state, end_state).astype(np.int8)
+        result = np.where(stuck, -2, result).astype(np.int8)
+        done = result != 0
+        flat_out[ids[done]] = result[done]
+        keep = ~done
+        ids, x, y = ids[keep], nx[keep], ny[keep]
+    return outcome
+
+
+def streamline_reaches_goal(fields: HarmonicFields, which: str, *, step: float = 0.5,
+                            max_steps=None) -> float:
+    """Fraction of free cells (goal cells included) whose streamline reaches the goal.
+
+    See :func:`streamline_outcome`; a streamline fails if it enters a blocked
+    cell, leaves the map, stalls, or runs out of steps.
+
+    Examples
+    --------
+    >>> data = np.zeros((6, 12), np.int8); data[2:4, 3:9] = 100
+    >>> f = compute_fields(OccupancyMap(data, 0.1, (0, 0)), (1.05, 0.35), robot_radius=0.0,
+    ...                    goal_radius=0.1)
+    >>> streamline_reaches_goal(f, 'dirichlet')
+    1.0
+    """
+    outcome = streamline_outcome(fields, which, step=step, max_steps=max_steps)
+    return float(np.count_nonzero(outcome == 1) / fields.free.sum())

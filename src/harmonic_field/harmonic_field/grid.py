@@ -1,0 +1,224 @@
+"""Grid operations: configuration space, connectivity, goal regions, geodesic distance.
+
+All masks are boolean arrays indexed ``[row, col]`` with row 0 at the bottom
+(see docs/CORES.md). Nothing here mutates its inputs.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import ndimage, sparse
+from scipy.sparse import csgraph
+
+__all__ = ['inflate', 'connected_to', 'goal_region', 'geodesic_distance', 'grid_graph']
+
+#: 4-connectivity structuring element for :func:`scipy.ndimage.label`.
+FOUR_CONNECTED = ndimage.generate_binary_structure(2, 1)
+
+# Relative slack on ``radius / resolution`` so that a centre exactly at the radius
+# (e.g. 0.2 m at 0.05 m/cell = 4 cells) counts as "within" despite rounding.
+_RADIUS_SLACK = 1e-9
+
+
+def _bool_grid(mask, name):
+    arr = np.asarray(mask)
+    if arr.ndim != 2 or arr.size == 0:
+        raise ValueError(f'{name} must be a non-empty 2-D array, got shape {arr.shape}')
+    if arr.dtype != bool:
+        raise ValueError(f'{name} must be a boolean array, got dtype {arr.dtype}')
+    return arr
+
+
+def inflate(obstacles, radius_m: float, resolution: float) -> np.ndarray:
+    """Configuration-space obstacles for a disc robot.
+
+    A cell is blocked when its centre lies within ``radius_m`` (inclusive) of the
+    centre of an obstacle cell. Cells outside the map count as obstacles, so the
+    map border is a wall: a ring of virtual obstacle cells surrounds the grid.
+
+    Parameters
+    ----------
+    obstacles : numpy.ndarray of bool, shape (rows, cols)
+    radius_m : float
+        Robot radius in metres, finite and >= 0.
+    resolution : float
+        Cell edge in metres, finite and > 0.
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (rows, cols)
+
+    Examples
+    --------
+    >>> obs = np.zeros((5, 7), bool); obs[2, 3] = True
+    >>> inflate(obs, 0.1, 0.1).astype(int)
+    array([[1, 1, 1, 1, 1, 1, 1],
+           [1, 0, 0, 1, 0, 0, 1],
+           [1, 0, 1, 1, 1, 0, 1],
+           [1, 0, 0, 1, 0, 0, 1],
+           [1, 1, 1, 1, 1, 1, 1]])
+    >>> inflate(obs, 0.0, 0.1).sum()  # radius 0: only the obstacle itself
+    np.int64(1)
+    """
+    obstacles = _bool_grid(obstacles, 'obstacles')
+    radius_m = float(radius_m)
+    resolution = float(resolution)
+    if not math.isfinite(radius_m) or radius_m < 0.0:
+        raise ValueError(f'radius_m must be finite and >= 0, got {radius_m}')
+    if not math.isfinite(resolution) or resolution <= 0.0:
+        raise ValueError(f'resolution must be finite and > 0, got {resolution}')
+    padded = np.pad(obstacles, 1, constant_values=True)
+    dist = ndimage.distance_transform_edt(~padded)[1:-1, 1:-1]
+    return dist <= radius_m / resolution * (1.0 + _RADIUS_SLACK)
+
+
+def connected_to(free, seed_mask) -> np.ndarray:
+    """The 4-connected component(s) of ``free`` that contain a seed cell.
+
+    Seeds outside ``free`` are ignored.
+
+    Examples
+    --------
+    >>> free = np.array([[1, 1, 0, 1],
+    ...                  [0, 1, 0, 1]], bool)
+    >>> seed = np.zeros_like(free); seed[0, 0] = True
+    >>> connected_to(free, seed).astype(int)
+    array([[1, 1, 0, 0],
+           [0, 1, 0, 0]])
+    """
+    free = _bool_grid(free, 'free')
+    seed_mask = _bool_grid(seed_mask, 'seed_mask')
+    if seed_mask.shape != free.shape:
+        raise ValueError(f'seed_mask shape {seed_mask.shape} differs from free shape {free.shape}')
+    labels, _ = ndimage.label(free, structure=FOUR_CONNECTED)
+    hit = np.unique(labels[seed_mask & free])
+    hit = hit[hit > 0]
+    return np.isin(labels, hit)
+
+
+def goal_region(omap, goal_xy, radius_m: float, *, free=None) -> np.ndarray:
+    """Free cells whose centres lie within ``radius_m`` of the goal, plus the goal's own cell.
+
+    Parameters
+    ----------
+    omap : OccupancyMap
+    goal_xy : (float, float)
+        Goal in the map frame, metres; must lie on the map.
+    radius_m : float
+        Goal radius in metres, finite and >= 0.
+    free : numpy.ndarray of bool, optional
+        Which cells are free; defaults to ``~obstacle_mask(omap)``. Pass the
+        configuration-space free mask to get the region the solvers use.
+
+    Returns
+    -------
+    numpy.ndarray of bool
+        The goal's own cell is always included, even when it is not free (the
+        caller decides whether that is an error).
+
+    Examples
+    --------
+    >>> from harmonic_field.maps import OccupancyMap
+    >>> m = OccupancyMap(np.zeros((5, 5), np.int8), 1.0, (0.0, 0.0))
+    >>> goal_region(m, (2.5, 2.5), 1.0).astype(int)
+    array([[0, 0, 0, 0, 0],
+           [0, 0, 1, 0, 0],
+           [0, 1, 1, 1, 0],
+           [0, 0, 1, 0, 0],
+           [0, 0, 0, 0, 0]])
+    """
+    from .maps import obstacle_mask
+
+    gx, gy = (float(v) for v in goal_xy)
+    radius_m = float(radius_m)
+    if not math.isfinite(radius_m) or radius_m < 0.0:
+        raise ValueError(f'radius_m must be finite and >= 0, got {radius_m}')
+    if not omap.contains(gx, gy):
+        raise ValueError(f'goal ({gx}, {gy}) lies outside the map')
+    if free is None:
+        free = ~obstacle_mask(omap)
+    free = _bool_grid(free, 'free')
+    if free.shape != omap.shape:
+        raise ValueError(f'free shape {free.shape} differs from map shape {omap.shape}')
+    rows, cols = omap.shape
+    res = omap.resolution
+    xs = omap.origin[0] + (np.arange(cols) + 0.5) * res
+    ys = omap.origin[1] + (np.arange(rows) + 0.5) * res
+    d2 = (ys[:, None] - gy) ** 2 + (xs[None, :] - gx) ** 2
+    region = free & (d2 <= (radius_m * (1.0 + _RADIUS_SLACK)) ** 2)
+    region[omap.cell_of(gx, gy)] = True
+    return region
+
+
+def grid_graph(free, *, connectivity: int = 4) -> sparse.csr_matrix:
+    """Adjacency matrix (flat row-major indices) of the free cells, edge weight = step length.
+
+    With ``connectivity=8`` a diagonal step (weight sqrt(2)) is allowed only when
+    both orthogonal cells it passes are free (no cutting of obstacle corners).
+    """
+    free = _bool_grid(free, 'free')
+    if connectivity not in (4, 8):
+        raise ValueError(f'connectivity must be 4 or 8, got {connectivity}')
+    rows, cols = free.shape
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    heads, tails, weights = [], [], []
+
+    def add(mask, a, b, w):
+        heads.append(a[mask])
+        tails.append(b[mask])
+        weights.append(np.full(int(mask.sum()), w))
+
+    add(free[:, :-1] & free[:, 1:], idx[:, :-1], idx[:, 1:], 1.0)
+    add(free[:-1, :] & free[1:, :], idx[:-1, :], idx[1:, :], 1.0)
+    if connectivity == 8:
+        ortho = free[:-1, :-1] & free[:-1, 1:] & free[1:, :-1] & free[1:, 1:]
+        add(ortho, idx[:-1, :-1], idx[1:, 1:], math.sqrt(2.0))
+        add(ortho, idx[:-1, 1:], idx[1:, :-1], math.sqrt(2.0))
+    a = np.concatenate(heads)
+    b = np.concatenate(tails)
+    w = np.concatenate(weights)
+    n = rows * cols
+    return sparse.csr_matrix((np.concatenate([w, w]), (np.concatenate([a, b]), np.concatenate([b, a]))),
+                             shape=(n, n))
+
+
+def geodesic_distance(free, seed_mask, *, connectivity: int = 4) -> np.ndarray:
+    """Shortest-path distance in cells from the nearest seed, through free cells.
+
+    Parameters
+    ----------
+    free, seed_mask : numpy.ndarray of bool, shape (rows, cols)
+        Seeds outside ``free`` are ignored.
+    connectivity : {4, 8}
+        4: breadth-first search, integer distances (each step 1). 8: Dijkstra with
+        diagonal steps of length sqrt(2), no corner cutting.
+
+    Returns
+    -------
+    numpy.ndarray of float64
+        ``inf`` where no seed is reachable (and outside ``free``).
+
+    Examples
+    --------
+    >>> free = np.ones((3, 4), bool); free[1, 1:3] = False
+    >>> seed = np.zeros_like(free); seed[1, 0] = True
+    >>> geodesic_distance(free, seed)
+    array([[ 1.,  2.,  3.,  4.],
+           [ 0., inf, inf,  5.],
+           [ 1.,  2.,  3.,  4.]])
+    """
+    free = _bool_grid(free, 'free')
+    seed_mask = _bool_grid(seed_mask, 'seed_mask')
+    if seed_mask.shape != free.shape:
+        raise ValueError(f'seed_mask shape {seed_mask.shape} differs from free shape {free.shape}')
+    out = np.full(free.shape, np.inf)
+    seeds = np.flatnonzero(seed_mask & free)
+    if seeds.size == 0:
+        return out
+    graph = grid_graph(free, connectivity=connectivity)
+    dist = csgraph.dijkstra(graph, directed=False, indices=seeds, min_only=True,
+                            unweighted=(connectivity == 4))
+    out = dist.reshape(free.shape)
+    out[~free] = np.inf
+    return out

@@ -1,0 +1,359 @@
+"""Occupancy maps in the Nav2 map_server format (YAML + image), without ROS.
+
+The loader reproduces ``nav2_map_server/src/map_io.cpp`` (``loadMapYaml`` and
+``loadMapFromFile``) value for value:
+
+* ``image`` is absolute or relative to the folder of the YAML file.
+* Every pixel is read as (R, G, B) on the 16-bit quantum scale of the
+  GraphicsMagick/ImageMagick Q16 build Nav2 links against (an 8-bit value ``v``
+  becomes ``257 * v``; a grey image has R = G = B).
+* ``trinary`` (default): if the image has an alpha channel, the alpha value
+  (255 = opaque) is averaged in as a fourth channel, exactly as map_io.cpp does
+  ("to preserve existing behavior"). ``shade = mean(channels) / 65535``;
+  ``occ = 1 - shade`` (``shade`` if ``negate``); ``occ > occupied_thresh`` -> 100,
+  ``occ < free_thresh`` -> 0, otherwise -1.
+* ``scale``: any pixel that is not fully opaque (alpha < 255) is unknown (-1);
+  otherwise ``shade`` is the mean of R, G, B (alpha is *not* averaged in);
+  ``occ > occupied_thresh`` -> 100, ``occ < free_thresh`` -> 0, otherwise
+  ``rint(100 * (occ - free_thresh) / (occupied_thresh - free_thresh))``
+  (round half to even, like ``std::rint``).
+* ``raw``: ``v = round(255 * shade)`` with ``shade`` the mean of R, G, B (alpha and
+  ``negate`` ignored); ``0 <= v <= 100`` is used as is, anything else is -1.
+* Image row 0 is the top; grid row 0 is the bottom (rows flipped).
+
+Deliberate differences from map_io.cpp, all of them refusals of input Nav2
+accepts silently: a non-zero origin yaw (see docs/CORES.md), thresholds outside
+[0, 1] or ``free_thresh >= occupied_thresh``, a non-positive or non-finite
+resolution, and ``negate`` values other than 0/1/true/false.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    'LETHAL_OCCUPANCY',
+    'MapError',
+    'OccupancyMap',
+    'load_map',
+    'obstacle_mask',
+    'occupancy_from_image',
+]
+
+#: Occupancy value from which a cell is an obstacle (Nav2's default ``occupied_thresh`` 0.65).
+LETHAL_OCCUPANCY = 65
+
+_MODES = ('trinary', 'scale', 'raw')
+_REQUIRED_KEYS = ('image', 'resolution', 'origin', 'negate', 'occupied_thresh', 'free_thresh')
+_Q16_MAX = 65535.0
+
+
+class MapError(ValueError):
+    """A map file (YAML or image) that cannot be loaded; the message names the file."""
+
+
+@dataclass(frozen=True, eq=False)
+class OccupancyMap:
+    """An occupancy grid with nav_msgs/OccupancyGrid values, row 0 at the bottom.
+
+    Parameters
+    ----------
+    data : numpy.ndarray of int8, shape (rows, cols)
+        -1 unknown, 0 free ... 100 occupied. Copied and made read-only.
+    resolution : float
+        Cell edge in metres (> 0).
+    origin : tuple of float
+        (x, y) of the lower-left corner of cell (0, 0), metres.
+
+    Examples
+    --------
+    >>> m = OccupancyMap(np.zeros((2, 3), np.int8), 0.5, (-1.0, 0.0))
+    >>> m.shape, m.width_m, m.height_m
+    ((2, 3), 1.5, 1.0)
+    >>> m.cell_of(-0.9, 0.6)
+    (1, 0)
+    >>> m.center_of(1, 0)
+    (-0.75, 0.75)
+    >>> m.contains(0.4, 0.0), m.contains(0.5, 0.0)  # right and top edges are excluded
+    (True, False)
+    """
+
+    data: np.ndarray
+    resolution: float
+    origin: tuple[float, float]
+
+    def __post_init__(self):
+        data = np.asarray(self.data)
+        if data.ndim != 2 or data.size == 0:
+            raise ValueError(f'map data must be a non-empty 2-D array, got shape {data.shape}')
+        if not (np.issubdtype(data.dtype, np.integer)):
+            raise ValueError(f'map data must be integer occupancy values, got dtype {data.dtype}')
+        if data.min() < -1 or data.max() > 100:
+            raise ValueError('map data values must lie in -1..100')
+        data = data.astype(np.int8, copy=True)
+        data.flags.writeable = False
+        resolution = float(self.resolution)
+        if not math.isfinite(resolution) or resolution <= 0.0:
+            raise ValueError(f'map resolution must be finite and > 0, got {self.resolution!r}')
+        origin = tuple(float(v) for v in self.origin)
+        if len(origin) != 2 or not all(math.isfinite(v) for v in origin):
+            raise ValueError(f'map origin must be two finite numbers (x, y), got {self.origin!r}')
+        object.__setattr__(self, 'data', data)
+        object.__setattr__(self, 'resolution', resolution)
+        object.__setattr__(self, 'origin', origin)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, cols) of the grid."""
+        return self.data.shape
+
+    @property
+    def width_m(self) -> float:
+        """Extent along x in metres (cols * resolution)."""
+        return self.data.shape[1] * self.resolution
+
+    @property
+    def height_m(self) -> float:
+        """Extent along y in metres (rows * resolution)."""
+        return self.data.shape[0] * self.resolution
+
+    def contains(self, x: float, y: float) -> bool:
+        """True if the point lies on the map (lower/left edges included, upper/right excluded)."""
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return False
+        c = math.floor((x - self.origin[0]) / self.resolution)
+        r = math.floor((y - self.origin[1]) / self.resolution)
+        return 0 <= r < self.data.shape[0] and 0 <= c < self.data.shape[1]
+
+    def cell_of(self, x: float, y: float) -> tuple[int, int]:
+        """(row, col) of the cell containing the point; ``ValueError`` if it is off the map."""
+        if not self.contains(x, y):
+            raise ValueError(f'point ({x}, {y}) lies outside the map')
+        c = math.floor((x - self.origin[0]) / self.resolution)
+        r = math.floor((y - self.origin[1]) / self.resolution)
+        return int(r), int(c)
+
+    def center_of(self, r: int, c: int) -> tuple[float, float]:
+        """World (x, y) of the centre of cell (r, c)."""
+        return (self.origin[0] + (c + 0.5) * self.resolution,
+                self.origin[1] + (r + 0.5) * self.resolution)
+
+
+def obstacle_mask(omap: OccupancyMap, *, lethal: int = LETHAL_OCCUPANCY) -> np.ndarray:
+    """Cells that count as obstacles: occupied (``>= lethal``) or unknown (-1).
+
+    In trinary maps occupied cells are exactly 100; in scale/raw maps every value
+    from ``lethal`` (default 65, Nav2's default ``occupied_thresh``) up counts.
+
+    Examples
+    --------
+    >>> m = OccupancyMap(np.array([[0, 64, 65], [100, -1, 10]], np.int8), 1.0, (0, 0))
+    >>> obstacle_mask(m)
+    array([[False, False,  True],
+           [ True,  True, False]])
+    """
+    return (omap.data >= lethal) | (omap.data == -1)
+
+
+def _rgb_alpha_q16(image):
+    """(R, G, B) and alpha (or None) as float64 arrays on the Q16 scale, image row order."""
+    mode = image.mode
+    if mode in ('I', 'I;16', 'I;16B', 'I;16L', 'I;16N'):
+        grey = np.asarray(image).astype(np.float64)
+        if grey.min() < 0 or grey.max() > _Q16_MAX:
+            raise ValueError(f'{mode} image values outside 0..65535')
+        return (grey, grey, grey), None
+    if mode == '1':
+        image = image.convert('L')
+    elif mode == 'P':
+        image = image.convert('RGBA' if 'transparency' in image.info else 'RGB')
+    elif mode in ('PA', 'La', 'RGBa'):
+        image = image.convert('RGBA')
+    elif mode not in ('L', 'LA', 'RGB', 'RGBA'):
+        if mode in ('F',):
+            raise ValueError('floating-point images are not supported')
+        image = image.convert('RGB')
+    arr = np.asarray(image).astype(np.float64) * 257.0  # 8-bit -> Q16 quantum, as Magick does
+    if image.mode == 'L':
+        return (arr, arr, arr), None
+    if image.mode == 'LA':
+        return (arr[..., 0], arr[..., 0], arr[..., 0]), arr[..., 1]
+    if image.mode == 'RGB':
+        return (arr[..., 0], arr[..., 1], arr[..., 2]), None
+    return (arr[..., 0], arr[..., 1], arr[..., 2]), arr[..., 3]
+
+
+def occupancy_from_image(image, *, negate: bool = False, occupied_thresh: float = 0.65,
+                         free_thresh: float = 0.25, mode: str = 'trinary') -> np.ndarray:
+    """Convert a Pillow image to OccupancyGrid values, exactly as Nav2's map_io.cpp.
+
+    Parameters
+    ----------
+    image : PIL.Image.Image
+        Any Pillow image (grey, grey+alpha, RGB, RGBA, palette, 1-bit, 16-bit grey).
+    negate : bool
+        White is occupied when True (thresholds are not inverted).
+    occupied_thresh, free_thresh : float
+        Thresholds on the occupancy probability ``occ``.
+    mode : {'trinary', 'scale', 'raw'}
+        Nav2 map mode (case-insensitive); see the module docstring.
+
+    Returns
+    -------
+    numpy.ndarray of int8, shape (rows, cols)
+        Row 0 is the *bottom* of the image (grid convention).
+
+    Examples
+    --------
+    >>> from PIL import Image
+    >>> img = Image.fromarray(np.array([[0, 128, 254], [255, 200, 100]], np.uint8))
+    >>> occupancy_from_image(img)
+    array([[  0,   0,  -1],
+           [100,  -1,   0]], dtype=int8)
+    >>> occupancy_from_image(img, mode='scale')
+    array([[  0,   0,  89],
+           [100,  62,   0]], dtype=int8)
+    """
+    mode = str(mode).lower()
+    if mode not in _MODES:
+        raise ValueError(f'unknown map mode {mode!r} (expected one of {", ".join(_MODES)})')
+    (red, green, blue), alpha = _rgb_alpha_q16(image)
+    if mode == 'trinary' and alpha is not None:
+        total = red + green + blue + alpha
+        count = 4.0
+    else:
+        total = red + green + blue
+        count = 3.0
+    shade = (total / count) / _Q16_MAX
+    occ = shade if negate else 1.0 - shade
+    if mode == 'raw':
+        value = np.round(shade * 255.0)
+        out = np.where((value >= 0) & (value <= 100), value, -1.0)
+    else:
+        between = -1.0 if mode == 'trinary' else np.rint(
+            (occ - free_thresh) / (occupied_thresh - free_thresh) * 100.0)
+        out = np.where(occupied_thresh < occ, 100.0, np.where(occ < free_thresh, 0.0, between))
+        if mode == 'scale' and alpha is not None:
+            out = np.where(alpha != _Q16_MAX, -1.0, out)
+    return np.ascontiguousarray(out[::-1]).astype(np.int8)
+
+
+def _number(doc, key, path):
+    value = doc[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise MapError(f'{path}: {key!r} must be a number, got {value!r}')
+    return float(value)
+
+
+def load_map(yaml_path) -> OccupancyMap:
+    """Load a Nav2 map_server map (YAML + image) into an :class:`OccupancyMap`.
+
+    Parameters
+    ----------
+    yaml_path : str or os.PathLike
+        The map YAML. Required keys: ``image``, ``resolution``, ``origin``
+        ``[x, y, yaw]``, ``negate``, ``occupied_thresh``, ``free_thresh``;
+        optional ``mode`` (``trinary`` default, ``scale``, ``raw``).
+
+    Returns
+    -------
+    OccupancyMap
+
+    Raises
+    ------
+    MapError
+        With a one-line message naming the file: missing/unreadable YAML, a
+        missing or malformed key, a non-zero yaw, bad thresholds, an unknown mode,
+        or an image that is missing, unreadable or truncated.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> from PIL import Image
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> Image.fromarray(np.array([[0, 255], [255, 255]], np.uint8)).save(d / 'm.pgm')
+    >>> _ = (d / 'm.yaml').write_text('image: m.pgm\\nresolution: 0.1\\norigin: [1.0, 2.0, 0.0]\\n'
+    ...                               'negate: 0\\noccupied_thresh: 0.65\\nfree_thresh: 0.25\\n')
+    >>> m = load_map(d / 'm.yaml')
+    >>> m.data  # the black pixel is the image's top-left, so it lands in the top grid row
+    array([[  0,   0],
+           [100,   0]], dtype=int8)
+    >>> m.resolution, m.origin
+    (0.1, (1.0, 2.0))
+    """
+    import yaml
+    from PIL import Image, UnidentifiedImageError
+
+    path = os.fspath(yaml_path)
+    if not os.path.isfile(path):
+        raise MapError(f'{path}: map YAML file does not exist')
+    try:
+        with open(path, encoding='utf-8') as stream:
+            doc = yaml.safe_load(stream)
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise MapError(f'{path}: cannot read map YAML ({first})') from exc
+    if not isinstance(doc, dict):
+        raise MapError(f'{path}: map YAML must be a mapping of keys, got {type(doc).__name__}')
+    for key in _REQUIRED_KEYS:
+        if key not in doc or doc[key] is None:
+            raise MapError(f'{path}: missing key {key!r}')
+
+    image_name = doc['image']
+    if not isinstance(image_name, str) or not image_name.strip():
+        raise MapError(f"{path}: 'image' must be a non-empty file name")
+    image_path = image_name if os.path.isabs(image_name) else os.path.join(
+        os.path.dirname(os.path.abspath(path)), image_name)
+
+    resolution = _number(doc, 'resolution', path)
+    if not math.isfinite(resolution) or resolution <= 0.0:
+        raise MapError(f'{path}: resolution must be finite and > 0, got {doc["resolution"]!r}')
+
+    origin = doc['origin']
+    if not isinstance(origin, (list, tuple)) or len(origin) != 3:
+        raise MapError(f'{path}: origin must be a list [x, y, yaw] of 3 numbers, got {origin!r}')
+    if any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+           for v in origin):
+        raise MapError(f'{path}: origin must hold 3 finite numbers, got {origin!r}')
+    if float(origin[2]) != 0.0:
+        raise MapError(f'{path}: origin yaw must be 0 (got {origin[2]}); rotated maps are not supported')
+
+    negate = doc['negate']
+    if isinstance(negate, bool):
+        negate = bool(negate)
+    elif isinstance(negate, int) and negate in (0, 1):
+        negate = bool(negate)
+    else:
+        raise MapError(f'{path}: negate must be 0, 1, true or false, got {negate!r}')
+
+    occupied_thresh = _number(doc, 'occupied_thresh', path)
+    free_thresh = _number(doc, 'free_thresh', path)
+    for key, value in (('occupied_thresh', occupied_thresh), ('free_thresh', free_thresh)):
+        if not (0.0 <= value <= 1.0):
+            raise MapError(f'{path}: {key} must lie in [0, 1], got {value}')
+    if free_thresh >= occupied_thresh:
+        raise MapError(f'{path}: free_thresh ({free_thresh}) must be smaller than '
+                       f'occupied_thresh ({occupied_thresh})')
+
+    mode = doc.get('mode', 'trinary')
+    if mode is None:
+        mode = 'trinary'
+    if not isinstance(mode, str) or mode.lower() not in _MODES:
+        raise MapError(f'{path}: unknown mode {mode!r} (expected trinary, scale or raw)')
+
+    if not os.path.isfile(image_path):
+        raise MapError(f'{path}: image file {image_path} does not exist')
+    try:
+        with Image.open(image_path) as image:
+            image.load()
+            data = occupancy_from_image(image, negate=negate, occupied_thresh=occupied_thresh,
+                                        free_thresh=free_thresh, mode=mode)
+    except (OSError, UnidentifiedImageError, SyntaxError, ValueError, Image.DecompressionBombError) as exc:
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise MapError(f'{path}: cannot read image {image_path} ({detail})') from exc
+    if data.size == 0:
+        raise MapError(f'{path}: image {image_path} is empty')
+    return OccupancyMap(data, resolution, (float(origin[0]), float(origin[1])))

@@ -1,0 +1,326 @@
+"""Fields on maps built here: directions, clearance, descent and streamlines, precision."""
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+try:
+    import harmonic_field  # noqa: F401
+except ImportError:  # running from a source checkout without colcon
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from harmonic_field.fields import (FieldError, compute_fields, descent_directions, descent_outcome,
+                                   descent_reaches_goal, streamline_outcome,
+                                   streamline_reaches_goal)
+from harmonic_field.laplace import laplacian_residual
+from harmonic_field.maps import OccupancyMap
+
+RES = 0.2  # m per cell; robot_radius 0.2 m inflates by exactly one cell
+
+
+def two_room_map(rows=64, cols=128, door=8):
+    """Two rooms of 64 x 64 cells side by side, a 2-cell wall with a doorway in the middle."""
+    data = np.zeros((rows, cols), np.int8)
+    data[[0, -1], :] = 100
+    data[:, [0, -1]] = 100
+    mid = cols // 2
+    data[:, mid - 1:mid + 1] = 100
+    lo = rows // 2 - door // 2
+    data[lo:lo + door, mid - 1:mid + 1] = 0
+    return OccupancyMap(data, RES, (-1.0, -2.0))
+
+
+def horseshoe_map(rows=64, cols=128, width=14):
+    """A U-shaped corridor: two arms along x joined at the right end."""
+    data = np.full((rows, cols), 100, np.int8)
+    data[2:2 + width, 2:cols - 2] = 0
+    data[rows - 2 - width:rows - 2, 2:cols - 2] = 0
+    data[2:rows - 2, cols - 2 - width:cols - 2] = 0
+    return OccupancyMap(data, RES, (0.0, 0.0))
+
+
+TWO_ROOM_GOAL = (-1.0 + 100.5 * RES, -2.0 + 32.5 * RES)   # right room
+HORSESHOE_GOAL = (8.5 * RES, 55.5 * RES)                    # end of the upper arm
+
+
+@pytest.fixture(scope='module')
+def two_room():
+    return compute_fields(two_room_map(), TWO_ROOM_GOAL)
+
+
+@pytest.fixture(scope='module')
+def horseshoe():
+    return compute_fields(horseshoe_map(), HORSESHOE_GOAL)
+
+
+def fields_of(name, two_room, horseshoe):
+    return {'two_room': two_room, 'horseshoe': horseshoe}[name]
+
+
+# ----------------------------------------------------------------------------- structure
+
+
+def test_fields_structure(two_room):
+    f = two_room
+    rows, cols = f.omap.shape
+    assert f.dir_dirichlet.shape == f.dir_neumann.shape == (rows, cols, 2)
+    assert f.dir_dirichlet.dtype == f.dir_neumann.dtype == np.float32
+    assert f.clearance.dtype == np.float32 and f.clearance.shape == (rows, cols)
+    assert f.p_dirichlet.dtype == f.phi_neumann.dtype == np.float64
+    assert set(f.solve_seconds) == {'dirichlet', 'neumann', 'both_wall'}
+    assert all(s > 0 for s in f.solve_seconds.values())
+    assert f.cut_off_cells == 0
+    active = f.free & ~f.goal
+    for d in (f.dir_dirichlet, f.dir_neumann):
+        norms = np.hypot(d[..., 0], d[..., 1])
+        assert_allclose(norms[active], 1.0, atol=1e-6)
+        assert np.all(d[~f.free] == 0) and np.all(d[f.goal] == 0)
+    # goal: centres within 0.4 m (2 cells) of the goal at a cell centre -> 13 cells
+    assert f.goal.sum() == 13
+    assert f.goal[f.omap.cell_of(*TWO_ROOM_GOAL)]
+    # boundary values
+    assert np.all(f.p_dirichlet[f.goal] == 1) and np.all(f.phi_neumann[f.goal] == 0)
+    assert np.all(f.phi_neumann[f.source] == 1)
+    assert np.all(f.p_dirichlet[~f.free] == 0) and np.all(f.phi_neumann[~f.free] == 0)
+    assert f.stats['dirichlet']['zero_direction_cells'] == 0
+    assert f.stats['neumann']['zero_direction_cells'] == 0
+
+
+def test_configuration_space_and_clearance(two_room):
+    f = two_room
+    data = f.omap.data
+    # inflated by one cell: the row next to the outer wall is blocked, the next one free
+    assert not f.free[1, 10] and f.free[2, 10]
+    # the doorway (8 cells) keeps 6 cells of c-space
+    mid = f.omap.shape[1] // 2
+    assert f.free[:, mid].sum() == 6
+    assert (data[~f.free] >= 0).all()
+    # clearance: metres from the cell centre to the nearest blocked centre
+    assert f.clearance[2, 10] == pytest.approx(RES)
+    assert f.clearance[5, 10] == pytest.approx(4 * RES)
+    assert np.all(f.clearance[~f.free] == 0)
+    assert f.clearance.max() == pytest.approx(30 * RES, rel=1e-6)
+
+
+def test_cut_off_cells_are_counted_and_blocked():
+    omap = two_room_map()
+    data = omap.data.copy()
+    data[10:20, 10:20] = 100
+    data[12:18, 12:18] = 0  # a sealed 6 x 6 pocket: 4 x 4 free after inflation
+    f = compute_fields(OccupancyMap(data, RES, omap.origin), TWO_ROOM_GOAL)
+    assert f.cut_off_cells == 16
+    assert not f.free[12:18, 12:18].any()
+    assert np.all(f.dir_dirichlet[12:18, 12:18] == 0)
+
+
+def test_goal_errors_name_the_goal():
+    omap = two_room_map()
+    with pytest.raises(FieldError, match=r'goal \(100.0, 0.0\) lies outside the map'):
+        compute_fields(omap, (100.0, 0.0))
+    # in the wall itself
+    wall_xy = omap.center_of(10, 63)
+    with pytest.raises(FieldError, match=r'lies in an obstacle'):
+        compute_fields(omap, wall_xy)
+    # free on the map but inside the inflated band next to the wall
+    near_xy = omap.center_of(10, 62)
+    assert omap.data[10, 62] == 0
+    with pytest.raises(FieldError, match=rf'goal \({near_xy[0]}, {near_xy[1]}\) lies in an obstacle'):
+        compute_fields(omap, near_xy)
+    with pytest.raises(FieldError, match='neumann_source'):
+        compute_fields(omap, TWO_ROOM_GOAL, neumann_source=np.zeros(omap.shape, bool))
+
+
+def test_custom_neumann_source(two_room):
+    omap = two_room.omap
+    source = np.zeros(omap.shape, bool)
+    source[30:34, 5] = True
+    f = compute_fields(omap, TWO_ROOM_GOAL, neumann_source=source)
+    assert_array_equal(f.source, source)
+    assert np.all(f.phi_neumann[source] == 1)
+    assert descent_reaches_goal(f, 'neumann') == 1.0
+
+
+def test_deterministic_and_parallel_equals_serial(two_room):
+    for parallel in (True, False):
+        again = compute_fields(two_room.omap, TWO_ROOM_GOAL, parallel=parallel)
+        assert_array_equal(again.p_dirichlet, two_room.p_dirichlet)
+        assert_array_equal(again.phi_neumann, two_room.phi_neumann)
+        assert_array_equal(again.dir_dirichlet, two_room.dir_dirichlet)
+        assert_array_equal(again.dir_neumann, two_room.dir_neumann)
+
+
+def test_sor_method_gives_the_same_directions_on_the_two_room_map(two_room):
+    # p >= 2e-7 everywhere on this map, so SOR to 1e-8 still orders the cells correctly
+    f = compute_fields(two_room.omap, TWO_ROOM_GOAL, method='sor')
+    assert f.stats['dirichlet']['converged'] and f.stats['neumann']['converged']
+    assert_allclose(f.p_dirichlet, two_room.p_dirichlet, atol=1e-7)
+    cos = (f.dir_neumann * two_room.dir_neumann).sum(axis=-1)
+    assert np.all(cos[two_room.free & ~two_room.goal] > 0.99)
+
+
+# ----------------------------------------------------------------------------- boundary behaviour
+
+
+def test_neumann_condition_at_walls(two_room):
+    f = two_room
+    phi = f.phi_neumann
+    fixed = f.goal | f.source
+    # the discrete Neumann condition holds in every free cell, wall-adjacent ones included
+    assert laplacian_residual(phi, f.free, fixed, 'neumann') < 1e-13
+    # cells along the bottom wall of the left room: the blocked neighbour below mirrors the
+    # cell, so the y-difference is the one-sided (phi_c - phi_up) / 2 (wall_slip off)
+    raw = descent_directions(phi, f.free, f.goal, 'neumann', wall_slip=False)
+    r = 2
+    cols = np.arange(10, 50)
+    assert not f.free[r - 1, cols].any() and f.free[r + 1, cols].all()
+    gx = 0.5 * (phi[r, cols + 1] - phi[r, cols - 1])
+    gy = 0.5 * (phi[r + 1, cols] - phi[r, cols])
+    expected = -np.stack([gx, gy], axis=-1) / np.hypot(gx, gy)[:, None]
+    assert_allclose(raw[r, cols], expected, atol=1e-6)
+    # that one-sided difference is O(cell) small compared with the along-wall one
+    assert np.all(np.abs(gy) < np.abs(gx))
+
+
+def test_directions_never_point_into_a_blocked_neighbour(two_room, horseshoe):
+    for f in (two_room, horseshoe):
+        fp = np.pad(f.free, 1)
+        for d in (f.dir_dirichlet, f.dir_neumann):
+            assert not ((d[..., 0] > 0) & ~fp[1:-1, 2:]).any()
+            assert not ((d[..., 0] < 0) & ~fp[1:-1, :-2]).any()
+            assert not ((d[..., 1] > 0) & ~fp[2:, 1:-1]).any()
+            assert not ((d[..., 1] < 0) & ~fp[:-2, 1:-1]).any()
+
+
+def test_dirichlet_points_away_from_straight_walls(two_room):
+    f = two_room
+    # bottom wall (outward normal (0, -1)) and top wall (0, +1) of the right room, away from corners
+    cols = np.arange(72, 120)
+    bottom = f.dir_dirichlet[2, cols]
+    top = f.dir_dirichlet[61, cols]
+    assert np.all(bottom[:, 1] > 0.0)   # direction . (0, -1) < 0
+    assert np.all(top[:, 1] < 0.0)
+    # the left wall of the left room (outward normal (-1, 0))
+    rows = np.arange(6, 58)
+    assert np.all(f.dir_dirichlet[rows, 2, 0] > 0.0)
+    # ... even with the no-penetration projection off: it never needed it
+    raw = descent_directions(f.p_dirichlet, f.free, f.goal, 'dirichlet', wall_slip=False)
+    assert_array_equal(raw, f.dir_dirichlet)
+
+
+# ----------------------------------------------------------------------------- acceptance
+
+
+@pytest.mark.parametrize('name', ['two_room', 'horseshoe'])
+@pytest.mark.parametrize('which', ['dirichlet', 'neumann'])
+def test_descent_reaches_goal_from_every_free_cell(name, which, two_room, horseshoe):
+    f = fields_of(name, two_room, horseshoe)
+    reached = descent_outcome(f, which)
+    assert reached[f.free].all(), np.argwhere(f.free & ~reached)[:5]
+    assert descent_reaches_goal(f, which) == 1.0
+
+
+@pytest.mark.parametrize('name', ['two_room', 'horseshoe'])
+@pytest.mark.parametrize('which', ['dirichlet', 'neumann'])
+def test_streamlines_reach_goal_from_every_free_cell(name, which, two_room, horseshoe):
+    f = fields_of(name, two_room, horseshoe)
+    outcome = streamline_outcome(f, which)
+    assert np.all(outcome[f.free] == 1), {v: int((outcome[f.free] == v).sum()) for v in (-2, -1, 0)}
+    assert streamline_reaches_goal(f, which) == 1.0
+
+
+def test_descent_detects_a_broken_field(two_room):
+    """The acceptance checks can fail: a potential with a plateau traps the descent."""
+    import dataclasses
+    f = two_room
+    p = f.p_dirichlet.copy()
+    p[10:20, 10:20] = p[10:20, 10:20].max()  # a flat plateau in the left room
+    broken = dataclasses.replace(f, p_dirichlet=p)
+    assert descent_reaches_goal(broken, 'dirichlet') < 1.0
+    d = f.dir_dirichlet.copy()
+    d[f.free] = (1.0, 0.0)  # everything eastwards: streamlines hit the walls
+    assert streamline_reaches_goal(dataclasses.replace(f, dir_dirichlet=d), 'dirichlet') < 0.2
+
+
+def test_field_facts_on_the_two_maps(two_room, horseshoe):
+    """Precision facts the design relies on (also reported by the benchmark)."""
+    assert 1e-8 < two_room.stats['dirichlet']['min_positive'] < 1e-6
+    assert horseshoe.stats['dirichlet']['min_positive'] < 1e-25
+    for f in (two_room, horseshoe):
+        assert f.stats['dirichlet']['underflow_cells'] == 0
+        assert f.stats['dirichlet']['symmetric_pivots'] and f.stats['neumann']['symmetric_pivots']
+
+
+# ----------------------------------------------------------------------------- precision
+
+
+def corridor_map(width=8, length=720):
+    """A straight corridor of `width` free c-space cells and `length` cells, walls one cell thick."""
+    data = np.full((width + 4, length + 4), 100, np.int8)
+    data[1:width + 3, 1:length + 3] = 0  # robot_radius = 1 cell eats one row on each side
+    return OccupancyMap(data, RES, (0.0, 0.0))
+
+
+def test_long_corridor_directions_correct_below_1e_100():
+    width, length = 8, 860
+    omap = corridor_map(width, length)
+    # the goal sits on the corridor axis (a row boundary), so the goal region is symmetric
+    goal_xy = (omap.center_of(0, 5)[0], (2 + width // 2) * RES)
+    f = compute_fields(omap, goal_xy)
+    assert f.free.sum() == width * length
+    p = f.p_dirichlet
+    active = f.free & ~f.goal
+    assert p[active].min() < 1e-100
+    assert f.stats['dirichlet']['underflow_cells'] == 0
+    assert f.stats['dirichlet']['min_gradient_norm'] < 1e-100
+    # every free non-goal cell has a strictly better 4-neighbour (discrete max principle holds
+    # numerically everywhere, far end included)
+    padded = np.pad(np.where(f.free, p, -1.0), 1, constant_values=-1.0)
+    best = np.max([padded[2:, 1:-1], padded[:-2, 1:-1], padded[1:-1, 2:], padded[1:-1, :-2]], axis=0)
+    assert np.all(best[active] > p[active])
+    # beyond the goal region every direction points back along the corridor (-x), and the
+    # field is mirror-symmetric across the corridor axis
+    goal_col = omap.cell_of(*goal_xy)[1]
+    far = active & (np.arange(omap.shape[1])[None, :] > goal_col + 3)
+    assert np.all(f.dir_dirichlet[far][:, 0] < 0)
+    rows = np.nonzero(f.free.any(axis=1))[0]
+    d = f.dir_dirichlet[rows][:, goal_col + 4:length + 2]
+    assert_allclose(d[:, :, 0], d[::-1, :, 0], atol=1e-6)
+    assert_allclose(d[:, :, 1], -d[::-1, :, 1], atol=1e-6)
+    # away from the goal and the far end the fundamental mode p ~ sin(pi j / 9) exp(-t1 c) is all
+    # that is left (the next symmetric mode has decayed by 1e-20 after 80 cells), so
+    # p(c + 1) / p(c) = exp(-t1) with cosh t1 = 2 - cos(pi / 9), and the central-difference
+    # direction is that of (-sinh t1, sin(pi / 9) cot(pi j / 9)), j = 1..8 across the corridor
+    t1 = math.acosh(2.0 - math.cos(math.pi / (width + 1)))
+    cols = np.arange(goal_col + 80, length + 2 - 120)
+    assert p[rows][:, cols].max() < 1e-10 and p[rows][:, cols].min() < 1e-100
+    ratio = p[rows][:, cols + 1] / p[rows][:, cols]
+    assert_allclose(ratio, math.exp(-t1), rtol=1e-9)
+    j = np.arange(1, width + 1)
+    ex = np.full(width, -math.sinh(t1))
+    ey = math.sin(math.pi / (width + 1)) / np.tan(math.pi * j / (width + 1))
+    expected = np.stack([ex, ey], axis=-1) / np.hypot(ex, ey)[:, None]
+    got = f.dir_dirichlet[rows][:, cols]
+    assert_allclose(got, np.broadcast_to(expected[:, None, :], got.shape), atol=2e-6)
+    assert descent_reaches_goal(f, 'dirichlet') == 1.0
+    assert streamline_reaches_goal(f, 'dirichlet') == 1.0
+
+
+def test_underflow_in_fields_is_reported():
+    data = np.full((5, 707), 100, np.int8)
+    data[2, 1:702] = 0      # a 1-cell-wide corridor, 701 cells long ...
+    data[1:4, 702:706] = 0  # ... into a small room (so it is no dead-end spur)
+    omap = OccupancyMap(data, RES, (0.0, 0.0))
+    f = compute_fields(omap, omap.center_of(2, 1), goal_radius=0.0, robot_radius=0.0)
+    assert f.dead_end_cells == 0
+    stats = f.stats['dirichlet']
+    assert stats['underflow_cells'] > 100
+    assert 'float64 exponent limit' in stats['warning']
+    # cells whose p became exactly 0 have no direction, and that is counted
+    zero = f.free & ~f.goal & (f.p_dirichlet == 0)
+    assert zero.any()
+    assert stats['zero_direction_cells'] == int(zero.sum())
+    assert np.all(f.dir_dirichlet[zero] == 0)
+    assert descent_reaches_goal(f, 'dirichlet') < 1.0

@@ -1,0 +1,313 @@
+"""Laplace solvers: dense gold references, maximum principle, SOR, relative precision."""
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+try:
+    import harmonic_field  # noqa: F401
+except ImportError:  # running from a source checkout without colcon
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from harmonic_field.laplace import (UNDERFLOW_LEVEL, default_neumann_source, laplacian_residual,
+                                    solve_dirichlet, solve_neumann)
+
+NEIGHBOURS = ((0, 1), (0, -1), (1, 0), (-1, 0))
+
+
+def small_map():
+    """7 x 9 room with an L-shaped obstacle; goal two cells at the right."""
+    free = np.ones((7, 9), bool)
+    free[2:5, 3] = False
+    free[4, 3:6] = False
+    goal = np.zeros_like(free)
+    goal[3, 7] = goal[3, 8] = True
+    return free, goal
+
+
+def dense_reference(free, goal, source=None):
+    """Gold reference: assemble cell by cell with Python loops, solve with numpy.linalg.solve."""
+    rows, cols = free.shape
+    fixed = goal.copy() if source is None else goal | source
+    cells = [(r, c) for r in range(rows) for c in range(cols) if free[r, c] and not fixed[r, c]]
+    index = {cell: k for k, cell in enumerate(cells)}
+    a = np.zeros((len(cells), len(cells)))
+    b = np.zeros(len(cells))
+    for k, (r, c) in enumerate(cells):
+        for dr, dc in NEIGHBOURS:
+            rn, cn = r + dr, c + dc
+            inside = 0 <= rn < rows and 0 <= cn < cols
+            if source is None:  # Dirichlet on p: every neighbour counts, blocked/outside = 0
+                a[k, k] += 1
+                if inside and (rn, cn) in index:
+                    a[k, index[(rn, cn)]] -= 1
+                elif inside and goal[rn, cn]:
+                    b[k] += 1
+            else:  # Neumann: only free neighbours
+                if not inside or not free[rn, cn]:
+                    continue
+                a[k, k] += 1
+                if (rn, cn) in index:
+                    a[k, index[(rn, cn)]] -= 1
+                elif source[rn, cn]:
+                    b[k] += 1
+    x = np.linalg.solve(a, b)
+    out = np.zeros(free.shape)
+    for (r, c), v in zip(cells, x):
+        out[r, c] = v
+    out[goal] = 0.0 if source is not None else 1.0
+    if source is not None:
+        out[source] = 1.0
+    return out
+
+
+def neighbour_values(values, free, r, c, kind):
+    rows, cols = free.shape
+    out = []
+    for dr, dc in NEIGHBOURS:
+        rn, cn = r + dr, c + dc
+        if 0 <= rn < rows and 0 <= cn < cols and free[rn, cn]:
+            out.append(values[rn, cn])
+        elif kind == 'dirichlet':
+            out.append(0.0)
+    return out
+
+
+# ----------------------------------------------------------------------------- gold references
+
+
+def test_dirichlet_matches_dense_solve():
+    free, goal = small_map()
+    stats = {}
+    p = solve_dirichlet(free, goal, stats=stats)
+    assert_allclose(p, dense_reference(free, goal), rtol=1e-12, atol=0)
+    assert stats['symmetric_pivots'] is True
+    assert stats['residual'] < 1e-14
+    assert stats['underflow_cells'] == 0
+
+
+def test_neumann_matches_dense_solve():
+    free, goal = small_map()
+    source = np.zeros_like(free)
+    source[0, 0] = True
+    phi = solve_neumann(free, goal, source)
+    assert_allclose(phi, dense_reference(free, goal, source), rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize('kind', ['dirichlet', 'neumann'])
+def test_sor_agrees_with_direct(kind):
+    free, goal = small_map()
+    source = np.zeros_like(free)
+    source[6, 0] = True
+    residuals = []
+    stats = {}
+    if kind == 'dirichlet':
+        direct = solve_dirichlet(free, goal)
+        sor = solve_dirichlet(free, goal, method='sor', tol=1e-10, residuals=residuals, stats=stats)
+    else:
+        direct = solve_neumann(free, goal, source)
+        sor = solve_neumann(free, goal, source, method='sor', tol=1e-10, residuals=residuals,
+                            stats=stats)
+    assert stats['converged'] and stats['iterations'] > 5
+    assert len(residuals) == stats['iterations'] + 1
+    assert residuals[-1] <= 1e-10 < residuals[0]
+    # the residual recorded by the SOR loop is the true one of the returned values
+    fixed = goal if kind == 'dirichlet' else goal | source
+    assert laplacian_residual(sor, free, fixed, kind) == pytest.approx(residuals[-1], rel=1e-3,
+                                                                      abs=1e-14)
+    assert_allclose(sor, direct, atol=1e-6, rtol=0)
+
+
+def test_sor_iteration_cap_is_reported():
+    free, goal = small_map()
+    stats = {}
+    residuals = []
+    solve_dirichlet(free, goal, method='sor', tol=1e-14, maxiter=3, stats=stats, residuals=residuals)
+    assert stats['converged'] is False and stats['iterations'] == 3
+    assert 'maxiter=3' in stats['warning']
+    assert len(residuals) == 4
+
+
+def test_sor_gauss_seidel_and_custom_omega_converge():
+    free, goal = small_map()
+    direct = solve_dirichlet(free, goal)
+    for omega in (1.0, 1.5):
+        p = solve_dirichlet(free, goal, method='sor', omega=omega, tol=1e-11)
+        assert_allclose(p, direct, atol=1e-8)
+
+
+# ----------------------------------------------------------------------------- properties
+
+
+def random_room(seed, shape=(24, 31)):
+    rng = np.random.default_rng(seed)
+    free = rng.random(shape) > 0.2
+    goal = np.zeros(shape, bool)
+    goal[shape[0] // 2, shape[1] // 2] = True
+    free[goal] = True
+    return free, goal
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_dirichlet_discrete_maximum_principle_and_boundary_values(seed):
+    free, goal = random_room(seed)
+    p = solve_dirichlet(free, goal)
+    assert np.all(p[goal] == 1.0)
+    assert np.all(p[~free] == 0.0)
+    assert p.min() >= 0.0 and p.max() <= 1.0
+    from harmonic_field.grid import connected_to
+    reach = connected_to(free, goal)
+    assert np.all(p[free & ~reach] == 0.0)  # pockets without the goal are 0
+    for r, c in zip(*np.nonzero(reach & ~goal)):
+        nb = neighbour_values(p, free, r, c, 'dirichlet')
+        assert min(nb) < p[r, c] < max(nb), (r, c)
+        assert p[r, c] == pytest.approx(sum(nb) / 4, rel=1e-12)
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_neumann_discrete_maximum_principle_and_boundary_values(seed):
+    free, goal = random_room(seed)
+    from harmonic_field.grid import connected_to
+    free = connected_to(free, goal)
+    source = default_neumann_source(free, goal)
+    phi = solve_neumann(free, goal, source)
+    assert np.all(phi[goal] == 0.0) and np.all(phi[source] == 1.0)
+    assert np.all(phi[~free] == 0.0)
+    flat = 0
+    for r, c in zip(*np.nonzero(free & ~goal & ~source)):
+        nb = neighbour_values(phi, free, r, c, 'neumann')
+        assert phi[r, c] == pytest.approx(sum(nb) / len(nb), rel=1e-12)
+        if max(nb) - min(nb) > 1e-14:
+            assert min(nb) < phi[r, c] < max(nb), (r, c)
+        else:  # a dead end (one free neighbour, or a 1-wide spur): exactly flat, zero flux
+            flat += 1
+            assert phi[r, c] == pytest.approx(min(nb), abs=1e-14)
+    assert flat < free.sum() // 4
+    assert laplacian_residual(phi, free, goal | source, 'neumann') < 1e-14
+
+
+def test_laplacian_residual_detects_a_perturbation():
+    free, goal = small_map()
+    p = solve_dirichlet(free, goal)
+    assert laplacian_residual(p, free, goal, 'dirichlet') < 1e-14
+    p[1, 1] += 1e-6
+    assert laplacian_residual(p, free, goal, 'dirichlet') == pytest.approx(4e-6, rel=1e-6)
+    with pytest.raises(ValueError, match='kind'):
+        laplacian_residual(p, free, goal, 'robin')
+
+
+def test_default_neumann_source_ties_and_no_adjacent_pair():
+    free = np.ones((9, 9), bool)
+    goal = np.zeros_like(free)
+    goal[4, 0] = True
+    src = default_neumann_source(free, goal)
+    assert_array_equal(np.argwhere(src), [[0, 8], [8, 8]])  # both far corners (distance 12)
+    # large room: many ties, never two 4-adjacent source cells
+    free = np.ones((31, 41), bool)
+    goal = np.zeros_like(free)
+    goal[15, 20] = True
+    src = default_neumann_source(free, goal)
+    assert_array_equal(np.argwhere(src), [[0, 0], [0, 40], [30, 0], [30, 40]])
+    rng = np.random.default_rng(3)
+    free = rng.random((40, 40)) > 0.3
+    free[20, 20] = True
+    goal = np.zeros_like(free)
+    goal[20, 20] = True
+    src = default_neumann_source(free, goal)
+    assert not (src[:, 1:] & src[:, :-1]).any() and not (src[1:, :] & src[:-1, :]).any()
+    with pytest.raises(ValueError, match='no room'):
+        default_neumann_source(goal.copy(), goal)
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def test_input_validation():
+    free, goal = small_map()
+    with pytest.raises(ValueError, match='not free'):
+        bad = goal.copy()
+        bad[2, 3] = True
+        solve_dirichlet(free, bad)
+    with pytest.raises(ValueError, match='empty'):
+        solve_dirichlet(free, np.zeros_like(goal))
+    with pytest.raises(ValueError, match='method'):
+        solve_dirichlet(free, goal, method='cg')
+    with pytest.raises(ValueError, match='omega'):
+        solve_dirichlet(free, goal, method='sor', omega=2.0)
+    with pytest.raises(ValueError, match='shape'):
+        solve_dirichlet(free, goal[:, :-1])
+    with pytest.raises(ValueError, match='both goal and source'):
+        solve_neumann(free, goal, goal)
+    # a free pocket with neither goal nor source makes the Neumann problem singular
+    pocket = free.copy()
+    pocket[0, 4:] = True
+    pocket[1, 4:] = False
+    pocket[0, 3] = False
+    source = np.zeros_like(free)
+    source[6, 0] = True
+    with pytest.raises(ValueError, match='singular'):
+        solve_neumann(pocket, goal, source)
+
+
+# ----------------------------------------------------------------------------- precision
+
+
+def log_sinh(x):
+    """log(sinh(x)) for x > 0 without overflow, to full relative precision."""
+    return x + np.log1p(-np.exp(-2.0 * x)) - math.log(2.0)
+
+
+def corridor_exact(width, length):
+    """Closed form of p in a corridor of `width` rows and `length` unknown columns.
+
+    Goal: the whole column 0 (p = 1); walls on both sides and at the far end (p = 0).
+    Separable: p(i, j) = sum_k c_k sin(k pi j / (w + 1)) sinh((n + 1 - i) t_k) / sinh((n + 1) t_k)
+    with cosh t_k = 2 - cos(k pi / (w + 1)); each term evaluated in log space.
+    """
+    w, n = width, length
+    j = np.arange(1, w + 1)[:, None]
+    i = np.arange(0, n + 1)[None, :]
+    p = np.zeros((w, n + 1))
+    for k in range(1, w + 1):
+        s = np.sin(k * np.pi * j / (w + 1))
+        c_k = 2.0 / (w + 1) * np.sin(k * np.pi * np.arange(1, w + 1) / (w + 1)).sum()
+        if abs(c_k) < 1e-14:
+            continue
+        t = math.acosh(2.0 - math.cos(k * math.pi / (w + 1)))
+        with np.errstate(divide='ignore'):
+            ratio = np.where(i <= n, np.exp(log_sinh(np.maximum((n + 1 - i) * t, 1e-300))
+                                            - log_sinh((n + 1) * t)), 0.0)
+        p += c_k * s * ratio
+    return p
+
+
+@pytest.mark.parametrize('width, length', [(1, 400), (3, 300), (8, 720)])
+def test_dirichlet_keeps_relative_accuracy_in_long_corridors(width, length):
+    free = np.ones((width, length + 1), bool)
+    goal = np.zeros_like(free)
+    goal[:, 0] = True
+    stats = {}
+    p = solve_dirichlet(free, goal, stats=stats)
+    exact = corridor_exact(width, length)
+    assert exact.min() < 1e-96  # the decay spans ~100 orders of magnitude or more
+    rel = np.abs(p - exact) / exact
+    assert rel.max() < 1e-11, rel.max()
+    assert stats['underflow_cells'] == 0
+    assert stats['min_positive'] == pytest.approx(exact.min(), rel=1e-11)
+
+
+def test_underflow_is_reported_not_hidden():
+    free = np.ones((1, 700), bool)  # p ~ (2 - sqrt 3)^i reaches 1e-300 near i = 524
+    goal = np.zeros_like(free)
+    goal[0, 0] = True
+    stats = {}
+    p = solve_dirichlet(free, goal, stats=stats)
+    expected = int(np.count_nonzero(corridor_exact(1, 699)[0, 1:] < UNDERFLOW_LEVEL))
+    assert 150 < expected < 200
+    assert abs(stats['underflow_cells'] - expected) <= 1
+    assert 'float64 exponent limit' in stats['warning']
+    above = p[0] >= 1e-290
+    assert_allclose(p[0][above], corridor_exact(1, 699)[0][above], rtol=1e-11)
