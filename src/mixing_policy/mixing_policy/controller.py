@@ -1,0 +1,576 @@
+"""PD-tracked mixture of the Dirichlet and Neumann harmonic controllers (ROS-free core).
+
+The robot follows ``u = (1 - k) d_D + k d_N`` (unit-normalised), the mix of the two unit descent
+directions sampled at its position, with a PD law on velocity::
+
+    v_ref = s * u,    a = kp * (v_ref - v),    |a| <= a_max,
+
+where the reference speed ``s <= v_max`` is limited by a braking governor (near a slanted wall the
+directional governor may also turn ``v_ref`` along the wall, see below). ``k`` is what the learner picks.
+
+Why a *directional* governor
+----------------------------
+With bounded acceleration, following a safe *direction* field is not safe: the robot needs
+``v^2 / (2 a)`` metres to stop and the fields turn at door jambs and dead ends faster than that.
+The calibration notes (DESIGN.md) measured pure Neumann crashing from 2-5 of 6 starts, and an isotropic
+governor ``s <= sqrt(2 bf a_max (clearance - margin))`` removing those crashes but making Neumann 2-4x
+slower: Neumann hugs walls, so the *distance to the nearest wall* is always small, although the wall is
+beside the robot, not in front of it. Only the distance *in the direction of travel* matters for
+braking. Two independent pieces:
+
+1. **Speed envelope** (``governor``). ``'directional'`` (default):
+   ``s_u = min(v_max, sqrt(2 bf a_max (D_u - margin)))`` where ``D_u`` is the free distance along ``u``
+   (:meth:`FieldSampler.ray_clearance`, an exact grid traversal), planning to brake with
+   ``brake_fraction * a_max`` so that the PD keeps authority to steer. Running beside a wall at full
+   speed is allowed; a wall ahead slows the robot down smoothly. When the wall that ``u`` hits is met at a
+   slant, the envelope may instead *slide*: split ``u`` at the (axis-aligned) face it hits into the
+   approach part ``u_n`` and the part along the face ``u_t``, limit the approach speed by the braking
+   distance to the face's line (``D_u |u_n|``) and the speed along the face by the free distance along
+   ``u_t``; this reference is used when its progress along ``u`` beats ``s_u``. Without it a field that
+   leans a few degrees into a wall the robot already runs beside (discretisation at walls; Neumann hugs
+   them) stops the robot for good: ``D_u`` is then below the margin forever. ``'isotropic'`` is the
+   calibration prototype (``s_u`` with the sampled clearance instead of ``D_u``), ``'off'`` is
+   ``s = v_max``.
+
+2. **Safety filter on the actual velocity** (``safety_filter=True``, one-step look-ahead). The PD lags
+   its reference (by about ``bf a_max / kp`` while it follows an envelope), so an envelope alone can
+   overrun: with ``kp = 3`` even the isotropic envelope drives head-on into a dead end at ~0.3 m/s.
+   The filter keeps the invariant *"braking in a straight line from the current state stops before the
+   first non-free cell, with margin"*: ``|v|^2 / (2 bf a_max) + a_max dt^2 / 8 + margin + tol < D_v``,
+   ``D_v`` the free distance along ``v`` (``a_max dt^2 / 8`` bounds the extra distance of the last,
+   partial braking step; ``tol`` covers the simulator's 1e-3-cell swept test). A command is accepted only
+   if its swept step is free (:meth:`robot_sim.dynamics.CollisionGrid.path_hits` on the non-free mask)
+   and the invariant holds at the predicted next state. Candidates, first accepted wins: ``'track'`` (the
+   PD command), ``'turn_brake'`` (keep the PD's turning component, brake with the rest of ``a_max``),
+   ``'brake'`` (``-min(a_max, |v|/dt) v/|v|``, not checked: straight braking at ``a_max >= bf a_max``
+   stays on the checked line and preserves the invariant). By induction **no k (constant or not), and no
+   direction field at all, can crash** a robot that starts inside the envelope
+   (``robot_sim.dynamics.max_start_speed`` of the clearance minus margin and reserve) -- provided the
+   simulator uses the same ``dt`` and ``a_max`` and its blocked cells lie inside this controller's
+   non-free cells (``clearance <= 0``).
+
+``governor='off', safety_filter=False`` tracks ``v_max u`` unguarded (it crashes; kept to show what
+the governor buys); ``'isotropic'`` without the filter reproduces the calibration prototype.
+
+Appendix B (vanishing mix)
+--------------------------
+``|u(k)|^2 = |d_D + k (d_N - d_D)|^2`` is quadratic in ``k``. For unit inputs it only vanishes when
+``d_N = -d_D`` and ``k = 1/2``. Where ``|u(k)| < MIN_MIX_NORM`` (0.01) the requested ``k`` is moved to
+the nearest root of ``|u(k)|^2 = MIN_MIX_NORM^2`` inside [0, 1] (an exact tie, up to rounding, goes to
+the smaller k, toward Dirichlet). 0.01 keeps the normalised direction's rounding error from the float32
+fields below 1e-5 rad while excluding a k-interval no wider than 0.01.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from robot_sim.dynamics import EPS_CELLS, PATH_TOL_CELLS, CollisionGrid
+from robot_sim.dynamics import _clip_xy as _clip  # the sim's own clip: both sides agree to the bit
+
+__all__ = [
+    'GOVERNOR_MODES',
+    'MIN_MIX_NORM',
+    'ControlInfo',
+    'ControllerParams',
+    'FieldSampler',
+    'MixedController',
+    'mixed_direction',
+]
+
+GOVERNOR_MODES = ('directional', 'isotropic', 'off')
+"""Allowed values of ``ControllerParams.governor``."""
+
+MIN_MIX_NORM = 1e-2
+"""Appendix B threshold: the mixed vector ``(1-k) d_D + k d_N`` is kept at least this long."""
+
+_SIM_GROWTH = PATH_TOL_CELLS + EPS_CELLS  # growth of blocked cells in robot_sim's swept-path test
+
+ZERO_DIR = 1e-6
+"""An interpolated direction shorter than this is noise (float32 unit vectors carry ~1e-7 error): zero."""
+
+
+def _check_real(name, value, ok, allowed):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) \
+            or not ok(value):
+        raise ValueError(f'ControllerParams.{name} = {value!r} is out of range; allowed: {allowed}')
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Settings of :class:`MixedController` (SI units).
+
+    Parameters
+    ----------
+    v_max : float
+        Cruise speed in m/s, the reference speed far from walls. ``v_max > 0``.
+    a_max : float
+        Acceleration bound in m/s^2; must equal the simulator's. ``a_max > 0``.
+    kp : float
+        PD gain on the velocity error in 1/s: ``a = kp (v_ref - v)`` before clipping. ``kp > 0``.
+    brake_fraction : float
+        Fraction of ``a_max`` the governor plans to brake with (the rest is steering authority).
+        ``0 < brake_fraction <= 1``.
+    margin : float
+        Distance in metres the governor keeps from the first non-free cell. ``margin >= 0``.
+    governor : str
+        Speed envelope of the reference: ``'directional'`` (braking distance along ``u``),
+        ``'isotropic'`` (along the clearance, the calibration prototype) or ``'off'`` (``v_max``).
+    safety_filter : bool
+        One-step look-ahead that overrides the PD command with braking whenever straight-line braking from
+        the next state could no longer stop before a non-free cell (see the module notes).
+    dt : float
+        Control period in seconds, over which a command is held (the look-ahead of the safety filter);
+        must equal the simulator's ``dt``. ``0 < dt <= 1``.
+
+    Examples
+    --------
+    >>> ControllerParams(kp=2.0).kp
+    2.0
+    >>> ControllerParams(governor='fast')  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+        ...
+    ValueError: ControllerParams.governor = 'fast' is out of range; allowed: one of ('directional', ...)
+    """
+
+    v_max: float = 1.0
+    a_max: float = 1.0
+    kp: float = 3.0
+    brake_fraction: float = 0.8
+    margin: float = 0.1
+    governor: str = 'directional'
+    safety_filter: bool = True
+    dt: float = 0.1
+
+    def __post_init__(self):
+        _check_real('v_max', self.v_max, lambda v: v > 0, 'v_max > 0')
+        _check_real('a_max', self.a_max, lambda v: v > 0, 'a_max > 0')
+        _check_real('kp', self.kp, lambda v: v > 0, 'kp > 0')
+        _check_real('brake_fraction', self.brake_fraction, lambda v: 0 < v <= 1,
+                    '0 < brake_fraction <= 1')
+        _check_real('margin', self.margin, lambda v: v >= 0, 'margin >= 0')
+        _check_real('dt', self.dt, lambda v: 0 < v <= 1, '0 < dt <= 1')
+        if not isinstance(self.safety_filter, (bool, np.bool_)):
+            raise ValueError(f'ControllerParams.safety_filter = {self.safety_filter!r} is out of range; '
+                             'allowed: True or False')
+        if self.governor not in GOVERNOR_MODES:
+            raise ValueError(f'ControllerParams.governor = {self.governor!r} is out of range; '
+                             f'allowed: one of {GOVERNOR_MODES}')
+
+
+class ControlInfo(NamedTuple):
+    """What :meth:`MixedController.command` decided, besides the acceleration."""
+
+    k_used: float
+    """The mixing coefficient after Appendix B (equals the requested k unless the mix vanished)."""
+    v_ref: np.ndarray
+    """Reference velocity (m/s), shape (2,): ``s * u``, or the along-the-wall reference of the envelope."""
+    speed_limit: float
+    """Reference speed ``|v_ref|`` (m/s): ``v_max`` cut by the governor; 0 where the direction is zero."""
+    mode: str
+    """``'track'`` (PD command), ``'turn_brake'`` or ``'brake'`` (the safety filter overrode it)."""
+
+
+def _vec2(x, name):
+    a = np.asarray(x, dtype=np.float64)
+    if a.shape != (2,):
+        raise ValueError(f'{name} must have shape (2,), got shape {a.shape}')
+    ax = float(a[0])
+    ay = float(a[1])
+    if not (math.isfinite(ax) and math.isfinite(ay)):
+        raise ValueError(f'{name} = {[ax, ay]} is not finite')
+    return ax, ay
+
+
+def _check_k(k):
+    if isinstance(k, bool) or not isinstance(k, numbers.Real) or not (0.0 <= k <= 1.0):
+        raise ValueError(f'mixing coefficient k = {k!r} is out of range; allowed: 0 <= k <= 1')
+    return float(k)
+
+
+class FieldSampler:
+    """Bilinear sampling of the two unit direction grids and the clearance grid.
+
+    Parameters
+    ----------
+    dir_d, dir_n : array_like, float32 (rows, cols, 2)
+        Unit descent directions of the Dirichlet and Neumann potentials (zero outside free space and in
+        the goal), ``[..., 0] = x``, ``[..., 1] = y``. Stored as float32 copies (the canonical
+        representation); arithmetic is float64.
+    clearance : array_like, float32 (rows, cols)
+        Metres from each cell centre to the nearest c-space obstacle; free space is ``clearance > 0``.
+    resolution : float
+        Cell side in metres.
+    origin : (float, float)
+        World (x, y) of the lower-left corner of cell (0, 0).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> d = np.zeros((2, 2, 2), np.float32); d[..., 0] = 1.0
+    >>> s = FieldSampler(d, -d, np.ones((2, 2), np.float32), 1.0, (0.0, 0.0))
+    >>> [a.tolist() for a in s.sample([1.0, 1.0])[:2]], float(s.sample([1.0, 1.0])[2])
+    ([[1.0, 0.0], [-1.0, 0.0]], 1.0)
+    """
+
+    def __init__(self, dir_d, dir_n, clearance, resolution, origin):
+        dd = np.array(dir_d, dtype=np.float32, copy=True)
+        dn = np.array(dir_n, dtype=np.float32, copy=True)
+        cl = np.array(clearance, dtype=np.float32, copy=True)
+        if cl.ndim != 2 or cl.size == 0:
+            raise ValueError(f'clearance must be a non-empty (rows, cols) array, got shape {cl.shape}')
+        want = cl.shape + (2,)
+        for name, arr in (('dir_d', dd), ('dir_n', dn)):
+            if arr.shape != want:
+                raise ValueError(f'{name} must have shape {want} to match clearance, got {arr.shape}')
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f'{name} contains NaN or infinity')
+        if not np.all(np.isfinite(cl)):
+            raise ValueError('clearance contains NaN or infinity')
+        if isinstance(resolution, bool) or not isinstance(resolution, numbers.Real) \
+                or not math.isfinite(resolution) or resolution <= 0:
+            raise ValueError(f'resolution = {resolution!r} is out of range; allowed: resolution > 0')
+        ox, oy = _vec2(origin, 'origin')
+        for arr in (dd, dn, cl):
+            arr.setflags(write=False)
+        self._dd, self._dn, self._cl = dd, dn, cl
+        self._free = cl > 0
+        self._free.setflags(write=False)
+        self._rows, self._cols = cl.shape
+        self._res = float(resolution)
+        self._inv_res = 1.0 / self._res
+        self._ox, self._oy = ox, oy
+        self._grid = CollisionGrid(~self._free, self._res, (ox, oy))
+
+    @property
+    def free(self):
+        """Read-only bool (rows, cols): ``clearance > 0``."""
+        return self._free
+
+    @property
+    def collision_grid(self):
+        """:class:`robot_sim.dynamics.CollisionGrid` of the non-free cells (used by the safety filter)."""
+        return self._grid
+
+    @property
+    def resolution(self):
+        return self._res
+
+    @property
+    def origin(self):
+        return (self._ox, self._oy)
+
+    def sample(self, pos):
+        """Directions and clearance at ``pos``.
+
+        Bilinear interpolation over the four cell centres around ``pos``, using only the free ones
+        (weights renormalised over them; if their weights sum to zero -- ``pos`` exactly on a non-free
+        cell centre -- the free ones are averaged equally). Directions are renormalised to unit length,
+        or zero when the interpolated vector is shorter than ``ZERO_DIR``.
+
+        Returns
+        -------
+        (d_d, d_n, clearance) : (ndarray (2,), ndarray (2,), float)
+            Zeros and 0.0 if none of the four cells is free (or ``pos`` is far off the map).
+        """
+        x, y = _vec2(pos, 'pos')
+        ddx, ddy, dnx, dny, clr = self._sample_xy(x, y)
+        return np.array([ddx, ddy]), np.array([dnx, dny]), clr
+
+    def _sample_xy(self, x, y):
+        gx = (x - self._ox) * self._inv_res - 0.5
+        gy = (y - self._oy) * self._inv_res - 0.5
+        c0 = math.floor(gx)
+        r0 = math.floor(gy)
+        fx = gx - c0
+        fy = gy - r0
+        rows, cols = self._rows, self._cols
+        cl, dd, dn = self._cl, self._dd, self._dn
+        sw = 0.0
+        nfree = 0
+        a0 = a1 = a2 = a3 = a4 = 0.0   # weighted sums: ddx, ddy, dnx, dny, clearance
+        e0 = e1 = e2 = e3 = e4 = 0.0   # unweighted sums (fallback when every free weight is zero)
+        for r, c, w in ((r0, c0, (1.0 - fx) * (1.0 - fy)), (r0, c0 + 1, fx * (1.0 - fy)),
+                        (r0 + 1, c0, (1.0 - fx) * fy), (r0 + 1, c0 + 1, fx * fy)):
+            if 0 <= r < rows and 0 <= c < cols:
+                k = cl.item(r, c)
+                if k > 0.0:
+                    v0 = dd.item(r, c, 0)
+                    v1 = dd.item(r, c, 1)
+                    v2 = dn.item(r, c, 0)
+                    v3 = dn.item(r, c, 1)
+                    nfree += 1
+                    sw += w
+                    a0 += w * v0
+                    a1 += w * v1
+                    a2 += w * v2
+                    a3 += w * v3
+                    a4 += w * k
+                    e0 += v0
+                    e1 += v1
+                    e2 += v2
+                    e3 += v3
+                    e4 += k
+        if nfree == 0:
+            return 0.0, 0.0, 0.0, 0.0, 0.0
+        if sw > 1e-12:
+            inv = 1.0 / sw
+        else:
+            a0, a1, a2, a3, a4 = e0, e1, e2, e3, e4
+            inv = 1.0 / nfree
+        clr = a4 * inv
+        nd = math.hypot(a0, a1)   # the common factor inv does not change the direction
+        nn = math.hypot(a2, a3)
+        if nd * inv > ZERO_DIR:
+            ddx, ddy = a0 / nd, a1 / nd
+        else:
+            ddx = ddy = 0.0
+        if nn * inv > ZERO_DIR:
+            dnx, dny = a2 / nn, a3 / nn
+        else:
+            dnx = dny = 0.0
+        return ddx, ddy, dnx, dny, clr
+
+    def ray_clearance(self, pos, direction, max_dist):
+        """Free distance (m) from ``pos`` along ``direction`` to the first non-free cell, ``<= max_dist``.
+
+        Exact grid traversal (closed cells, see ``robot_sim.dynamics``); 0 if ``pos`` is not free; cells
+        off the map count as non-free. ``direction`` must be non-zero (it is normalised).
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> cl = np.ones((1, 5), np.float32); cl[0, 4] = 0.0
+        >>> z = np.zeros((1, 5, 2), np.float32)
+        >>> round(FieldSampler(z, z, cl, 1.0, (0.0, 0.0)).ray_clearance([0.5, 0.5], [1.0, 0.0], 10.0), 6)
+        3.5
+        """
+        return self._grid.ray_distance(pos, direction, max_dist)
+
+
+def _mix_xy(ddx, ddy, dnx, dny, k, tau):
+    """Appendix B mix of two 2-vectors; returns (ux, uy, k_used) with u unit (or zero)."""
+    if ddx == 0.0 and ddy == 0.0 and dnx == 0.0 and dny == 0.0:
+        return 0.0, 0.0, k
+    wx = dnx - ddx
+    wy = dny - ddy
+    ux = ddx + k * wx
+    uy = ddy + k * wy
+    n = math.hypot(ux, uy)
+    if n < tau:
+        # |u(k)|^2 - tau^2 = A k^2 + B k + C < 0 here, with A > 0: k lies between the two roots.
+        A = wx * wx + wy * wy
+        B = 2.0 * (ddx * wx + ddy * wy)
+        C = ddx * ddx + ddy * ddy - tau * tau
+        disc = max(B * B - 4.0 * A * C, 0.0)
+        q = -0.5 * (B + math.copysign(math.sqrt(disc), B))
+        roots = sorted(((q / A) if A > 0.0 else math.inf, (C / q) if q != 0.0 else math.inf))
+        lo, hi = roots
+        best = None
+        for cand in (lo, hi):   # nearest root inside [0, 1]; ties keep the smaller one
+            if 0.0 <= cand <= 1.0 and (best is None or abs(cand - k) < abs(best - k)):
+                best = cand
+        if best is None:        # the whole of [0, 1] is too short: take the longer end
+            best = 0.0 if ddx * ddx + ddy * ddy >= dnx * dnx + dny * dny else 1.0
+        k = best
+        ux = ddx + k * wx
+        uy = ddy + k * wy
+        n = math.hypot(ux, uy)
+        if n == 0.0:
+            return 0.0, 0.0, k
+    return ux / n, uy / n, k
+
+
+def mixed_direction(d_d, d_n, k, min_norm=MIN_MIX_NORM):
+    """Unit mix ``u = (1-k) d_d + k d_n`` with the Appendix B fix for a vanishing mix.
+
+    Parameters
+    ----------
+    d_d, d_n : array_like, shape (2,)
+        Dirichlet and Neumann directions (unit, or zero inside the goal / off free space).
+    k : float
+        Requested mixing coefficient, ``0 <= k <= 1`` (0 = pure Dirichlet, 1 = pure Neumann).
+    min_norm : float, optional
+        Shortest acceptable ``|(1-k) d_d + k d_n|`` before normalising (``MIN_MIX_NORM``).
+
+    Returns
+    -------
+    (u, k_used) : (ndarray (2,), float)
+        ``u`` unit, or zero if both inputs are zero. ``k_used == k`` unless the mix was shorter than
+        ``min_norm``; then it is the nearest k in [0, 1] where the length equals ``min_norm`` (closed form:
+        the length squared is quadratic in k), ties toward the smaller k.
+
+    Examples
+    --------
+    >>> u, k = mixed_direction([1.0, 0.0], [-1.0, 0.0], 0.5)
+    >>> u.tolist(), round(k, 6)
+    ([1.0, 0.0], 0.495)
+    >>> mixed_direction([1.0, 0.0], [0.0, 1.0], 1.0)[0].tolist()
+    [0.0, 1.0]
+    """
+    ddx, ddy = _vec2(d_d, 'd_d')
+    dnx, dny = _vec2(d_n, 'd_n')
+    k = _check_k(k)
+    if isinstance(min_norm, bool) or not isinstance(min_norm, numbers.Real) or not (0 < min_norm < 1):
+        raise ValueError(f'min_norm = {min_norm!r} is out of range; allowed: 0 < min_norm < 1')
+    ux, uy, k_used = _mix_xy(ddx, ddy, dnx, dny, k, float(min_norm))
+    return np.array([ux, uy]), k_used
+
+
+class MixedController:
+    """PD tracking of the mixed harmonic direction with a braking governor (see the module notes).
+
+    Parameters
+    ----------
+    sampler : FieldSampler
+    params : ControllerParams, optional
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> d = np.zeros((3, 20, 2), np.float32); d[..., 0] = 1.0
+    >>> cl = np.ones((3, 20), np.float32)
+    >>> ctl = MixedController(FieldSampler(d, d, cl, 0.2, (0.0, 0.0)), ControllerParams())
+    >>> acc, info = ctl.command([0.5, 0.3], [0.0, 0.0], 0.3)
+    >>> acc.round(12).tolist(), info.mode, info.speed_limit   # kp * v_max = 3, clipped to a_max = 1
+    ([1.0, 0.0], 'track', 1.0)
+    """
+
+    def __init__(self, sampler, params=None):
+        if not isinstance(sampler, FieldSampler):
+            raise ValueError(f'sampler must be a FieldSampler, got {type(sampler).__name__}')
+        self._sampler = sampler
+        self._params = ControllerParams() if params is None else params
+        if not isinstance(self._params, ControllerParams):
+            raise ValueError(f'params must be a ControllerParams, got {type(self._params).__name__}')
+        p = self._params
+        self._bfa2 = 2.0 * p.brake_fraction * p.a_max
+        # Look-ahead reserve: the extra distance of the last, partial braking step, plus a hair.
+        self._reserve = p.a_max * p.dt * p.dt / 8.0 + 2.0 * PATH_TOL_CELLS * sampler.resolution
+        self._u_cap = p.v_max * p.v_max / self._bfa2 + p.margin
+
+    @property
+    def params(self):
+        return self._params
+
+    @property
+    def sampler(self):
+        return self._sampler
+
+    def command(self, pos, vel, k):
+        """Acceleration for the state (``pos``, ``vel``) under mixing coefficient ``k``.
+
+        Parameters
+        ----------
+        pos, vel : array_like, shape (2,)
+            Position (m) and velocity (m/s), finite.
+        k : float
+            Mixing coefficient in [0, 1].
+
+        Returns
+        -------
+        (acc, info) : (ndarray (2,), ControlInfo)
+            ``|acc| <= a_max`` always.
+        """
+        px, py = _vec2(pos, 'pos')
+        vx, vy = _vec2(vel, 'vel')
+        k = _check_k(k)
+        p = self._params
+        smp = self._sampler
+        ddx, ddy, dnx, dny, clr = smp._sample_xy(px, py)
+        ux, uy, k_used = _mix_xy(ddx, ddy, dnx, dny, k, MIN_MIX_NORM)
+        mode = p.governor
+        if ux == 0.0 and uy == 0.0:
+            rx = ry = s = 0.0
+        elif mode == 'directional':
+            rx, ry, s = self._directional_ref(px, py, ux, uy)
+        else:
+            if mode == 'isotropic':
+                s = min(p.v_max, math.sqrt(self._bfa2 * max(clr - p.margin, 0.0)))
+            else:
+                s = p.v_max
+            rx = s * ux
+            ry = s * uy
+        ax, ay = _clip(p.kp * (rx - vx), p.kp * (ry - vy), p.a_max)
+        action = 'track'
+        if p.safety_filter and not self._safe(px, py, vx, vy, ax, ay):
+            ax, ay, action = self._override(px, py, vx, vy, ax, ay)
+        return np.array([ax, ay]), ControlInfo(k_used, np.array([rx, ry]), s, action)
+
+    def _directional_ref(self, px, py, ux, uy):
+        """Reference velocity of the directional envelope: (rx, ry, |v_ref|)."""
+        p = self._params
+        grid = self._sampler._grid
+        dist, face = grid._ray_hit(px, py, ux, uy, self._u_cap)
+        if face < 0:                       # nothing within braking range along u
+            return p.v_max * ux, p.v_max * uy, p.v_max
+        s_u = min(p.v_max, math.sqrt(self._bfa2 * max(dist - p.margin, 0.0)))
+        # Slide candidate: split u at the (axis-aligned) face it hits first into the approach part
+        # (normal to the face) and the part along the face; brake only the approach.
+        if face == 0:
+            un, tx, ty = ux, 0.0, uy
+        else:
+            un, tx, ty = uy, ux, 0.0
+        c = abs(un)
+        lt = abs(tx + ty)
+        if lt < 1e-9 or s_u >= p.v_max:
+            return s_u * ux, s_u * uy, s_u
+        vn = min(p.v_max * c, math.sqrt(self._bfa2 * max(dist * c - p.margin, 0.0)))
+        dist_t = grid._ray_xy(px, py, tx / lt, ty / lt, self._u_cap)
+        vt = min(p.v_max * lt, math.sqrt(self._bfa2 * max(dist_t - p.margin, 0.0)))
+        if vt * lt + vn * c <= s_u:        # progress along u: sliding does not help
+            return s_u * ux, s_u * uy, s_u
+        if face == 0:
+            rx, ry = math.copysign(vn, un), math.copysign(vt, ty)
+        else:
+            rx, ry = math.copysign(vt, tx), math.copysign(vn, un)
+        return rx, ry, math.hypot(rx, ry)
+
+    # ------------------------------------------------------------------ safety filter
+    def _safe(self, px, py, vx, vy, ax, ay):
+        """Is the swept step free and straight-line braking from the predicted state still safe?"""
+        p = self._params
+        dt = p.dt
+        grid = self._sampler._grid
+        h = 0.5 * dt * dt
+        qx = px + vx * dt + ax * h
+        qy = py + vy * dt + ay * h
+        if grid._path_hits_xy(px, py, vx, vy, ax, ay, dt, qx, qy):
+            return False
+        wx = vx + ax * dt
+        wy = vy + ay * dt
+        sp = math.hypot(wx, wy)
+        if sp == 0.0:
+            return True
+        need = sp * sp / self._bfa2 + p.margin + self._reserve
+        # cells grown exactly as the simulator's swept test grows them: a lateral near-miss of a corner
+        # by less than its tolerance counts as contact there, so it must here too
+        dist = grid._ray_xy(qx, qy, wx / sp, wy / sp, need + 0.5 * grid.resolution, _SIM_GROWTH)
+        return dist > need
+
+    def _override(self, px, py, vx, vy, ax, ay):
+        p = self._params
+        sp = math.hypot(vx, vy)
+        if sp == 0.0:
+            return 0.0, 0.0, 'brake'
+        ex = vx / sp
+        ey = vy / sp
+        stop = min(p.a_max, sp / p.dt)   # never reverse within the step
+        along = ax * ex + ay * ey
+        lx = ax - along * ex           # turning (perpendicular) part of the PD command
+        ly = ay - along * ey
+        lat = math.hypot(lx, ly)
+        if lat > 0.0:
+            brake = min(math.sqrt(max(p.a_max * p.a_max - lat * lat, 0.0)), stop)
+            tx, ty = _clip(lx - brake * ex, ly - brake * ey, p.a_max)
+            if self._safe(px, py, vx, vy, tx, ty):
+                return tx, ty, 'turn_brake'
+        bx, by = _clip(-stop * ex, -stop * ey, p.a_max)
+        return bx, by, 'brake'
+
+

@@ -1,0 +1,439 @@
+"""Unit tests of mixing_policy.controller: sampling, Appendix B mixing, PD law and braking governor."""
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+_SRC = Path(__file__).resolve().parents[2]
+for _pkg in ('mixing_policy', 'robot_sim'):  # test the sources beside this file
+    sys.path.insert(0, str(_SRC / _pkg))
+
+from mixing_policy.controller import (  # noqa: E402
+    MIN_MIX_NORM,
+    ControlInfo,
+    ControllerParams,
+    FieldSampler,
+    MixedController,
+    mixed_direction,
+)
+from robot_sim.dynamics import PointMassSim, SimParams, max_start_speed  # noqa: E402
+
+
+# --------------------------------------------------------------------------- helpers
+def clearance_of(free, res):
+    """Metres from each free cell centre to the nearest non-free closed cell or the map edge (float32)."""
+    rows, cols = free.shape
+    yc = (np.arange(rows) + 0.5) * res
+    xc = (np.arange(cols) + 0.5) * res
+    X, Y = np.meshgrid(xc, yc)
+    edge = np.minimum.reduce([X, cols * res - X, Y, rows * res - Y])
+    rr, cc = np.nonzero(~free)
+    d = edge.copy()
+    if rr.size:
+        ddx = np.maximum(np.abs(X[..., None] - (cc + 0.5) * res) - res / 2, 0.0)
+        ddy = np.maximum(np.abs(Y[..., None] - (rr + 0.5) * res) - res / 2, 0.0)
+        d = np.minimum(d, np.hypot(ddx, ddy).min(axis=-1))
+    return np.where(free, d, 0.0).astype(np.float32)
+
+
+def distance_to_nonfree(p, free, res):
+    rows, cols = free.shape
+    d = min(p[0], cols * res - p[0], p[1], rows * res - p[1])
+    rr, cc = np.nonzero(~free)
+    if rr.size:
+        ddx = np.maximum(np.abs(p[0] - (cc + 0.5) * res) - res / 2, 0.0)
+        ddy = np.maximum(np.abs(p[1] - (rr + 0.5) * res) - res / 2, 0.0)
+        d = min(d, np.hypot(ddx, ddy).min())
+    return d
+
+
+def uniform_field(free, direction):
+    f = np.zeros(free.shape + (2,), np.float32)
+    f[free] = np.asarray(direction, np.float32)
+    return f
+
+
+def run_episode(ctl, sim, start, vel=(0.0, 0.0), k=0.0, steps=1000):
+    sim.reset(start, vel)
+    modes = []
+    r = None
+    for _ in range(steps):
+        acc, info = ctl.command(sim.pos, sim.vel, k)
+        modes.append(info.mode)
+        r = sim.step(acc)
+        if r.event:
+            break
+    return r, modes
+
+
+def corridor(rows, cols, res, mode, end_wall=None, **kw):
+    """Map with a wall along the bottom row (and optionally a wall at column end_wall), field +x."""
+    blocked = np.zeros((rows, cols), bool)
+    blocked[0, :] = True
+    if end_wall is not None:
+        blocked[:, end_wall:] = True
+    free = ~blocked
+    field = uniform_field(free, [1.0, 0.0])
+    sampler = FieldSampler(field, field, clearance_of(free, res), res, (0.0, 0.0))
+    return blocked, MixedController(sampler, ControllerParams(governor=mode, **kw))
+
+
+# --------------------------------------------------------------------------- params
+@pytest.mark.parametrize('field, bad', [
+    ('v_max', 0.0), ('a_max', -1.0), ('kp', 0.0), ('brake_fraction', 0.0), ('brake_fraction', 1.2),
+    ('margin', -0.1), ('governor', 'on'), ('dt', 0.0), ('kp', float('inf')), ('v_max', True),
+    ('safety_filter', 1),
+])
+def test_controller_params_refuse_bad_values(field, bad):
+    with pytest.raises(ValueError, match=rf'^ControllerParams\.{field} = .* allowed: ') as err:
+        ControllerParams(**{field: bad})
+    assert '\n' not in str(err.value)
+
+
+def test_controller_params_defaults():
+    p = ControllerParams()
+    assert (p.v_max, p.a_max, p.kp, p.brake_fraction, p.margin, p.governor, p.safety_filter,
+            p.dt) == (1.0, 1.0, 3.0, 0.8, 0.1, 'directional', True, 0.1)
+
+
+# --------------------------------------------------------------------------- sampler
+def test_sampler_is_exact_on_a_linear_field():
+    rows, cols, res, ox, oy = 6, 7, 0.5, 1.0, -2.0
+    yc = oy + (np.arange(rows) + 0.5) * res
+    xc = ox + (np.arange(cols) + 0.5) * res
+    X, Y = np.meshgrid(xc, yc)
+
+    def vd(x, y):
+        return np.stack([2.0 + 0.25 * x - 0.125 * y, 1.0 + 0.125 * x + 0.25 * y], -1)
+
+    def vn(x, y):
+        return np.stack([-1.0 + 0.5 * y, 3.0 - 0.25 * x], -1)
+
+    def cl(x, y):
+        return 1.0 + 0.125 * x + 0.0625 * y
+
+    s = FieldSampler(vd(X, Y), vn(X, Y), cl(X, Y), res, (ox, oy))  # values exact in float32
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        x, y = rng.uniform(xc[0], xc[-1]), rng.uniform(yc[0], yc[-1])
+        d_d, d_n, c = s.sample([x, y])
+        want_d, want_n = vd(x, y), vn(x, y)
+        assert_allclose(d_d, want_d / np.linalg.norm(want_d), atol=1e-12)
+        assert_allclose(d_n, want_n / np.linalg.norm(want_n), atol=1e-12)
+        assert math.isclose(c, cl(x, y), rel_tol=1e-12)
+
+
+def test_sampler_ignores_non_free_cells():
+    dd = np.zeros((2, 2, 2), np.float32)
+    dd[0, 0] = [1.0, 0.0]
+    dd[1, 0] = [0.0, 1.0]
+    dd[1, 1] = [0.6, 0.8]
+    dd[0, 1] = [-100.0, 3.0]          # garbage in a non-free cell
+    clr = np.array([[0.5, 0.0], [0.25, 1.0]], np.float32)
+    s = FieldSampler(dd, -dd, clr, 1.0, (0.0, 0.0))
+    d_d, d_n, c = s.sample([0.8, 0.7])  # fx = 0.3, fy = 0.2
+    w = {(0, 0): 0.7 * 0.8, (1, 0): 0.7 * 0.2, (1, 1): 0.3 * 0.2}
+    v = sum(wi * dd[rc].astype(float) for rc, wi in w.items())
+    assert_allclose(d_d, v / np.linalg.norm(v), atol=1e-12)
+    assert_allclose(d_n, -v / np.linalg.norm(v), atol=1e-12)
+    assert math.isclose(c, sum(wi * float(clr[rc]) for rc, wi in w.items()) / sum(w.values()),
+                        rel_tol=1e-12)
+    # exactly on the centre of a non-free cell the free stencil cells all weigh zero: averaged equally
+    rng = np.random.default_rng(9)
+    d3 = rng.normal(size=(3, 3, 2)).astype(np.float32)
+    c3 = rng.uniform(0.1, 1.0, size=(3, 3)).astype(np.float32)
+    c3[1, 1] = 0.0
+    d_d, _, c = FieldSampler(d3, d3, c3, 1.0, (0.0, 0.0)).sample([1.5, 1.5])  # stencil (1..2, 1..2)
+    v = d3[1, 2].astype(float) + d3[2, 1] + d3[2, 2]
+    assert_allclose(d_d, v / np.linalg.norm(v), atol=1e-12)
+    assert math.isclose(c, (float(c3[1, 2]) + float(c3[2, 1]) + float(c3[2, 2])) / 3, rel_tol=1e-12)
+
+
+def test_sampler_zero_without_free_cells_and_off_map():
+    dd = np.ones((4, 4, 2), np.float32)
+    clr = np.ones((4, 4), np.float32)
+    clr[:2, :2] = 0.0
+    s = FieldSampler(dd, dd, clr, 1.0, (0.0, 0.0))
+    for p in ([1.0, 1.0], [-5.0, 2.0], [2.0, 40.0]):
+        d_d, d_n, c = s.sample(p)
+        assert not d_d.any() and not d_n.any() and c == 0.0
+    assert s.sample([1.0, 1.6])[2] > 0.0
+
+
+def test_sampler_output_is_unit_or_zero():
+    rng = np.random.default_rng(1)
+    dd = rng.normal(size=(9, 9, 2)).astype(np.float32)
+    dn = rng.normal(size=(9, 9, 2)).astype(np.float32)
+    dn[::3] = 0.0
+    clr = (rng.random((9, 9)) < 0.8).astype(np.float32)
+    s = FieldSampler(dd, dn, clr, 0.2, (0.0, 0.0))
+    for p in rng.uniform(-0.1, 1.9, size=(500, 2)):
+        for v in s.sample(p)[:2]:
+            n = np.linalg.norm(v)
+            assert n == 0.0 or abs(n - 1.0) < 1e-12
+
+
+def test_sampler_refuses_bad_grids():
+    z = np.zeros((3, 4, 2), np.float32)
+    with pytest.raises(ValueError, match='dir_n'):
+        FieldSampler(z, z[:, :3], np.ones((3, 4)), 1.0, (0, 0))
+    with pytest.raises(ValueError, match='clearance'):
+        FieldSampler(z, z, np.full((3, 4), np.nan), 1.0, (0, 0))
+    with pytest.raises(ValueError, match='resolution'):
+        FieldSampler(z, z, np.ones((3, 4)), 0.0, (0, 0))
+
+
+def test_ray_clearance_exact_distances():
+    res = 0.2
+    free = np.ones((10, 20), bool)
+    free[:, 10] = False   # x in [2.0, 2.2]
+    free[8, :] = False    # y in [1.6, 1.8]
+    z = np.zeros((10, 20, 2), np.float32)
+    s = FieldSampler(z, z, clearance_of(free, res), res, (0.0, 0.0))
+    assert math.isclose(s.ray_clearance([0.3, 0.5], [1.0, 0.0], 10.0), 1.7, abs_tol=1e-8)
+    assert math.isclose(s.ray_clearance([0.3, 0.5], [3.0, 3.0], 10.0), 1.1 * math.sqrt(2), abs_tol=1e-8)
+    assert math.isclose(s.ray_clearance([0.3, 0.5], [-1.0, 0.0], 10.0), 0.3, abs_tol=1e-8)  # map edge
+    assert s.ray_clearance([0.3, 0.5], [1.0, 0.0], 0.5) == 0.5
+    assert s.ray_clearance([2.1, 0.5], [1.0, 0.0], 5.0) == 0.0  # starts in a non-free cell
+    with pytest.raises(ValueError):
+        s.ray_clearance([0.3, 0.5], [0.0, 0.0], 1.0)
+
+
+def test_ray_clearance_matches_fine_marching():
+    rng = np.random.default_rng(2)
+    res = 0.1
+    free = rng.random((15, 15)) > 0.15
+    z = np.zeros((15, 15, 2), np.float32)
+    s = FieldSampler(z, z, clearance_of(free, res), res, (0.0, 0.0))
+    step = 1e-4
+    for _ in range(60):
+        p = rng.uniform(0.0, 1.5, size=2)
+        th = rng.uniform(0, 2 * np.pi)
+        d = np.array([np.cos(th), np.sin(th)])
+        got = s.ray_clearance(p, d, 1.0)
+        ts = np.arange(0.0, 1.0 + step, step)
+        pts = p + ts[:, None] * d
+        r = np.floor(pts[:, 1] / res).astype(int)
+        c = np.floor(pts[:, 0] / res).astype(int)
+        bad = (r < 0) | (r >= 15) | (c < 0) | (c >= 15)
+        ok = ~bad
+        bad[ok] = ~free[r[ok], c[ok]]
+        want = ts[np.argmax(bad)] if bad.any() else 1.0
+        assert want - step - 1e-9 <= got <= want + 1e-9, (p, d, got, want)
+
+
+# --------------------------------------------------------------------------- Appendix B
+def test_mixed_direction_endpoints_and_interior():
+    d, n = np.array([0.6, 0.8]), np.array([-0.8, 0.6])
+    u, k = mixed_direction(d, n, 0.0)
+    assert_allclose(u, d, atol=1e-15) and k == 0.0
+    u, k = mixed_direction(d, n, 1.0)
+    assert_allclose(u, n, atol=1e-15) and k == 1.0
+    u, k = mixed_direction(d, n, 0.3)
+    v = 0.7 * d + 0.3 * n
+    assert_allclose(u, v / np.linalg.norm(v), atol=1e-15) and k == 0.3
+
+
+@pytest.mark.parametrize('k_req, k_want', [
+    (0.5, 0.5 - MIN_MIX_NORM / 2), (0.499, 0.5 - MIN_MIX_NORM / 2), (0.502, 0.5 + MIN_MIX_NORM / 2),
+    (0.2, 0.2),
+])
+def test_mixed_direction_vanishing_case(k_req, k_want):
+    d = np.array([0.6, 0.8])
+    u, k = mixed_direction(d, -d, k_req)
+    assert 0.0 <= k <= 1.0
+    assert math.isclose(np.linalg.norm(u), 1.0, rel_tol=1e-12)
+    assert math.isclose(k, k_want, abs_tol=1e-12)
+    assert np.linalg.norm((1 - k) * d - k * d) >= MIN_MIX_NORM * (1 - 1e-9)
+    assert_allclose(u, d if k < 0.5 else -d, atol=1e-12)
+
+
+def test_mixed_direction_nearly_opposite_and_one_zero():
+    th = 1e-6
+    d, n = np.array([1.0, 0.0]), np.array([-math.cos(th), math.sin(th)])
+    u, k = mixed_direction(d, n, 0.5)
+    assert math.isclose(np.linalg.norm(u), 1.0, rel_tol=1e-12) and 0.0 <= k <= 1.0
+    assert np.linalg.norm((1 - k) * d + k * n) >= MIN_MIX_NORM * (1 - 1e-9)
+    u, k = mixed_direction([0.0, 0.0], [0.0, 1.0], 0.0)   # Dirichlet zero: k moves just enough
+    assert_allclose(u, [0.0, 1.0]) and math.isclose(k, MIN_MIX_NORM, rel_tol=1e-12)
+    u, k = mixed_direction([0.0, 0.0], [0.0, 0.0], 0.4)   # inside the goal
+    assert not u.any() and k == 0.4
+    with pytest.raises(ValueError):
+        mixed_direction(d, n, 1.5)
+
+
+# --------------------------------------------------------------------------- controller law
+def test_pd_law_in_open_space_and_in_the_goal():
+    free = np.ones((20, 20), bool)
+    field = uniform_field(free, [1.0, 0.0])
+    s = FieldSampler(field, field, clearance_of(free, 0.2), 0.2, (0.0, 0.0))
+    ctl = MixedController(s, ControllerParams())
+    acc, info = ctl.command([2.0, 2.0], [0.8, 0.1], 0.5)
+    assert isinstance(info, ControlInfo) and info.mode == 'track' and info.speed_limit == 1.0
+    assert_allclose(acc, [3.0 * 0.2, -3.0 * 0.1], atol=1e-15)
+    assert_allclose(info.v_ref, [1.0, 0.0])
+    z = np.zeros_like(field)
+    ctl0 = MixedController(FieldSampler(z, z, clearance_of(free, 0.2), 0.2, (0.0, 0.0)))
+    acc, info = ctl0.command([2.0, 2.0], [0.1, -0.2], 0.5)   # no direction: brake to rest
+    assert info.speed_limit == 0.0 and not info.v_ref.any()
+    assert_allclose(acc, [-0.3, 0.6], atol=1e-15)
+
+
+@pytest.mark.parametrize('mode', ['directional', 'isotropic', 'off'])
+@pytest.mark.parametrize('safety_filter', [True, False])
+def test_acceleration_bounded_and_deterministic(mode, safety_filter):
+    rng = np.random.default_rng(3)
+    res = 0.2
+    free = rng.random((20, 20)) > 0.2
+    dd = rng.normal(size=(20, 20, 2)).astype(np.float32)
+    dn = rng.normal(size=(20, 20, 2)).astype(np.float32)
+    dd[~free] = 0
+    dn[~free] = 0
+    s = FieldSampler(dd, dn, clearance_of(free, res), res, (0.0, 0.0))
+    prm = ControllerParams(governor=mode, safety_filter=safety_filter, a_max=0.7, v_max=2.0)
+    ctl = MixedController(s, prm)
+    modes = set()
+    for _ in range(1500):
+        p = rng.uniform(-0.5, 4.5, size=2)
+        v = rng.normal(size=2) * rng.choice([0.1, 1.0, 5.0])
+        k = float(rng.uniform())
+        acc, info = ctl.command(p, v, k)
+        assert np.all(np.isfinite(acc))
+        assert max(np.linalg.norm(acc), np.hypot(*acc), math.hypot(*acc)) <= 0.7
+        assert 0.0 <= info.k_used <= 1.0 and 0.0 <= info.speed_limit <= 2.0
+        acc2, info2 = ctl.command(p, v, k)
+        assert np.array_equal(acc, acc2) and info2 == info[:1] + info2[1:2] + info[2:]
+        modes.add(info.mode)
+    # every branch of the filter was exercised, or none when it is off
+    assert modes == ({'track', 'turn_brake', 'brake'} if safety_filter else {'track'})
+
+
+def test_command_refuses_bad_inputs():
+    free = np.ones((5, 5), bool)
+    f = uniform_field(free, [1.0, 0.0])
+    ctl = MixedController(FieldSampler(f, f, clearance_of(free, 0.2), 0.2, (0.0, 0.0)))
+    for args in (([0.5, 0.5], [0.0, 0.0], -0.1), ([0.5, 0.5], [0.0, 0.0], float('nan')),
+                 ([float('nan'), 0.5], [0.0, 0.0], 0.5), ([0.5, 0.5], [0.0, float('inf')], 0.5)):
+        with pytest.raises(ValueError):
+            ctl.command(*args)
+
+
+# --------------------------------------------------------------------------- governor in closed loop
+@pytest.mark.parametrize('mode', ['directional', 'isotropic', 'off'])
+def test_governor_stops_before_a_dead_end(mode):
+    """Straight field into a dead end: with the safety filter, any envelope stops short of the wall."""
+    res = 0.2
+    blocked, ctl = corridor(8, 40, res, mode, end_wall=30)   # wall ahead at x = 6.0
+    sim = PointMassSim(blocked, res, (0.0, 0.0), (7.0, 0.9), SimParams(goal_radius=0.1))
+    r, modes = run_episode(ctl, sim, [0.5, 0.9], steps=400)
+    assert r.event is None, r
+    assert np.linalg.norm(r.vel) < 1e-3
+    assert 6.0 - 0.1 - 0.3 < r.pos[0] < 6.0 - 0.1   # came close, kept the margin
+    assert modes[0] == 'track'
+
+
+def test_without_governor_the_dead_end_crashes():
+    res = 0.2
+    blocked, ctl = corridor(8, 40, res, 'off', end_wall=30, safety_filter=False)
+    sim = PointMassSim(blocked, res, (0.0, 0.0), (7.0, 0.9), SimParams(goal_radius=0.1))
+    r, _ = run_episode(ctl, sim, [0.5, 0.9], steps=400)
+    assert r.event == 'crash'
+
+
+def test_directional_governor_runs_beside_a_wall_faster_than_isotropic():
+    """Wall-parallel corridor, robot 1.5 cells from the wall: only the isotropic rule throttles it."""
+    res = 0.2
+    times = {}
+    for mode in ('directional', 'isotropic'):
+        blocked, ctl = corridor(10, 60, res, mode)
+        sim = PointMassSim(blocked, res, (0.0, 0.0), (10.5, 0.5), SimParams(goal_radius=0.3))
+        r, _ = run_episode(ctl, sim, [0.5, 0.5], steps=600)   # y = 0.5: 0.3 m above the wall top
+        assert r.event == 'goal', (mode, r)
+        times[mode] = r.t
+    assert times['directional'] < 0.7 * times['isotropic'], times
+
+
+def test_directional_filter_never_crashes_on_adversarial_fields():
+    """Random obstacles, a random direction per cell, a random k every step, starts inside the envelope:
+    the safety filter keeps every episode crash-free; the unguarded controller crashes."""
+    rng = np.random.default_rng(5)
+    res, rows, cols = 0.2, 24, 24
+    free = np.ones((rows, cols), bool)
+    for _ in range(10):
+        r0, c0 = rng.integers(0, rows - 2), rng.integers(0, cols - 2)
+        free[r0:r0 + rng.integers(1, 5), c0:c0 + rng.integers(1, 5)] = False
+    dd = rng.normal(size=(rows, cols, 2))
+    dn = rng.normal(size=(rows, cols, 2))
+    dd /= np.linalg.norm(dd, axis=-1, keepdims=True)
+    dn /= np.linalg.norm(dn, axis=-1, keepdims=True)
+    dd[~free] = 0
+    dn[~free] = 0
+    s = FieldSampler(dd, dn, clearance_of(free, res), res, (0.0, 0.0))
+    prm = ControllerParams(v_max=2.0)
+    reserve = prm.a_max * prm.dt ** 2 / 8 + 2e-3 * res
+    crashes = {}
+    variants = {'directional': ('directional', True), 'isotropic': ('isotropic', True),
+                'filter only': ('off', True), 'unguarded': ('off', False)}
+    for name, (mode, safety) in variants.items():
+        ctl = MixedController(s, ControllerParams(v_max=2.0, governor=mode, safety_filter=safety))
+        sim = PointMassSim(~free, res, (0.0, 0.0), (-1.0, -1.0), SimParams(goal_radius=0.01))
+        ep_rng = np.random.default_rng(6)
+        crashes[name] = 0
+        for _ in range(25):
+            while True:
+                p = ep_rng.uniform(0.0, cols * res, size=2)
+                clr = distance_to_nonfree(p, free, res)
+                if clr > prm.margin + reserve:
+                    break
+            th = ep_rng.uniform(0, 2 * np.pi)
+            speed = ep_rng.uniform() * max_start_speed(clr - prm.margin - reserve, 1.0, 0.8)
+            sim.reset(p, speed * np.array([np.cos(th), np.sin(th)]))
+            for _ in range(150):
+                acc, _ = ctl.command(sim.pos, sim.vel, float(ep_rng.uniform()))
+                r = sim.step(acc)
+                if r.event:
+                    break
+            crashes[name] += r.event == 'crash'
+    assert crashes['directional'] == crashes['isotropic'] == crashes['filter only'] == 0, crashes
+    assert crashes['unguarded'] >= 5, crashes
+
+
+def _constant_field_controller(blocked, res, direction, **kw):
+    free = ~blocked
+    field = uniform_field(free, np.asarray(direction) / np.linalg.norm(direction))
+    sampler = FieldSampler(field, field, clearance_of(free, res), res, (0.0, 0.0))
+    return MixedController(sampler, ControllerParams(**kw))
+
+
+def test_directional_slides_along_a_wall_the_field_leans_into():
+    """A field leaning 5 degrees into the wall, robot 9 mm from it (where wall hugging at speed can end
+    up): braking along u alone would stop it for good; the envelope slides it along the wall instead."""
+    res = 0.2
+    blocked = np.zeros((10, 60), bool)
+    blocked[0, :] = True                                    # wall top at y = 0.2
+    th = math.radians(5.0)
+    ctl = _constant_field_controller(blocked, res, [math.cos(th), -math.sin(th)], v_max=2.0)
+    sim = PointMassSim(blocked, res, (0.0, 0.0), (8.0, 0.25), SimParams(goal_radius=0.1))
+    r, modes = run_episode(ctl, sim, [1.0, 0.209], steps=600)
+    assert r.event == 'goal', r
+    assert r.t < 7.0 / 2.0 + 4.0                            # 7 m: cruising at 2 m/s plus accelerating
+
+
+@pytest.mark.parametrize('start_y, case', [
+    (1.126, 'u hits the wall beside the robot after 1.6 cm: slide down along it'),
+    (1.010, 'u passes just below the jamb: the blocked side must not stop it'),
+])
+def test_directional_gets_past_a_door_jamb(start_y, case):
+    """Robot 3 mm beside the end of a wall (a door jamb), field pointing down past the jamb."""
+    res = 0.2
+    blocked = np.zeros((20, 30), bool)
+    blocked[5:, 10:] = True                                 # wall x >= 2.0 above y = 1.0, corner (2, 1)
+    ctl = _constant_field_controller(blocked, res, [0.19, -0.98], v_max=2.0)
+    sim = PointMassSim(blocked, res, (0.0, 0.0), (2.2, 0.35), SimParams(goal_radius=0.15))
+    r, _ = run_episode(ctl, sim, [1.997, start_y], steps=300)
+    assert r.event == 'goal', (case, r)
+    assert r.t < 3.0, case
