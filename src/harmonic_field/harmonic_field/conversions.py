@@ -1,0 +1,72 @@
+"""Message <-> numpy conversions at the ROS boundary (no rclpy.init needed to use them).
+
+Grids travel as ``std_msgs/Float32MultiArray`` on the /map grid: layout dims
+``rows`` (stride rows*cols*channels), ``cols``, and, for vector grids, ``xy`` (size 2); row 0 is the
+bottom of the map, exactly as in ``nav_msgs/OccupancyGrid``.
+"""
+from __future__ import annotations
+
+import array
+
+import numpy as np
+from geometry_msgs.msg import Pose
+from nav_msgs.msg import OccupancyGrid
+from std_msgs.msg import Float32MultiArray, MultiArrayDimension
+
+from .maps import OccupancyMap
+
+
+def grid_to_msg(grid: np.ndarray) -> Float32MultiArray:
+    """Pack a (rows, cols) or (rows, cols, 2) float grid into a Float32MultiArray."""
+    g = np.ascontiguousarray(grid, dtype=np.float32)
+    if g.ndim not in (2, 3):
+        raise ValueError(f'grid must be 2-D or 3-D, got shape {g.shape}')
+    msg = Float32MultiArray()
+    labels = ('rows', 'cols', 'xy')[:g.ndim]
+    strides = np.cumprod(g.shape[::-1])[::-1]
+    msg.layout.dim = [MultiArrayDimension(label=lab, size=int(n), stride=int(s))
+                      for lab, n, s in zip(labels, g.shape, strides)]
+    data = array.array('f')
+    data.frombytes(g.tobytes())
+    msg.data = data
+    return msg
+
+
+def msg_to_grid(msg: Float32MultiArray) -> np.ndarray:
+    """Unpack a Float32MultiArray made by :func:`grid_to_msg` (read-only view, no copy)."""
+    shape = tuple(int(d.size) for d in msg.layout.dim)
+    data = np.frombuffer(msg.data, dtype=np.float32) if len(msg.data) else np.zeros(0, np.float32)
+    if not shape or int(np.prod(shape)) != data.size:
+        raise ValueError(f'Float32MultiArray layout {shape} does not match its {data.size} values')
+    return data.reshape(shape)
+
+
+def map_to_msg(omap: OccupancyMap, frame_id: str = 'map', stamp=None) -> OccupancyGrid:
+    msg = OccupancyGrid()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    rows, cols = omap.shape
+    msg.info.resolution = float(omap.resolution)
+    msg.info.width = cols
+    msg.info.height = rows
+    pose = Pose()
+    pose.position.x, pose.position.y = float(omap.origin[0]), float(omap.origin[1])
+    pose.orientation.w = 1.0
+    msg.info.origin = pose
+    data = array.array('b')
+    data.frombytes(np.ascontiguousarray(omap.data, dtype=np.int8).tobytes())
+    msg.data = data
+    return msg
+
+
+def msg_to_map(msg: OccupancyGrid) -> OccupancyMap:
+    rows, cols = int(msg.info.height), int(msg.info.width)
+    data = np.frombuffer(msg.data, dtype=np.int8) if len(msg.data) else np.zeros(0, np.int8)
+    if data.size != rows * cols or rows == 0 or cols == 0:
+        raise ValueError(f'OccupancyGrid has {data.size} cells for {rows}x{cols}')
+    q = msg.info.origin.orientation
+    if abs(q.z) > 1e-9 or abs(q.x) > 1e-9 or abs(q.y) > 1e-9:
+        raise ValueError('OccupancyGrid origin must not be rotated')
+    return OccupancyMap(data=data.reshape(rows, cols).copy(), resolution=float(msg.info.resolution),
+                        origin=(float(msg.info.origin.position.x), float(msg.info.origin.position.y)))

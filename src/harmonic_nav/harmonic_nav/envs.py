@@ -1,0 +1,192 @@
+"""Environments: a ROS 2 parameters file (config/<name>.yaml) naming a map, a goal and star starts.
+
+The same file configures the nodes (``--params-file``) and the headless trainer, so both run with the
+same numbers. Parameter values resolve as: node defaults (the ``PARAMS`` tables) <- the YAML's
+``/**`` section <- its node section <- command-line overrides.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+NODES = ('harmonic_field', 'robot_sim', 'mixing_policy')
+
+
+class EnvError(ValueError):
+    """A bad environment name, file, goal or start (one-line message)."""
+
+
+def repo_root() -> Path:
+    env = os.environ.get('HNAV_ROOT')
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve()          # symlink-install: resolves into src/harmonic_nav/...
+    for parent in here.parents:
+        if (parent / 'config').is_dir() and (parent / 'src').is_dir():
+            return parent
+    raise EnvError('cannot find the harmonic_nav repository (set HNAV_ROOT)')
+
+
+def config_dir() -> Path:
+    return repo_root() / 'config'
+
+
+def known_environments() -> list[str]:
+    return sorted(p.stem for p in config_dir().glob('*.yaml'))
+
+
+def node_defaults() -> dict[str, dict[str, Any]]:
+    from harmonic_field.field_node import PARAMS as FIELD
+    from mixing_policy.policy_node import PARAMS as POLICY
+    from robot_sim.sim_node import PARAMS as SIM
+    return {name: {s.name: s.default for s in specs}
+            for name, specs in zip(NODES, (FIELD, SIM, POLICY))}
+
+
+@dataclass(frozen=True)
+class Environment:
+    """Everything one run needs to know about its world."""
+
+    name: str
+    params_file: Path | None
+    params: dict[str, dict[str, Any]]
+    overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def map_yaml(self) -> Path:
+        return Path(self.params['harmonic_field']['map_yaml'])
+
+    @property
+    def goal(self) -> tuple[float, float]:
+        g = self.params['harmonic_field']['goal']
+        return float(g[0]), float(g[1])
+
+    @property
+    def starts(self) -> list[tuple[float, float]]:
+        flat = self.params['mixing_policy']['starts']
+        return [(float(flat[i]), float(flat[i + 1])) for i in range(0, len(flat) - 1, 2)]
+
+    def ros_args(self) -> list[str]:
+        """``--ros-args`` for the nodes: the params file, then every override as ``-p node:name:=v``."""
+        args = ['--ros-args']
+        if self.params_file is not None:
+            args += ['--params-file', str(self.params_file)]
+        for node, values in self.overrides.items():
+            for name, value in values.items():
+                args += ['-p', f'{node}:{name}:={yaml_value(value)}']
+        return args
+
+
+def yaml_value(value: Any) -> str:
+    if isinstance(value, (list, tuple)):
+        return '[' + ', '.join(yaml_value(v) for v in value) + ']'
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    return str(value)
+
+
+def _read_params_file(path: Path) -> dict[str, dict[str, Any]]:
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise EnvError(f'cannot read environment file {path}: {exc.strerror}') from None
+    except yaml.YAMLError as exc:
+        raise EnvError(f'environment file {path} is not valid YAML: {str(exc).splitlines()[0]}') from None
+    if not isinstance(doc, dict):
+        raise EnvError(f'environment file {path} must be a mapping of node names to ros__parameters')
+    out: dict[str, dict[str, Any]] = {}
+    for key, section in doc.items():
+        if not isinstance(section, dict) or not isinstance(section.get('ros__parameters', {}), dict):
+            raise EnvError(f'environment file {path}: section {key!r} has no ros__parameters mapping')
+        out[str(key)] = dict(section.get('ros__parameters') or {})
+    return out
+
+
+def resolve(params_file: Path | None, overrides: dict[str, dict[str, Any]], name: str) -> Environment:
+    base = node_defaults()
+    from_file = _read_params_file(params_file) if params_file else {}
+    common = from_file.get('/**', {})
+    params: dict[str, dict[str, Any]] = {}
+    for node in NODES:
+        merged = dict(base[node])
+        merged.update({k: v for k, v in common.items() if k in base[node]})
+        merged.update(from_file.get(node, {}))
+        merged.update(overrides.get(node, {}))
+        params[node] = merged
+    map_yaml = Path(params['harmonic_field']['map_yaml'])
+    if not map_yaml.is_absolute() and params_file is not None:
+        map_yaml = (params_file.parent / map_yaml).resolve()
+    params['harmonic_field']['map_yaml'] = str(map_yaml)
+    overrides = {n: dict(v) for n, v in overrides.items()}
+    overrides.setdefault('harmonic_field', {})['map_yaml'] = str(map_yaml)
+    env = Environment(name=name, params_file=params_file, params=params, overrides=overrides)
+    _check(env)
+    return env
+
+
+def _check(env: Environment) -> None:
+    goal = env.params['harmonic_field']['goal']
+    if len(goal) != 2 or not all(math.isfinite(float(v)) for v in goal):
+        raise EnvError(f'goal must be two finite numbers x,y, got {goal!r}')
+    flat = env.params['mixing_policy']['starts']
+    if len(flat) % 2 or not all(math.isfinite(float(v)) for v in flat):
+        raise EnvError(f'starts must be pairs of finite numbers, got {flat!r}')
+
+
+def load_environment(name: str, overrides: dict[str, dict[str, Any]] | None = None) -> Environment:
+    """A shipped environment by name (config/<name>.yaml)."""
+    path = config_dir() / f'{name}.yaml'
+    if not path.is_file():
+        raise EnvError(f'unknown environment {name!r} (known: {", ".join(known_environments())})')
+    return resolve(path, overrides or {}, name)
+
+
+def custom_environment(map_yaml: str | Path, goal: tuple[float, float],
+                       starts: list[tuple[float, float]] | None,
+                       overrides: dict[str, dict[str, Any]] | None = None) -> Environment:
+    """Any Nav2 map with a goal; the starts default to those given (or must be drawn by the caller)."""
+    path = Path(map_yaml).resolve()
+    if not path.is_file():
+        raise EnvError(f'map file {map_yaml} does not exist')
+    ov = {n: dict(v) for n, v in (overrides or {}).items()}
+    ov.setdefault('harmonic_field', {}).update(map_yaml=str(path), goal=[float(goal[0]), float(goal[1])])
+    if starts:
+        ov.setdefault('mixing_policy', {})['starts'] = [float(c) for xy in starts for c in xy]
+    return resolve(None, ov, path.stem)
+
+
+def parse_xy(text: str, what: str) -> tuple[float, float]:
+    """'X,Y' -> (x, y).
+
+    >>> parse_xy('1.5,-2', 'goal')
+    (1.5, -2.0)
+    """
+    parts = text.split(',')
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        x, y = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise EnvError(f'{what} must be X,Y (two numbers), got {text!r}') from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise EnvError(f'{what} must be finite, got {text!r}')
+    return x, y
+
+
+def parse_starts(text: str) -> list[tuple[float, float]]:
+    """'X,Y;X,Y' -> [(x, y), ...].
+
+    >>> parse_starts('1,2;3,4')
+    [(1.0, 2.0), (3.0, 4.0)]
+    """
+    items = [s for s in text.split(';') if s.strip()]
+    if not items:
+        raise EnvError(f'--starts must be X,Y;X,Y..., got {text!r}')
+    return [parse_xy(s, 'start') for s in items]

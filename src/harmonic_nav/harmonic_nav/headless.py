@@ -1,0 +1,107 @@
+"""The ROS-free cores composed in one loop: the same numbers as the ROS graph in lockstep mode.
+
+The world is built exactly as the nodes build it: the field node's grids (float32, the published
+representation), the sim's configuration-space obstacles from the same occupancy data, the same
+parameter values (see :mod:`harmonic_nav.envs`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from harmonic_field.fields import HarmonicFields, compute_fields
+from harmonic_field.grid import inflate
+from harmonic_field.maps import OccupancyMap, load_map, obstacle_mask
+from mixing_policy.agent import FixedMixAgent
+from mixing_policy.controller import ControllerParams, FieldSampler, MixedController
+from robot_sim.dynamics import PointMassSim, SimParams
+
+from .envs import EnvError, Environment
+
+
+@dataclass
+class World:
+    """A solved environment: map, fields, the sim's obstacles and every parameter."""
+
+    env: Environment
+    omap: OccupancyMap
+    fields: HarmonicFields
+    blocked: np.ndarray
+    sim_params: SimParams
+    controller_params: ControllerParams
+
+    def sampler(self) -> FieldSampler:
+        f = self.fields
+        return FieldSampler(f.dir_dirichlet, f.dir_neumann, f.clearance, self.omap.resolution, self.omap.origin)
+
+    def controller(self) -> MixedController:
+        return MixedController(self.sampler(), self.controller_params)
+
+    def sim(self) -> PointMassSim:
+        return PointMassSim(self.blocked, self.omap.resolution, self.omap.origin, self.fields.goal_xy,
+                            self.sim_params)
+
+
+def build_world(env: Environment) -> World:
+    fp, sp, pp = (env.params[n] for n in ('harmonic_field', 'robot_sim', 'mixing_policy'))
+    omap = load_map(env.map_yaml)
+    fields = compute_fields(omap, env.goal, goal_radius=float(fp['goal_radius']),
+                            robot_radius=float(fp['robot_radius']), method=fp['solver'])
+    sim_params = SimParams(dt=float(sp['dt']), a_max=float(sp['a_max']), robot_radius=float(sp['robot_radius']),
+                           goal_radius=float(sp['goal_radius']), max_steps=int(sp['max_steps']))
+    blocked = inflate(obstacle_mask(omap), sim_params.robot_radius, omap.resolution)
+    cparams = ControllerParams(v_max=float(pp['v_max']), a_max=float(pp['a_max']), kp=float(pp['kp']),
+                               brake_fraction=float(pp['brake_fraction']), margin=float(pp['margin']),
+                               governor=pp['governor'], dt=float(pp['dt']))
+    return World(env, omap, fields, blocked, sim_params, cparams)
+
+
+def check_starts(world: World, starts: list[tuple[float, float]]) -> None:
+    """Refuse starts off the map, in a (configuration-space) wall, or cut off from the goal."""
+    omap, f = world.omap, world.fields
+    for x, y in starts:
+        if not omap.contains(x, y):
+            raise EnvError(f'start ({x}, {y}) lies outside the map')
+        r, c = omap.cell_of(x, y)
+        if world.blocked[r, c]:
+            raise EnvError(f'start ({x}, {y}) lies inside an obstacle (inflated by the robot radius)')
+        if not f.free[r, c]:
+            raise EnvError(f'start ({x}, {y}) is not connected to the goal')
+
+
+@dataclass
+class EpisodeResult:
+    start: tuple[float, float]
+    outcome: str
+    time_to_goal: float | None
+    steps: int
+    trajectory: list[tuple[float, float]] = field(default_factory=list, repr=False)
+
+    def as_dict(self) -> dict:
+        return {'start': [self.start[0], self.start[1]], 'outcome': self.outcome,
+                'time_to_goal': self.time_to_goal, 'steps': self.steps}
+
+
+def run_episode(sim: PointMassSim, agent, start, vel=(0.0, 0.0), *, record: bool = False) -> EpisodeResult:
+    """One trial: reset, act/step until a terminal event."""
+    sim.reset(np.asarray(start, float), np.asarray(vel, float))
+    agent.begin_trial(sim.pos, sim.vel)
+    traj = [tuple(sim.pos)] if record else []
+    while True:
+        acc, _ = agent.act(sim.pos, sim.vel)
+        result = sim.step(acc)
+        if record:
+            traj.append((float(result.pos[0]), float(result.pos[1])))
+        if result.event is not None:
+            agent.end_trial(result.event, result.pos, result.vel)
+            ttg = float(result.t) if result.event == 'goal' else None
+            return EpisodeResult((float(start[0]), float(start[1])), result.event, ttg, int(result.steps), traj)
+
+
+def evaluate(world: World, k: float, starts=None, *, record: bool = False) -> list[EpisodeResult]:
+    """One trial of the constant-k mixture from every start."""
+    starts = world.env.starts if starts is None else starts
+    check_starts(world, starts)
+    agent = FixedMixAgent(world.controller(), k)
+    sim = world.sim()
+    return [run_episode(sim, agent, s, record=record) for s in starts]

@@ -1,0 +1,142 @@
+"""The Python runner (no launch files): the three nodes in one executor, or each in its own process.
+
+In one process (the default) the nodes share a private :class:`rclpy.context.Context` and one
+``SingleThreadedExecutor`` (ros2/examples ``executors/composed.py``). With ``processes=True`` each node
+runs as ``python -m <package>.<node>`` with the same ``--ros-args`` and the runner keeps only a small
+collector node. Either way the runner learns the results from /diagnostics, like any other client.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from harmonic_field import qos
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+from .envs import Environment
+
+NODE_MODULES = ('harmonic_field.field_node', 'robot_sim.sim_node', 'mixing_policy.policy_node')
+
+
+class RunnerError(RuntimeError):
+    """The graph did not produce its results (a node died, or the deadline passed)."""
+
+
+class ResultCollector(Node):
+    """Listens to /diagnostics for the policy node's per-trial results and its 'done'."""
+
+    def __init__(self, **kwargs):
+        super().__init__('hnav_runner', **kwargs)
+        self.trials: list[dict] = []
+        self.done = False
+        self.sub = self.create_subscription(DiagnosticArray, qos.DIAGNOSTICS, self.callback, qos.EVENTS)
+
+    def callback(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            v = {kv.key: kv.value for kv in st.values}
+            if st.name == 'mixing_policy/trial':
+                ttg = v.get('time_to_goal', 'None')
+                self.trials.append({'start': [float(v['start_x']), float(v['start_y'])] if v.get('start_x') else None,
+                                    'outcome': v['outcome'],
+                                    'time_to_goal': None if ttg == 'None' else float(ttg),
+                                    'steps': int(v['steps'])})
+            elif st.name == 'mixing_policy/session' and st.message == 'done':
+                self.done = True
+
+
+@dataclass
+class Graph:
+    """A running harmonic_nav graph (in-process nodes or child processes) plus its collector."""
+
+    context: Context
+    executor: SingleThreadedExecutor
+    collector: ResultCollector
+    nodes: list = field(default_factory=list)
+    procs: list = field(default_factory=list)
+
+    def spin_until(self, predicate, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            for p in self.procs:
+                if p.poll() is not None:
+                    raise RunnerError(f'{p.args[2]} exited with code {p.returncode}')
+            self.executor.spin_once(timeout_sec=0.05)
+        return predicate()
+
+    def shutdown(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in self.procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        self.executor.shutdown()
+        for n in self.nodes + [self.collector]:
+            n.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def start_graph(env: Environment, extra_args: list[str] | None = None, *, processes: bool = False,
+                domain_id: int | None = None) -> Graph:
+    """Start the field, sim and policy nodes for ``env`` (plus ``-p`` style ``extra_args``)."""
+    from harmonic_field.field_node import FieldNode
+    from mixing_policy.policy_node import PolicyNode
+    from robot_sim.sim_node import SimNode
+
+    ros_args = env.ros_args() + list(extra_args or [])
+    ctx = Context()
+    init_kwargs = {'context': ctx, 'args': ['hnav'] + ros_args}
+    if domain_id is not None:
+        init_kwargs['domain_id'] = domain_id
+    rclpy.init(**init_kwargs)
+    executor = SingleThreadedExecutor(context=ctx)
+    collector = ResultCollector(context=ctx)
+    executor.add_node(collector)
+    graph = Graph(ctx, executor, collector)
+    try:
+        if processes:
+            envvars = dict(os.environ)
+            if domain_id is not None:
+                envvars['ROS_DOMAIN_ID'] = str(domain_id)
+            for mod in NODE_MODULES:
+                graph.procs.append(subprocess.Popen([sys.executable, '-m', mod] + ros_args, env=envvars,
+                                                    stdout=subprocess.DEVNULL, stderr=None))
+        else:
+            for cls in (FieldNode, SimNode, PolicyNode):
+                node = cls(context=ctx)
+                graph.nodes.append(node)
+                executor.add_node(node)
+    except BaseException:
+        graph.shutdown()
+        raise
+    return graph
+
+
+def run_eval(env: Environment, k: float, *, processes: bool = False, domain_id: int | None = None,
+             timeout: float | None = None) -> list[dict]:
+    """One trial from each of the environment's starts through the ROS graph; returns the results."""
+    n = len(env.starts)
+    max_steps = int(env.params['robot_sim']['max_steps'])
+    timeout = timeout if timeout is not None else 60.0 + n * max_steps * 0.01
+    graph = start_graph(env, ['-p', f'mixing_policy:k:={float(k)!r}', '-p', 'mixing_policy:mode:=eval'],
+                        processes=processes, domain_id=domain_id)
+    try:
+        if not graph.spin_until(lambda: graph.collector.done, timeout):
+            raise RunnerError(f'the graph did not finish {n} trials within {timeout:.0f} s '
+                              f'({len(graph.collector.trials)} done)')
+        return list(graph.collector.trials)
+    finally:
+        graph.shutdown()

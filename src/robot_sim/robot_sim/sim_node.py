@@ -1,0 +1,273 @@
+"""The simulator node: a unit-mass point robot with bounded acceleration on the /map grid.
+
+Subscribes: /map (latched; obstacles inflated by robot_radius = configuration space), /harmonic/goal
+  (latched; the goal region is a disc of goal_radius), /cmd_accel (geometry_msgs/AccelStamped),
+  /initialpose (geometry_msgs/PoseWithCovarianceStamped: teleport, zero velocity) and /sim/set_state
+  (nav_msgs/Odometry: teleport with a velocity).
+Publishes: /odom (nav_msgs/Odometry, map frame, stamp = sim time), /clock, /sim/episode_event
+  (diagnostic_msgs/DiagnosticStatus: reset | goal | crash | timeout | rejected) and /diagnostics.
+
+Episode protocol (race-free): a trial starts with a reset request; the sim answers with a 'reset'
+event and the odometry of the start state. In lockstep mode every /odom is answered by one
+/cmd_accel carrying the same stamp; only then does the sim advance by dt (a command with any other
+stamp is stale and ignored). A terminal step (goal, crash, timeout) publishes no /odom, only the
+event with the final state, so a controller never acts on a terminal state. Sim time is global and
+monotone over trials (the clock never jumps back).
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import AccelStamped, PoseStamped, PoseWithCovarianceStamped
+from harmonic_field import qos
+from harmonic_field.conversions import msg_to_map
+from harmonic_field.grid import inflate
+from harmonic_field.maps import obstacle_mask
+from harmonic_field.ros_params import ParamSpec, declare_parameters
+from nav_msgs.msg import OccupancyGrid, Odometry
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from .dynamics import PointMassSim, SimParams
+
+PARAMS = (
+    ParamSpec('dt', 0.1, 'Integration step (s) of the exact constant-acceleration update.', range=(1e-4, 1.0)),
+    ParamSpec('a_max', 1.0, 'Largest acceleration norm (m/s^2); commands are clipped to it.',
+              range=(1e-3, 100.0)),
+    ParamSpec('robot_radius', 0.2, 'Robot radius (m): obstacles are inflated by it for collisions.',
+              range=(0.0, 10.0)),
+    ParamSpec('goal_radius', 0.4, 'A trial ends at the goal when the swept path enters this disc (m).',
+              range=(0.01, 100.0)),
+    ParamSpec('max_steps', 1500, 'Steps before a trial ends with a timeout.', range=(1, 10_000_000)),
+    ParamSpec('clock_mode', 'lockstep', 'lockstep: advance one dt per answered /odom; realtime: wall '
+              'timer at real_time_factor/dt with zero-order hold and a braking watchdog.',
+              choices=('lockstep', 'realtime')),
+    ParamSpec('real_time_factor', 1.0, 'Realtime mode: sim seconds per wall second.', range=(0.01, 100.0)),
+    ParamSpec('watchdog_timeout', 0.25, 'Realtime mode: brake when no command arrived for this long '
+              '(wall s).', range=(0.001, 60.0)),
+    ParamSpec('frame_id', 'map', 'Frame of /odom poses.'),
+    ParamSpec('child_frame_id', 'base_link', 'Child frame of /odom (the robot never rotates).'),
+)
+
+
+def ns_to_time(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def time_to_ns(t: Time) -> int:
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+class SimNode(Node):
+    """Thin adapter around :class:`robot_sim.dynamics.PointMassSim`."""
+
+    def __init__(self, **kwargs):
+        super().__init__('robot_sim', **kwargs)
+        p = self.p = declare_parameters(self, PARAMS)
+        self.params = SimParams(dt=p['dt'], a_max=p['a_max'], robot_radius=p['robot_radius'],
+                                goal_radius=p['goal_radius'], max_steps=p['max_steps'])
+        self.dt_ns = int(round(p['dt'] * 1e9))
+        self.now_ns = 0              # global sim time
+        self.last_odom_ns = None     # stamp a lockstep command must answer
+        self.omap = None
+        self.blocked = None
+        self.goal = None
+        self.sim: PointMassSim | None = None
+        self.active = False
+        self.pending_reset = None
+        self.trial = 0
+        self.stats = {'steps': 0, 'stale_commands': 0, 'rejected_commands': 0, 'crashes': 0, 'goals': 0,
+                      'timeouts': 0}
+        self.last_cmd = np.zeros(2)
+        self.last_cmd_wall = -math.inf
+
+        self.odom_pub = self.create_publisher(Odometry, qos.ODOM, qos.RELIABLE)
+        self.clock_pub = self.create_publisher(Clock, qos.CLOCK, qos.RELIABLE)
+        self.event_pub = self.create_publisher(DiagnosticStatus, qos.EPISODE_EVENT, qos.EVENTS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS, qos.RELIABLE)
+        self.map_sub = self.create_subscription(OccupancyGrid, qos.MAP, self.map_callback, qos.LATCHED)
+        self.goal_sub = self.create_subscription(PoseStamped, qos.ACTIVE_GOAL, self.goal_callback,
+                                                 qos.LATCHED)
+        self.cmd_sub = self.create_subscription(AccelStamped, qos.CMD_ACCEL, self.cmd_callback, qos.RELIABLE)
+        self.initialpose_sub = self.create_subscription(PoseWithCovarianceStamped, qos.INITIAL_POSE,
+                                                        self.initialpose_callback, qos.RELIABLE)
+        self.set_state_sub = self.create_subscription(Odometry, qos.SET_STATE, self.set_state_callback,
+                                                      qos.RELIABLE)
+        self.diag_timer = self.create_timer(1.0, self.publish_diagnostics)
+        self.step_timer = None
+        if p['clock_mode'] == 'realtime':
+            self.step_timer = self.create_timer(p['dt'] / p['real_time_factor'], self.realtime_tick)
+        self.publish_clock()
+
+    # -- inputs -------------------------------------------------------------------------------
+    def map_callback(self, msg: OccupancyGrid) -> None:
+        try:
+            self.omap = msg_to_map(msg)
+        except ValueError as exc:
+            self.get_logger().error(f'/map rejected: {exc}')
+            return
+        self.blocked = inflate(obstacle_mask(self.omap), self.params.robot_radius, self.omap.resolution)
+        self.rebuild()
+
+    def goal_callback(self, msg: PoseStamped) -> None:
+        self.goal = (msg.pose.position.x, msg.pose.position.y)
+        self.rebuild()
+
+    def rebuild(self) -> None:
+        if self.blocked is None or self.goal is None:
+            return
+        old = self.sim
+        self.sim = PointMassSim(self.blocked, self.omap.resolution, self.omap.origin, self.goal, self.params)
+        if old is not None and self.active:      # a new goal while driving: keep the robot's state
+            self.sim.reset(old.pos, old.vel)
+        else:
+            self.active = False
+        if self.pending_reset is not None:
+            pos, vel = self.pending_reset
+            self.pending_reset = None
+            self.reset(pos, vel)
+
+    def initialpose_callback(self, msg: PoseWithCovarianceStamped) -> None:
+        self.reset((msg.pose.pose.position.x, msg.pose.pose.position.y), (0.0, 0.0))
+
+    def set_state_callback(self, msg: Odometry) -> None:
+        self.reset((msg.pose.pose.position.x, msg.pose.pose.position.y),
+                   (msg.twist.twist.linear.x, msg.twist.twist.linear.y))
+
+    def cmd_callback(self, msg: AccelStamped) -> None:
+        acc = np.array([msg.accel.linear.x, msg.accel.linear.y], dtype=float)
+        if not np.all(np.isfinite(acc)):
+            self.stats['rejected_commands'] += 1
+            self.get_logger().error(f'non-finite acceleration command {acc.tolist()} rejected',
+                                    throttle_duration_sec=1.0)
+            return
+        if self.p['clock_mode'] == 'realtime':
+            self.last_cmd = acc
+            self.last_cmd_wall = time.monotonic()
+            return
+        if not self.active or time_to_ns(msg.header.stamp) != self.last_odom_ns:
+            self.stats['stale_commands'] += 1
+            return
+        self.advance(acc)
+
+    # -- stepping -----------------------------------------------------------------------------
+    def reset(self, pos, vel) -> None:
+        pos = np.asarray(pos, float)
+        vel = np.asarray(vel, float)
+        if self.sim is None:
+            self.pending_reset = (pos, vel)
+            return
+        if (self.active and self.sim.steps == 0 and np.array_equal(self.sim.pos, pos)
+                and np.array_equal(self.sim.vel, vel)):
+            self.publish_odom()             # a repeated request: answer again, change nothing
+            return
+        try:
+            self.sim.reset(pos, vel)
+        except ValueError as exc:
+            self.active = False
+            self.publish_event('rejected', reason=str(exc))
+            self.get_logger().warning(f'reset rejected: {exc}')
+            return
+        self.active = True
+        self.trial += 1
+        self.publish_event('reset')
+        self.publish_odom()
+
+    def advance(self, acc: np.ndarray) -> None:
+        result = self.sim.step(acc)
+        self.now_ns += self.dt_ns
+        self.stats['steps'] += 1
+        self.publish_clock()
+        if result.event is None:
+            self.publish_odom()
+            return
+        self.active = False
+        self.stats[{'goal': 'goals', 'crash': 'crashes', 'timeout': 'timeouts'}[result.event]] += 1
+        self.publish_event(result.event)
+
+    def realtime_tick(self) -> None:
+        if not self.active or self.sim is None:
+            self.publish_clock()
+            return
+        acc = self.last_cmd
+        if time.monotonic() - self.last_cmd_wall > self.p['watchdog_timeout']:
+            acc = self.brake_command()
+        self.advance(acc)
+
+    def brake_command(self) -> np.ndarray:
+        """Decelerate along -v without reversing within one step."""
+        v = self.sim.vel
+        speed = float(np.hypot(*v))
+        if speed == 0.0:
+            return np.zeros(2)
+        mag = min(self.params.a_max, speed / self.params.dt)
+        return -v / speed * mag
+
+    # -- outputs ------------------------------------------------------------------------------
+    def publish_clock(self) -> None:
+        self.clock_pub.publish(Clock(clock=ns_to_time(self.now_ns)))
+
+    def publish_odom(self) -> None:
+        msg = Odometry()
+        msg.header.stamp = ns_to_time(self.now_ns)
+        msg.header.frame_id = self.p['frame_id']
+        msg.child_frame_id = self.p['child_frame_id']
+        msg.pose.pose.position.x, msg.pose.pose.position.y = float(self.sim.pos[0]), float(self.sim.pos[1])
+        msg.pose.pose.orientation.w = 1.0
+        msg.twist.twist.linear.x, msg.twist.twist.linear.y = float(self.sim.vel[0]), float(self.sim.vel[1])
+        self.last_odom_ns = self.now_ns
+        self.odom_pub.publish(msg)
+
+    def publish_event(self, kind: str, reason: str = '') -> None:
+        sim = self.sim
+        values = {'trial': str(self.trial), 'steps': str(sim.steps), 'time': repr(sim.t),
+                  'stamp_ns': str(self.now_ns), 'x': repr(float(sim.pos[0])), 'y': repr(float(sim.pos[1])),
+                  'vx': repr(float(sim.vel[0])), 'vy': repr(float(sim.vel[1]))}
+        if reason:
+            values['reason'] = reason
+        level = {'crash': DiagnosticStatus.ERROR, 'rejected': DiagnosticStatus.WARN}.get(kind, DiagnosticStatus.OK)
+        status = DiagnosticStatus(level=level, name='robot_sim/episode', message=kind, hardware_id='robot_sim',
+                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        self.event_pub.publish(status)
+
+    def publish_diagnostics(self) -> None:
+        arr = DiagnosticArray()
+        arr.header.stamp = ns_to_time(self.now_ns)
+        values = dict(self.stats, trial=self.trial, active=self.active, sim_time=self.now_ns / 1e9,
+                      clock_mode=self.p['clock_mode'])
+        arr.status = [DiagnosticStatus(level=DiagnosticStatus.OK, name='robot_sim/status',
+                                       message='running' if self.active else 'idle', hardware_id='robot_sim',
+                                       values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])]
+        self.diag_pub.publish(arr)
+
+
+def event_values(status: DiagnosticStatus) -> dict[str, str]:
+    """The key/value pairs of an episode event as a dict."""
+    return {kv.key: kv.value for kv in status.values}
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SimNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(f'robot_sim: error: {exc}', flush=True)
+        raise SystemExit(2)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

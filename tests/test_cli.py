@@ -1,0 +1,127 @@
+"""The hnav command line: its JSON shapes and its one-line errors on bad input."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def hnav(*args, domain_id=None, timeout=300):
+    env = dict(os.environ)
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    return subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args], capture_output=True, text=True,
+                          cwd=ROOT, env=env, timeout=timeout)
+
+
+def write_map(tmp_path, wall, name='m'):
+    """A Nav2 map (PGM + YAML) from a bool wall array with row 0 = bottom, 0.2 m cells."""
+    img = np.where(wall, 0, 254).astype(np.uint8)[::-1]
+    Image.fromarray(img).save(tmp_path / f'{name}.pgm')
+    (tmp_path / f'{name}.yaml').write_text(f'image: {name}.pgm\nresolution: 0.2\norigin: [0.0, 0.0, 0.0]\n'
+                                          'negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.25\n')
+    return tmp_path / f'{name}.yaml'
+
+
+def box(rows=30, cols=40):
+    wall = np.zeros((rows, cols), bool)
+    wall[0, :] = wall[-1, :] = wall[:, 0] = wall[:, -1] = True
+    return wall
+
+
+def test_hnav_script_runs_from_repo_root(domain_id):
+    proc = subprocess.run([str(ROOT / 'hnav'), 'eval', '--env', 'horseshoe', '--policy', 'dirichlet', '--headless',
+                           '--json'], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out['via'] == 'headless' and out['crashes'] == 0
+
+
+@pytest.mark.ros
+def test_eval_json_shape_via_ros(domain_id):
+    proc = hnav('eval', '--env', 'two_room', '--policy', 'neumann', '--json', domain_id=domain_id)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 1, 'exactly one JSON object on stdout'
+    out = json.loads(lines[0])
+    assert {'env', 'policy', 'via', 'starts', 'mean_time_to_goal', 'crashes'} <= set(out)
+    assert (out['env'], out['policy'], out['via']) == ('two_room', 'neumann', 'ros')
+    for s in out['starts']:
+        assert set(s) >= {'start', 'outcome', 'time_to_goal', 'steps'}
+        assert s['outcome'] in ('goal', 'crash', 'timeout') and len(s['start']) == 2
+    times = [s['time_to_goal'] for s in out['starts']]
+    assert out['mean_time_to_goal'] == pytest.approx(sum(times) / len(times))
+
+
+def test_field_json(tmp_path):
+    proc = hnav('field', '--env', 'two_room', '--json')
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out['grid'] == [64, 128]
+    assert out['cut_off_cells'] == 0
+    assert out['descent_reaches_goal'] == {'dirichlet': 1.0, 'neumann': 1.0}
+    assert set(out['solve_seconds']) >= {'dirichlet', 'neumann'}
+    assert out['min_gradient_norm']['dirichlet'] > 0
+
+
+def test_custom_map_with_island_warns_and_solves(tmp_path):
+    wall = box()
+    wall[10:20, 25:35] = True
+    wall[13:17, 28:32] = False            # a free island inside a block: cut off from the goal
+    path = write_map(tmp_path, wall)
+    proc = hnav('field', '--map', str(path), '--goal', '2,2', '--json')
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out['cut_off_cells'] > 0
+    warnings = [l for l in proc.stderr.splitlines() if 'warning' in l]
+    assert len(warnings) == 1 and str(out['cut_off_cells']) in warnings[0]
+
+
+def one_line_error(proc, *words):
+    assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
+    lines = [l for l in proc.stderr.strip().splitlines() if l]
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith('hnav: error:'), lines
+    for w in words:
+        assert w in lines[0], lines[0]
+    assert 'Traceback' not in proc.stderr
+
+
+@pytest.mark.parametrize('args,words', [
+    (['eval', '--env', 'nowhere', '--headless'], ['unknown environment', 'nowhere']),
+    (['eval', '--env', 'two_room', '--policy', 'mix', '--k', '1.5', '--headless'], ['[0, 1]']),
+    (['eval', '--env', 'two_room', '--policy', 'mix', '--k', '-0.1'], ['[0, 1]']),
+    (['eval', '--env', 'two_room', '--goal', '0.0,0.0', '--headless'], ['goal']),
+    (['eval', '--env', 'two_room', '--goal', '500,3', '--headless'], ['goal', 'outside']),
+    (['eval', '--env', 'two_room', '--starts', '12.0,4.0', '--headless'], ['start', 'obstacle']),
+    (['eval', '--env', 'two_room', '--starts', '-3,4', '--headless'], ['start', 'outside']),
+    (['eval', '--env', 'two_room', '--starts', '1,2,3', '--headless'], ['X,Y']),
+    (['eval', '--map', '/nonexistent/map.yaml', '--goal', '1,1', '--headless'], ['/nonexistent/map.yaml']),
+    (['field', '--map', 'README.md'], []),
+])
+def test_bad_input_is_one_line_error(args, words):
+    one_line_error(hnav(*args), *words)
+
+
+def test_malformed_map_yaml_is_one_line_error(tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('image: [unclosed\n')
+    one_line_error(hnav('field', '--map', str(bad), '--goal', '1,1'), str(bad))
+    missing_image = tmp_path / 'noimg.yaml'
+    missing_image.write_text('image: nothere.pgm\nresolution: 0.1\norigin: [0, 0, 0]\nnegate: 0\n'
+                             'occupied_thresh: 0.65\nfree_thresh: 0.25\n')
+    one_line_error(hnav('field', '--map', str(missing_image), '--goal', '1,1'), 'nothere.pgm')
+
+
+def test_start_not_connected_to_goal_is_an_error(tmp_path):
+    wall = box()
+    wall[:, 20] = True                    # a full-height wall splits the box in two
+    path = write_map(tmp_path, wall)
+    one_line_error(hnav('eval', '--map', str(path), '--goal', '1,1', '--starts', '6,3', '--headless'),
+                   'not connected')

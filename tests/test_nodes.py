@@ -1,0 +1,131 @@
+"""Node-level behaviour: parameters, message conversions, rejections. Own context and domain per test."""
+import math
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import AccelStamped, PoseStamped
+from harmonic_field import qos
+from harmonic_field.conversions import grid_to_msg, map_to_msg, msg_to_grid, msg_to_map
+from harmonic_field.field_node import FieldNode
+from harmonic_field.maps import OccupancyMap
+from harmonic_field.ros_params import ParameterError
+from harmonic_nav.envs import load_environment
+from harmonic_nav.runner import start_graph
+from mixing_policy.policy_node import PolicyNode
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float32MultiArray
+
+pytestmark = pytest.mark.ros
+
+
+def test_grid_round_trip_is_exact():
+    g = np.random.default_rng(0).normal(size=(7, 9, 2)).astype(np.float32)
+    msg = grid_to_msg(g)
+    assert [d.label for d in msg.layout.dim] == ['rows', 'cols', 'xy']
+    assert [d.stride for d in msg.layout.dim] == [7 * 9 * 2, 9 * 2, 2]
+    np.testing.assert_array_equal(msg_to_grid(msg), g)
+    bad = Float32MultiArray(data=[1.0, 2.0])
+    with pytest.raises(ValueError):
+        msg_to_grid(bad)
+
+
+def test_map_round_trip():
+    data = np.array([[0, 100, -1], [0, 0, 100]], np.int8)
+    omap = OccupancyMap(data=data, resolution=0.05, origin=(-1.5, 2.0))
+    back = msg_to_map(map_to_msg(omap))
+    np.testing.assert_array_equal(back.data, data)
+    assert back.resolution == pytest.approx(0.05) and back.origin == (-1.5, 2.0)
+
+
+@pytest.fixture
+def context(domain_id):
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def spin_until(executor, predicate, timeout=10.0):
+    import time
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not predicate():
+        executor.spin_once(timeout_sec=0.05)
+    return predicate()
+
+
+def test_out_of_range_parameter_is_refused_at_start_and_at_runtime(context):
+    with pytest.raises(ParameterError, match='k'):
+        PolicyNode(context=context, parameter_overrides=[Parameter('k', value=1.5)])
+    with pytest.raises(ParameterError, match='governor'):
+        PolicyNode(context=context, parameter_overrides=[Parameter('governor', value='sometimes')])
+    node = PolicyNode(context=context)
+    try:
+        result = node.set_parameters([Parameter('k', value=-0.5)])[0]
+        assert not result.successful and result.reason
+        result = node.set_parameters([Parameter('governor', value='nope')])[0]
+        assert not result.successful and 'governor' in result.reason
+        assert node.set_parameters([Parameter('k', value=0.25)])[0].successful
+    finally:
+        node.destroy_node()
+
+
+def test_field_node_rejects_bad_goal_and_keeps_current(context):
+    env = load_environment('two_room')
+    node = FieldNode(context=context, parameter_overrides=[
+        Parameter('map_yaml', value=str(env.map_yaml)), Parameter('goal', value=list(env.goal))])
+    ex = SingleThreadedExecutor(context=context)
+    ex.add_node(node)
+    try:
+        before = node.fields
+        for x, y in ((0.0, 0.0), (1e3, 3.0), (12.0, 4.0)):   # border wall, off the map, dividing wall
+            msg = PoseStamped()
+            msg.pose.position.x, msg.pose.position.y = x, y
+            node.goal_callback(msg)
+            assert node.fields is before
+        msg = PoseStamped()
+        msg.pose.position.x, msg.pose.position.y = 18.0, 6.0
+        node.goal_callback(msg)
+        assert node.fields is not before and node.fields.goal_xy == (18.0, 6.0)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+
+
+def test_sim_rejects_non_finite_commands_and_stale_stamps(domain_id):
+    env = load_environment('two_room')
+    start = env.starts[0]
+    graph = start_graph(env, ['-p', 'mixing_policy:mode:=idle'], domain_id=domain_id)
+    sim = next(n for n in graph.nodes if n.get_name() == 'robot_sim')
+    odoms = []
+    graph.collector.create_subscription(Odometry, qos.ODOM, odoms.append, qos.RELIABLE)
+    cmd_pub = graph.collector.create_publisher(AccelStamped, qos.CMD_ACCEL, qos.RELIABLE)
+    state_pub = graph.collector.create_publisher(Odometry, qos.SET_STATE, qos.RELIABLE)
+    try:
+        assert graph.spin_until(lambda: sim.sim is not None and state_pub.get_subscription_count() > 0, 10)
+        req = Odometry()
+        req.pose.pose.position.x, req.pose.pose.position.y = start
+        state_pub.publish(req)
+        assert graph.spin_until(lambda: len(odoms) == 1, 5)
+        for bad in (math.nan, math.inf):
+            cmd = AccelStamped()
+            cmd.header.stamp = odoms[0].header.stamp
+            cmd.accel.linear.x = bad
+            cmd_pub.publish(cmd)
+        stale = AccelStamped()
+        stale.header.stamp.sec = 99
+        cmd_pub.publish(stale)
+        assert graph.spin_until(lambda: sim.stats['rejected_commands'] == 2 and sim.stats['stale_commands'] == 1, 5)
+        assert sim.stats['steps'] == 0 and len(odoms) == 1
+        good = AccelStamped()
+        good.header.stamp = odoms[0].header.stamp
+        good.accel.linear.x = 5.0                              # clipped to a_max
+        cmd_pub.publish(good)
+        assert graph.spin_until(lambda: len(odoms) == 2, 5)
+        assert odoms[1].twist.twist.linear.x == pytest.approx(env.params['robot_sim']['a_max'] * 0.1)
+    finally:
+        graph.shutdown()

@@ -1,0 +1,79 @@
+"""Integration tests that spin the three nodes in one process over real DDS (own context and domain)."""
+import numpy as np
+import pytest
+from harmonic_field import qos
+from harmonic_nav.envs import load_environment
+from harmonic_nav.headless import build_world, evaluate, run_episode
+from harmonic_nav.runner import run_eval, start_graph
+from mixing_policy.agent import FixedMixAgent
+from diagnostic_msgs.msg import DiagnosticStatus
+from nav_msgs.msg import Odometry
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.mark.parametrize('env_name', ['two_room', 'horseshoe'])
+@pytest.mark.parametrize('policy,k', [('dirichlet', 0.0), ('neumann', 1.0)])
+def test_pure_controller_reaches_goal_from_every_star_via_ros(env_name, policy, k, domain_id):
+    env = load_environment(env_name)
+    results = run_eval(env, k, domain_id=domain_id)
+    assert len(results) == len(env.starts) >= 4
+    outcomes = [r['outcome'] for r in results]
+    assert outcomes == ['goal'] * len(env.starts), f'{policy} in {env_name}: {results}'
+    assert [tuple(r['start']) for r in results] == env.starts
+
+
+@pytest.mark.parametrize('env_name', ['two_room', 'horseshoe'])
+@pytest.mark.parametrize('policy,k', [('dirichlet', 0.0), ('neumann', 1.0)])
+def test_pure_controller_reaches_goal_from_every_star_headless(env_name, policy, k):
+    env = load_environment(env_name)
+    results = evaluate(build_world(env), k)
+    assert [r.outcome for r in results] == ['goal'] * len(env.starts), f'{policy} in {env_name}: {results}'
+
+
+class Recorder:
+    """Collects /odom positions and episode events of one graph."""
+
+    def __init__(self, node):
+        self.odom, self.events = [], []
+        node.create_subscription(Odometry, qos.ODOM, self.on_odom, qos.RELIABLE)
+        node.create_subscription(DiagnosticStatus, qos.EPISODE_EVENT, self.on_event, qos.EVENTS)
+
+    def on_odom(self, msg):
+        self.odom.append((msg.pose.pose.position.x, msg.pose.pose.position.y,
+                          msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec))
+
+    def on_event(self, msg):
+        v = {kv.key: kv.value for kv in msg.values}
+        self.events.append((msg.message, float(v['x']), float(v['y']), int(v['steps'])))
+
+
+@pytest.mark.parametrize('env_name,k', [('two_room', 0.0), ('horseshoe', 1.0), ('two_room', 0.5)])
+def test_lockstep_ros_trajectory_equals_headless(env_name, k, domain_id):
+    env = load_environment(env_name)
+    start = env.starts[0]
+    graph = start_graph(env, ['-p', f'mixing_policy:k:={k!r}', '-p', 'mixing_policy:mode:=eval',
+                              '-p', f'mixing_policy:starts:=[{start[0]!r}, {start[1]!r}]'],
+                        domain_id=domain_id)
+    rec = Recorder(graph.collector)
+    try:
+        assert graph.spin_until(lambda: graph.collector.done, 60.0), 'the ROS run did not finish'
+        graph.spin_until(lambda: len(rec.events) >= 2, 2.0)
+    finally:
+        graph.shutdown()
+    world = build_world(env)
+    headless = run_episode(world.sim(), FixedMixAgent(world.controller(), k), start, record=True)
+    kinds = [e[0] for e in rec.events]
+    assert kinds == ['reset', headless.outcome], kinds
+    ros_traj = np.array([(x, y) for x, y, _ in rec.odom] + [rec.events[-1][1:3]])
+    assert rec.events[-1][3] == headless.steps
+    assert ros_traj.shape == (headless.steps + 1, 2)
+    np.testing.assert_allclose(ros_traj, np.array(headless.trajectory), rtol=0, atol=1e-9)
+    stamps = [s for _, _, s in rec.odom]
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps), 'sim time must be strictly monotone'
+
+
+def test_nodes_in_separate_processes(domain_id):
+    env = load_environment('horseshoe')
+    results = run_eval(env, 0.0, processes=True, domain_id=domain_id, timeout=120)
+    assert [r['outcome'] for r in results] == ['goal'] * len(env.starts)
