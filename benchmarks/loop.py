@@ -3,11 +3,12 @@
 
 Usage: scripts/with_env.sh python benchmarks/loop.py [--env two_room] [--seconds 5] [--repeat 3]
 
-1. ceiling: two rclpy nodes in one process and one SingleThreadedExecutor play ping-pong with
+1. ceiling: two rclpy nodes in one process and one executor play ping-pong with
    nav_msgs/Odometry -> geometry_msgs/AccelStamped (each answer triggers the next odometry);
 2. ours: the harmonic_nav graph (field, sim, policy nodes in one executor) drives the pure Dirichlet
-   controller from every star start in lockstep; rate = sim steps / wall time of the trials.
-The two are measured alternately (``--repeat`` times, best of each) so that machine noise hits both.
+   controller from every star start (5 times over) in lockstep; rate = sim steps / wall time.
+Both with rclpy's SingleThreadedExecutor and with its EventsExecutor (the runner's default), measured
+alternately (``--repeat`` times, best of each) so that machine noise hits all of them.
 The last line is a JSON summary.
 """
 from __future__ import annotations
@@ -24,8 +25,11 @@ import rclpy  # noqa: E402
 from geometry_msgs.msg import AccelStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
+
+EXECUTORS = {'single': SingleThreadedExecutor, 'events': EventsExecutor}
 
 
 class Pinger(Node):
@@ -58,10 +62,10 @@ class Ponger(Node):
         self.pub.publish(cmd)
 
 
-def ping_pong_rate(seconds: float, domain_id: int) -> float:
+def ping_pong_rate(seconds: float, domain_id: int, executor: str) -> float:
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
-    ex = SingleThreadedExecutor(context=ctx)
+    ex = EXECUTORS[executor](context=ctx)
     a, b = Pinger(context=ctx), Ponger(context=ctx)
     ex.add_node(a)
     ex.add_node(b)
@@ -85,16 +89,16 @@ def ping_pong_rate(seconds: float, domain_id: int) -> float:
         rclpy.try_shutdown(context=ctx)
 
 
-def graph_rate(env_name: str, domain_id: int) -> tuple[float, int]:
+def graph_rate(env_name: str, domain_id: int, executor: str, repeat_starts: int = 5) -> tuple[float, int]:
     from diagnostic_msgs.msg import DiagnosticStatus
     from harmonic_field import qos
     from harmonic_nav.envs import load_environment
     from harmonic_nav.runner import start_graph
     env = load_environment(env_name)
-    starts = env.starts
+    starts = env.starts * repeat_starts        # a few thousand steps per measurement
     graph = start_graph(env, ['-p', 'mixing_policy:k:=0.0', '-p', 'mixing_policy:mode:=eval',
                               '-p', 'mixing_policy:starts:=[' + ', '.join(repr(c) for xy in starts for c in xy) + ']'],
-                        domain_id=domain_id)
+                        domain_id=domain_id, executor=executor)
     first_reset = []
     graph.collector.create_subscription(
         DiagnosticStatus, qos.EPISODE_EVENT,
@@ -116,21 +120,31 @@ def main() -> None:
     parser.add_argument('--seconds', type=float, default=4.0, help='ping-pong measuring time per repeat')
     parser.add_argument('--repeat', type=int, default=3)
     args = parser.parse_args()
-    ceiling, ours, steps = [], [], 0
+    best: dict[str, dict[str, float]] = {e: {'ping_pong': 0.0, 'loop': 0.0} for e in EXECUTORS}
+    steps = 0
+    domain = 60
     for i in range(args.repeat):
-        ceiling.append(ping_pong_rate(args.seconds, domain_id=90 + i))
-        rate, steps = graph_rate(args.env, domain_id=95 + i)
-        ours.append(rate)
-        print(f'repeat {i}: ping-pong {ceiling[-1]:7.0f} round trips/s, harmonic_nav lockstep {rate:7.0f} '
-              f'steps/s ({steps} steps), ratio {rate / ceiling[-1]:.2f}', file=sys.stderr)
-    best_c, best_o = max(ceiling), max(ours)
-    print(f'ping-pong ceiling (best of {args.repeat}): {best_c:.0f} round trips/s')
-    print(f'lockstep loop     (best of {args.repeat}): {best_o:.0f} steps/s')
-    print(f'ratio: {best_o / best_c:.2f} (target >= 0.60)')
-    print(json.dumps({'benchmark': 'loop', 'env': args.env, 'ping_pong_hz': round(best_c, 1),
-                      'lockstep_hz': round(best_o, 1), 'ratio': round(best_o / best_c, 3),
-                      'ratio_per_repeat': [round(o / c, 3) for o, c in zip(ours, ceiling)],
-                      'steps_per_run': steps, 'target_ratio': 0.6, 'machine': f'{os.cpu_count()} cores'}))
+        for name in EXECUTORS:
+            domain += 1
+            pp = ping_pong_rate(args.seconds, domain, name)
+            domain += 1
+            rate, steps = graph_rate(args.env, domain, name)
+            best[name]['ping_pong'] = max(best[name]['ping_pong'], pp)
+            best[name]['loop'] = max(best[name]['loop'], rate)
+            print(f'repeat {i} {name:>6}: ping-pong {pp:7.0f} round trips/s, harmonic_nav lockstep {rate:7.0f} '
+                  f'steps/s ({steps} steps), ratio {rate / pp:.2f}', file=sys.stderr)
+    ceiling = max(b['ping_pong'] for b in best.values())
+    ours = max(b['loop'] for b in best.values())
+    for name, b in best.items():
+        print(f'{name:>6} executor: ping-pong {b["ping_pong"]:6.0f}/s, lockstep loop {b["loop"]:6.0f}/s, '
+              f'ratio {b["loop"] / b["ping_pong"]:.2f}')
+    print(f'fastest loop vs fastest ping-pong: {ours:.0f} / {ceiling:.0f} = {ours / ceiling:.2f} (target >= 0.60)')
+    print(json.dumps({'benchmark': 'loop', 'env': args.env, 'ratio': round(ours / ceiling, 3),
+                      'ping_pong_hz': round(ceiling, 1), 'lockstep_hz': round(ours, 1),
+                      'per_executor': {n: {'ping_pong_hz': round(b['ping_pong'], 1), 'lockstep_hz': round(b['loop'], 1),
+                                           'ratio': round(b['loop'] / b['ping_pong'], 3)} for n, b in best.items()},
+                      'steps_per_run': steps, 'repeats': args.repeat, 'target_ratio': 0.6,
+                      'machine': f'{os.cpu_count()} cores'}))
 
 
 if __name__ == '__main__':

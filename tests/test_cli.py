@@ -85,7 +85,7 @@ def test_custom_map_with_island_warns_and_solves(tmp_path):
 
 def one_line_error(proc, *words):
     assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
-    lines = [l for l in proc.stderr.strip().splitlines() if l]
+    lines = [l for l in proc.stderr.strip().splitlines() if l and not l.startswith('hnav: warning:')]
     assert len(lines) == 1, proc.stderr
     assert lines[0].startswith('hnav: error:'), lines
     for w in words:
@@ -100,7 +100,7 @@ def one_line_error(proc, *words):
     (['eval', '--env', 'two_room', '--goal', '0.0,0.0', '--headless'], ['goal']),
     (['eval', '--env', 'two_room', '--goal', '500,3', '--headless'], ['goal', 'outside']),
     (['eval', '--env', 'two_room', '--starts', '12.0,4.0', '--headless'], ['start', 'obstacle']),
-    (['eval', '--env', 'two_room', '--starts', '-3,4', '--headless'], ['start', 'outside']),
+    (['eval', '--env', 'two_room', '--starts=-3,4', '--headless'], ['start', 'outside']),
     (['eval', '--env', 'two_room', '--starts', '1,2,3', '--headless'], ['X,Y']),
     (['eval', '--map', '/nonexistent/map.yaml', '--goal', '1,1', '--headless'], ['/nonexistent/map.yaml']),
     (['field', '--map', 'README.md'], []),

@@ -281,8 +281,8 @@ def load_map(yaml_path) -> OccupancyMap:
     >>> m.data  # the black pixel is the image's top-left, so it lands in the top grid row
     array([[  0,   0],
            [100,   0]], dtype=int8)
-    >>> m.resolution, m.origin
-    (0.1, (1.0, 2.0))
+    >>> m.resolution, m.origin  # float32 precision, as nav_msgs/OccupancyGrid carries it
+    (0.10000000149011612, (1.0, 2.0))
     """
     import yaml
     from PIL import Image, UnidentifiedImageError
@@ -356,4 +356,7 @@ def load_map(yaml_path) -> OccupancyMap:
         raise MapError(f'{path}: cannot read image {image_path} ({detail})') from exc
     if data.size == 0:
         raise MapError(f'{path}: image {image_path} is empty')
+    # nav_msgs/OccupancyGrid carries the resolution as float32: store it at that precision so that
+    # every consumer (the field node, the sim behind /map, the headless trainer) sees the same grid.
+    resolution = float(np.float32(resolution))
     return OccupancyMap(data, resolution, (float(origin[0]), float(origin[1])))

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
 
+from rclpy.parameter import Parameter
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 
@@ -69,15 +70,18 @@ def declare_parameters(node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
     values: dict[str, Any] = {}
     by_name = {s.name: s for s in specs}
     for spec in specs:
+        default = spec.default
+        if isinstance(default, list) and not default:      # an empty list has no type of its own
+            default = Parameter.Type.DOUBLE_ARRAY
         try:
-            param = node.declare_parameter(spec.name, spec.default, spec.descriptor())
+            param = node.declare_parameter(spec.name, default, spec.descriptor())
         except Exception as exc:  # rclpy raises several types for range and type violations
             raise ParameterError(f'{node.get_name()}: {_one_line(exc)}') from None
         value = param.value
         if isinstance(spec.default, float) and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
-        if isinstance(spec.default, list) and value is not None:
-            value = list(value)
+        if isinstance(spec.default, list):
+            value = [] if value is None else list(value)
         problem = spec.check(value)
         if problem:
             raise ParameterError(f'{node.get_name()}: {problem}')

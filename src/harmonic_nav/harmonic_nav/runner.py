@@ -1,7 +1,8 @@
 """The Python runner (no launch files): the three nodes in one executor, or each in its own process.
 
 In one process (the default) the nodes share a private :class:`rclpy.context.Context` and one
-``SingleThreadedExecutor`` (ros2/examples ``executors/composed.py``). With ``processes=True`` each node
+executor (ros2/examples ``executors/composed.py``; rclpy's EventsExecutor by default). With
+``processes=True`` each node
 runs as ``python -m <package>.<node>`` with the same ``--ros-args`` and the runner keeps only a small
 collector node. Either way the runner learns the results from /diagnostics, like any other client.
 """
@@ -19,9 +20,14 @@ from diagnostic_msgs.msg import DiagnosticArray
 from harmonic_field import qos
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
 from .envs import Environment
+
+#: rclpy's EventsExecutor (rclpy.experimental) runs the lockstep loop about 3x faster than the
+#: SingleThreadedExecutor on these machines (benchmarks/loop.py measures both).
+EXECUTORS = {'events': EventsExecutor, 'single': SingleThreadedExecutor}
 
 NODE_MODULES = ('harmonic_field.field_node', 'robot_sim.sim_node', 'mixing_policy.policy_node')
 
@@ -57,7 +63,7 @@ class Graph:
     """A running harmonic_nav graph (in-process nodes or child processes) plus its collector."""
 
     context: Context
-    executor: SingleThreadedExecutor
+    executor: object
     collector: ResultCollector
     nodes: list = field(default_factory=list)
     procs: list = field(default_factory=list)
@@ -90,7 +96,7 @@ class Graph:
 
 
 def start_graph(env: Environment, extra_args: list[str] | None = None, *, processes: bool = False,
-                domain_id: int | None = None) -> Graph:
+                domain_id: int | None = None, executor: str = 'events') -> Graph:
     """Start the field, sim and policy nodes for ``env`` (plus ``-p`` style ``extra_args``)."""
     from harmonic_field.field_node import FieldNode
     from mixing_policy.policy_node import PolicyNode
@@ -102,7 +108,7 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
     if domain_id is not None:
         init_kwargs['domain_id'] = domain_id
     rclpy.init(**init_kwargs)
-    executor = SingleThreadedExecutor(context=ctx)
+    executor = EXECUTORS[executor](context=ctx)
     collector = ResultCollector(context=ctx)
     executor.add_node(collector)
     graph = Graph(ctx, executor, collector)

@@ -42,7 +42,7 @@ PARAMS = (
               choices=('directional', 'isotropic', 'off')),
     ParamSpec('mode', 'eval', 'eval: one trial from each start, then stop; idle: control only.',
               choices=('eval', 'idle')),
-    ParamSpec('starts', [0.0], 'Trial starts, flat [x0, y0, x1, y1, ...] (m).'),
+    ParamSpec('starts', [], 'Trial starts, flat [x0, y0, x1, y1, ...] (m).'),
     ParamSpec('resend_timeout', 1.0, 'Re-send a trial start after this long without an answer (wall s).',
               range=(0.01, 60.0)),
     ParamSpec('frame_id', 'map', 'Frame of the start states.'),
@@ -76,6 +76,8 @@ class PolicyNode(Node):
         self.results: list[dict] = []
         self.done = False
 
+        self._cmd_msg = AccelStamped()
+        self._k_msg = Float32()
         self.cmd_pub = self.create_publisher(AccelStamped, qos.CMD_ACCEL, qos.RELIABLE)
         self.k_pub = self.create_publisher(Float32, qos.MIXING_K, qos.RELIABLE)
         self.start_pub = self.create_publisher(Odometry, qos.SET_STATE, qos.RELIABLE)
@@ -205,12 +207,14 @@ class PolicyNode(Node):
             if not self.in_trial:
                 return
         acc, k_used = self.agent.act(pos, vel)
-        cmd = AccelStamped()
+        cmd = self._cmd_msg              # preallocated and refilled: the hot path of the loop
         cmd.header.stamp = msg.header.stamp
         cmd.header.frame_id = msg.header.frame_id
         cmd.accel.linear.x, cmd.accel.linear.y = float(acc[0]), float(acc[1])
         self.cmd_pub.publish(cmd)
-        self.k_pub.publish(Float32(data=k_used))
+        if self.k_pub.get_subscription_count():
+            self._k_msg.data = k_used
+            self.k_pub.publish(self._k_msg)
 
 
 def main(args=None):

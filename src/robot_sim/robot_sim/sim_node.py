@@ -87,6 +87,11 @@ class SimNode(Node):
         self.last_cmd = np.zeros(2)
         self.last_cmd_wall = -math.inf
 
+        self._odom_msg = Odometry()
+        self._odom_msg.header.frame_id = p['frame_id']
+        self._odom_msg.child_frame_id = p['child_frame_id']
+        self._odom_msg.pose.pose.orientation.w = 1.0
+        self._clock_msg = Clock()
         self.odom_pub = self.create_publisher(Odometry, qos.ODOM, qos.RELIABLE)
         self.clock_pub = self.create_publisher(Clock, qos.CLOCK, qos.RELIABLE)
         self.event_pub = self.create_publisher(DiagnosticStatus, qos.EPISODE_EVENT, qos.EVENTS)
@@ -211,16 +216,18 @@ class SimNode(Node):
 
     # -- outputs ------------------------------------------------------------------------------
     def publish_clock(self) -> None:
-        self.clock_pub.publish(Clock(clock=ns_to_time(self.now_ns)))
+        if self.clock_pub.get_subscription_count() == 0:   # serialising for nobody costs a third of a step
+            return
+        msg = self._clock_msg
+        msg.clock.sec, msg.clock.nanosec = divmod(self.now_ns, 1_000_000_000)
+        self.clock_pub.publish(msg)
 
     def publish_odom(self) -> None:
-        msg = Odometry()
-        msg.header.stamp = ns_to_time(self.now_ns)
-        msg.header.frame_id = self.p['frame_id']
-        msg.child_frame_id = self.p['child_frame_id']
-        msg.pose.pose.position.x, msg.pose.pose.position.y = float(self.sim.pos[0]), float(self.sim.pos[1])
-        msg.pose.pose.orientation.w = 1.0
-        msg.twist.twist.linear.x, msg.twist.twist.linear.y = float(self.sim.vel[0]), float(self.sim.vel[1])
+        msg = self._odom_msg             # one preallocated message, refilled: the hot path of the loop
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.now_ns, 1_000_000_000)
+        pos, vel = self.sim.pos, self.sim.vel
+        msg.pose.pose.position.x, msg.pose.pose.position.y = float(pos[0]), float(pos[1])
+        msg.twist.twist.linear.x, msg.twist.twist.linear.y = float(vel[0]), float(vel[1])
         self.last_odom_ns = self.now_ns
         self.odom_pub.publish(msg)
 
