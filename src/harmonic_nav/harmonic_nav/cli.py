@@ -129,22 +129,17 @@ def cmd_eval(args) -> int:
 
 
 def cmd_field(args) -> int:
-    import numpy as np
     from harmonic_field.fields import descent_reaches_goal
     env = _environment(args)
     world = _world(env)
     f = world.fields
-    norms = {}
-    for name, pot in (('dirichlet', f.p_dirichlet), ('neumann', f.phi_neumann)):
-        gy, gx = np.gradient(np.where(f.free, pot, np.nan))
-        g = np.hypot(gx, gy)[f.free & ~f.goal]
-        g = g[np.isfinite(g)]
-        norms[name] = float(g.min()) if g.size else None
+    norms = {k: float(f.stats[k]['min_gradient_norm']) for k in ('dirichlet', 'neumann')}
     out = {'env': env.name, 'grid': list(f.free.shape), 'resolution': world.omap.resolution,
            'free_cells': int(f.free.sum()), 'cut_off_cells': int(f.cut_off_cells),
            'dead_end_cells': int(f.dead_end_cells),
            'solve_seconds': {k: round(v, 6) for k, v in f.solve_seconds.items()},
            'min_gradient_norm': norms,
+           'min_dirichlet_p': float(f.p_dirichlet[f.free & ~f.goal].min()),
            'descent_reaches_goal': {w: descent_reaches_goal(f, w) for w in ('dirichlet', 'neumann')}}
     try:
         from harmonic_field.fields import streamline_reaches_goal
@@ -195,6 +190,17 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_params(args) -> int:
+    """Every node parameter as Markdown tables (the README's parameter section is this output)."""
+    from harmonic_field.field_node import PARAMS as FIELD
+    from harmonic_field.ros_params import markdown_table
+    from mixing_policy.policy_node import PARAMS as POLICY
+    from robot_sim.sim_node import PARAMS as SIM
+    for node, specs in (('harmonic_field', FIELD), ('robot_sim', SIM), ('mixing_policy', POLICY)):
+        print(f'#### {node}\n\n{markdown_table(specs)}\n')
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='hnav', description='harmonic_nav: learn to mix harmonic controllers.')
     sub = parser.add_subparsers(dest='command', required=True)
@@ -228,6 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', help='run directory (default: runs/<name>)')
     p.add_argument('--processes', action='store_true', help='each node in its own process')
     p.set_defaults(func=cmd_run)
+    p = sub.add_parser('params', help='print every node parameter (Markdown)')
+    p.set_defaults(func=cmd_params)
     return parser
 
 
