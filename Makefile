@@ -23,7 +23,7 @@ $(STAMP_VENV): requirements.txt
 
 $(STAMP_WS): $(STAMP_VENV) $(SRC_FILES)
 	@echo "[setup] colcon build in $(WS)" >&2
-	@cd $(WS) && ../$(VENV)/bin/colcon --log-base log build --symlink-install --base-paths ../src \
+	@mkdir -p $(WS) && cd $(WS) && ../$(VENV)/bin/colcon --log-base log build --symlink-install --base-paths ../src \
 		--event-handlers console_cohesion- summary- >/dev/null
 	@touch $@
 

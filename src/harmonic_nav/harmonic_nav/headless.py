@@ -14,6 +14,8 @@ from harmonic_field.grid import inflate
 from harmonic_field.maps import OccupancyMap, load_map, obstacle_mask
 from mixing_policy.agent import FixedMixAgent
 from mixing_policy.controller import ControllerParams, FieldSampler, MixedController
+from mixing_policy.learner import LearnerConfig
+from mixing_policy.session import GridInfo, LearningSession, SessionConfig
 from robot_sim.dynamics import PointMassSim, SimParams
 
 from .envs import EnvError, Environment
@@ -105,3 +107,38 @@ def evaluate(world: World, k: float, starts=None, *, record: bool = False) -> li
     agent = FixedMixAgent(world.controller(), k)
     sim = world.sim()
     return [run_episode(sim, agent, s, record=record) for s in starts]
+
+
+def grid_info(world: World) -> GridInfo:
+    f = world.fields
+    return GridInfo(f.dir_dirichlet, f.dir_neumann, f.clearance, world.omap.resolution, world.omap.origin,
+                    world.controller_params.v_max)
+
+
+def build_session(world: World, cfg: SessionConfig, learner_cfg: LearnerConfig | None = None) -> LearningSession:
+    """A learning session on ``world`` with the environment's stars."""
+    check_starts(world, world.env.starts)
+    return LearningSession(world.controller(), grid_info(world), world.env.starts, cfg, learner_cfg,
+                           dt=world.sim_params.dt, max_steps=world.sim_params.max_steps)
+
+
+def run_session(world: World, session: LearningSession, *, on_trial=None, stop_after: int | None = None) -> None:
+    """Drive ``session`` to completion with the ROS-free sim (``on_trial(record)`` after each trial).
+
+    ``stop_after``: stop after that many finished trials (tests of checkpoint and resume).
+    """
+    sim = world.sim()
+    finished = 0
+    while (trial := session.next_trial()) is not None:
+        sim.reset(np.asarray(trial.pos, float), np.asarray(trial.vel, float))
+        while True:
+            acc, _ = session.act(sim.pos, sim.vel)
+            r = sim.step(acc)
+            if r.event is not None:
+                rec = session.end_trial(r.event, r.pos, r.vel, r.steps, r.t)
+                break
+        finished += 1
+        if on_trial is not None:
+            on_trial(rec)
+        if stop_after is not None and finished >= stop_after:
+            return

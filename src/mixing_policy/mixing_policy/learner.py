@@ -1,0 +1,264 @@
+"""Q-learning of the mixing coefficient k(s) (paper Appendix A, eq. 2), ROS-free, in torch.
+
+Q(s, k) lives in a two-layer network (paper Fig. 1A): a radial-basis hidden layer over the normalised
+state (x, y, vx, vy) and k, and a linear output. The hidden units sit on a product grid (centres
+along x, y, vx, vy and k) with Gaussian activations normalised to sum to one, so the hidden layer of
+one input is ``phi(s) (outer) psi(k)`` and
+
+    Q(s, k) = V0(s) + sum_ij W[i, j] phi_i(s) psi_j(k)
+
+``V0(s) = -d_geo(s) / v_max`` is a fixed, admissible baseline: no policy reaches the goal faster
+than the geodesic distance at top speed, so initial values are optimistic but bounded, and the
+network only learns the (negative) excess time. The greedy k is found by network inversion: gradient
+ascent on k from several starting points, clamped to [0, 1], cross-checked against a dense grid of k
+(the better of the two wins; disagreements are counted). Learning is Watkins-style Q(lambda) over
+decisions taken every ``decision_steps`` control steps (semi-MDP: the reward of a decision is minus
+the time it lasted), with replacing eligibility traces and a step size normalised by the squared norm
+of the hidden activation (so it does not depend on how many units fire). A crash ends the trial with
+``crash_penalty`` seconds of extra cost; the goal ends it with no bootstrap; a timeout bootstraps.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """Every hyperparameter of the harmonic learner, in one place."""
+
+    n_x: int = 12
+    """RBF centres along x (spread over the map's width)."""
+    n_y: int = 6
+    """RBF centres along y (over the map's height)."""
+    n_v: int = 3
+    """RBF centres per velocity axis (over [-v_max, v_max])."""
+    n_k: int = 5
+    """RBF centres along k (over [0, 1])."""
+    width: float = 0.75
+    """Gaussian width in units of the centre spacing (same along every axis)."""
+    decision_steps: int = 5
+    """Control steps per decision: k is held for decision_steps * dt seconds."""
+    alpha: float = 0.5
+    """Step size, divided by the squared norm of the hidden activation (normalised LMS)."""
+    lam: float = 0.7
+    """Eligibility-trace decay (lambda); traces are cut after an exploratory decision (Watkins)."""
+    gamma: float = 1.0
+    """Discount per second of decision time (1: minimum time to the goal)."""
+    epsilon_start: float = 0.3
+    """Exploration probability at the first trial (a uniformly random k for one decision)."""
+    epsilon_end: float = 0.05
+    """Exploration probability after epsilon_decay_trials."""
+    epsilon_decay_trials: int = 200
+    """Trials over which epsilon decays linearly."""
+    crash_penalty: float = 20.0
+    """Extra cost (seconds) of a crash; the trial ends."""
+    inversion_starts: int = 5
+    """Starting points of the gradient ascent on k (spread over [0, 1])."""
+    inversion_iters: int = 12
+    """Gradient-ascent iterations per inversion."""
+    inversion_lr: float = 0.05
+    """Gradient-ascent step on k (Adam-free: plain ascent on a normalised gradient)."""
+    dense_k: int = 41
+    """Points of the dense k grid that cross-checks the inversion."""
+
+    def __post_init__(self):
+        for name in ('n_x', 'n_y', 'n_v', 'n_k', 'decision_steps', 'epsilon_decay_trials', 'inversion_starts',
+                     'inversion_iters', 'dense_k'):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f'LearnerConfig.{name} must be >= 1, got {getattr(self, name)!r}')
+        checks = {'width': (0.0, 10.0), 'alpha': (0.0, 1.0), 'lam': (0.0, 1.0), 'gamma': (0.0, 1.0),
+                  'epsilon_start': (0.0, 1.0), 'epsilon_end': (0.0, 1.0), 'crash_penalty': (0.0, 1e6),
+                  'inversion_lr': (0.0, 1.0)}
+        for name, (lo, hi) in checks.items():
+            v = float(getattr(self, name))
+            if not (lo <= v <= hi) or (name in ('width', 'alpha') and v == 0.0):
+                raise ValueError(f'LearnerConfig.{name} = {v!r} is outside ({lo}, {hi}]')
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def linear_schedule(start: float, end: float, duration: int, t: int) -> float:
+    """Linear interpolation from start to end over ``duration`` steps, then constant.
+
+    >>> linear_schedule(0.3, 0.05, 200, 0), linear_schedule(0.3, 0.05, 200, 100), linear_schedule(0.3, 0.05, 200, 999)
+    (0.3, 0.175, 0.05)
+    """
+    frac = min(max(t, 0) / max(duration, 1), 1.0)
+    return start + frac * (end - start)
+
+
+def _centres(n: int, lo: float, hi: float) -> torch.Tensor:
+    return torch.linspace(lo, hi, n, dtype=torch.float64) if n > 1 else torch.tensor([(lo + hi) / 2],
+                                                                                    dtype=torch.float64)
+
+
+class RBFQNetwork(nn.Module):
+    """Q(s, k) with a normalised radial-basis hidden layer on a product grid and a linear output.
+
+    Inputs are normalised: x, y in [0, 1] over the map, vx, vy in [-1, 1] (units of v_max), k in [0, 1].
+    """
+
+    def __init__(self, cfg: LearnerConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.register_buffer('cx', _centres(cfg.n_x, 0.0, 1.0))
+        self.register_buffer('cy', _centres(cfg.n_y, 0.0, 1.0))
+        self.register_buffer('cv', _centres(cfg.n_v, -1.0, 1.0))
+        self.register_buffer('ck', _centres(cfg.n_k, 0.0, 1.0))
+        spacing = lambda n, span: span / max(n - 1, 1)  # noqa: E731
+        self.sx = cfg.width * spacing(cfg.n_x, 1.0)
+        self.sy = cfg.width * spacing(cfg.n_y, 1.0)
+        self.sv = cfg.width * spacing(cfg.n_v, 2.0)
+        self.sk = cfg.width * spacing(cfg.n_k, 1.0)
+        self.n_state = cfg.n_x * cfg.n_y * cfg.n_v * cfg.n_v
+        self.weight = nn.Parameter(torch.zeros(self.n_state, cfg.n_k, dtype=torch.float64))
+
+    @staticmethod
+    def _gauss(x: torch.Tensor, c: torch.Tensor, s: float) -> torch.Tensor:
+        return torch.exp(-0.5 * ((x[..., None] - c) / s) ** 2)
+
+    def state_features(self, s: torch.Tensor) -> torch.Tensor:
+        """phi(s), shape (..., n_state), normalised to sum 1."""
+        gx = self._gauss(s[..., 0], self.cx, self.sx)
+        gy = self._gauss(s[..., 1], self.cy, self.sy)
+        gvx = self._gauss(s[..., 2], self.cv, self.sv)
+        gvy = self._gauss(s[..., 3], self.cv, self.sv)
+        phi = (gx[..., :, None, None, None] * gy[..., None, :, None, None] * gvx[..., None, None, :, None]
+               * gvy[..., None, None, None, :]).flatten(-4)
+        return phi / phi.sum(-1, keepdim=True)
+
+    def k_features(self, k: torch.Tensor) -> torch.Tensor:
+        """psi(k), shape (..., n_k), normalised to sum 1."""
+        g = self._gauss(k, self.ck, self.sk)
+        return g / g.sum(-1, keepdim=True)
+
+    def forward(self, s: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        """Learned part of Q (without the V0 baseline) for states (..., 4) and k (...)."""
+        return ((self.state_features(s) @ self.weight) * self.k_features(k)).sum(-1)
+
+
+class HarmonicLearner:
+    """Q(lambda) over the mixing coefficient; ``act`` / ``observe`` / ``end_trial`` kept apart from the env.
+
+    Parameters
+    ----------
+    cfg : LearnerConfig
+    bounds : (x0, y0, width, height) of the map in metres (for normalisation)
+    v_max : float
+    baseline : callable (x, y) -> V0 in seconds (<= 0), or None for V0 = 0.
+    """
+
+    def __init__(self, cfg: LearnerConfig, bounds, v_max: float, baseline=None):
+        self.cfg = cfg
+        self.bounds = tuple(float(b) for b in bounds)
+        self.v_max = float(v_max)
+        self.baseline = baseline
+        self.net = RBFQNetwork(cfg)
+        self.trace = torch.zeros_like(self.net.weight)
+        self._dense = torch.linspace(0.0, 1.0, cfg.dense_k, dtype=torch.float64)
+        self._dense_psi = self.net.k_features(self._dense)               # (dense_k, n_k)
+        self._starts = torch.linspace(0.0, 1.0, cfg.inversion_starts, dtype=torch.float64)
+        self.stats = {'updates': 0, 'inversion_disagreements': 0, 'inversions': 0}
+
+    # -- representation ----------------------------------------------------------------------
+    def normalise(self, pos, vel) -> torch.Tensor:
+        x0, y0, w, h = self.bounds
+        return torch.tensor([(pos[0] - x0) / w, (pos[1] - y0) / h, vel[0] / self.v_max, vel[1] / self.v_max],
+                            dtype=torch.float64)
+
+    def v0(self, pos) -> float:
+        return float(self.baseline(pos[0], pos[1])) if self.baseline is not None else 0.0
+
+    def q_values(self, pos, vel, ks) -> np.ndarray:
+        """Q(s, k) in seconds (baseline included) for an array of k."""
+        with torch.no_grad():
+            phi = self.net.state_features(self.normalise(pos, vel))
+            a = phi @ self.net.weight
+            psi = self.net.k_features(torch.as_tensor(np.asarray(ks, float)))
+            return (psi @ a).numpy() + self.v0(pos)
+
+    # -- greedy k by network inversion --------------------------------------------------------
+    def greedy(self, pos, vel) -> tuple[float, float]:
+        """(k*, Q(s, k*)): gradient ascent on k from several starts, cross-checked on a dense grid."""
+        with torch.no_grad():
+            a = self.net.state_features(self.normalise(pos, vel)) @ self.net.weight      # (n_k,)
+        k = self._starts.clone().requires_grad_(True)
+        lr = self.cfg.inversion_lr
+        for _ in range(self.cfg.inversion_iters):
+            q = self.net.k_features(k) @ a
+            (grad,) = torch.autograd.grad(q.sum(), k)
+            with torch.no_grad():
+                k += lr * torch.sign(grad)
+                k.clamp_(0.0, 1.0)
+        with torch.no_grad():
+            q_asc = self.net.k_features(k) @ a
+            i = int(torch.argmax(q_asc))
+            k_asc, q_best = float(k[i]), float(q_asc[i])
+            q_dense = self._dense_psi @ a
+            j = int(torch.argmax(q_dense))
+        self.stats['inversions'] += 1
+        if float(q_dense[j]) > q_best + 1e-9:
+            self.stats['inversion_disagreements'] += 1
+            k_asc, q_best = float(self._dense[j]), float(q_dense[j])
+        return k_asc, q_best + self.v0(pos)
+
+    # -- learning -----------------------------------------------------------------------------
+    def features(self, pos, vel, k: float) -> torch.Tensor:
+        with torch.no_grad():
+            phi = self.net.state_features(self.normalise(pos, vel))
+            psi = self.net.k_features(torch.tensor(float(k), dtype=torch.float64))
+            return phi[:, None] * psi[None, :]
+
+    def q(self, pos, vel, k: float) -> float:
+        return float((self.features(pos, vel, k) * self.net.weight.detach()).sum()) + self.v0(pos)
+
+    def begin_trial(self) -> None:
+        self.trace.zero_()
+
+    def update(self, pos, vel, k: float, reward: float, duration: float, q_next: float | None,
+               cut_traces: bool) -> dict:
+        """One Q(lambda) step for the decision (s, k) that earned ``reward`` over ``duration`` seconds.
+
+        ``q_next`` is max_k Q(s', k) at the next decision point, or None when the trial ended there
+        (goal or crash: no bootstrap). ``cut_traces``: the next action is exploratory (Watkins).
+        Returns metrics ``train/td_error`` and ``train/q``.
+        """
+        cfg = self.cfg
+        f = self.features(pos, vel, k)
+        q_sa = float((f * self.net.weight.detach()).sum()) + self.v0(pos)
+        discount = cfg.gamma ** duration
+        target = reward if q_next is None else reward + discount * q_next
+        delta = target - q_sa
+        with torch.no_grad():
+            self.trace.mul_(discount * cfg.lam)
+            torch.maximum(self.trace, f, out=self.trace)            # replacing traces
+            step = cfg.alpha / float((f * f).sum())
+            self.net.weight.add_(step * delta * self.trace)
+            if cut_traces or q_next is None:
+                self.trace.zero_()
+        self.stats['updates'] += 1
+        return {'train/td_error': delta, 'train/q': q_sa}
+
+    # -- persistence --------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {'weight': self.net.weight.detach().clone(), 'config': self.cfg.as_dict(), 'stats': dict(self.stats)}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state['config'] != self.cfg.as_dict():
+            raise ValueError('checkpoint was made with other learner hyperparameters')
+        with torch.no_grad():
+            self.net.weight.copy_(state['weight'])
+        self.stats = dict(state['stats'])
+        self.trace.zero_()
+
+
+def seed_everything(seed: int) -> np.random.Generator:
+    """Seed torch and return the numpy Generator that draws starts and exploration."""
+    torch.manual_seed(seed)
+    return np.random.default_rng(seed)
+

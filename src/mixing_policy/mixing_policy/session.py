@@ -1,0 +1,321 @@
+"""A learning session: the trial schedule, exploration, evaluation and the learning curve. ROS-free.
+
+The policy node and the headless trainer drive the same :class:`LearningSession` through the same
+three calls (``next_trial`` / ``act`` / ``end_trial``), so one seed gives one curve either way.
+
+Schedule: the pure Dirichlet and Neumann policies once from every star (baselines), then a greedy
+evaluation from every star (no exploration, no learning) before the first learning trial, after every
+``eval_every`` learning trials and after the last one. Learning trials start at a random free cell with
+a random velocity inside the braking envelope (the robot can always stop before the nearest wall).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from harmonic_field.grid import geodesic_distance
+from robot_sim.dynamics import max_start_speed
+
+from .controller import MixedController
+from .learner import HarmonicLearner, LearnerConfig, linear_schedule, seed_everything
+
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """The schedule of one learning run."""
+
+    trials: int = 300
+    """Learning trials (evaluations and baselines come on top)."""
+    eval_every: int = 25
+    """Greedy evaluation from the stars after every this many learning trials."""
+    seed: int = 0
+    """Seeds the start draws and the exploration (one seed reproduces a run)."""
+
+    def __post_init__(self):
+        if int(self.trials) < 1:
+            raise ValueError(f'trials must be >= 1, got {self.trials!r}')
+        if int(self.eval_every) < 1:
+            raise ValueError(f'eval_every must be >= 1, got {self.eval_every!r}')
+
+
+@dataclass(frozen=True)
+class Trial:
+    kind: str               # 'dirichlet' | 'neumann' (baselines), 'eval' (greedy), 'learn'
+    pos: tuple
+    vel: tuple
+    star: int | None = None
+    index: int = 0          # learning-trial number for 'learn', evaluation point for the others
+
+
+class GridInfo:
+    """What the learner needs of the map, derived from the published float32 grids only.
+
+    free = clearance > 0; goal = free cells where both descent directions are zero; the baseline
+    V0 = -(8-connected geodesic distance to the goal) / v_max, sampled at the nearest cell.
+    """
+
+    def __init__(self, dir_d, dir_n, clearance, resolution: float, origin, v_max: float):
+        self.clearance = np.asarray(clearance, np.float32)
+        self.free = self.clearance > 0
+        zero = (np.abs(np.asarray(dir_d)).sum(-1) == 0) & (np.abs(np.asarray(dir_n)).sum(-1) == 0)
+        self.goal = self.free & zero
+        if not self.goal.any():
+            raise ValueError('no goal cells in the grids (both directions zero inside free space)')
+        self.resolution = float(resolution)
+        self.origin = (float(origin[0]), float(origin[1]))
+        self.shape = self.free.shape
+        self.geodesic = geodesic_distance(self.free, self.goal, connectivity=8) * self.resolution
+        self.v_max = float(v_max)
+        rows, cols = self.shape
+        self.bounds = (self.origin[0], self.origin[1], cols * self.resolution, rows * self.resolution)
+
+    def cell(self, x: float, y: float) -> tuple[int, int]:
+        c = min(max(int(math.floor((x - self.origin[0]) / self.resolution)), 0), self.shape[1] - 1)
+        r = min(max(int(math.floor((y - self.origin[1]) / self.resolution)), 0), self.shape[0] - 1)
+        return r, c
+
+    def center(self, r: int, c: int) -> tuple[float, float]:
+        return (self.origin[0] + (c + 0.5) * self.resolution, self.origin[1] + (r + 0.5) * self.resolution)
+
+    def baseline(self, x: float, y: float) -> float:
+        d = self.geodesic[self.cell(x, y)]
+        return -float(d) / self.v_max if math.isfinite(d) else 0.0
+
+
+class LearningSession:
+    """Trial schedule + harmonic learner + PD controller for one run."""
+
+    def __init__(self, controller: MixedController, grid: GridInfo, stars, cfg: SessionConfig,
+                 learner_cfg: LearnerConfig | None = None, dt: float = 0.1, max_steps: int = 1500):
+        self.controller = controller
+        self.grid = grid
+        self.stars = [(float(x), float(y)) for x, y in stars]
+        if not self.stars:
+            raise ValueError('a learning session needs at least one star start')
+        self.cfg = cfg
+        self.learner_cfg = learner_cfg or LearnerConfig()
+        self.dt = float(dt)
+        self.max_steps = int(max_steps)
+        self.rng = seed_everything(cfg.seed)
+        self.learner = HarmonicLearner(self.learner_cfg, grid.bounds, controller.params.v_max, grid.baseline)
+        cp = controller.params
+        # random starts: free, non-goal cells with some clearance; speed inside the braking envelope
+        ok = grid.free & ~grid.goal & (grid.clearance > cp.margin + grid.resolution)
+        self.start_cells = np.argwhere(ok)
+        if len(self.start_cells) == 0:
+            raise ValueError('no free cell far enough from the walls to start a trial')
+        self.queue: list[Trial] = []
+        self.learn_done = 0             # learning trials finished
+        self.eval_points = 0
+        self.current: Trial | None = None
+        self.records: list[dict] = []   # every finished trial
+        self.curve: list[dict] = []     # evaluation points
+        self.baselines: dict[str, list[dict]] = {'dirichlet': [], 'neumann': []}
+        self.learn_crashes = 0
+        self.learn_timeouts = 0
+        self._eval_buffer: list[dict] = []
+        self._schedule_start()
+        self._reset_decision()
+
+    # -- schedule -----------------------------------------------------------------------------
+    def _schedule_start(self) -> None:
+        for kind in ('dirichlet', 'neumann'):
+            self.queue += [Trial(kind, s, (0.0, 0.0), i) for i, s in enumerate(self.stars)]
+        self._schedule_eval()
+
+    def _schedule_eval(self) -> None:
+        self.queue += [Trial('eval', s, (0.0, 0.0), i, self.eval_points) for i, s in enumerate(self.stars)]
+
+    def _random_start(self) -> tuple[tuple, tuple]:
+        g, cp = self.grid, self.controller.params
+        r, c = self.start_cells[self.rng.integers(len(self.start_cells))]
+        cx, cy = g.center(int(r), int(c))
+        jitter = (self.rng.random(2) - 0.5) * 0.5 * g.resolution
+        pos = (cx + float(jitter[0]), cy + float(jitter[1]))
+        reserve = cp.a_max * self.dt ** 2 / 8 + 2e-3 * g.resolution
+        room = float(g.clearance[r, c]) - 0.75 * g.resolution - cp.margin - reserve
+        speed = self.rng.random() * min(cp.v_max, max_start_speed(room, cp.a_max, cp.brake_fraction))
+        heading = self.rng.random() * 2 * math.pi
+        return pos, (speed * math.cos(heading), speed * math.sin(heading))
+
+    @property
+    def done(self) -> bool:
+        return self.current is None and not self.queue and self.learn_done >= self.cfg.trials
+
+    def next_trial(self) -> Trial | None:
+        """The next trial to run (None when the session is complete). Idempotent until it ends."""
+        if self.current is not None:
+            return self.current
+        if not self.queue:
+            if self.learn_done >= self.cfg.trials:
+                return None
+            pos, vel = self._random_start()
+            self.queue.append(Trial('learn', pos, vel, None, self.learn_done))
+        self.current = self.queue.pop(0)
+        self._reset_decision()
+        self.learner.begin_trial()
+        return self.current
+
+    # -- acting -------------------------------------------------------------------------------
+    def _reset_decision(self) -> None:
+        self.step = 0
+        self.k = 0.0
+        self.prev = None                # (pos, vel, k, step) of the last learning decision
+        self.exploratory = False
+
+    def epsilon(self) -> float:
+        lc = self.learner_cfg
+        return linear_schedule(lc.epsilon_start, lc.epsilon_end, lc.epsilon_decay_trials, self.learn_done)
+
+    def act(self, pos, vel) -> tuple[np.ndarray, float]:
+        """Acceleration command and k for the current state of the current trial."""
+        trial = self.current
+        if trial is None:
+            raise RuntimeError('act() outside a trial: call next_trial() first')
+        pos = np.asarray(pos, float)
+        vel = np.asarray(vel, float)
+        if trial.kind in ('dirichlet', 'neumann'):
+            self.k = 0.0 if trial.kind == 'dirichlet' else 1.0
+        elif self.step % self.learner_cfg.decision_steps == 0:
+            k_greedy, q_greedy = self.learner.greedy(pos, vel)
+            explore = trial.kind == 'learn' and self.rng.random() < self.epsilon()
+            k = float(self.rng.random()) if explore else k_greedy
+            if trial.kind == 'learn' and self.prev is not None:
+                self._learn_from_prev(q_greedy, explore)
+            self.k, self.exploratory = k, explore
+            if trial.kind == 'learn':
+                self.prev = (pos.copy(), vel.copy(), k, self.step)
+        self.step += 1
+        acc, _info = self.controller.command(pos, vel, self.k)
+        return acc, self.k
+
+    def _learn_from_prev(self, q_next: float | None, cut: bool, extra_cost: float = 0.0) -> None:
+        ppos, pvel, pk, pstep = self.prev
+        duration = (self.step - pstep) * self.dt
+        self.learner.update(ppos, pvel, pk, -duration - extra_cost, duration, q_next, cut)
+
+    # -- trial ends ---------------------------------------------------------------------------
+    def end_trial(self, outcome: str, pos, vel, steps: int, time: float) -> dict:
+        """Record the trial's outcome (goal | crash | timeout); learn from its last decision."""
+        trial = self.current
+        if trial is None:
+            raise RuntimeError('end_trial() outside a trial')
+        if outcome not in ('goal', 'crash', 'timeout'):
+            raise ValueError(f'unknown outcome {outcome!r}')
+        if trial.kind == 'learn' and self.prev is not None:
+            self.step = int(steps)
+            if outcome == 'timeout':
+                _, q_next = self.learner.greedy(np.asarray(pos, float), np.asarray(vel, float))
+                self._learn_from_prev(q_next, True)
+            else:
+                self._learn_from_prev(None, True, self.learner_cfg.crash_penalty if outcome == 'crash' else 0.0)
+        rec = {'kind': trial.kind, 'index': trial.index, 'star': trial.star, 'start': list(trial.pos),
+               'start_vel': list(trial.vel), 'outcome': outcome, 'steps': int(steps),
+               'time_to_goal': float(time) if outcome == 'goal' else None}
+        self.records.append(rec)
+        self.current = None
+        if trial.kind in ('dirichlet', 'neumann'):
+            self.baselines[trial.kind].append(rec)
+        elif trial.kind == 'eval':
+            self._eval_buffer.append(rec)
+            if len(self._eval_buffer) == len(self.stars):
+                self._close_eval_point()
+        else:
+            self.learn_done += 1
+            self.learn_crashes += outcome == 'crash'
+            self.learn_timeouts += outcome == 'timeout'
+            if self.learn_done % self.cfg.eval_every == 0 or self.learn_done == self.cfg.trials:
+                self._schedule_eval()
+        return rec
+
+    def _close_eval_point(self) -> None:
+        recs = self._eval_buffer
+        self._eval_buffer = []
+        self.curve.append({'trials': self.learn_done, 'mean_time_to_goal': _star_mean(recs, self.max_steps * self.dt),
+                           'times': [r['time_to_goal'] for r in recs],
+                           'outcomes': [r['outcome'] for r in recs],
+                           'crashes_during_learning': self.learn_crashes})
+        self.eval_points += 1
+
+    # -- results ------------------------------------------------------------------------------
+    def k_map(self) -> list[list[float | None]]:
+        """Greedy k at zero velocity in every free cell centre (None elsewhere): paper Fig. 2D / 3C."""
+        g = self.grid
+        out: list[list[float | None]] = []
+        for r in range(g.shape[0]):
+            row = []
+            for c in range(g.shape[1]):
+                if g.free[r, c] and not g.goal[r, c]:
+                    row.append(round(self.learner.greedy(g.center(r, c), (0.0, 0.0))[0], 4))
+                else:
+                    row.append(None)
+            out.append(row)
+        return out
+
+    def results(self) -> dict:
+        pure = {k: _star_mean(v, self.max_steps * self.dt) for k, v in self.baselines.items()}
+        best_pure = min((v for v in pure.values() if v is not None), default=None)
+        beat = next((p['trials'] for p in self.curve
+                     if best_pure is not None and p['mean_time_to_goal'] is not None
+                     and all(o == 'goal' for o in p['outcomes']) and p['mean_time_to_goal'] < best_pure), None)
+        return {'format_version': FORMAT_VERSION,
+                'curve': self.curve,
+                'pure': {'dirichlet': pure['dirichlet'], 'neumann': pure['neumann'],
+                         'dirichlet_times': [r['time_to_goal'] for r in self.baselines['dirichlet']],
+                         'neumann_times': [r['time_to_goal'] for r in self.baselines['neumann']]},
+                'learned': self.curve[-1] if self.curve else None,
+                'trials': self.learn_done,
+                'crashes_during_learning': self.learn_crashes,
+                'timeouts_during_learning': self.learn_timeouts,
+                'trials_to_beat_both': beat,
+                'stars': [list(s) for s in self.stars],
+                'seed': self.cfg.seed,
+                'session': asdict(self.cfg),
+                'hyperparameters': self.learner_cfg.as_dict(),
+                'learner_stats': dict(self.learner.stats)}
+
+    # -- checkpoint ---------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Everything needed to continue exactly where the last finished trial left off."""
+        if self.current is not None:
+            raise RuntimeError('checkpoint between trials only')
+        return {'format_version': FORMAT_VERSION, 'learner': self.learner.state_dict(),
+                'rng': self.rng.bit_generator.state, 'queue': [asdict(t) for t in self.queue],
+                'learn_done': self.learn_done, 'eval_points': self.eval_points, 'records': self.records,
+                'curve': self.curve, 'baselines': self.baselines, 'learn_crashes': self.learn_crashes,
+                'learn_timeouts': self.learn_timeouts, 'eval_buffer': self._eval_buffer,
+                'session': asdict(self.cfg), 'stars': self.stars}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state.get('format_version') != FORMAT_VERSION:
+            raise ValueError(f'checkpoint format {state.get("format_version")!r} is not {FORMAT_VERSION}')
+        if [tuple(s) for s in state['stars']] != self.stars:
+            raise ValueError('checkpoint was made with other star starts (another environment?)')
+        saved = dict(state['session'])
+        mine = asdict(self.cfg)
+        if saved['seed'] != mine['seed'] or saved['eval_every'] != mine['eval_every']:
+            raise ValueError('checkpoint was made with another seed or evaluation schedule')
+        self.learner.load_state_dict(state['learner'])
+        self.rng.bit_generator.state = state['rng']
+        self.queue = [Trial(**{**t, 'pos': tuple(t['pos']), 'vel': tuple(t['vel'])}) for t in state['queue']]
+        self.learn_done = int(state['learn_done'])
+        self.eval_points = int(state['eval_points'])
+        self.records = list(state['records'])
+        self.curve = list(state['curve'])
+        self.baselines = {k: list(v) for k, v in state['baselines'].items()}
+        self.learn_crashes = int(state['learn_crashes'])
+        self.learn_timeouts = int(state['learn_timeouts'])
+        self._eval_buffer = list(state['eval_buffer'])
+        self.current = None
+        self._reset_decision()
+
+
+def _star_mean(recs: list[dict], fail_time: float) -> float | None:
+    """Mean time to goal over star trials; a failed trial counts as ``fail_time`` (the timeout)."""
+    if not recs:
+        return None
+    return float(np.mean([r['time_to_goal'] if r['outcome'] == 'goal' else fail_time for r in recs]))
+
