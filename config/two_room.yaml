@@ -7,6 +7,7 @@
     goal_radius: 0.4      # m; the goal region
     a_max: 1.0            # m/s^2
     dt: 0.1               # s; sim step and control period (lockstep)
+    max_steps: 1500       # a trial times out after this many steps
 harmonic_field:
   ros__parameters:
     map_yaml: maps/two_room.yaml
@@ -14,7 +15,6 @@ harmonic_field:
     solver: direct
 robot_sim:
   ros__parameters:
-    max_steps: 1500
     clock_mode: lockstep
 mixing_policy:
   ros__parameters:

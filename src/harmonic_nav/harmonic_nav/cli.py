@@ -19,6 +19,8 @@ from pathlib import Path
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
+DEFAULT_TRIALS = 300
+
 
 def _die(msg: str, code: int = 2) -> None:
     print(f'hnav: error: {msg}', file=sys.stderr)
@@ -155,38 +157,127 @@ def cmd_field(args) -> int:
     return 0 if ok else 1
 
 
+def _parse_seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(x) for x in text.split(',') if x.strip()]
+    except ValueError:
+        _die(f'--seeds must be comma-separated integers like 0,1,2, got {text!r}')
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        _die(f'--seeds must be distinct non-negative integers like 0,1,2, got {text!r}')
+    return seeds
+
+
+def _check_trials(args) -> None:
+    if args.trials < 1:
+        _die(f'--trials must be a positive number of trials, got {args.trials}')
+    if args.eval_every < 1:
+        _die(f'--eval-every must be >= 1, got {args.eval_every}')
+
+
 def cmd_run(args) -> int:
-    """The main job (until learning lands): both pure controllers through the ROS graph, a table."""
-    from .runner import run_eval
+    """The main job: learn k(s) online through the ROS graph (or headless), then a comparison table."""
+    from mixing_policy.session import SessionConfig
+
+    from .training import train
+    _check_trials(args)
+    if args.resume:
+        run_dir = Path(args.resume)
+        spec_path = run_dir / 'run.json'
+        if not args.env and not args.map and spec_path.is_file():
+            try:
+                saved = json.loads(spec_path.read_text())
+                args.env = saved.get('env')
+                if args.trials == DEFAULT_TRIALS:
+                    args.trials = saved['session']['trials']
+                args.seed = saved['session']['seed']
+                args.eval_every = saved['session']['eval_every']
+            except (OSError, ValueError, KeyError) as exc:
+                _die(f'{spec_path} is unreadable: {exc}')
     env = _environment(args)
     world = _world(env)
     from .headless import check_starts
     check_starts(world, env.starts)
-    run_dir = Path(args.out or (Path('runs') / (args.name or f'{env.name}-{time.strftime("%Y%m%d-%H%M%S")}')))
+    if not args.resume:
+        run_dir = Path(args.out or (Path('runs') / (args.name or f'{env.name}-s{args.seed}-{time.strftime("%Y%m%d-%H%M%S")}')))
+    cfg = SessionConfig(trials=args.trials, eval_every=args.eval_every, seed=args.seed)
+    res = train(env, run_dir, cfg, headless=args.headless, processes=args.processes, resume=bool(args.resume),
+                quiet=args.quiet or args.json, k_map=not args.no_k_map)
+    if args.json:
+        print(json.dumps({k: v for k, v in res.items() if k != 'k_map'}))
+        return 0
+    pure, learned = res['pure'], res['learned']
+    print(f'{env.name}: time to goal (s) per star start after {res["trials"]} learning trials (via {res["via"]}, '
+          f'seed {args.seed})')
+    print(f'{"start":>16}  {"dirichlet":>10}  {"neumann":>10}  {"learned":>10}')
+    for i, st in enumerate(env.starts):
+        cells = [pure['dirichlet_times'][i], pure['neumann_times'][i], learned['times'][i]]
+        print(f'{"(%.2f, %.2f)" % st:>16}  ' + '  '.join(f'{c:>10.1f}' if c is not None else f'{"fail":>10}'
+                                                         for c in cells))
+    print(f'{"mean":>16}  {pure["dirichlet"]:>10.2f}  {pure["neumann"]:>10.2f}  {learned["mean_time_to_goal"]:>10.2f}')
+    best = min(pure['dirichlet'], pure['neumann'])
+    gain = 100 * (best - learned['mean_time_to_goal']) / best
+    print(f'learned vs better pure policy: {gain:+.1f}%; first beat both after '
+          f'{res["trials_to_beat_both"]} trials; {res["crashes_during_learning"]} crashes during learning; '
+          f'{res["wall_s"]:.0f} s')
+    print(f'run directory: {run_dir} (results.json, checkpoint.pt, run.json)')
+    return 0
+
+
+def cmd_experiment(args) -> int:
+    """Several seeds in parallel processes; mean and 95% interval of the learning curve."""
+    import subprocess
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .experiment import aggregate
+    _check_trials(args)
+    seeds = _parse_seeds(args.seeds)
+    env = _environment(args)
+    _world(env)                                   # validate map, goal and stars before spawning anything
+    out = Path(args.out or (Path('runs') / f'experiment-{env.name}-{time.strftime("%Y%m%d-%H%M%S")}'))
     try:
-        run_dir.mkdir(parents=True, exist_ok=True)
+        out.mkdir(parents=True, exist_ok=False)
     except OSError as exc:
-        _die(f'cannot create run directory {run_dir}: {exc.strerror}')
-    results = {}
-    for policy, k in (('dirichlet', 0.0), ('neumann', 1.0)):
-        print(f'[hnav] {env.name}: {policy} from {len(env.starts)} starts through the ROS graph ...',
-              file=sys.stderr)
-        results[policy] = run_eval(env, k, processes=args.processes)
-    summary = {'env': env.name, 'via': 'ros', 'seed': args.seed, 'policies': results}
-    (run_dir / 'results.json').write_text(json.dumps(summary, indent=1))
-    print(f'{env.name}: time to goal (s) per star start')
-    print(f'{"start":>16}  {"dirichlet":>10}  {"neumann":>10}')
-    for i, s in enumerate(env.starts):
-        cells = []
-        for policy in results:
-            r = results[policy][i]
-            cells.append(f'{r["time_to_goal"]:.1f}' if r['outcome'] == 'goal' else r['outcome'])
-        print(f'{"(%.2f, %.2f)" % s:>16}  {cells[0]:>10}  {cells[1]:>10}')
-    for policy, rs in results.items():
-        times = [r['time_to_goal'] for r in rs if r['outcome'] == 'goal']
-        mean = sum(times) / len(times) if times else math.nan
-        print(f'{policy:>10}: mean {mean:.2f} s, {sum(r["outcome"] == "crash" for r in rs)} crashes')
-    print(f'results written to {run_dir / "results.json"}')
+        _die(f'cannot create experiment directory {out}: {exc.strerror}')
+    env_args = ['--env', args.env] if args.env else ['--map', args.map, '--goal', args.goal]
+    if args.starts:
+        env_args += ['--starts', args.starts]
+    for item in args.param:
+        env_args += ['-p', item]
+    jobs = max(1, min(args.jobs or (os.cpu_count() or 1), len(seeds)))
+    base_domain = 100 + (os.getpid() % 50) * 2
+
+    def one(i_seed):
+        i, seed = i_seed
+        cmd = [sys.executable, '-m', 'harmonic_nav.cli', 'run', *env_args, '--trials', str(args.trials),
+               '--eval-every', str(args.eval_every), '--seed', str(seed), '--out', str(out / f'seed_{seed}'),
+               '--json', '--no-k-map'] + (['--headless'] if args.headless else [])
+        envvars = dict(os.environ, ROS_DOMAIN_ID=str((base_domain + i) % 230 + 1))
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=envvars)
+        if proc.returncode != 0:
+            raise RuntimeError(f'seed {seed} failed: {proc.stderr.strip().splitlines()[-1] if proc.stderr else proc.returncode}')
+        return json.loads(proc.stdout)
+
+    print(f'[hnav] {len(seeds)} seeds x {args.trials} trials on {env.name}, {jobs} at a time '
+          f'({"headless" if args.headless else "through the ROS graph"}) ...', file=sys.stderr)
+    with ThreadPoolExecutor(jobs) as pool:
+        try:
+            per_seed = list(pool.map(one, enumerate(seeds)))
+        except RuntimeError as exc:
+            _die(str(exc), code=1)
+    summary = aggregate(env.name, per_seed, via='headless' if args.headless else 'ros')
+    (out / 'experiment.json').write_text(json.dumps(summary, indent=1))
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f'{env.name}: {len(seeds)} seeds, pure dirichlet {summary["pure"]["dirichlet"]:.2f} s, '
+              f'neumann {summary["pure"]["neumann"]:.2f} s')
+        print(f'{"trials":>7}  {"mean":>7}  {"95% interval":>17}')
+        for p in summary['curve']:
+            print(f'{p["trials"]:>7}  {p["mean"]:>7.2f}  [{p["ci95"][0]:>6.2f}, {p["ci95"][1]:>6.2f}]')
+        print(f'trials to beat both (upper 95% bound below the better pure policy): '
+              f'{summary["trials_to_beat_both_ci"]}; per seed: {summary["trials_to_beat_both_per_seed"]}; '
+              f'crashes during learning: {summary["crashes_during_learning"]}')
+        print(f'written to {out / "experiment.json"}')
     return 0
 
 
@@ -228,12 +319,30 @@ def build_parser() -> argparse.ArgumentParser:
     env_args(p, starts=False)
     p.set_defaults(func=cmd_field)
 
-    p = sub.add_parser('run', help='the main job')
+    def learn_args(p):
+        p.add_argument('--trials', type=int, default=DEFAULT_TRIALS, help=f'learning trials (default {DEFAULT_TRIALS})')
+        p.add_argument('--eval-every', type=int, default=25, help='greedy evaluation every N trials (default 25)')
+        p.add_argument('--headless', action='store_true', help='the ROS-free cores in one loop (same numbers)')
+
+    p = sub.add_parser('run', help='the main job: learn k(s) online, then compare with both pure policies')
     env_args(p)
-    p.add_argument('--name', help='run name (default: <env>-<timestamp>)')
+    learn_args(p)
+    p.add_argument('--name', help='run name (default: <env>-s<seed>-<timestamp>)')
     p.add_argument('--out', help='run directory (default: runs/<name>)')
+    p.add_argument('--resume', metavar='RUN_DIR', help='continue the run in RUN_DIR from its checkpoint')
     p.add_argument('--processes', action='store_true', help='each node in its own process')
+    p.add_argument('--quiet', action='store_true', help='no progress bar')
+    p.add_argument('--no-k-map', action='store_true', help='skip the zero-velocity k map in results.json')
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser('experiment', help='several seeds in parallel; mean and 95%% interval')
+    env_args(p)
+    learn_args(p)
+    p.add_argument('--seeds', default='0,1,2,3,4', help='comma-separated seeds (default 0,1,2,3,4)')
+    p.add_argument('--jobs', type=int, default=None, help='parallel processes (default: the number of cores)')
+    p.add_argument('--out', help='experiment directory (default: runs/experiment-<env>-<timestamp>)')
+    p.set_defaults(func=cmd_experiment)
+
     p = sub.add_parser('params', help='print every node parameter (Markdown)')
     p.set_defaults(func=cmd_params)
     return parser
@@ -241,6 +350,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    import torch
+    torch.set_num_threads(1)      # tiny tensors: threads only add overhead (and noise to timings)
     from harmonic_field.fields import FieldError
     from harmonic_field.maps import MapError
 
@@ -255,6 +366,8 @@ def main(argv=None) -> int:
     except (EnvError, MapError, FieldError) as exc:
         _die(str(exc))
     except RunnerError as exc:
+        _die(str(exc), code=1)
+    except RuntimeError as exc:
         _die(str(exc), code=1)
     except ValueError as exc:
         _die(str(exc))

@@ -37,12 +37,13 @@ class RunnerError(RuntimeError):
 
 
 class ResultCollector(Node):
-    """Listens to /diagnostics for the policy node's per-trial results and its 'done'."""
+    """Listens to /diagnostics for the policy node's per-trial results and its 'done' (or 'failed')."""
 
     def __init__(self, **kwargs):
         super().__init__('hnav_runner', **kwargs)
         self.trials: list[dict] = []
         self.done = False
+        self.failed = ''
         self.sub = self.create_subscription(DiagnosticArray, qos.DIAGNOSTICS, self.callback, qos.EVENTS)
 
     def callback(self, msg: DiagnosticArray) -> None:
@@ -50,12 +51,16 @@ class ResultCollector(Node):
             v = {kv.key: kv.value for kv in st.values}
             if st.name == 'mixing_policy/trial':
                 ttg = v.get('time_to_goal', 'None')
-                self.trials.append({'start': [float(v['start_x']), float(v['start_y'])] if v.get('start_x') else None,
-                                    'outcome': v['outcome'],
-                                    'time_to_goal': None if ttg == 'None' else float(ttg),
-                                    'steps': int(v['steps'])})
-            elif st.name == 'mixing_policy/session' and st.message == 'done':
-                self.done = True
+                v.update(start=[float(v['start_x']), float(v['start_y'])] if v.get('start_x') else None,
+                         time_to_goal=None if ttg == 'None' else float(ttg), steps=int(v['steps']))
+                for key in ('start_x', 'start_y', 'index', 'k'):
+                    v.pop(key, None)
+                self.trials.append(v)
+            elif st.name == 'mixing_policy/session':
+                if st.message == 'done':
+                    self.done = True
+                elif st.message == 'failed':
+                    self.failed = v.get('reason', 'failed')
 
 
 @dataclass
@@ -140,9 +145,11 @@ def run_eval(env: Environment, k: float, *, processes: bool = False, domain_id: 
     graph = start_graph(env, ['-p', f'mixing_policy:k:={float(k)!r}', '-p', 'mixing_policy:mode:=eval'],
                         processes=processes, domain_id=domain_id)
     try:
-        if not graph.spin_until(lambda: graph.collector.done, timeout):
+        if not graph.spin_until(lambda: graph.collector.done or graph.collector.failed, timeout):
             raise RunnerError(f'the graph did not finish {n} trials within {timeout:.0f} s '
                               f'({len(graph.collector.trials)} done)')
-        return list(graph.collector.trials)
+        if graph.collector.failed:
+            raise RunnerError(f'the policy node stopped: {graph.collector.failed}')
+        return [{k: t[k] for k in ('start', 'outcome', 'time_to_goal', 'steps')} for t in graph.collector.trials]
     finally:
         graph.shutdown()

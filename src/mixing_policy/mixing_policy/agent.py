@@ -50,3 +50,43 @@ class FixedMixAgent:
 
     def end_trial(self, outcome: str, pos: np.ndarray, vel: np.ndarray) -> None:
         pass
+
+
+class FixedSchedule:
+    """One trial of a :class:`FixedMixAgent` from every start: the same interface as a learning session.
+
+    ``next_trial() -> Trial | None``, ``act(pos, vel) -> (acc, k)``, ``end_trial(outcome, pos, vel, steps,
+    time) -> record``, ``done``.
+    """
+
+    def __init__(self, agent: FixedMixAgent, starts):
+        from .session import Trial
+        self.agent = agent
+        self.trials = [Trial('fixed', (float(x), float(y)), (0.0, 0.0), i, i) for i, (x, y) in enumerate(starts)]
+        self.next_index = 0
+        self.current = None
+        self.records: list[dict] = []
+
+    @property
+    def done(self) -> bool:
+        return self.current is None and self.next_index >= len(self.trials)
+
+    def next_trial(self):
+        if self.current is None and self.next_index < len(self.trials):
+            self.current = self.trials[self.next_index]
+            self.agent.begin_trial(np.asarray(self.current.pos), np.zeros(2))
+        return self.current
+
+    def act(self, pos, vel):
+        return self.agent.act(np.asarray(pos, float), np.asarray(vel, float))
+
+    def end_trial(self, outcome: str, pos, vel, steps: int, time: float) -> dict:
+        trial = self.current
+        self.agent.end_trial(outcome, np.asarray(pos, float), np.asarray(vel, float))
+        rec = {'kind': 'fixed', 'index': trial.index, 'star': trial.star, 'start': list(trial.pos),
+               'start_vel': [0.0, 0.0], 'outcome': outcome, 'steps': int(steps),
+               'time_to_goal': float(time) if outcome == 'goal' else None}
+        self.records.append(rec)
+        self.current = None
+        self.next_index += 1
+        return rec

@@ -60,8 +60,8 @@ class LearnerConfig:
     """Starting points of the gradient ascent on k (spread over [0, 1])."""
     inversion_iters: int = 12
     """Gradient-ascent iterations per inversion."""
-    inversion_lr: float = 0.05
-    """Gradient-ascent step on k (Adam-free: plain ascent on a normalised gradient)."""
+    inversion_lr: float = 0.1
+    """First gradient-ascent step on k (sign of the gradient; the step shrinks by 0.6 per iteration)."""
     dense_k: int = 41
     """Points of the dense k grid that cross-checks the inversion."""
 
@@ -85,8 +85,8 @@ class LearnerConfig:
 def linear_schedule(start: float, end: float, duration: int, t: int) -> float:
     """Linear interpolation from start to end over ``duration`` steps, then constant.
 
-    >>> linear_schedule(0.3, 0.05, 200, 0), linear_schedule(0.3, 0.05, 200, 100), linear_schedule(0.3, 0.05, 200, 999)
-    (0.3, 0.175, 0.05)
+    >>> [round(linear_schedule(0.3, 0.05, 200, t), 6) for t in (0, 100, 999)]
+    [0.3, 0.175, 0.05]
     """
     frac = min(max(t, 0) / max(duration, 1), 1.0)
     return start + frac * (end - start)
@@ -193,8 +193,9 @@ class HarmonicLearner:
             q = self.net.k_features(k) @ a
             (grad,) = torch.autograd.grad(q.sum(), k)
             with torch.no_grad():
-                k += lr * torch.sign(grad)
+                k += lr * torch.sign(grad)       # sign ascent with a halving step: bisects onto the peak
                 k.clamp_(0.0, 1.0)
+            lr *= 0.6
         with torch.no_grad():
             q_asc = self.net.k_features(k) @ a
             i = int(torch.argmax(q_asc))
@@ -206,6 +207,30 @@ class HarmonicLearner:
             self.stats['inversion_disagreements'] += 1
             k_asc, q_best = float(self._dense[j]), float(q_dense[j])
         return k_asc, q_best + self.v0(pos)
+
+    def greedy_batch(self, states: np.ndarray) -> np.ndarray:
+        """Greedy k for many states at once, shape (N, 4) = x, y, vx, vy in metres and m/s (same method)."""
+        x0, y0, w, h = self.bounds
+        st = torch.as_tensor(np.asarray(states, float))
+        norm = torch.stack([(st[:, 0] - x0) / w, (st[:, 1] - y0) / h, st[:, 2] / self.v_max, st[:, 3] / self.v_max], 1)
+        with torch.no_grad():
+            a = self.net.state_features(norm) @ self.net.weight                          # (N, n_k)
+            k = self._starts.repeat(len(st), 1)                                          # (N, S)
+            lr = self.cfg.inversion_lr
+            eps = 1e-6
+            for _ in range(self.cfg.inversion_iters):
+                grad = (self.net.k_features(k + eps) * a[:, None]).sum(-1) - (self.net.k_features(k - eps) * a[:, None]).sum(-1)
+                k = (k + lr * torch.sign(grad)).clamp(0.0, 1.0)
+                lr *= 0.6
+            q = (self.net.k_features(k) * a[:, None]).sum(-1)
+            best = q.argmax(1)
+            k_best = k[torch.arange(len(st)), best]
+            q_best = q[torch.arange(len(st)), best]
+            qd = a @ self._dense_psi.T                                                    # (N, dense_k)
+            j = qd.argmax(1)
+            better = qd[torch.arange(len(st)), j] > q_best + 1e-9
+            k_best = torch.where(better, self._dense[j], k_best)
+        return k_best.numpy()
 
     # -- learning -----------------------------------------------------------------------------
     def features(self, pos, vel, k: float) -> torch.Tensor:

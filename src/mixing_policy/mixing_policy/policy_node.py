@@ -6,12 +6,18 @@ Publishes: /cmd_accel (geometry_msgs/AccelStamped, stamp = the /odom stamp it an
   (std_msgs/Float32), /sim/set_state (nav_msgs/Odometry: start of a trial) and /diagnostics (one
   'mixing_policy/trial' status per finished trial, 'mixing_policy/session' when the schedule is done).
 
-mode 'eval' runs one trial from every start in ``starts`` (flat [x0, y0, x1, y1, ...]) and stops;
-mode 'idle' only controls whatever trial someone else starts (e.g. with /initialpose).
+mode 'eval' runs one trial of the fixed-k mixture from every start in ``starts`` (flat
+[x0, y0, x1, y1, ...]) and stops; mode 'learn' runs a :class:`mixing_policy.session.LearningSession`
+(baselines, random-start learning trials, greedy evaluations from the stars) and writes a checkpoint
+after every trial (atomically: write, then rename) and the session's results when it is done;
+mode 'idle' only controls whatever trial someone else starts (e.g. with /initialpose), with fixed k.
 """
 from __future__ import annotations
 
+import json
+import os
 import time
+from dataclasses import fields as dc_fields
 
 import numpy as np
 import rclpy
@@ -25,28 +31,43 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Float32, Float32MultiArray
 
-from .agent import FixedMixAgent
+import torch
+
+from .agent import FixedMixAgent, FixedSchedule
 from .controller import ControllerParams, FieldSampler, MixedController
+from .learner import LearnerConfig
+from .session import GridInfo, LearningSession, SessionConfig
 
 PARAMS = (
-    ParamSpec('k', 0.0, 'Mixing coefficient: 0 = Dirichlet, 1 = Neumann.', range=(0.0, 1.0)),
+    ParamSpec('k', 0.0, 'Mixing coefficient of the fixed policy (eval, idle): 0 = Dirichlet, 1 = Neumann.',
+              range=(0.0, 1.0)),
     ParamSpec('v_max', 1.0, 'Cruise speed the PD controller tracks (m/s).', range=(1e-3, 100.0)),
     ParamSpec('a_max', 1.0, 'Largest acceleration norm the controller commands (m/s^2).', range=(1e-3, 100.0)),
     ParamSpec('dt', 0.1, 'Control period (s): must equal the sim\'s dt (the safety filter looks one step '
               'ahead).', range=(1e-4, 1.0)),
+    ParamSpec('max_steps', 1500, 'The sim\'s timeout in steps (a failed evaluation counts as that long).',
+              range=(1, 10_000_000)),
     ParamSpec('kp', 3.0, 'PD gain on the velocity error (1/s).', range=(1e-3, 1000.0)),
     ParamSpec('brake_fraction', 0.8, 'Fraction of a_max the braking governor plans with.', range=(0.01, 1.0)),
     ParamSpec('margin', 0.1, 'Distance (m) the governor keeps from configuration-space walls.',
               range=(0.0, 10.0)),
     ParamSpec('governor', 'directional', 'Braking governor: directional, isotropic or off.',
               choices=('directional', 'isotropic', 'off')),
-    ParamSpec('mode', 'eval', 'eval: one trial from each start, then stop; idle: control only.',
-              choices=('eval', 'idle')),
-    ParamSpec('starts', [], 'Trial starts, flat [x0, y0, x1, y1, ...] (m).'),
+    ParamSpec('mode', 'eval', 'eval: fixed k from each start, then stop; learn: learn k(s) online; '
+              'idle: control only.', choices=('eval', 'learn', 'idle')),
+    ParamSpec('starts', [], 'Star starts, flat [x0, y0, x1, y1, ...] (m).'),
+    ParamSpec('trials', 300, 'learn: learning trials.', range=(1, 10_000_000)),
+    ParamSpec('eval_every', 25, 'learn: greedy evaluation from the stars after this many trials.',
+              range=(1, 10_000_000)),
+    ParamSpec('seed', 0, 'learn: seed of start draws and exploration.', range=(0, 2**31 - 1)),
+    ParamSpec('checkpoint', '', 'learn: checkpoint file, rewritten after every trial ("" = none).'),
+    ParamSpec('resume', False, 'learn: continue from the checkpoint file.'),
+    ParamSpec('results', '', 'learn: JSON file the session results are written to when done ("" = none).'),
     ParamSpec('resend_timeout', 1.0, 'Re-send a trial start after this long without an answer (wall s).',
               range=(0.01, 60.0)),
     ParamSpec('frame_id', 'map', 'Frame of the start states.'),
-)
+) + tuple(ParamSpec(f'learner.{f.name}', f.default, f'Learner hyperparameter (see LearnerConfig.{f.name}).')
+          for f in dc_fields(LearnerConfig))
 
 
 def status(name: str, message: str, values: dict, level=DiagnosticStatus.OK) -> DiagnosticStatus:
@@ -54,27 +75,43 @@ def status(name: str, message: str, values: dict, level=DiagnosticStatus.OK) -> 
                             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
 
 
+def atomic_save(obj, path: str) -> None:
+    """torch.save to ``path`` via a temporary file and a rename: a torn checkpoint is never seen."""
+    tmp = f'{path}.tmp'
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
 class PolicyNode(Node):
-    """Thin adapter around :class:`mixing_policy.controller.MixedController` and an agent."""
+    """Thin adapter: grids -> controller; a schedule (fixed k or learning session) drives the trials."""
 
     def __init__(self, **kwargs):
         super().__init__('mixing_policy', **kwargs)
+        torch.set_num_threads(1)          # per-step tensors are tiny: threads only add latency
         p = self.p = declare_parameters(self, PARAMS)
         self.cparams = ControllerParams(v_max=p['v_max'], a_max=p['a_max'], kp=p['kp'],
                                         brake_fraction=p['brake_fraction'], margin=p['margin'],
                                         governor=p['governor'], dt=p['dt'])
-        flat = p['starts'] if p['mode'] == 'eval' else []
+        self.learner_cfg = LearnerConfig(**{f.name: p[f'learner.{f.name}'] for f in dc_fields(LearnerConfig)})
+        self.session_cfg = SessionConfig(trials=p['trials'], eval_every=p['eval_every'], seed=p['seed'])
+        if p['resume'] and not p['checkpoint']:
+            raise ValueError('mixing_policy: resume needs a checkpoint file')
+        flat = p['starts']
         if len(flat) % 2:
             raise ValueError(f'mixing_policy: starts must hold x, y pairs, got {len(flat)} numbers')
         self.starts = [(float(flat[i]), float(flat[i + 1])) for i in range(0, len(flat), 2)]
+        if p['mode'] == 'learn' and not self.starts:
+            raise ValueError('mixing_policy: mode learn needs star starts')
         self.grids: dict[str, np.ndarray] = {}
-        self.agent: FixedMixAgent | None = None
-        self.next_start = 0
-        self.requested = None          # (x, y) of the start we asked for, until its reset event
+        self.map_info = None
+        self.controller: MixedController | None = None
+        self.schedule = None            # FixedSchedule | LearningSession
+        self.idle_agent: FixedMixAgent | None = None
+        self.requested = None           # the Trial we asked the sim for, until it answers
         self.requested_at = 0.0
         self.in_trial = False
-        self.results: list[dict] = []
         self.done = False
+        self.results: list[dict] = []
 
         self._cmd_msg = AccelStamped()
         self._k_msg = Float32()
@@ -83,14 +120,9 @@ class PolicyNode(Node):
         self.start_pub = self.create_publisher(Odometry, qos.SET_STATE, qos.RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS, qos.EVENTS)
         self.grid_subs = [
-            self.create_subscription(Float32MultiArray, qos.GRADIENT['dirichlet'],
-                                     lambda m: self.grid_callback('dirichlet', m), qos.LATCHED),
-            self.create_subscription(Float32MultiArray, qos.GRADIENT['neumann'],
-                                     lambda m: self.grid_callback('neumann', m), qos.LATCHED),
-            self.create_subscription(Float32MultiArray, qos.CLEARANCE,
-                                     lambda m: self.grid_callback('clearance', m), qos.LATCHED),
-        ]
-        self.map_info = None
+            self.create_subscription(Float32MultiArray, topic, lambda m, n=name: self.grid_callback(n, m), qos.LATCHED)
+            for name, topic in (('dirichlet', qos.GRADIENT['dirichlet']), ('neumann', qos.GRADIENT['neumann']),
+                                ('clearance', qos.CLEARANCE))]
         self.map_sub = self.create_subscription(OccupancyGrid, qos.MAP, self.map_callback, qos.LATCHED)
         self.odom_sub = self.create_subscription(Odometry, qos.ODOM, self.odom_callback, qos.RELIABLE)
         self.event_sub = self.create_subscription(DiagnosticStatus, qos.EPISODE_EVENT, self.event_callback, qos.EVENTS)
@@ -100,7 +132,7 @@ class PolicyNode(Node):
     def map_callback(self, msg: OccupancyGrid) -> None:
         self.map_info = (float(msg.info.resolution), (msg.info.origin.position.x, msg.info.origin.position.y),
                          (int(msg.info.height), int(msg.info.width)))
-        self.build_agent()
+        self.build()
 
     def grid_callback(self, name: str, msg: Float32MultiArray) -> None:
         try:
@@ -108,9 +140,9 @@ class PolicyNode(Node):
         except ValueError as exc:
             self.get_logger().error(f'{name} grid rejected: {exc}')
             return
-        self.build_agent()
+        self.build()
 
-    def build_agent(self) -> None:
+    def build(self) -> None:
         if self.map_info is None or len(self.grids) < 3:
             return
         res, origin, shape = self.map_info
@@ -119,34 +151,57 @@ class PolicyNode(Node):
             return
         sampler = FieldSampler(self.grids['dirichlet'], self.grids['neumann'], self.grids['clearance'],
                                res, origin)
-        self.agent = FixedMixAgent(MixedController(sampler, self.cparams), float(self.p['k']))
+        self.controller = MixedController(sampler, self.cparams)
+        self.idle_agent = FixedMixAgent(self.controller, float(self.p['k']))
+        if self.schedule is not None:
+            return                      # new grids (a new goal) keep the running schedule
+        if self.p['mode'] == 'eval':
+            self.schedule = FixedSchedule(self.idle_agent, self.starts)
+        elif self.p['mode'] == 'learn':
+            grid = GridInfo(self.grids['dirichlet'], self.grids['neumann'], self.grids['clearance'], res, origin,
+                            self.cparams.v_max)
+            session = LearningSession(self.controller, grid, self.starts, self.session_cfg, self.learner_cfg,
+                                      dt=self.p['dt'], max_steps=self.p['max_steps'])
+            if self.p['resume']:
+                session.load_state_dict(torch.load(self.p['checkpoint'], weights_only=False))
+                self.get_logger().info(f'resumed from {self.p["checkpoint"]} after {session.learn_done} trials')
+            self.schedule = session
 
     # -- trials -------------------------------------------------------------------------------
     def drive(self) -> None:
         """Timer: start the next trial once everything is there; re-send an unanswered start."""
-        if self.p['mode'] != 'eval' or self.done or self.agent is None or self.in_trial:
+        if self.schedule is None or self.done or self.in_trial:
             return
         if self.start_pub.get_subscription_count() == 0:
             return
-        now = time.monotonic()
         if self.requested is not None:
-            if now - self.requested_at > self.p['resend_timeout']:
+            if time.monotonic() - self.requested_at > self.p['resend_timeout']:
                 self.send_start(self.requested)
             return
-        if self.next_start >= len(self.starts):
+        trial = self.schedule.next_trial()
+        if trial is None:
             self.done = True
-            self.publish_session()
+            self.finish_session()
             return
-        self.send_start(self.starts[self.next_start])
+        self.send_start(trial)
 
-    def send_start(self, xy) -> None:
+    def send_start(self, trial) -> None:
         msg = Odometry()
         msg.header.frame_id = self.p['frame_id']
-        msg.pose.pose.position.x, msg.pose.pose.position.y = xy
+        msg.pose.pose.position.x, msg.pose.pose.position.y = trial.pos
         msg.pose.pose.orientation.w = 1.0
-        self.requested = xy
+        msg.twist.twist.linear.x, msg.twist.twist.linear.y = trial.vel
+        self.requested = trial
         self.requested_at = time.monotonic()
         self.start_pub.publish(msg)
+
+    def maybe_begin_trial(self, pos: np.ndarray, vel: np.ndarray) -> None:
+        """The sim answered our start: its 'reset' event and the first /odom may come in either order."""
+        t = self.requested
+        if self.in_trial or t is None or tuple(pos) != tuple(t.pos) or tuple(vel) != tuple(t.vel):
+            return
+        self.requested = None
+        self.in_trial = True
 
     def event_callback(self, msg: DiagnosticStatus) -> None:
         v = {kv.key: kv.value for kv in msg.values}
@@ -154,66 +209,66 @@ class PolicyNode(Node):
         vel = np.array([float(v['vx']), float(v['vy'])])
         if msg.message == 'reset':
             self.maybe_begin_trial(pos, vel)
-            return
-        if msg.message == 'rejected' and self.requested is not None:
-            self.get_logger().error(f'start {self.requested} rejected by the sim: {v.get("reason", "")}')
-            self.finish_trial('rejected', v)
-            return
-        if msg.message in ('goal', 'crash', 'timeout') and self.in_trial:
-            if self.agent is not None:
-                self.agent.end_trial(msg.message, pos, vel)
-            self.finish_trial(msg.message, v)
+        elif msg.message == 'rejected' and self.requested is not None:
+            self.get_logger().error(f'start {self.requested.pos} rejected by the sim: {v.get("reason", "")}; '
+                                    'stopping')
+            self.done = True
+            self.publish_status('mixing_policy/session', 'failed', {'reason': v.get('reason', '')},
+                                DiagnosticStatus.ERROR)
+        elif msg.message in ('goal', 'crash', 'timeout') and self.in_trial:
+            self.in_trial = False
+            rec = self.schedule.end_trial(msg.message, pos, vel, int(v['steps']), float(v['time']))
+            self.results.append(rec)
+            self.publish_trial(rec)
+            if isinstance(self.schedule, LearningSession) and self.p['checkpoint']:
+                atomic_save(self.schedule.state_dict(), self.p['checkpoint'])
 
-    def finish_trial(self, outcome: str, v: dict) -> None:
-        start = self.requested if outcome == 'rejected' else (
-            self.starts[self.next_start] if self.next_start < len(self.starts) else None)
-        result = {'start': list(start) if start else None, 'outcome': outcome,
-                  'time_to_goal': float(v['time']) if outcome == 'goal' else None,
-                  'steps': int(v.get('steps', 0))}
-        self.results.append(result)
-        self.in_trial = False
-        self.requested = None
-        if self.p['mode'] == 'eval':
-            self.next_start += 1
+    def publish_status(self, name: str, message: str, values: dict, level=DiagnosticStatus.OK) -> None:
         arr = DiagnosticArray()
-        arr.status = [status('mixing_policy/trial', outcome, {
-            'index': len(self.results) - 1, 'start_x': repr(start[0]) if start else '',
-            'start_y': repr(start[1]) if start else '', 'outcome': outcome,
-            'time_to_goal': repr(result['time_to_goal']), 'steps': result['steps'], 'k': self.p['k']},
-            level=DiagnosticStatus.OK if outcome == 'goal' else DiagnosticStatus.WARN)]
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [status(name, message, values, level)]
         self.diag_pub.publish(arr)
 
-    def publish_session(self) -> None:
-        arr = DiagnosticArray()
-        arr.status = [status('mixing_policy/session', 'done', {'trials': len(self.results)})]
-        self.diag_pub.publish(arr)
+    def publish_trial(self, rec: dict) -> None:
+        values = {'index': len(self.results) - 1, 'kind': rec['kind'],
+                  'start_x': repr(rec['start'][0]), 'start_y': repr(rec['start'][1]), 'outcome': rec['outcome'],
+                  'time_to_goal': repr(rec['time_to_goal']), 'steps': rec['steps'], 'k': self.p['k']}
+        if isinstance(self.schedule, LearningSession):
+            s = self.schedule
+            values.update(trial=s.learn_done, epsilon=round(s.epsilon(), 4), crashes=s.learn_crashes,
+                          eval_points=len(s.curve),
+                          last_eval=s.curve[-1]['mean_time_to_goal'] if s.curve else '')
+        self.publish_status('mixing_policy/trial', rec['outcome'], values,
+                            DiagnosticStatus.OK if rec['outcome'] == 'goal' else DiagnosticStatus.WARN)
+
+    def finish_session(self) -> None:
+        if isinstance(self.schedule, LearningSession) and self.p['results']:
+            tmp = self.p['results'] + '.tmp'
+            with open(tmp, 'w') as fh:
+                json.dump(self.schedule.results(), fh)
+            os.replace(tmp, self.p['results'])
+        self.publish_status('mixing_policy/session', 'done', {'trials': len(self.results)})
 
     # -- control ------------------------------------------------------------------------------
-    def maybe_begin_trial(self, pos: np.ndarray, vel: np.ndarray) -> None:
-        """The sim answered our start: its 'reset' event and the first /odom may come in either order."""
-        if self.in_trial or self.requested is None or tuple(pos) != tuple(self.requested):
-            return
-        self.requested = None
-        self.in_trial = True
-        self.agent.begin_trial(pos, vel)
-
     def odom_callback(self, msg: Odometry) -> None:
-        if self.agent is None:
+        if self.controller is None:
             return
         pos = np.array([msg.pose.pose.position.x, msg.pose.pose.position.y])
         vel = np.array([msg.twist.twist.linear.x, msg.twist.twist.linear.y])
-        if self.p['mode'] == 'eval':
+        if self.p['mode'] == 'idle':
+            acc, k_used = self.idle_agent.act(pos, vel)
+        else:
             self.maybe_begin_trial(pos, vel)
             if not self.in_trial:
                 return
-        acc, k_used = self.agent.act(pos, vel)
+            acc, k_used = self.schedule.act(pos, vel)
         cmd = self._cmd_msg              # preallocated and refilled: the hot path of the loop
         cmd.header.stamp = msg.header.stamp
         cmd.header.frame_id = msg.header.frame_id
         cmd.accel.linear.x, cmd.accel.linear.y = float(acc[0]), float(acc[1])
         self.cmd_pub.publish(cmd)
         if self.k_pub.get_subscription_count():
-            self._k_msg.data = k_used
+            self._k_msg.data = float(k_used)
             self.k_pub.publish(self._k_msg)
 
 

@@ -244,16 +244,14 @@ class LearningSession:
     def k_map(self) -> list[list[float | None]]:
         """Greedy k at zero velocity in every free cell centre (None elsewhere): paper Fig. 2D / 3C."""
         g = self.grid
-        out: list[list[float | None]] = []
-        for r in range(g.shape[0]):
-            row = []
-            for c in range(g.shape[1]):
-                if g.free[r, c] and not g.goal[r, c]:
-                    row.append(round(self.learner.greedy(g.center(r, c), (0.0, 0.0))[0], 4))
-                else:
-                    row.append(None)
-            out.append(row)
-        return out
+        cells = np.argwhere(g.free & ~g.goal)
+        states = np.zeros((len(cells), 4))
+        for i, (r, c) in enumerate(cells):
+            states[i, :2] = g.center(int(r), int(c))
+        ks = self.learner.greedy_batch(states)
+        kmap = np.full(g.shape, np.nan)
+        kmap[cells[:, 0], cells[:, 1]] = np.round(ks, 4)
+        return [[None if np.isnan(v) else float(v) for v in row] for row in kmap]
 
     def results(self) -> dict:
         pure = {k: _star_mean(v, self.max_steps * self.dt) for k, v in self.baselines.items()}

@@ -1,0 +1,165 @@
+"""Learning runs: ``hnav run`` through the ROS graph (default) or headless, with checkpoint and resume.
+
+A run directory ``runs/<name>/`` holds
+  run.json        what the run is (env, seed, trials, schedule, hyperparameters, via): checked on resume
+  checkpoint.pt   the session after the last finished trial (written atomically after every trial)
+  results.json    the learning curve, the pure Dirichlet/Neumann times, crashes, the zero-velocity k map
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+from mixing_policy.learner import LearnerConfig
+from mixing_policy.policy_node import atomic_save
+from mixing_policy.session import SessionConfig
+
+from .envs import EnvError, Environment
+from .headless import build_session, build_world, run_session
+
+RESULTS_FORMAT = 1
+
+
+class RunDirError(EnvError):
+    """A run directory that cannot be used (missing, from another environment, incompatible)."""
+
+
+def learner_config(env: Environment) -> LearnerConfig:
+    """The learner hyperparameters of ``env`` (node parameters ``learner.*``, defaults from LearnerConfig)."""
+    pp = env.params['mixing_policy']
+    fields = LearnerConfig.__dataclass_fields__
+    return LearnerConfig(**{name: pp.get(f'learner.{name}', f.default) for name, f in fields.items()})
+
+
+def run_spec(env: Environment, cfg: SessionConfig, lcfg: LearnerConfig, via: str) -> dict:
+    return {'format': RESULTS_FORMAT, 'env': env.name, 'map_yaml': str(env.map_yaml), 'goal': list(env.goal),
+            'stars': [list(s) for s in env.starts], 'session': asdict(cfg), 'hyperparameters': lcfg.as_dict(),
+            'controller': {k: env.params['mixing_policy'][k] for k in
+                           ('v_max', 'a_max', 'kp', 'brake_fraction', 'margin', 'governor', 'dt')},
+            'via': via}
+
+
+def check_resume(run_dir: Path, spec: dict) -> None:
+    path = run_dir / 'run.json'
+    if not run_dir.is_dir():
+        raise RunDirError(f'resume directory {run_dir} does not exist')
+    if not path.is_file() or not (run_dir / 'checkpoint.pt').is_file():
+        raise RunDirError(f'{run_dir} holds no run.json and checkpoint.pt to resume from')
+    try:
+        saved = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise RunDirError(f'{path} is unreadable: {exc}') from None
+    if saved.get('env') != spec['env'] or saved.get('stars') != spec['stars'] or saved.get('goal') != spec['goal']:
+        raise RunDirError(f'{run_dir} is a run of environment {saved.get("env")!r}, not {spec["env"]!r}')
+    for key in ('hyperparameters', 'controller'):
+        if saved.get(key) != spec[key]:
+            raise RunDirError(f'{run_dir} was made with other {key}; resume with the same settings')
+    if saved['session']['seed'] != spec['session']['seed'] or \
+            saved['session']['eval_every'] != spec['session']['eval_every']:
+        raise RunDirError(f'{run_dir} was made with seed {saved["session"]["seed"]} and eval_every '
+                          f'{saved["session"]["eval_every"]}')
+
+
+def _progress(total: int, quiet: bool):
+    if quiet:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, desc='trials', unit='trial', file=sys.stderr, dynamic_ncols=True)
+
+
+def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool = False,
+          processes: bool = False, resume: bool = False, quiet: bool = False,
+          domain_id: int | None = None, k_map: bool = True) -> dict:
+    """Run (or resume) a learning session; write run.json, checkpoint.pt and results.json; return results."""
+    lcfg = learner_config(env)
+    via = 'headless' if headless else 'ros'
+    spec = run_spec(env, cfg, lcfg, via)
+    ckpt = run_dir / 'checkpoint.pt'
+    if resume:
+        check_resume(run_dir, spec)
+    else:
+        if ckpt.exists():
+            raise RunDirError(f'{run_dir} already holds a run; use --resume {run_dir} or another --name')
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            (run_dir / 'run.json').write_text(json.dumps(spec, indent=1))
+        except OSError as exc:
+            raise RunDirError(f'cannot write to run directory {run_dir}: {exc.strerror}') from None
+    world = build_world(env)
+    t0 = time.perf_counter()
+    bar = _progress(cfg.trials, quiet)
+    if headless:
+        session = build_session(world, cfg, lcfg)
+        if resume:
+            session.load_state_dict(torch.load(ckpt, weights_only=False))
+        if bar is not None:
+            bar.update(session.learn_done)
+
+        def on_trial(rec):
+            atomic_save(session.state_dict(), str(ckpt))
+            if bar is not None and rec['kind'] == 'learn':
+                bar.update(1)
+                if session.curve:
+                    bar.set_postfix(eval=f'{session.curve[-1]["mean_time_to_goal"]:.2f}s',
+                                    crashes=session.learn_crashes)
+        run_session(world, session, on_trial=on_trial)
+    else:
+        session = _train_ros(env, run_dir, cfg, resume, processes, domain_id, bar)
+    wall = time.perf_counter() - t0
+    if bar is not None:
+        bar.close()
+    results = session.results()
+    results.update(env=env.name, via=via, wall_s=round(wall, 3), resumed=resume, run_dir=str(run_dir),
+                   goal=list(env.goal))
+    if k_map:
+        results['k_map'] = session.k_map()
+        results['k_map_info'] = {'resolution': world.omap.resolution, 'origin': list(world.omap.origin),
+                                 'rows': world.omap.shape[0], 'cols': world.omap.shape[1],
+                                 'meaning': 'greedy k at zero velocity per cell (row 0 = bottom); null = no free cell'}
+    tmp = run_dir / 'results.json.tmp'
+    tmp.write_text(json.dumps(results))
+    os.replace(tmp, run_dir / 'results.json')
+    return results
+
+
+def _train_ros(env, run_dir, cfg, resume, processes, domain_id, bar):
+    from .runner import RunnerError, start_graph
+    ckpt = run_dir / 'checkpoint.pt'
+    args = ['-p', 'mixing_policy:mode:=learn', '-p', f'mixing_policy:trials:={cfg.trials}',
+            '-p', f'mixing_policy:eval_every:={cfg.eval_every}', '-p', f'mixing_policy:seed:={cfg.seed}',
+            '-p', f'mixing_policy:checkpoint:={ckpt}',
+            '-p', f'mixing_policy:resume:={"true" if resume else "false"}']
+    graph = start_graph(env, args, processes=processes, domain_id=domain_id)
+    try:
+        seen = [0]
+
+        def progress():
+            trials = graph.collector.trials
+            if bar is not None and len(trials) > seen[0]:
+                seen[0] = len(trials)
+                learn = [t for t in trials[-3:] if t.get('kind') == 'learn']
+                if learn and int(learn[-1]['trial']) != bar.n:
+                    bar.n = int(learn[-1]['trial'])
+                    if learn[-1].get('last_eval'):
+                        bar.set_postfix(eval=f'{float(learn[-1]["last_eval"]):.2f}s', crashes=learn[-1]['crashes'],
+                                        refresh=False)
+                    bar.refresh()
+            return graph.collector.done or bool(graph.collector.failed)
+
+        budget = 600.0 + cfg.trials * env.params['robot_sim']['max_steps'] * 0.01
+        if not graph.spin_until(progress, budget):
+            raise RunnerError(f'learning did not finish within {budget:.0f} s')
+        if graph.collector.failed:
+            raise RunnerError(f'the policy node stopped: {graph.collector.failed}')
+    finally:
+        graph.shutdown()
+    # the session itself lives in the policy node; rebuild it from its final checkpoint (same code)
+    world = build_world(env)
+    session = build_session(world, cfg, learner_config(env))
+    session.load_state_dict(torch.load(ckpt, weights_only=False))
+    return session

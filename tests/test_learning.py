@@ -1,0 +1,115 @@
+"""Learning k(s) online: through the ROS graph and headless (same curve), checkpoint, kill and resume."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from harmonic_nav.envs import load_environment
+from harmonic_nav.headless import build_session, build_world
+from harmonic_nav.training import train
+from mixing_policy.session import SessionConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.ros
+
+
+def learn_records(results_dir: Path) -> list[dict]:
+    state = torch.load(results_dir / 'checkpoint.pt', weights_only=False)
+    return state['records']
+
+
+def test_short_learning_session_through_ros_equals_headless(tmp_path, domain_id):
+    env = load_environment('two_room')
+    cfg = SessionConfig(trials=12, eval_every=6, seed=3)
+    ros = train(env, tmp_path / 'ros', cfg, quiet=True, domain_id=domain_id)
+    headless = train(env, tmp_path / 'headless', cfg, headless=True, quiet=True)
+    assert ros['via'] == 'ros' and headless['via'] == 'headless'
+    assert [p['trials'] for p in ros['curve']] == [0, 6, 12]
+    assert ros['curve'] == headless['curve'], 'one seed must give one curve through ROS and headless'
+    assert ros['pure'] == headless['pure']
+    assert learn_records(tmp_path / 'ros') == learn_records(tmp_path / 'headless')
+    assert ros['crashes_during_learning'] == 0
+    # the files of a run: results.json (with the zero-velocity k map), run.json, a loadable checkpoint
+    saved = json.loads((tmp_path / 'ros' / 'results.json').read_text())
+    assert saved['curve'] == ros['curve'] and len(saved['k_map']) == 64 and len(saved['k_map'][0]) == 128
+    ks = [v for row in saved['k_map'] for v in row if v is not None]
+    assert len(ks) > 5000 and all(0.0 <= v <= 1.0 for v in ks)
+    session = build_session(build_world(env), cfg)
+    session.load_state_dict(torch.load(tmp_path / 'ros' / 'checkpoint.pt', weights_only=False))
+    assert session.learn_done == 12 and session.done
+
+
+def hnav(*args, **kw):
+    return subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args], capture_output=True, text=True,
+                          cwd=ROOT, **kw)
+
+
+def test_killed_run_resumes_without_losing_or_repeating_a_trial(tmp_path, domain_id):
+    run_dir = tmp_path / 'run'
+    envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
+    args = ['run', '--env', 'two_room', '--trials', '16', '--eval-every', '8', '--seed', '1', '--quiet', '--no-k-map']
+    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', *args, '--out', str(run_dir)], cwd=ROOT,
+                            env=envvars, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt = run_dir / 'checkpoint.pt'
+    deadline = time.monotonic() + 120
+    done_before_kill = 0
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if ckpt.exists():
+                done_before_kill = torch.load(ckpt, weights_only=False)['learn_done']
+                if done_before_kill >= 5:
+                    break
+            time.sleep(0.2)
+        assert proc.poll() is None, 'the run finished before it could be killed'
+        assert 5 <= done_before_kill < 16
+    finally:
+        proc.send_signal(signal.SIGKILL)     # the policy node dies mid-trial, with the whole process
+        proc.wait()
+    resumed = hnav('run', '--resume', str(run_dir), '--quiet', '--json', '--no-k-map', env=envvars, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    res = json.loads(resumed.stdout)
+    assert res['resumed'] and res['trials'] == 16
+    ref = train(load_environment('two_room'), tmp_path / 'ref', SessionConfig(trials=16, eval_every=8, seed=1),
+                headless=True, quiet=True, k_map=False)
+    assert res['curve'] == ref['curve'], 'the resumed curve must equal an uninterrupted run'
+    learn = [r['index'] for r in learn_records(run_dir) if r['kind'] == 'learn']
+    assert learn == list(range(16)), 'every learning trial exactly once'
+
+
+def test_bad_learning_input_is_a_one_line_error_and_overwrites_nothing(tmp_path):
+    for args in (['run', '--env', 'two_room', '--trials', '0'], ['run', '--env', 'two_room', '--trials', '-5'],
+                 ['experiment', '--env', 'two_room', '--seeds', 'a,b'], ['experiment', '--env', 'two_room', '--seeds', ''],
+                 ['run', '--resume', str(tmp_path / 'missing')]):
+        proc = hnav(*args, timeout=120)
+        assert proc.returncode == 2, (args, proc.stderr)
+        lines = [l for l in proc.stderr.splitlines() if l.strip() and 'warning' not in l]
+        assert len(lines) == 1 and lines[0].startswith('hnav: error:'), (args, proc.stderr)
+    # a run of one environment cannot be resumed as another
+    run_dir = tmp_path / 'run'
+    train(load_environment('horseshoe'), run_dir, SessionConfig(trials=1, eval_every=1, seed=0), headless=True,
+          quiet=True, k_map=False)
+    before = {p.name: p.read_bytes() for p in run_dir.iterdir()}
+    proc = hnav('run', '--env', 'two_room', '--resume', str(run_dir), '--headless', timeout=120)
+    assert proc.returncode == 2 and 'horseshoe' in proc.stderr, proc.stderr
+    assert {p.name: p.read_bytes() for p in run_dir.iterdir()} == before, 'nothing may be overwritten'
+    # and a finished run directory is not silently reused
+    proc = hnav('run', '--env', 'horseshoe', '--out', str(run_dir), '--headless', '--trials', '1', timeout=120)
+    assert proc.returncode == 2 and 'already holds a run' in proc.stderr, proc.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('env_name', ['two_room', 'horseshoe'])
+def test_paper_reproduction_five_seeds(env_name, tmp_path):
+    """The full multi-seed reproduction (make test-all): prints the measured numbers, asserts the targets."""
+    proc = hnav('experiment', '--env', env_name, '--trials', '300', '--seeds', '0,1,2,3,4', '--headless', '--json',
+                '--out', str(tmp_path / 'exp'), timeout=3600)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(proc.stdout)
+    print(json.dumps({k: s[k] for k in ('pure', 'final', 'trials_to_beat_both_ci', 'crashes_during_learning')}))
+    assert s['crashes_during_learning'] == 0
+    assert s['trials_to_beat_both_ci'] is not None and s['trials_to_beat_both_ci'] <= 300
