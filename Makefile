@@ -39,6 +39,7 @@ test-all: setup
 bench: setup
 	./scripts/with_env.sh python benchmarks/solver.py
 	./scripts/with_env.sh python benchmarks/loop.py
+	./scripts/with_env.sh python benchmarks/learning.py
 
 clean:
 	rm -rf $(WS)/build $(WS)/install $(WS)/log

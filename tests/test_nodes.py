@@ -14,7 +14,6 @@ from harmonic_nav.envs import load_environment
 from harmonic_nav.runner import start_graph
 from mixing_policy.policy_node import PolicyNode
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import Parameter as ParameterMsg
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter

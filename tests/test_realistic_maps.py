@@ -13,7 +13,7 @@ import yaml
 from PIL import Image
 from scipy import ndimage
 
-from harmonic_field.fields import compute_fields, descent_outcome, descent_reaches_goal
+from harmonic_field.fields import compute_fields, descent_reaches_goal
 from harmonic_field.grid import inflate
 from harmonic_field.maps import load_map, obstacle_mask, occupancy_from_image
 

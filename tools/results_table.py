@@ -1,9 +1,11 @@
 #!/usr/bin/env python3
 """Print the README's results tables (Markdown) from the project's own commands.
 
-Usage: scripts/with_env.sh python tools/results_table.py
+Usage: scripts/with_env.sh python tools/results_table.py              (pure controllers and fields)
+       scripts/with_env.sh python tools/results_table.py EXPERIMENT.json... (learning, from hnav experiment)
 Runs `hnav eval --json` for both pure controllers in both environments, through the ROS graph and
-headless, and `hnav field --json`, and prints the tables exactly as the README shows them.
+headless, and `hnav field --json`, and prints the tables exactly as the README shows them; given
+experiment.json files written by `hnav experiment`, prints the learning tables instead.
 """
 import json
 import subprocess
@@ -16,7 +18,32 @@ def hnav(*args):
     return json.loads(out.stdout)
 
 
+def learning_tables(paths):
+    print('| env | via | seeds | pure Dirichlet (s) | pure Neumann (s) | learned at 300 trials: mean [95% interval] (s) | '
+          'gain vs better pure | best point | trials to beat both (upper 95% bound) | per seed | crashes |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|')
+    for path in paths:
+        s = json.load(open(path))
+        f, b = s['final'], s['best_point']
+        print(f'| {s["env"]} | {s["via"]} | {len(s["seeds"])} | {s["pure"]["dirichlet"]:.2f} | {s["pure"]["neumann"]:.2f} | '
+              f'{f["mean"]:.2f} [{f["ci95"][0]:.2f}, {f["ci95"][1]:.2f}] | {f["gain_vs_better_pure_pct"]:+.1f}% | '
+              f'{b["mean"]:.2f} at {b["trials"]} | {s["trials_to_beat_both_ci"]} | {s["trials_to_beat_both_per_seed"]} | '
+              f'{s["crashes_during_learning"]} |')
+    print()
+    for path in paths:
+        s = json.load(open(path))
+        print(f'Learning curve, {s["env"]} ({s["via"]}): trials -> mean [95% interval] of the greedy time to goal (s)')
+        print()
+        print('| ' + ' | '.join(str(p['trials']) for p in s['curve']) + ' |')
+        print('|' + '---|' * len(s['curve']))
+        print('| ' + ' | '.join(f'{p["mean"]:.2f} [{p["ci95"][0]:.2f}, {p["ci95"][1]:.2f}]' for p in s['curve']) + ' |')
+        print()
+
+
 def main():
+    if len(sys.argv) > 1:
+        learning_tables(sys.argv[1:])
+        return
     print('| env | policy | via | time to goal per star (s) | mean (s) | crashes |')
     print('|---|---|---|---|---|---|')
     for env in ('two_room', 'horseshoe'):

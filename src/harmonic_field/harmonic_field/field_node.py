@@ -12,10 +12,8 @@ from __future__ import annotations
 
 import time
 
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Float32MultiArray
 
@@ -23,6 +21,7 @@ from . import qos
 from .conversions import grid_to_msg, map_to_msg
 from .fields import FieldError, compute_fields
 from .maps import MapError, load_map
+from .node_main import spin_node
 from .ros_params import ParamSpec, declare_parameters
 
 PARAMS = (
@@ -90,20 +89,7 @@ class FieldNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = FieldNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (MapError, FieldError, ValueError) as exc:
-        print(f'harmonic_field: error: {exc}', flush=True)
-        raise SystemExit(2)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(FieldNode, 'harmonic_field', args, (MapError, FieldError, ValueError))
 
 
 if __name__ == '__main__':

@@ -70,6 +70,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from robot_sim.dynamics import _check_real as _check_real_of
 from robot_sim.dynamics import EPS_CELLS, PATH_TOL_CELLS, CollisionGrid
 from robot_sim.dynamics import _clip_xy as _clip  # the sim's own clip: both sides agree to the bit
 
@@ -96,9 +97,7 @@ ZERO_DIR = 1e-6
 
 
 def _check_real(name, value, ok, allowed):
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) \
-            or not ok(value):
-        raise ValueError(f'ControllerParams.{name} = {value!r} is out of range; allowed: {allowed}')
+    _check_real_of('ControllerParams', name, value, ok, allowed)
 
 
 @dataclass(frozen=True)

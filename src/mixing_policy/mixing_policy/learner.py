@@ -68,18 +68,33 @@ class LearnerConfig:
     def __post_init__(self):
         for name in ('n_x', 'n_y', 'n_v', 'n_k', 'decision_steps', 'epsilon_decay_trials', 'inversion_starts',
                      'inversion_iters', 'dense_k'):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f'LearnerConfig.{name} must be >= 1, got {getattr(self, name)!r}')
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f'LearnerConfig.{name} must be an integer >= 1, got {v!r}')
         checks = {'width': (0.0, 10.0), 'alpha': (0.0, 1.0), 'lam': (0.0, 1.0), 'gamma': (0.0, 1.0),
                   'epsilon_start': (0.0, 1.0), 'epsilon_end': (0.0, 1.0), 'crash_penalty': (0.0, 1e6),
                   'inversion_lr': (0.0, 1.0)}
         for name, (lo, hi) in checks.items():
             v = float(getattr(self, name))
-            if not (lo <= v <= hi) or (name in ('width', 'alpha') and v == 0.0):
-                raise ValueError(f'LearnerConfig.{name} = {v!r} is outside ({lo}, {hi}]')
+            strict = name in ('width', 'alpha')
+            if not (lo <= v <= hi) or (strict and v == 0.0):
+                raise ValueError(f'LearnerConfig.{name} = {v!r} is outside {"(" if strict else "["}{lo}, {hi}]')
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+
+def config_docs() -> dict[str, str]:
+    """The docstring line of every LearnerConfig field (for parameter descriptions and the README)."""
+    import ast
+    import inspect
+    tree = ast.parse(inspect.getsource(LearnerConfig))
+    body = tree.body[0].body
+    docs = {}
+    for node, nxt in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
+            docs[node.target.id] = ' '.join(str(nxt.value.value).split())
+    return docs
 
 
 def linear_schedule(start: float, end: float, duration: int, t: int) -> float:

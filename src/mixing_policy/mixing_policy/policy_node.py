@@ -20,14 +20,13 @@ import time
 from dataclasses import fields as dc_fields
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped
 from harmonic_field import qos
 from harmonic_field.conversions import msg_to_grid
 from harmonic_field.ros_params import ParamSpec, declare_parameters
+from harmonic_field.node_main import spin_node
 from nav_msgs.msg import OccupancyGrid, Odometry
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Float32, Float32MultiArray
 
@@ -35,7 +34,7 @@ import torch
 
 from .agent import FixedMixAgent, FixedSchedule
 from .controller import ControllerParams, FieldSampler, MixedController
-from .learner import LearnerConfig
+from .learner import LearnerConfig, config_docs
 from .session import GridInfo, LearningSession, SessionConfig
 
 PARAMS = (
@@ -66,7 +65,7 @@ PARAMS = (
     ParamSpec('resend_timeout', 1.0, 'Re-send a trial start after this long without an answer (wall s).',
               range=(0.01, 60.0)),
     ParamSpec('frame_id', 'map', 'Frame of the start states.'),
-) + tuple(ParamSpec(f'learner.{f.name}', f.default, f'Learner hyperparameter (see LearnerConfig.{f.name}).')
+) + tuple(ParamSpec(f'learner.{f.name}', f.default, 'learn: ' + config_docs()[f.name])
           for f in dc_fields(LearnerConfig))
 
 
@@ -273,20 +272,7 @@ class PolicyNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PolicyNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(f'mixing_policy: error: {exc}', flush=True)
-        raise SystemExit(2)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(PolicyNode, 'mixing_policy', args, (ValueError, OSError))
 
 
 if __name__ == '__main__':

@@ -10,6 +10,7 @@ a random velocity inside the braking envelope (the robot can always stop before 
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import asdict, dataclass
 
@@ -280,12 +281,12 @@ class LearningSession:
         """Everything needed to continue exactly where the last finished trial left off."""
         if self.current is not None:
             raise RuntimeError('checkpoint between trials only')
-        return {'format_version': FORMAT_VERSION, 'learner': self.learner.state_dict(),
+        return copy.deepcopy({'format_version': FORMAT_VERSION, 'learner': self.learner.state_dict(),
                 'rng': self.rng.bit_generator.state, 'queue': [asdict(t) for t in self.queue],
                 'learn_done': self.learn_done, 'eval_points': self.eval_points, 'records': self.records,
                 'curve': self.curve, 'baselines': self.baselines, 'learn_crashes': self.learn_crashes,
                 'learn_timeouts': self.learn_timeouts, 'eval_buffer': self._eval_buffer,
-                'session': asdict(self.cfg), 'stars': self.stars}
+                'session': asdict(self.cfg), 'stars': self.stars})   # a snapshot, not live lists
 
     def load_state_dict(self, state: dict) -> None:
         if state.get('format_version') != FORMAT_VERSION:

@@ -20,7 +20,6 @@ import math
 import time
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped, PoseStamped, PoseWithCovarianceStamped
@@ -29,8 +28,8 @@ from harmonic_field.conversions import msg_to_map
 from harmonic_field.grid import inflate
 from harmonic_field.maps import obstacle_mask
 from harmonic_field.ros_params import ParamSpec, declare_parameters
+from harmonic_field.node_main import spin_node
 from nav_msgs.msg import OccupancyGrid, Odometry
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
@@ -260,20 +259,7 @@ def event_values(status: DiagnosticStatus) -> dict[str, str]:
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:
-        print(f'robot_sim: error: {exc}', flush=True)
-        raise SystemExit(2)
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(SimNode, 'robot_sim', args, (ValueError,))
 
 
 if __name__ == '__main__':
