@@ -113,3 +113,18 @@ def test_paper_reproduction_five_seeds(env_name, tmp_path):
     print(json.dumps({k: s[k] for k in ('pure', 'final', 'trials_to_beat_both_ci', 'crashes_during_learning')}))
     assert s['crashes_during_learning'] == 0
     assert s['trials_to_beat_both_ci'] is not None and s['trials_to_beat_both_ci'] <= 300
+
+
+def test_experiment_through_ros_aggregates_seeds(tmp_path):
+    proc = hnav('experiment', '--env', 'horseshoe', '--trials', '3', '--eval-every', '3', '--seeds', '0,1', '--json',
+                '--out', str(tmp_path / 'exp'), timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(proc.stdout)
+    assert s['via'] == 'ros' and s['seeds'] == [0, 1]
+    assert [p['trials'] for p in s['curve']] == [0, 3]
+    assert s['pure']['dirichlet'] < s['pure']['neumann']
+    for p in s['curve']:
+        assert len(p['per_seed']) == 2 and p['ci95'][0] <= p['mean'] <= p['ci95'][1]
+    assert s['curve'][0]['per_seed'][0] == s['curve'][0]['per_seed'][1], 'before learning every seed is greedy on V0'
+    assert (tmp_path / 'exp' / 'experiment.json').is_file()
+    assert s['crashes_during_learning'] == 0
