@@ -98,14 +98,17 @@ def test_field_node_rejects_bad_goal_and_keeps_current(context):
 def test_sim_rejects_non_finite_commands_and_stale_stamps(domain_id):
     env = load_environment('two_room')
     start = env.starts[0]
-    graph = start_graph(env, ['-p', 'mixing_policy:mode:=idle'], domain_id=domain_id)
+    graph = start_graph(env, domain_id=domain_id, nodes=('field', 'sim'))   # this test is the controller
     sim = next(n for n in graph.nodes if n.get_name() == 'robot_sim')
     odoms = []
     graph.collector.create_subscription(Odometry, qos.ODOM, odoms.append, qos.RELIABLE)
     cmd_pub = graph.collector.create_publisher(AccelStamped, qos.CMD_ACCEL, qos.RELIABLE)
     state_pub = graph.collector.create_publisher(Odometry, qos.SET_STATE, qos.RELIABLE)
     try:
-        assert graph.spin_until(lambda: sim.sim is not None and state_pub.get_subscription_count() > 0, 10)
+        # every endpoint matched first (volatile QoS drops what is published before discovery)
+        assert graph.spin_until(lambda: sim.sim is not None and state_pub.get_subscription_count() > 0
+                                and cmd_pub.get_subscription_count() > 0
+                                and sim.odom_pub.get_subscription_count() >= 1, 10)
         req = Odometry()
         req.pose.pose.position.x, req.pose.pose.position.y = start
         state_pub.publish(req)
@@ -126,5 +129,38 @@ def test_sim_rejects_non_finite_commands_and_stale_stamps(domain_id):
         cmd_pub.publish(good)
         assert graph.spin_until(lambda: len(odoms) == 2, 5)
         assert odoms[1].twist.twist.linear.x == pytest.approx(env.params['robot_sim']['a_max'] * 0.1)
+    finally:
+        graph.shutdown()
+
+
+def test_a_resent_start_of_the_running_trial_changes_nothing(domain_id):
+    """The policy re-sends an unanswered start; if the sim had already started that trial, it only re-answers."""
+    env = load_environment('two_room')
+    start = env.starts[0]
+    graph = start_graph(env, domain_id=domain_id, nodes=('field', 'sim'))   # this test is the controller
+    sim = next(n for n in graph.nodes if n.get_name() == 'robot_sim')
+    odoms = []
+    graph.collector.create_subscription(Odometry, qos.ODOM, odoms.append, qos.RELIABLE)
+    cmd_pub = graph.collector.create_publisher(AccelStamped, qos.CMD_ACCEL, qos.RELIABLE)
+    state_pub = graph.collector.create_publisher(Odometry, qos.SET_STATE, qos.RELIABLE)
+    try:
+        # every endpoint matched first (volatile QoS drops what is published before discovery)
+        assert graph.spin_until(lambda: sim.sim is not None and state_pub.get_subscription_count() > 0
+                                and cmd_pub.get_subscription_count() > 0
+                                and sim.odom_pub.get_subscription_count() >= 1, 10)
+        req = Odometry()
+        req.pose.pose.position.x, req.pose.pose.position.y = start
+        state_pub.publish(req)
+        assert graph.spin_until(lambda: len(odoms) == 1, 5)
+        cmd = AccelStamped()
+        cmd.header.stamp = odoms[0].header.stamp
+        cmd.accel.linear.y = 1.0
+        cmd_pub.publish(cmd)
+        assert graph.spin_until(lambda: len(odoms) == 2, 5)
+        state_pub.publish(req)                                   # the same start again, mid-trial
+        assert graph.spin_until(lambda: len(odoms) == 3, 5)
+        assert sim.trial == 1 and sim.sim.steps == 1, 'the running trial must not restart'
+        assert odoms[2].header.stamp == odoms[1].header.stamp
+        assert odoms[2].pose.pose.position.y == odoms[1].pose.pose.position.y != start[1]
     finally:
         graph.shutdown()

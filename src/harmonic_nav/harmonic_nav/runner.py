@@ -101,8 +101,12 @@ class Graph:
 
 
 def start_graph(env: Environment, extra_args: list[str] | None = None, *, processes: bool = False,
-                domain_id: int | None = None, executor: str = 'events') -> Graph:
-    """Start the field, sim and policy nodes for ``env`` (plus ``-p`` style ``extra_args``)."""
+                domain_id: int | None = None, executor: str = 'events',
+                nodes: tuple[str, ...] = ('field', 'sim', 'policy')) -> Graph:
+    """Start the field, sim and policy nodes for ``env`` (plus ``-p`` style ``extra_args``).
+
+    ``nodes`` picks a subset (tests drive the sim themselves without a policy node).
+    """
     from harmonic_field.field_node import FieldNode
     from mixing_policy.policy_node import PolicyNode
     from robot_sim.sim_node import SimNode
@@ -122,11 +126,15 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
             envvars = dict(os.environ)
             if domain_id is not None:
                 envvars['ROS_DOMAIN_ID'] = str(domain_id)
-            for mod in NODE_MODULES:
+            for key, mod in zip(('field', 'sim', 'policy'), NODE_MODULES):
+                if key not in nodes:
+                    continue
                 graph.procs.append(subprocess.Popen([sys.executable, '-m', mod] + ros_args, env=envvars,
                                                     stdout=subprocess.DEVNULL, stderr=None))
         else:
-            for cls in (FieldNode, SimNode, PolicyNode):
+            for key, cls in zip(('field', 'sim', 'policy'), (FieldNode, SimNode, PolicyNode)):
+                if key not in nodes:
+                    continue
                 node = cls(context=ctx)
                 graph.nodes.append(node)
                 executor.add_node(node)

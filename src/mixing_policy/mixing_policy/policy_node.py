@@ -111,6 +111,7 @@ class PolicyNode(Node):
         self.in_trial = False
         self.done = False
         self.results: list[dict] = []
+        self.last_answered = None       # stamp of the last /odom answered with a command
 
         self._cmd_msg = AccelStamped()
         self._k_msg = Float32()
@@ -252,6 +253,9 @@ class PolicyNode(Node):
     def odom_callback(self, msg: Odometry) -> None:
         if self.controller is None:
             return
+        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        if stamp == self.last_answered:
+            return                      # a repeat (the sim re-answered a re-sent start): act once per stamp
         pos = np.array([msg.pose.pose.position.x, msg.pose.pose.position.y])
         vel = np.array([msg.twist.twist.linear.x, msg.twist.twist.linear.y])
         if self.p['mode'] == 'idle':
@@ -261,6 +265,7 @@ class PolicyNode(Node):
             if not self.in_trial:
                 return
             acc, k_used = self.schedule.act(pos, vel)
+        self.last_answered = stamp
         cmd = self._cmd_msg              # preallocated and refilled: the hot path of the loop
         cmd.header.stamp = msg.header.stamp
         cmd.header.frame_id = msg.header.frame_id

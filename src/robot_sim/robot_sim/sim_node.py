@@ -80,6 +80,7 @@ class SimNode(Node):
         self.sim: PointMassSim | None = None
         self.active = False
         self.pending_reset = None
+        self.last_reset = None          # (pos, vel) of the running trial's start
         self.trial = 0
         self.stats = {'steps': 0, 'stale_commands': 0, 'rejected_commands': 0, 'crashes': 0, 'goals': 0,
                       'timeouts': 0}
@@ -167,9 +168,11 @@ class SimNode(Node):
         if self.sim is None:
             self.pending_reset = (pos, vel)
             return
-        if (self.active and self.sim.steps == 0 and np.array_equal(self.sim.pos, pos)
-                and np.array_equal(self.sim.vel, vel)):
-            self.publish_odom()             # a repeated request: answer again, change nothing
+        if self.active and self.last_reset is not None and np.array_equal(self.last_reset[0], pos) \
+                and np.array_equal(self.last_reset[1], vel):
+            # a re-sent start of the running trial (its answer was slow): answer with the current
+            # odometry again, change nothing (a controller ignores an /odom stamp it already answered)
+            self.publish_odom()
             return
         try:
             self.sim.reset(pos, vel)
@@ -179,6 +182,7 @@ class SimNode(Node):
             self.get_logger().warning(f'reset rejected: {exc}')
             return
         self.active = True
+        self.last_reset = (pos.copy(), vel.copy())
         self.trial += 1
         self.publish_event('reset')
         self.publish_odom()
