@@ -134,7 +134,7 @@ def test_sim_rejects_non_finite_commands_and_stale_stamps(domain_id):
 
 
 def test_a_resent_start_of_the_running_trial_changes_nothing(domain_id):
-    """The policy re-sends an unanswered start; if the sim had already started that trial, it only re-answers."""
+    """A re-sent start request (same stamp) only re-answers; an older request arriving late is ignored."""
     env = load_environment('two_room')
     start = env.starts[0]
     graph = start_graph(env, domain_id=domain_id, nodes=('field', 'sim'))   # this test is the controller
@@ -149,6 +149,7 @@ def test_a_resent_start_of_the_running_trial_changes_nothing(domain_id):
                                 and cmd_pub.get_subscription_count() > 0
                                 and sim.odom_pub.get_subscription_count() >= 1, 10)
         req = Odometry()
+        req.header.stamp.sec = 7                                 # the time of the request
         req.pose.pose.position.x, req.pose.pose.position.y = start
         state_pub.publish(req)
         assert graph.spin_until(lambda: len(odoms) == 1, 5)
@@ -157,10 +158,16 @@ def test_a_resent_start_of_the_running_trial_changes_nothing(domain_id):
         cmd.accel.linear.y = 1.0
         cmd_pub.publish(cmd)
         assert graph.spin_until(lambda: len(odoms) == 2, 5)
-        state_pub.publish(req)                                   # the same start again, mid-trial
+        state_pub.publish(req)                                   # the same request re-sent, mid-trial
         assert graph.spin_until(lambda: len(odoms) == 3, 5)
         assert sim.trial == 1 and sim.sim.steps == 1, 'the running trial must not restart'
         assert odoms[2].header.stamp == odoms[1].header.stamp
         assert odoms[2].pose.pose.position.y == odoms[1].pose.pose.position.y != start[1]
+        stale = Odometry()
+        stale.header.stamp.sec = 3                               # an older request that arrives late
+        stale.pose.pose.position.x, stale.pose.pose.position.y = env.starts[1]
+        state_pub.publish(stale)
+        assert graph.spin_until(lambda: sim.stats['stale_requests'] == 1, 5)
+        assert sim.trial == 1 and sim.sim.steps == 1 and len(odoms) == 3
     finally:
         graph.shutdown()

@@ -112,6 +112,7 @@ class PolicyNode(Node):
         self.done = False
         self.results: list[dict] = []
         self.last_answered = None       # stamp of the last /odom answered with a command
+        self.request_ns = 0             # stamp of the current start request
 
         self._cmd_msg = AccelStamped()
         self._k_msg = Float32()
@@ -183,10 +184,13 @@ class PolicyNode(Node):
             self.done = True
             self.finish_session()
             return
+        # a new request gets a new, strictly increasing stamp; a re-send keeps it (the sim tells them apart)
+        self.request_ns = max(self.request_ns + 1, time.time_ns())
         self.send_start(trial)
 
     def send_start(self, trial) -> None:
         msg = Odometry()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.request_ns, 1_000_000_000)
         msg.header.frame_id = self.p['frame_id']
         msg.pose.pose.position.x, msg.pose.pose.position.y = trial.pos
         msg.pose.pose.orientation.w = 1.0

@@ -80,10 +80,10 @@ class SimNode(Node):
         self.sim: PointMassSim | None = None
         self.active = False
         self.pending_reset = None
-        self.last_reset = None          # (pos, vel) of the running trial's start
+        self.last_request_ns = 0        # stamp of the last accepted reset request
         self.trial = 0
-        self.stats = {'steps': 0, 'stale_commands': 0, 'rejected_commands': 0, 'crashes': 0, 'goals': 0,
-                      'timeouts': 0}
+        self.stats = {'steps': 0, 'stale_commands': 0, 'rejected_commands': 0, 'stale_requests': 0, 'crashes': 0,
+                      'goals': 0, 'timeouts': 0}
         self.last_cmd = np.zeros(2)
         self.last_cmd_wall = -math.inf
 
@@ -139,11 +139,31 @@ class SimNode(Node):
             self.reset(pos, vel)
 
     def initialpose_callback(self, msg: PoseWithCovarianceStamped) -> None:
-        self.reset((msg.pose.pose.position.x, msg.pose.pose.position.y), (0.0, 0.0))
+        if self.fresh_request(msg.header.stamp):
+            self.reset((msg.pose.pose.position.x, msg.pose.pose.position.y), (0.0, 0.0))
 
     def set_state_callback(self, msg: Odometry) -> None:
-        self.reset((msg.pose.pose.position.x, msg.pose.pose.position.y),
-                   (msg.twist.twist.linear.x, msg.twist.twist.linear.y))
+        if self.fresh_request(msg.header.stamp):
+            self.reset((msg.pose.pose.position.x, msg.pose.pose.position.y),
+                       (msg.twist.twist.linear.x, msg.twist.twist.linear.y))
+
+    def fresh_request(self, stamp: Time) -> bool:
+        """Reset requests carry the time they were made; a re-sent one keeps its stamp.
+
+        A stamp equal to the last accepted one is a re-send (answered again with the current odometry,
+        nothing changes); an older one is stale (it overtook nothing: ignored); a zero stamp (a user
+        tool that does not stamp) is always accepted.
+        """
+        ns = time_to_ns(stamp)
+        if ns == 0:
+            return True
+        if ns > self.last_request_ns:
+            self.last_request_ns = ns
+            return True
+        self.stats['stale_requests'] += ns < self.last_request_ns
+        if ns == self.last_request_ns and self.active and self.sim is not None:
+            self.publish_odom()
+        return False
 
     def cmd_callback(self, msg: AccelStamped) -> None:
         acc = np.array([msg.accel.linear.x, msg.accel.linear.y], dtype=float)
@@ -168,12 +188,6 @@ class SimNode(Node):
         if self.sim is None:
             self.pending_reset = (pos, vel)
             return
-        if self.active and self.last_reset is not None and np.array_equal(self.last_reset[0], pos) \
-                and np.array_equal(self.last_reset[1], vel):
-            # a re-sent start of the running trial (its answer was slow): answer with the current
-            # odometry again, change nothing (a controller ignores an /odom stamp it already answered)
-            self.publish_odom()
-            return
         try:
             self.sim.reset(pos, vel)
         except ValueError as exc:
@@ -182,7 +196,6 @@ class SimNode(Node):
             self.get_logger().warning(f'reset rejected: {exc}')
             return
         self.active = True
-        self.last_reset = (pos.copy(), vel.copy())
         self.trial += 1
         self.publish_event('reset')
         self.publish_odom()
