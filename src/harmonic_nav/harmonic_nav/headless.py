@@ -115,11 +115,12 @@ def grid_info(world: World) -> GridInfo:
                     world.controller_params.v_max)
 
 
-def build_session(world: World, cfg: SessionConfig, learner_cfg: LearnerConfig | None = None) -> LearningSession:
-    """A learning session on ``world`` with the environment's stars."""
+def build_session(world: World, cfg: SessionConfig, learner_cfg: LearnerConfig | None = None,
+                  learner: str = 'harmonic') -> LearningSession:
+    """A learning session on ``world`` with the environment's stars (``learner``: harmonic or primitive)."""
     check_starts(world, world.env.starts)
     return LearningSession(world.controller(), grid_info(world), world.env.starts, cfg, learner_cfg,
-                           dt=world.sim_params.dt, max_steps=world.sim_params.max_steps)
+                           dt=world.sim_params.dt, max_steps=world.sim_params.max_steps, learner=learner)
 
 
 def run_session(world: World, session: LearningSession, *, on_trial=None, stop_after: int | None = None) -> None:

@@ -118,7 +118,7 @@ class RBFQNetwork(nn.Module):
     Inputs are normalised: x, y in [0, 1] over the map, vx, vy in [-1, 1] (units of v_max), k in [0, 1].
     """
 
-    def __init__(self, cfg: LearnerConfig):
+    def __init__(self, cfg: LearnerConfig, n_out: int | None = None):
         super().__init__()
         self.cfg = cfg
         self.register_buffer('cx', _centres(cfg.n_x, 0.0, 1.0))
@@ -131,7 +131,8 @@ class RBFQNetwork(nn.Module):
         self.sv = cfg.width * spacing(cfg.n_v, 2.0)
         self.sk = cfg.width * spacing(cfg.n_k, 1.0)
         self.n_state = cfg.n_x * cfg.n_y * cfg.n_v * cfg.n_v
-        self.weight = nn.Parameter(torch.zeros(self.n_state, cfg.n_k, dtype=torch.float64))
+        # one output column per k centre (harmonic learner) or per discrete action (primitive learner)
+        self.weight = nn.Parameter(torch.zeros(self.n_state, n_out or cfg.n_k, dtype=torch.float64))
 
     @staticmethod
     def _gauss(x: torch.Tensor, c: torch.Tensor, s: float) -> torch.Tensor:
@@ -173,12 +174,17 @@ class HarmonicLearner:
         self.bounds = tuple(float(b) for b in bounds)
         self.v_max = float(v_max)
         self.baseline = baseline
-        self.net = RBFQNetwork(cfg)
+        self.net = self._make_network(cfg)
         self.trace = torch.zeros_like(self.net.weight)
         self._dense = torch.linspace(0.0, 1.0, cfg.dense_k, dtype=torch.float64)
         self._dense_psi = self.net.k_features(self._dense)               # (dense_k, n_k)
         self._starts = torch.linspace(0.0, 1.0, cfg.inversion_starts, dtype=torch.float64)
         self.stats = {'updates': 0, 'inversion_disagreements': 0, 'inversions': 0}
+
+    kind = 'harmonic'
+
+    def _make_network(self, cfg: LearnerConfig) -> RBFQNetwork:
+        return RBFQNetwork(cfg)
 
     # -- representation ----------------------------------------------------------------------
     def normalise(self, pos, vel) -> torch.Tensor:
@@ -286,15 +292,77 @@ class HarmonicLearner:
 
     # -- persistence --------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        return {'weight': self.net.weight.detach().clone(), 'config': self.cfg.as_dict(), 'stats': dict(self.stats)}
+        return {'weight': self.net.weight.detach().clone(), 'config': self.cfg.as_dict(), 'stats': dict(self.stats),
+                'kind': self.kind}
 
     def load_state_dict(self, state: dict) -> None:
+        if state.get('kind', 'harmonic') != self.kind:
+            raise ValueError(f'checkpoint is of a {state.get("kind")} learner, not {self.kind}')
         if state['config'] != self.cfg.as_dict():
             raise ValueError('checkpoint was made with other learner hyperparameters')
         with torch.no_grad():
             self.net.weight.copy_(state['weight'])
         self.stats = dict(state['stats'])
         self.trace.zero_()
+
+
+#: The primitive learner's actions: a_max times {zero, the 8 compass directions} (index 0 = zero).
+PRIMITIVE_DIRECTIONS = np.array([[0.0, 0.0]] + [[np.cos(i * np.pi / 4), np.sin(i * np.pi / 4)] for i in range(8)])
+
+
+class PrimitiveLearner(HarmonicLearner):
+    """The paper's baseline: the same network family and Q(lambda) update over primitive accelerations.
+
+    Q(s, a) = V0(s) + sum_ij W_ij phi_i(s) [a == j] for the 9 actions of :data:`PRIMITIVE_DIRECTIONS`
+    (the RBF state layer of :class:`RBFQNetwork`, one output per action); greedy = argmax over the 9.
+    Everything else (traces, normalised step size, baseline, checkpoint) is inherited, not copied.
+
+    >>> cfg = LearnerConfig(n_x=2, n_y=2, n_v=1, decision_steps=1)
+    >>> learner = PrimitiveLearner(cfg, (0.0, 0.0, 1.0, 1.0), 1.0)
+    >>> learner.greedy((0.5, 0.5), (0.0, 0.0))
+    (0, 0.0)
+    """
+
+    kind = 'primitive'
+    n_actions = len(PRIMITIVE_DIRECTIONS)
+
+    def _make_network(self, cfg: LearnerConfig) -> RBFQNetwork:
+        return RBFQNetwork(cfg, n_out=self.n_actions)
+
+    def action_values(self, pos, vel) -> np.ndarray:
+        """Q(s, a) in seconds for the 9 actions."""
+        with torch.no_grad():
+            a = self.net.state_features(self.normalise(pos, vel)) @ self.net.weight
+        return a.numpy() + self.v0(pos)
+
+    def greedy(self, pos, vel) -> tuple[int, float]:
+        q = self.action_values(pos, vel)
+        i = int(np.argmax(q))
+        return i, float(q[i])
+
+    def greedy_batch(self, states: np.ndarray) -> np.ndarray:
+        x0, y0, w, h = self.bounds
+        st = torch.as_tensor(np.asarray(states, float))
+        norm = torch.stack([(st[:, 0] - x0) / w, (st[:, 1] - y0) / h, st[:, 2] / self.v_max, st[:, 3] / self.v_max], 1)
+        with torch.no_grad():
+            return (self.net.state_features(norm) @ self.net.weight).argmax(1).numpy()
+
+    def features(self, pos, vel, action) -> torch.Tensor:
+        with torch.no_grad():
+            phi = self.net.state_features(self.normalise(pos, vel))
+            onehot = torch.zeros(self.n_actions, dtype=torch.float64)
+            onehot[int(action)] = 1.0
+            return phi[:, None] * onehot[None, :]
+
+    def q_values(self, pos, vel, ks=None) -> np.ndarray:
+        return self.action_values(pos, vel)
+
+    @staticmethod
+    def acceleration(action: int, a_max: float) -> np.ndarray:
+        return a_max * PRIMITIVE_DIRECTIONS[int(action)]
+
+
+LEARNERS = {'harmonic': HarmonicLearner, 'primitive': PrimitiveLearner}
 
 
 def seed_everything(seed: int) -> np.random.Generator:

@@ -19,7 +19,7 @@ from harmonic_field.grid import geodesic_distance
 from robot_sim.dynamics import max_start_speed
 
 from .controller import MixedController
-from .learner import HarmonicLearner, LearnerConfig, linear_schedule, seed_everything
+from .learner import LEARNERS, LearnerConfig, PrimitiveLearner, linear_schedule, seed_everything
 
 FORMAT_VERSION = 1
 
@@ -90,7 +90,8 @@ class LearningSession:
     """Trial schedule + harmonic learner + PD controller for one run."""
 
     def __init__(self, controller: MixedController, grid: GridInfo, stars, cfg: SessionConfig,
-                 learner_cfg: LearnerConfig | None = None, dt: float = 0.1, max_steps: int = 1500):
+                 learner_cfg: LearnerConfig | None = None, dt: float = 0.1, max_steps: int = 1500,
+                 learner: str = 'harmonic'):
         self.controller = controller
         self.grid = grid
         self.stars = [(float(x), float(y)) for x, y in stars]
@@ -101,7 +102,10 @@ class LearningSession:
         self.dt = float(dt)
         self.max_steps = int(max_steps)
         self.rng = seed_everything(cfg.seed)
-        self.learner = HarmonicLearner(self.learner_cfg, grid.bounds, controller.params.v_max, grid.baseline)
+        if learner not in LEARNERS:
+            raise ValueError(f'unknown learner {learner!r} (one of: {", ".join(LEARNERS)})')
+        self.learner = LEARNERS[learner](self.learner_cfg, grid.bounds, controller.params.v_max, grid.baseline)
+        self.primitive = isinstance(self.learner, PrimitiveLearner)
         cp = controller.params
         # random starts: free, non-goal cells with some clearance; speed inside the braking envelope
         ok = grid.free & ~grid.goal & (grid.clearance > cp.margin + grid.resolution)
@@ -183,13 +187,18 @@ class LearningSession:
         elif self.step % self.learner_cfg.decision_steps == 0:
             k_greedy, q_greedy = self.learner.greedy(pos, vel)
             explore = trial.kind == 'learn' and self.rng.random() < self.epsilon()
-            k = float(self.rng.random()) if explore else k_greedy
+            if self.primitive:       # the action is an index into PRIMITIVE_DIRECTIONS
+                k = int(self.rng.integers(PrimitiveLearner.n_actions)) if explore else k_greedy
+            else:
+                k = float(self.rng.random()) if explore else k_greedy
             if trial.kind == 'learn' and self.prev is not None:
                 self._learn_from_prev(q_greedy, explore)
             self.k, self.exploratory = k, explore
             if trial.kind == 'learn':
                 self.prev = (pos.copy(), vel.copy(), k, self.step)
         self.step += 1
+        if self.primitive and trial.kind in ('eval', 'learn'):
+            return PrimitiveLearner.acceleration(self.k, self.controller.params.a_max), float('nan')
         acc, _info = self.controller.command(pos, vel, self.k)
         return acc, self.k
 
@@ -244,6 +253,8 @@ class LearningSession:
     # -- results ------------------------------------------------------------------------------
     def k_map(self) -> list[list[float | None]]:
         """Greedy k at zero velocity in every free cell centre (None elsewhere): paper Fig. 2D / 3C."""
+        if self.primitive:
+            raise ValueError('the primitive learner has no mixing coefficient to map')
         g = self.grid
         cells = np.argwhere(g.free & ~g.goal)
         states = np.zeros((len(cells), 4))
@@ -273,6 +284,7 @@ class LearningSession:
                 'stars': [list(s) for s in self.stars],
                 'seed': self.cfg.seed,
                 'session': asdict(self.cfg),
+                'learner': self.learner.kind,
                 'hyperparameters': self.learner_cfg.as_dict(),
                 'learner_stats': dict(self.learner.stats)}
 
