@@ -128,3 +128,39 @@ def test_experiment_through_ros_aggregates_seeds(tmp_path):
     assert s['curve'][0]['per_seed'][0] == s['curve'][0]['per_seed'][1], 'before learning every seed is greedy on V0'
     assert (tmp_path / 'exp' / 'experiment.json').is_file()
     assert s['crashes_during_learning'] == 0
+
+
+def test_compare_json_shape_on_a_tiny_budget(tmp_path):
+    proc = hnav('compare', '--env', 'two_room', '--harmonic-trials', '4', '--max-primitive-trials', '6',
+                '--primitive-eval-every', '3', '--seeds', '0', '--json', '--out', str(tmp_path / 'cmp'), timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(proc.stdout)
+    for key in ('primitive_trials_to_match', 'primitive_crashes', 'harmonic_crashes', 'asymptotic_gain_pct'):
+        assert key in s
+    assert [p['trials'] for p in s['harmonic']['curve']] == [0, 1, 2, 3, 4]
+    assert [p['trials'] for p in s['primitive']['curve']] == [0, 3, 6]
+    prim = s['primitive']['curve']
+    assert prim[0]['cumulative_crashes'] == [0] and prim[-1]['cumulative_crashes'] == [s['primitive_crashes']]
+    assert s['harmonic_crashes'] == 0
+    assert (tmp_path / 'cmp' / 'compare.md').read_text().count('|') > 20
+
+
+@pytest.mark.parametrize('args', [['--max-primitive-trials', '0'], ['--harmonic-trials', '-1'],
+                                  ['--seeds', 'x']])
+def test_compare_bad_budget_is_a_one_line_error(args):
+    proc = hnav('compare', '--env', 'two_room', *args, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.startswith('hnav: error:'), proc.stderr
+
+
+def test_unknown_learner_is_a_one_line_error():
+    proc = hnav('run', '--env', 'two_room', '--learner', 'tabular', '--headless', timeout=120)
+    assert proc.returncode == 2 and 'unknown learner' in proc.stderr, proc.stderr
+
+
+def test_primitive_learner_through_ros_equals_headless(tmp_path, domain_id):
+    env = load_environment('horseshoe')
+    cfg = SessionConfig(trials=6, eval_every=3, seed=2)
+    ros = train(env, tmp_path / 'ros', cfg, quiet=True, domain_id=domain_id, learner='primitive')
+    headless = train(env, tmp_path / 'hl', cfg, headless=True, quiet=True, learner='primitive')
+    assert ros['learner'] == 'primitive' and ros['curve'] == headless['curve']
+    assert learn_records(tmp_path / 'ros') == learn_records(tmp_path / 'hl')

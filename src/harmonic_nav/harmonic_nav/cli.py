@@ -179,6 +179,8 @@ def cmd_run(args) -> int:
 
     from .training import train
     _check_trials(args)
+    if args.learner not in ('harmonic', 'primitive'):
+        _die(f'unknown learner {args.learner!r} (harmonic or primitive)')
     if args.resume:
         run_dir = Path(args.resume)
         spec_path = run_dir / 'run.json'
@@ -186,6 +188,7 @@ def cmd_run(args) -> int:
             try:
                 saved = json.loads(spec_path.read_text())
                 args.env = saved.get('env')
+                args.learner = saved.get('learner', 'harmonic')
                 if args.trials == DEFAULT_TRIALS:
                     args.trials = saved['session']['trials']
                 args.seed = saved['session']['seed']
@@ -200,13 +203,13 @@ def cmd_run(args) -> int:
         run_dir = Path(args.out or (Path('runs') / (args.name or f'{env.name}-s{args.seed}-{time.strftime("%Y%m%d-%H%M%S")}')))
     cfg = SessionConfig(trials=args.trials, eval_every=args.eval_every, seed=args.seed)
     res = train(env, run_dir, cfg, headless=args.headless, processes=args.processes, resume=bool(args.resume),
-                quiet=args.quiet or args.json, k_map=not args.no_k_map)
+                quiet=args.quiet or args.json, k_map=not args.no_k_map, learner=args.learner)
     if args.json:
         print(json.dumps({k: v for k, v in res.items() if k != 'k_map'}))
         return 0
     pure, learned = res['pure'], res['learned']
-    print(f'{env.name}: time to goal (s) per star start after {res["trials"]} learning trials (via {res["via"]}, '
-          f'seed {args.seed})')
+    print(f'{env.name}: time to goal (s) per star start after {res["trials"]} trials of the {args.learner} learner '
+          f'(via {res["via"]}, seed {args.seed})')
     print(f'{"start":>16}  {"dirichlet":>10}  {"neumann":>10}  {"learned":>10}')
     for i, st in enumerate(env.starts):
         cells = [pure['dirichlet_times'][i], pure['neumann_times'][i], learned['times'][i]]
@@ -280,6 +283,41 @@ def cmd_experiment(args) -> int:
     return 0
 
 
+def cmd_compare(args) -> int:
+    """The paper's three-way comparison: harmonic learner vs primitive-acceleration Q-learning."""
+    from .compare import compare_learners, markdown
+    if args.harmonic_trials < 1 or args.max_primitive_trials < 1:
+        _die('--harmonic-trials and --max-primitive-trials must be positive numbers of trials')
+    if args.primitive_eval_every < 1:
+        _die(f'--primitive-eval-every must be >= 1, got {args.primitive_eval_every}')
+    seeds = _parse_seeds(args.seeds)
+    env = _environment(args)
+    _world(env)
+    out = Path(args.out or (Path('runs') / f'compare-{env.name}-{time.strftime("%Y%m%d-%H%M%S")}'))
+    try:
+        out.mkdir(parents=True, exist_ok=False)
+    except OSError as exc:
+        _die(f'cannot create comparison directory {out}: {exc.strerror}')
+    env_args = ['--env', args.env] if args.env else ['--map', args.map, '--goal', args.goal]
+    for item in args.param:
+        env_args += ['-p', item]
+    print(f'[hnav] {env.name}: harmonic {args.harmonic_trials} trials vs primitive up to '
+          f'{args.max_primitive_trials} trials, seeds {seeds} (headless) ...', file=sys.stderr)
+    try:
+        summary = compare_learners(env.name, env_args, seeds, args.harmonic_trials, args.max_primitive_trials,
+                                   args.primitive_eval_every, out, jobs=args.jobs or os.cpu_count() or 1)
+    except RuntimeError as exc:
+        _die(str(exc), code=1)
+    (out / 'compare.json').write_text(json.dumps(summary, indent=1))
+    (out / 'compare.md').write_text(markdown(summary))
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(markdown(summary))
+        print(f'written to {out}')
+    return 0
+
+
 def cmd_params(args) -> int:
     """Every node parameter as Markdown tables (the README's parameter section is this output)."""
     from harmonic_field.field_node import PARAMS as FIELD
@@ -332,6 +370,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--processes', action='store_true', help='each node in its own process')
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     p.add_argument('--no-k-map', action='store_true', help='skip the zero-velocity k map in results.json')
+    p.add_argument('--learner', default='harmonic', help='harmonic (default) or primitive (the paper\'s baseline)')
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser('experiment', help='several seeds in parallel; mean and 95%% interval')
@@ -341,6 +380,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--jobs', type=int, default=None, help='parallel processes (default: the number of cores)')
     p.add_argument('--out', help='experiment directory (default: runs/experiment-<env>-<timestamp>)')
     p.set_defaults(func=cmd_experiment)
+
+    p = sub.add_parser('compare', help='harmonic learner vs primitive-acceleration Q-learning (the paper)')
+    env_args(p, starts=False)
+    p.add_argument('--harmonic-trials', type=int, default=100, help='harmonic learning trials (default 100)')
+    p.add_argument('--max-primitive-trials', type=int, default=30000,
+                   help='budget of the primitive learner (default 30000)')
+    p.add_argument('--primitive-eval-every', type=int, default=500,
+                   help='greedy evaluation of the primitive learner every N trials (default 500)')
+    p.add_argument('--seeds', default='0,1,2', help='comma-separated seeds (default 0,1,2)')
+    p.add_argument('--jobs', type=int, default=None, help='parallel processes (default: the number of cores)')
+    p.add_argument('--out', help='output directory (default: runs/compare-<env>-<timestamp>)')
+    p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser('params', help='print every node parameter (Markdown)')
     p.set_defaults(func=cmd_params)

@@ -19,7 +19,7 @@ from mixing_policy.learner import LearnerConfig
 from mixing_policy.policy_node import atomic_save
 from mixing_policy.session import SessionConfig
 
-from .envs import EnvError, Environment
+from .envs import EnvError, Environment, yaml_value
 from .headless import build_session, build_world, run_session
 
 RESULTS_FORMAT = 1
@@ -29,15 +29,22 @@ class RunDirError(EnvError):
     """A run directory that cannot be used (missing, from another environment, incompatible)."""
 
 
-def learner_config(env: Environment) -> LearnerConfig:
+#: The primitive learner acts every control step (the paper's baseline), unless told otherwise.
+PRIMITIVE_DEFAULTS = {'decision_steps': 1}
+
+
+def learner_config(env: Environment, learner: str = 'harmonic') -> LearnerConfig:
     """The learner hyperparameters of ``env`` (node parameters ``learner.*``, defaults from LearnerConfig)."""
     pp = env.params['mixing_policy']
     fields = LearnerConfig.__dataclass_fields__
-    return LearnerConfig(**{name: pp.get(f'learner.{name}', f.default) for name, f in fields.items()})
+    defaults = PRIMITIVE_DEFAULTS if learner == 'primitive' else {}
+    return LearnerConfig(**{name: pp.get(f'learner.{name}', defaults.get(name, f.default))
+                            for name, f in fields.items()})
 
 
-def run_spec(env: Environment, cfg: SessionConfig, lcfg: LearnerConfig, via: str) -> dict:
-    return {'format': RESULTS_FORMAT, 'env': env.name, 'map_yaml': str(env.map_yaml), 'goal': list(env.goal),
+def run_spec(env: Environment, cfg: SessionConfig, lcfg: LearnerConfig, via: str, learner: str = 'harmonic') -> dict:
+    return {'format': RESULTS_FORMAT, 'env': env.name, 'learner': learner, 'map_yaml': str(env.map_yaml),
+            'goal': list(env.goal),
             'stars': [list(s) for s in env.starts], 'session': asdict(cfg), 'hyperparameters': lcfg.as_dict(),
             'controller': {k: env.params['mixing_policy'][k] for k in
                            ('v_max', 'a_max', 'kp', 'brake_fraction', 'margin', 'governor', 'dt')},
@@ -56,6 +63,8 @@ def check_resume(run_dir: Path, spec: dict) -> None:
         raise RunDirError(f'{path} is unreadable: {exc}') from None
     if saved.get('env') != spec['env'] or saved.get('stars') != spec['stars'] or saved.get('goal') != spec['goal']:
         raise RunDirError(f'{run_dir} is a run of environment {saved.get("env")!r}, not {spec["env"]!r}')
+    if saved.get('learner', 'harmonic') != spec['learner']:
+        raise RunDirError(f'{run_dir} is a run of the {saved.get("learner")} learner, not {spec["learner"]}')
     for key in ('hyperparameters', 'controller'):
         if saved.get(key) != spec[key]:
             raise RunDirError(f'{run_dir} was made with other {key}; resume with the same settings')
@@ -74,11 +83,12 @@ def _progress(total: int, quiet: bool):
 
 def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool = False,
           processes: bool = False, resume: bool = False, quiet: bool = False,
-          domain_id: int | None = None, k_map: bool = True) -> dict:
+          domain_id: int | None = None, k_map: bool = True, learner: str = 'harmonic') -> dict:
     """Run (or resume) a learning session; write run.json, checkpoint.pt and results.json; return results."""
-    lcfg = learner_config(env)
+    lcfg = learner_config(env, learner)
     via = 'headless' if headless else 'ros'
-    spec = run_spec(env, cfg, lcfg, via)
+    spec = run_spec(env, cfg, lcfg, via, learner)
+    k_map = k_map and learner == 'harmonic'
     ckpt = run_dir / 'checkpoint.pt'
     if resume:
         check_resume(run_dir, spec)
@@ -94,7 +104,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
     t0 = time.perf_counter()
     bar = _progress(cfg.trials, quiet)
     if headless:
-        session = build_session(world, cfg, lcfg)
+        session = build_session(world, cfg, lcfg, learner)
         if resume:
             session.load_state_dict(torch.load(ckpt, weights_only=False))
         if bar is not None:
@@ -109,7 +119,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
                                     crashes=session.learn_crashes)
         run_session(world, session, on_trial=on_trial)
     else:
-        session = _train_ros(env, run_dir, cfg, resume, processes, domain_id, bar)
+        session = _train_ros(env, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg)
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()
@@ -127,13 +137,18 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
     return results
 
 
-def _train_ros(env, run_dir, cfg, resume, processes, domain_id, bar):
+def _train_ros(env, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg):
     from .runner import RunnerError, start_graph
     ckpt = run_dir / 'checkpoint.pt'
-    args = ['-p', 'mixing_policy:mode:=learn', '-p', f'mixing_policy:trials:={cfg.trials}',
+    args = ['-p', 'mixing_policy:mode:=learn', '-p', f'mixing_policy:learner:={learner}',
+            '-p', f'mixing_policy:trials:={cfg.trials}',
             '-p', f'mixing_policy:eval_every:={cfg.eval_every}', '-p', f'mixing_policy:seed:={cfg.seed}',
             '-p', f'mixing_policy:checkpoint:={ckpt}',
             '-p', f'mixing_policy:resume:={"true" if resume else "false"}']
+    defaults = LearnerConfig()
+    for name in LearnerConfig.__dataclass_fields__:   # the node must use exactly this process's hyperparameters
+        if getattr(lcfg, name) != getattr(defaults, name):
+            args += ['-p', f'mixing_policy:learner.{name}:={yaml_value(getattr(lcfg, name))}']
     graph = start_graph(env, args, processes=processes, domain_id=domain_id)
     try:
         seen = [0]
@@ -160,6 +175,6 @@ def _train_ros(env, run_dir, cfg, resume, processes, domain_id, bar):
         graph.shutdown()
     # the session itself lives in the policy node; rebuild it from its final checkpoint (same code)
     world = build_world(env)
-    session = build_session(world, cfg, learner_config(env))
+    session = build_session(world, cfg, lcfg, learner)
     session.load_state_dict(torch.load(ckpt, weights_only=False))
     return session

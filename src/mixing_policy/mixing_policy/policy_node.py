@@ -55,6 +55,8 @@ PARAMS = (
     ParamSpec('mode', 'eval', 'eval: fixed k from each start, then stop; learn: learn k(s) online; '
               'idle: control only.', choices=('eval', 'learn', 'idle')),
     ParamSpec('starts', [], 'Star starts, flat [x0, y0, x1, y1, ...] (m).'),
+    ParamSpec('learner', 'harmonic', 'learn: harmonic (k(s) over the two fields) or primitive (the 9 raw '
+              'accelerations, the paper\'s baseline).', choices=('harmonic', 'primitive')),
     ParamSpec('trials', 300, 'learn: learning trials.', range=(1, 10_000_000)),
     ParamSpec('eval_every', 25, 'learn: greedy evaluation from the stars after this many trials.',
               range=(1, 10_000_000)),
@@ -162,7 +164,7 @@ class PolicyNode(Node):
             grid = GridInfo(self.grids['dirichlet'], self.grids['neumann'], self.grids['clearance'], res, origin,
                             self.cparams.v_max)
             session = LearningSession(self.controller, grid, self.starts, self.session_cfg, self.learner_cfg,
-                                      dt=self.p['dt'], max_steps=self.p['max_steps'])
+                                      dt=self.p['dt'], max_steps=self.p['max_steps'], learner=self.p['learner'])
             if self.p['resume']:
                 session.load_state_dict(torch.load(self.p['checkpoint'], weights_only=False))
                 self.get_logger().info(f'resumed from {self.p["checkpoint"]} after {session.learn_done} trials')
@@ -275,7 +277,7 @@ class PolicyNode(Node):
         cmd.header.frame_id = msg.header.frame_id
         cmd.accel.linear.x, cmd.accel.linear.y = float(acc[0]), float(acc[1])
         self.cmd_pub.publish(cmd)
-        if self.k_pub.get_subscription_count():
+        if k_used == k_used and self.k_pub.get_subscription_count():     # NaN: a primitive action, no k
             self._k_msg.data = float(k_used)
             self.k_pub.publish(self._k_msg)
 
