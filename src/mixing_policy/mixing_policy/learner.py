@@ -180,6 +180,7 @@ class HarmonicLearner:
         self._dense_psi = self.net.k_features(self._dense)               # (dense_k, n_k)
         self._starts = torch.linspace(0.0, 1.0, cfg.inversion_starts, dtype=torch.float64)
         self.stats = {'updates': 0, 'inversion_disagreements': 0, 'inversions': 0}
+        self._phi_cache: dict[tuple, torch.Tensor] = {}
 
     kind = 'harmonic'
 
@@ -192,13 +193,30 @@ class HarmonicLearner:
         return torch.tensor([(pos[0] - x0) / w, (pos[1] - y0) / h, vel[0] / self.v_max, vel[1] / self.v_max],
                             dtype=torch.float64)
 
+    def phi(self, pos, vel) -> torch.Tensor:
+        """The hidden layer's state part phi(s), cached for the last few states.
+
+        Every decision evaluates phi at the new state (greedy) and again at the previous one (the update);
+        the cache returns the very tensor computed before, so results are bit-identical, only cheaper.
+        """
+        key = (float(pos[0]), float(pos[1]), float(vel[0]), float(vel[1]))
+        hit = self._phi_cache.get(key)
+        if hit is not None:
+            return hit
+        with torch.no_grad():
+            value = self.net.state_features(self.normalise(pos, vel))
+        if len(self._phi_cache) >= 4:
+            self._phi_cache.pop(next(iter(self._phi_cache)))
+        self._phi_cache[key] = value
+        return value
+
     def v0(self, pos) -> float:
         return float(self.baseline(pos[0], pos[1])) if self.baseline is not None else 0.0
 
     def q_values(self, pos, vel, ks) -> np.ndarray:
         """Q(s, k) in seconds (baseline included) for an array of k."""
         with torch.no_grad():
-            phi = self.net.state_features(self.normalise(pos, vel))
+            phi = self.phi(pos, vel)
             a = phi @ self.net.weight
             psi = self.net.k_features(torch.as_tensor(np.asarray(ks, float)))
             return (psi @ a).numpy() + self.v0(pos)
@@ -207,7 +225,7 @@ class HarmonicLearner:
     def greedy(self, pos, vel) -> tuple[float, float]:
         """(k*, Q(s, k*)): gradient ascent on k from several starts, cross-checked on a dense grid."""
         with torch.no_grad():
-            a = self.net.state_features(self.normalise(pos, vel)) @ self.net.weight      # (n_k,)
+            a = self.phi(pos, vel) @ self.net.weight      # (n_k,)
         k = self._starts.clone().requires_grad_(True)
         lr = self.cfg.inversion_lr
         for _ in range(self.cfg.inversion_iters):
@@ -256,7 +274,7 @@ class HarmonicLearner:
     # -- learning -----------------------------------------------------------------------------
     def features(self, pos, vel, k: float) -> torch.Tensor:
         with torch.no_grad():
-            phi = self.net.state_features(self.normalise(pos, vel))
+            phi = self.phi(pos, vel)
             psi = self.net.k_features(torch.tensor(float(k), dtype=torch.float64))
             return phi[:, None] * psi[None, :]
 
@@ -332,7 +350,7 @@ class PrimitiveLearner(HarmonicLearner):
     def action_values(self, pos, vel) -> np.ndarray:
         """Q(s, a) in seconds for the 9 actions."""
         with torch.no_grad():
-            a = self.net.state_features(self.normalise(pos, vel)) @ self.net.weight
+            a = self.phi(pos, vel) @ self.net.weight
         return a.numpy() + self.v0(pos)
 
     def greedy(self, pos, vel) -> tuple[int, float]:
@@ -349,7 +367,7 @@ class PrimitiveLearner(HarmonicLearner):
 
     def features(self, pos, vel, action) -> torch.Tensor:
         with torch.no_grad():
-            phi = self.net.state_features(self.normalise(pos, vel))
+            phi = self.phi(pos, vel)
             onehot = torch.zeros(self.n_actions, dtype=torch.float64)
             onehot[int(action)] = 1.0
             return phi[:, None] * onehot[None, :]
