@@ -29,6 +29,9 @@ class RunDirError(EnvError):
     """A run directory that cannot be used (missing, from another environment, incompatible)."""
 
 
+#: Headless runs write their checkpoint at most this often (and after the last trial).
+CHECKPOINT_EVERY_S = 2.0
+
 #: The primitive learner acts every control step (the paper's baseline), unless told otherwise.
 PRIMITIVE_DEFAULTS = {'decision_steps': 1}
 
@@ -110,8 +113,14 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
         if bar is not None:
             bar.update(session.learn_done)
 
+        last_save = [time.monotonic()]
+
         def on_trial(rec):
-            atomic_save(session.state_dict(), str(ckpt))
+            # the checkpoint grows with the records: headless runs (long ones) save it at most every
+            # CHECKPOINT_EVERY_S seconds and at the end; a killed run redoes those trials identically
+            if session.done or time.monotonic() - last_save[0] >= CHECKPOINT_EVERY_S:
+                atomic_save(session.state_dict(), str(ckpt))
+                last_save[0] = time.monotonic()
             if bar is not None and rec['kind'] == 'learn':
                 bar.update(1)
                 if session.curve:
