@@ -95,79 +95,81 @@ def test_field_node_rejects_bad_goal_and_keeps_current(context):
         node.destroy_node()
 
 
-def test_sim_rejects_non_finite_commands_and_stale_stamps(domain_id):
-    env = load_environment('two_room')
-    start = env.starts[0]
-    graph = start_graph(env, domain_id=domain_id, nodes=('field', 'sim'))   # this test is the controller
-    sim = next(n for n in graph.nodes if n.get_name() == 'robot_sim')
-    odoms = []
-    graph.collector.create_subscription(Odometry, qos.ODOM, odoms.append, qos.RELIABLE)
-    cmd_pub = graph.collector.create_publisher(AccelStamped, qos.CMD_ACCEL, qos.RELIABLE)
-    state_pub = graph.collector.create_publisher(Odometry, qos.SET_STATE, qos.RELIABLE)
-    try:
+class SimDriver:
+    """The field and sim nodes without a policy node: the test itself is the controller."""
+
+    def __init__(self, domain_id):
+        self.env = load_environment('two_room')
+        self.graph = start_graph(self.env, domain_id=domain_id, nodes=('field', 'sim'))
+        self.sim = next(n for n in self.graph.nodes if n.get_name() == 'robot_sim')
+        self.odoms = []
+        node = self.graph.collector
+        node.create_subscription(Odometry, qos.ODOM, self.odoms.append, qos.RELIABLE)
+        self.cmd_pub = node.create_publisher(AccelStamped, qos.CMD_ACCEL, qos.RELIABLE)
+        self.state_pub = node.create_publisher(Odometry, qos.SET_STATE, qos.RELIABLE)
         # every endpoint matched first (volatile QoS drops what is published before discovery)
-        assert graph.spin_until(lambda: sim.sim is not None and state_pub.get_subscription_count() > 0
-                                and cmd_pub.get_subscription_count() > 0
-                                and sim.odom_pub.get_subscription_count() >= 1, 10)
-        req = Odometry()
-        req.pose.pose.position.x, req.pose.pose.position.y = start
-        state_pub.publish(req)
-        assert graph.spin_until(lambda: len(odoms) == 1, 5)
-        for bad in (math.nan, math.inf):
-            cmd = AccelStamped()
-            cmd.header.stamp = odoms[0].header.stamp
-            cmd.accel.linear.x = bad
-            cmd_pub.publish(cmd)
-        stale = AccelStamped()
-        stale.header.stamp.sec = 99
-        cmd_pub.publish(stale)
-        assert graph.spin_until(lambda: sim.stats['rejected_commands'] == 2 and sim.stats['stale_commands'] == 1, 5)
-        assert sim.stats['steps'] == 0 and len(odoms) == 1
-        good = AccelStamped()
-        good.header.stamp = odoms[0].header.stamp
-        good.accel.linear.x = 5.0                              # clipped to a_max
-        cmd_pub.publish(good)
-        assert graph.spin_until(lambda: len(odoms) == 2, 5)
-        assert odoms[1].twist.twist.linear.x == pytest.approx(env.params['robot_sim']['a_max'] * 0.1)
-    finally:
-        graph.shutdown()
+        assert self.graph.spin_until(lambda: self.sim.sim is not None
+                                     and self.state_pub.get_subscription_count() > 0
+                                     and self.cmd_pub.get_subscription_count() > 0
+                                     and self.sim.odom_pub.get_subscription_count() >= 1, 10)
 
 
-def test_a_resent_start_of_the_running_trial_changes_nothing(domain_id):
-    """A re-sent start request (same stamp) only re-answers; an older request arriving late is ignored."""
-    env = load_environment('two_room')
+@pytest.fixture
+def driver(domain_id):
+    d = SimDriver(domain_id)
+    yield d
+    d.graph.shutdown()
+
+
+def test_sim_rejects_non_finite_commands_and_stale_stamps(driver):
+    env, graph, sim, odoms = driver.env, driver.graph, driver.sim, driver.odoms
+    cmd_pub, state_pub = driver.cmd_pub, driver.state_pub
     start = env.starts[0]
-    graph = start_graph(env, domain_id=domain_id, nodes=('field', 'sim'))   # this test is the controller
-    sim = next(n for n in graph.nodes if n.get_name() == 'robot_sim')
-    odoms = []
-    graph.collector.create_subscription(Odometry, qos.ODOM, odoms.append, qos.RELIABLE)
-    cmd_pub = graph.collector.create_publisher(AccelStamped, qos.CMD_ACCEL, qos.RELIABLE)
-    state_pub = graph.collector.create_publisher(Odometry, qos.SET_STATE, qos.RELIABLE)
-    try:
-        # every endpoint matched first (volatile QoS drops what is published before discovery)
-        assert graph.spin_until(lambda: sim.sim is not None and state_pub.get_subscription_count() > 0
-                                and cmd_pub.get_subscription_count() > 0
-                                and sim.odom_pub.get_subscription_count() >= 1, 10)
-        req = Odometry()
-        req.header.stamp.sec = 7                                 # the time of the request
-        req.pose.pose.position.x, req.pose.pose.position.y = start
-        state_pub.publish(req)
-        assert graph.spin_until(lambda: len(odoms) == 1, 5)
+    req = Odometry()
+    req.pose.pose.position.x, req.pose.pose.position.y = start
+    state_pub.publish(req)
+    assert graph.spin_until(lambda: len(odoms) == 1, 5)
+    for bad in (math.nan, math.inf):
         cmd = AccelStamped()
         cmd.header.stamp = odoms[0].header.stamp
-        cmd.accel.linear.y = 1.0
+        cmd.accel.linear.x = bad
         cmd_pub.publish(cmd)
-        assert graph.spin_until(lambda: len(odoms) == 2, 5)
-        state_pub.publish(req)                                   # the same request re-sent, mid-trial
-        assert graph.spin_until(lambda: len(odoms) == 3, 5)
-        assert sim.trial == 1 and sim.sim.steps == 1, 'the running trial must not restart'
-        assert odoms[2].header.stamp == odoms[1].header.stamp
-        assert odoms[2].pose.pose.position.y == odoms[1].pose.pose.position.y != start[1]
-        stale = Odometry()
-        stale.header.stamp.sec = 3                               # an older request that arrives late
-        stale.pose.pose.position.x, stale.pose.pose.position.y = env.starts[1]
-        state_pub.publish(stale)
-        assert graph.spin_until(lambda: sim.stats['stale_requests'] == 1, 5)
-        assert sim.trial == 1 and sim.sim.steps == 1 and len(odoms) == 3
-    finally:
-        graph.shutdown()
+    stale = AccelStamped()
+    stale.header.stamp.sec = 99
+    cmd_pub.publish(stale)
+    assert graph.spin_until(lambda: sim.stats['rejected_commands'] == 2 and sim.stats['stale_commands'] == 1, 5)
+    assert sim.stats['steps'] == 0 and len(odoms) == 1
+    good = AccelStamped()
+    good.header.stamp = odoms[0].header.stamp
+    good.accel.linear.x = 5.0                              # clipped to a_max
+    cmd_pub.publish(good)
+    assert graph.spin_until(lambda: len(odoms) == 2, 5)
+    assert odoms[1].twist.twist.linear.x == pytest.approx(env.params['robot_sim']['a_max'] * 0.1)
+
+
+def test_a_resent_start_of_the_running_trial_changes_nothing(driver):
+    """A re-sent start request (same stamp) only re-answers; an older request arriving late is ignored."""
+    env, graph, sim, odoms = driver.env, driver.graph, driver.sim, driver.odoms
+    cmd_pub, state_pub = driver.cmd_pub, driver.state_pub
+    start = env.starts[0]
+    req = Odometry()
+    req.header.stamp.sec = 7                                 # the time of the request
+    req.pose.pose.position.x, req.pose.pose.position.y = start
+    state_pub.publish(req)
+    assert graph.spin_until(lambda: len(odoms) == 1, 5)
+    cmd = AccelStamped()
+    cmd.header.stamp = odoms[0].header.stamp
+    cmd.accel.linear.y = 1.0
+    cmd_pub.publish(cmd)
+    assert graph.spin_until(lambda: len(odoms) == 2, 5)
+    state_pub.publish(req)                                   # the same request re-sent, mid-trial
+    assert graph.spin_until(lambda: len(odoms) == 3, 5)
+    assert sim.trial == 1 and sim.sim.steps == 1, 'the running trial must not restart'
+    assert odoms[2].header.stamp == odoms[1].header.stamp
+    assert odoms[2].pose.pose.position.y == odoms[1].pose.pose.position.y != start[1]
+    stale = Odometry()
+    stale.header.stamp.sec = 3                               # an older request that arrives late
+    stale.pose.pose.position.x, stale.pose.pose.position.y = env.starts[1]
+    state_pub.publish(stale)
+    assert graph.spin_until(lambda: sim.stats['stale_requests'] == 1, 5)
+    assert sim.trial == 1 and sim.sim.steps == 1 and len(odoms) == 3

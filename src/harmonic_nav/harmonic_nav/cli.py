@@ -44,28 +44,31 @@ def _parse_overrides(items: list[str]) -> dict[str, dict]:
 
 
 def _environment(args):
-    from .envs import EnvError, custom_environment, load_environment, parse_starts, parse_xy
+    from .envs import custom_environment, load_environment, parse_starts, parse_xy
     overrides = _parse_overrides(getattr(args, 'param', []))
+    starts = parse_starts(args.starts) if getattr(args, 'starts', None) else None
+    goal = parse_xy(args.goal, 'goal') if getattr(args, 'goal', None) else None
     if args.map:
         if args.env:
             _die('give either --env or --map, not both')
-        if not args.goal:
+        if goal is None:
             _die('--map needs --goal X,Y')
-        starts = parse_starts(args.starts) if getattr(args, 'starts', None) else None
-        return custom_environment(args.map, parse_xy(args.goal, 'goal'), starts, overrides)
-    env = load_environment(args.env or 'two_room', overrides)
-    if getattr(args, 'starts', None):
-        from .envs import resolve
-        ov = {n: dict(v) for n, v in env.overrides.items()}
-        ov.setdefault('mixing_policy', {})['starts'] = [c for xy in parse_starts(args.starts) for c in xy]
-        env = resolve(env.params_file, ov, env.name)
-    if getattr(args, 'goal', None):
-        from .envs import resolve
-        ov = {n: dict(v) for n, v in env.overrides.items()}
-        ov.setdefault('harmonic_field', {})['goal'] = list(parse_xy(args.goal, 'goal'))
-        env = resolve(env.params_file, ov, env.name)
-    del EnvError
-    return env
+        return custom_environment(args.map, goal, starts, overrides)
+    if starts:                   # --starts and --goal win over -p, as the last word on the command line
+        overrides.setdefault('mixing_policy', {})['starts'] = [float(c) for xy in starts for c in xy]
+    if goal:
+        overrides.setdefault('harmonic_field', {})['goal'] = list(goal)
+    return load_environment(args.env or 'two_room', overrides)
+
+
+def _env_cli_args(args, starts: bool = True) -> list[str]:
+    """The environment options of ``args`` again, for the ``hnav run`` subprocesses of experiment/compare."""
+    out = ['--env', args.env] if args.env else ['--map', args.map, '--goal', args.goal]
+    if starts and getattr(args, 'starts', None):
+        out += ['--starts', args.starts]
+    for item in args.param:
+        out += ['-p', item]
+    return out
 
 
 def _world(env):
@@ -94,10 +97,7 @@ def cmd_eval(args) -> int:
     starts = env.starts
     if not starts or (args.map and not args.starts):
         starts = _random_starts(world, 5, args.seed)
-        from .envs import resolve
-        ov = {n: dict(v) for n, v in env.overrides.items()}
-        ov.setdefault('mixing_policy', {})['starts'] = [float(c) for xy in starts for c in xy]
-        env = resolve(env.params_file, ov, env.name)
+        env = env.with_overrides('mixing_policy', starts=[float(c) for xy in starts for c in xy])
         world.env = env
     check_starts(world, starts)
     t0 = time.perf_counter()
@@ -203,7 +203,7 @@ def cmd_run(args) -> int:
         run_dir = Path(args.out or (Path('runs') / (args.name or f'{env.name}-s{args.seed}-{time.strftime("%Y%m%d-%H%M%S")}')))
     cfg = SessionConfig(trials=args.trials, eval_every=args.eval_every, seed=args.seed)
     res = train(env, run_dir, cfg, headless=args.headless, processes=args.processes, resume=bool(args.resume),
-                quiet=args.quiet or args.json, k_map=not args.no_k_map, learner=args.learner)
+                quiet=args.quiet or args.json, k_map=not args.no_k_map, learner=args.learner, world=world)
     if args.json:
         print(json.dumps({k: v for k, v in res.items() if k != 'k_map'}))
         return 0
@@ -240,11 +240,7 @@ def cmd_experiment(args) -> int:
         out.mkdir(parents=True, exist_ok=False)
     except OSError as exc:
         _die(f'cannot create experiment directory {out}: {exc.strerror}')
-    env_args = ['--env', args.env] if args.env else ['--map', args.map, '--goal', args.goal]
-    if args.starts:
-        env_args += ['--starts', args.starts]
-    for item in args.param:
-        env_args += ['-p', item]
+    env_args = _env_cli_args(args)
     jobs = max(1, min(args.jobs or (os.cpu_count() or 1), len(seeds)))
     base_domain = 100 + (os.getpid() % 50) * 2
 
@@ -298,9 +294,7 @@ def cmd_compare(args) -> int:
         out.mkdir(parents=True, exist_ok=False)
     except OSError as exc:
         _die(f'cannot create comparison directory {out}: {exc.strerror}')
-    env_args = ['--env', args.env] if args.env else ['--map', args.map, '--goal', args.goal]
-    for item in args.param:
-        env_args += ['-p', item]
+    env_args = _env_cli_args(args, starts=False)
     print(f'[hnav] {env.name}: harmonic {args.harmonic_trials} trials vs primitive up to '
           f'{args.max_primitive_trials} trials, seeds {seeds} (headless) ...', file=sys.stderr)
     try:

@@ -71,6 +71,12 @@ class Environment:
         flat = self.params['mixing_policy']['starts']
         return [(float(flat[i]), float(flat[i + 1])) for i in range(0, len(flat) - 1, 2)]
 
+    def with_overrides(self, node: str, **values) -> 'Environment':
+        """The same environment with some of ``node``'s parameters overridden (re-resolved and re-checked)."""
+        ov = {n: dict(v) for n, v in self.overrides.items()}
+        ov.setdefault(node, {}).update(values)
+        return resolve(self.params_file, ov, self.name)
+
     def ros_args(self) -> list[str]:
         """``--ros-args`` for the nodes: the params file, then every override as ``-p node:name:=v``."""
         args = ['--ros-args']

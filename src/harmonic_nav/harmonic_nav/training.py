@@ -16,11 +16,10 @@ from pathlib import Path
 
 import torch
 from mixing_policy.learner import LearnerConfig
-from mixing_policy.policy_node import atomic_save
-from mixing_policy.session import SessionConfig
+from mixing_policy.session import SessionConfig, atomic_save
 
 from .envs import EnvError, Environment, yaml_value
-from .headless import build_session, build_world, run_session
+from .headless import World, build_session, build_world, run_session
 
 RESULTS_FORMAT = 1
 
@@ -86,8 +85,12 @@ def _progress(total: int, quiet: bool):
 
 def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool = False,
           processes: bool = False, resume: bool = False, quiet: bool = False,
-          domain_id: int | None = None, k_map: bool = True, learner: str = 'harmonic') -> dict:
-    """Run (or resume) a learning session; write run.json, checkpoint.pt and results.json; return results."""
+          domain_id: int | None = None, k_map: bool = True, learner: str = 'harmonic',
+          world: World | None = None) -> dict:
+    """Run (or resume) a learning session; write run.json, checkpoint.pt and results.json; return results.
+
+    ``world``: the solved ``build_world(env)`` when the caller has it already (solved once, not again).
+    """
     lcfg = learner_config(env, learner)
     via = 'headless' if headless else 'ros'
     spec = run_spec(env, cfg, lcfg, via, learner)
@@ -103,7 +106,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
             (run_dir / 'run.json').write_text(json.dumps(spec, indent=1))
         except OSError as exc:
             raise RunDirError(f'cannot write to run directory {run_dir}: {exc.strerror}') from None
-    world = build_world(env)
+    world = world if world is not None else build_world(env)
     t0 = time.perf_counter()
     bar = _progress(cfg.trials, quiet)
     if headless:
@@ -128,7 +131,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
                                     crashes=session.learn_crashes)
         run_session(world, session, on_trial=on_trial)
     else:
-        session = _train_ros(env, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg)
+        session = _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg)
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()
@@ -146,7 +149,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
     return results
 
 
-def _train_ros(env, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg):
+def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg):
     from .runner import RunnerError, start_graph
     ckpt = run_dir / 'checkpoint.pt'
     args = ['-p', 'mixing_policy:mode:=learn', '-p', f'mixing_policy:learner:={learner}',
@@ -183,7 +186,6 @@ def _train_ros(env, run_dir, cfg, resume, processes, domain_id, bar, learner, lc
     finally:
         graph.shutdown()
     # the session itself lives in the policy node; rebuild it from its final checkpoint (same code)
-    world = build_world(env)
     session = build_session(world, cfg, lcfg, learner)
     session.load_state_dict(torch.load(ckpt, weights_only=False))
     return session

@@ -20,6 +20,7 @@ import time
 from dataclasses import fields as dc_fields
 
 import numpy as np
+import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped
 from harmonic_field import qos
@@ -30,12 +31,10 @@ from nav_msgs.msg import OccupancyGrid, Odometry
 from rclpy.node import Node
 from std_msgs.msg import Float32, Float32MultiArray
 
-import torch
-
 from .agent import FixedMixAgent, FixedSchedule
 from .controller import ControllerParams, FieldSampler, MixedController
 from .learner import LearnerConfig, config_docs
-from .session import GridInfo, LearningSession, SessionConfig
+from .session import GridInfo, LearningSession, SessionConfig, atomic_save
 
 PARAMS = (
     ParamSpec('k', 0.0, 'Mixing coefficient of the fixed policy (eval, idle): 0 = Dirichlet, 1 = Neumann.',
@@ -74,13 +73,6 @@ PARAMS = (
 def status(name: str, message: str, values: dict, level=DiagnosticStatus.OK) -> DiagnosticStatus:
     return DiagnosticStatus(level=level, name=name, message=message, hardware_id='mixing_policy',
                             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
-
-
-def atomic_save(obj, path: str) -> None:
-    """torch.save to ``path`` via a temporary file and a rename: a torn checkpoint is never seen."""
-    tmp = f'{path}.tmp'
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
 
 
 class PolicyNode(Node):

@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import torch
 from harmonic_field.grid import geodesic_distance
 from robot_sim.dynamics import max_start_speed
 
@@ -322,6 +324,13 @@ class LearningSession:
         self._eval_buffer = list(state['eval_buffer'])
         self.current = None
         self._reset_decision()
+
+
+def atomic_save(obj, path: str) -> None:
+    """torch.save to ``path`` via a temporary file and a rename: a torn checkpoint is never seen."""
+    tmp = f'{path}.tmp'
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
 
 
 def _star_mean(recs: list[dict], fail_time: float) -> float | None:
