@@ -194,7 +194,7 @@ class PolicyNode(Node):
         self.start_pub.publish(msg)
 
     def maybe_begin_trial(self, pos: np.ndarray, vel: np.ndarray) -> None:
-        """The sim answered our start: its 'reset' event and the first /odom may come in either order."""
+        """The first /odom of the requested start state begins the trial; until then the start is re-sent."""
         t = self.requested
         if self.in_trial or t is None or tuple(pos) != tuple(t.pos) or tuple(vel) != tuple(t.vel):
             return
@@ -205,9 +205,9 @@ class PolicyNode(Node):
         v = {kv.key: kv.value for kv in msg.values}
         pos = np.array([float(v['x']), float(v['y'])])
         vel = np.array([float(v['vx']), float(v['vy'])])
-        if msg.message == 'reset':
-            self.maybe_begin_trial(pos, vel)
-        elif msg.message == 'rejected' and self.requested is not None:
+        # 'reset' is informational: a trial begins on its first /odom (maybe_begin_trial). Beginning it on
+        # the event lost trials when /odom was not matched yet: the start was then never re-sent.
+        if msg.message == 'rejected' and self.requested is not None:
             self.get_logger().error(f'start {self.requested.pos} rejected by the sim: {v.get("reason", "")}; '
                                     'stopping')
             self.done = True
