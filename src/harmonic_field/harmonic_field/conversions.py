@@ -11,33 +11,37 @@ import array
 import numpy as np
 from geometry_msgs.msg import Pose
 from nav_msgs.msg import OccupancyGrid
-from std_msgs.msg import Float32MultiArray, MultiArrayDimension
+from std_msgs.msg import Float32MultiArray, Float64MultiArray, MultiArrayDimension
 
 from .maps import OccupancyMap
 
 
-def grid_to_msg(grid: np.ndarray) -> Float32MultiArray:
-    """Pack a (rows, cols) or (rows, cols, 2) float grid into a Float32MultiArray."""
-    g = np.ascontiguousarray(grid, dtype=np.float32)
+def grid_to_msg(grid: np.ndarray, double: bool = False) -> Float32MultiArray | Float64MultiArray:
+    """Pack a (rows, cols) or (rows, cols, 2) float grid into a Float32MultiArray (Float64MultiArray if ``double``).
+
+    The potentials travel as float64: the Dirichlet potential spans hundreds of decades.
+    """
+    g = np.ascontiguousarray(grid, dtype=np.float64 if double else np.float32)
     if g.ndim not in (2, 3):
         raise ValueError(f'grid must be 2-D or 3-D, got shape {g.shape}')
-    msg = Float32MultiArray()
+    msg = Float64MultiArray() if double else Float32MultiArray()
     labels = ('rows', 'cols', 'xy')[:g.ndim]
     strides = np.cumprod(g.shape[::-1])[::-1]
     msg.layout.dim = [MultiArrayDimension(label=lab, size=int(n), stride=int(s))
                       for lab, n, s in zip(labels, g.shape, strides)]
-    data = array.array('f')
+    data = array.array('d' if double else 'f')
     data.frombytes(g.tobytes())
     msg.data = data
     return msg
 
 
-def msg_to_grid(msg: Float32MultiArray) -> np.ndarray:
-    """Unpack a Float32MultiArray made by :func:`grid_to_msg` (read-only view, no copy)."""
+def msg_to_grid(msg: Float32MultiArray | Float64MultiArray) -> np.ndarray:
+    """Unpack a Float32/Float64MultiArray made by :func:`grid_to_msg` (read-only view, no copy)."""
     shape = tuple(int(d.size) for d in msg.layout.dim)
-    data = np.frombuffer(msg.data, dtype=np.float32) if len(msg.data) else np.zeros(0, np.float32)
+    dtype = np.float64 if isinstance(msg, Float64MultiArray) else np.float32
+    data = np.frombuffer(msg.data, dtype=dtype) if len(msg.data) else np.zeros(0, dtype)
     if not shape or int(np.prod(shape)) != data.size:
-        raise ValueError(f'Float32MultiArray layout {shape} does not match its {data.size} values')
+        raise ValueError(f'{type(msg).__name__} layout {shape} does not match its {data.size} values')
     return data.reshape(shape)
 
 
@@ -70,3 +74,4 @@ def msg_to_map(msg: OccupancyGrid) -> OccupancyMap:
         raise ValueError('OccupancyGrid origin must not be rotated')
     return OccupancyMap(data=data.reshape(rows, cols).copy(), resolution=float(msg.info.resolution),
                         origin=(float(msg.info.origin.position.x), float(msg.info.origin.position.y)))
+

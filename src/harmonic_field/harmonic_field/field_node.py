@@ -3,6 +3,8 @@
 Publishes (all latched, TRANSIENT_LOCAL):
   /map (nav_msgs/OccupancyGrid), /harmonic/dirichlet/gradient and /harmonic/neumann/gradient
   (std_msgs/Float32MultiArray, unit descent directions, dims rows x cols x xy),
+  /harmonic/dirichlet/potential and /harmonic/neumann/potential (std_msgs/Float64MultiArray, rows x cols:
+  p = 1 - phi_D, 1 on the goal and 0 at walls, and phi_N, 0 on the goal; 0 outside the free space),
   /harmonic/clearance (Float32MultiArray, metres to the nearest configuration-space obstacle),
   /harmonic/goal (geometry_msgs/PoseStamped, the goal the grids were solved for).
 Subscribes: /goal_pose (geometry_msgs/PoseStamped): re-solves and republishes; a goal off the map or
@@ -15,7 +17,7 @@ import time
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
-from std_msgs.msg import Float32MultiArray
+from std_msgs.msg import Float32MultiArray, Float64MultiArray
 
 from . import qos
 from .conversions import grid_to_msg, map_to_msg
@@ -49,6 +51,8 @@ class FieldNode(Node):
         self.map_pub = self.create_publisher(OccupancyGrid, qos.MAP, qos.LATCHED)
         self.grid_pubs = {name: self.create_publisher(Float32MultiArray, topic, qos.LATCHED)
                           for name, topic in qos.GRADIENT.items()}
+        self.potential_pubs = {name: self.create_publisher(Float64MultiArray, topic, qos.LATCHED)
+                               for name, topic in qos.POTENTIAL.items()}
         self.clearance_pub = self.create_publisher(Float32MultiArray, qos.CLEARANCE, qos.LATCHED)
         self.goal_pub = self.create_publisher(PoseStamped, qos.ACTIVE_GOAL, qos.LATCHED)
         self.goal_sub = self.create_subscription(PoseStamped, qos.GOAL_POSE, self.goal_callback,
@@ -78,6 +82,8 @@ class FieldNode(Node):
         self.grid_pubs['dirichlet'].publish(grid_to_msg(fields.dir_dirichlet))
         self.grid_pubs['neumann'].publish(grid_to_msg(fields.dir_neumann))
         self.clearance_pub.publish(grid_to_msg(fields.clearance))
+        self.potential_pubs['dirichlet'].publish(grid_to_msg(fields.p_dirichlet, double=True))
+        self.potential_pubs['neumann'].publish(grid_to_msg(fields.phi_neumann, double=True))
         goal = PoseStamped()
         goal.header.frame_id = self.p['frame_id']
         goal.header.stamp = self.get_clock().now().to_msg()
