@@ -3,8 +3,13 @@
 Subscribes: /harmonic/dirichlet/gradient, /harmonic/neumann/gradient, /harmonic/clearance (latched),
   /odom, /sim/episode_event.
 Publishes: /cmd_accel (geometry_msgs/AccelStamped, stamp = the /odom stamp it answers), /mixing/k
-  (std_msgs/Float32), /sim/set_state (nav_msgs/Odometry: start of a trial) and /diagnostics (one
-  'mixing_policy/trial' status per finished trial, 'mixing_policy/session' when the schedule is done).
+  (std_msgs/Float32: the k in use, published when it changes and at the start of each trial), /sim/set_state (nav_msgs/Odometry: start of a trial) and /diagnostics (one
+  'mixing_policy/trial' status per finished trial, 'mixing_policy/session' when the schedule is done),
+  /mixing/k_map (std_msgs/Float32MultiArray on the /map grid, latched: the greedy k at zero velocity
+  per cell, NaN where there is no free cell; after each greedy evaluation, while someone subscribes),
+  /mixing/trace (std_msgs/Float64MultiArray, rows x 7: trial index, t, x, y, vx, vy, k of every
+  step it answered, in batches of ``trace_every`` steps and at the end of each trial, while someone
+  subscribes: observers such as the recorder get every step at a 20th of the messages).
 
 mode 'eval' runs one trial of the fixed-k mixture from every start in ``starts`` (flat
 [x0, y0, x1, y1, ...]) and stops; mode 'learn' runs a :class:`mixing_policy.session.LearningSession`
@@ -24,12 +29,12 @@ import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped
 from harmonic_field import qos
-from harmonic_field.conversions import msg_to_grid
+from harmonic_field.conversions import grid_to_msg, msg_to_grid
 from harmonic_field.ros_params import ParamSpec, declare_parameters
 from harmonic_field.node_main import spin_node
 from nav_msgs.msg import OccupancyGrid, Odometry
 from rclpy.node import Node
-from std_msgs.msg import Float32, Float32MultiArray
+from std_msgs.msg import Float32, Float32MultiArray, Float64MultiArray
 
 from .agent import FixedMixAgent, FixedSchedule
 from .controller import ControllerParams, FieldSampler, MixedController
@@ -66,6 +71,7 @@ PARAMS = (
     ParamSpec('resend_timeout', 1.0, 'Re-send a trial start after this long without an answer (wall s).',
               range=(0.01, 60.0)),
     ParamSpec('frame_id', 'map', 'Frame of the start states.'),
+    ParamSpec('trace_every', 20, 'Steps per /mixing/trace message (while subscribed).', range=(1, 100000)),
 ) + tuple(ParamSpec(f'learner.{f.name}', f.default, 'learn: ' + config_docs()[f.name])
           for f in dc_fields(LearnerConfig))
 
@@ -107,13 +113,19 @@ class PolicyNode(Node):
         self.results: list[dict] = []
         self.last_answered = None       # stamp of the last /odom answered with a command
         self.request_ns = 0             # stamp of the current start request
+        self._eval_points = 0           # evaluation points already published (k map)
 
         self._cmd_msg = AccelStamped()
         self._k_msg = Float32()
+        self._k_sent = None             # the k last published on /mixing/k
         self.cmd_pub = self.create_publisher(AccelStamped, qos.CMD_ACCEL, qos.RELIABLE)
         self.k_pub = self.create_publisher(Float32, qos.MIXING_K, qos.RELIABLE)
         self.start_pub = self.create_publisher(Odometry, qos.SET_STATE, qos.RELIABLE)
         self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS, qos.EVENTS)
+        self.k_map_pub = self.create_publisher(Float32MultiArray, qos.K_MAP, qos.LATCHED)
+        self.trace_pub = self.create_publisher(Float64MultiArray, qos.TRACE, qos.EVENTS)
+        self._trace: list[tuple] = []
+        self._tracing = False           # someone subscribed to /mixing/trace when the trial began
         self.grid_subs = [
             self.create_subscription(Float32MultiArray, topic, lambda m, n=name: self.grid_callback(n, m), qos.LATCHED)
             for name, topic in (('dirichlet', qos.GRADIENT['dirichlet']), ('neumann', qos.GRADIENT['neumann']),
@@ -161,6 +173,7 @@ class PolicyNode(Node):
                 session.load_state_dict(torch.load(self.p['checkpoint'], weights_only=False))
                 self.get_logger().info(f'resumed from {self.p["checkpoint"]} after {session.learn_done} trials')
             self.schedule = session
+            self._eval_points = session.eval_points
 
     # -- trials -------------------------------------------------------------------------------
     def drive(self) -> None:
@@ -200,6 +213,8 @@ class PolicyNode(Node):
             return
         self.requested = None
         self.in_trial = True
+        self._k_sent = None             # every trial publishes its first k
+        self._tracing = self.trace_pub.get_subscription_count() > 0
 
     def event_callback(self, msg: DiagnosticStatus) -> None:
         v = {kv.key: kv.value for kv in msg.values}
@@ -215,9 +230,14 @@ class PolicyNode(Node):
                                 DiagnosticStatus.ERROR)
         elif msg.message in ('goal', 'crash', 'timeout') and self.in_trial:
             self.in_trial = False
+            self.publish_trace()
             rec = self.schedule.end_trial(msg.message, pos, vel, int(v['steps']), float(v['time']))
             self.results.append(rec)
-            self.publish_trial(rec)
+            eval_closed = isinstance(self.schedule, LearningSession) and self.schedule.eval_points > self._eval_points
+            self.publish_trial(rec, pos, int(v['stamp_ns']) * 1e-9 if 'stamp_ns' in v else float(v['time']))
+            if eval_closed:
+                self._eval_points = self.schedule.eval_points
+                self.publish_k_map()
             if isinstance(self.schedule, LearningSession) and self.p['checkpoint']:
                 atomic_save(self.schedule.state_dict(), self.p['checkpoint'])
 
@@ -227,17 +247,35 @@ class PolicyNode(Node):
         arr.status = [status(name, message, values, level)]
         self.diag_pub.publish(arr)
 
-    def publish_trial(self, rec: dict) -> None:
+    def publish_trace(self) -> None:
+        if not self._trace:
+            return
+        rows = np.array(self._trace, dtype=np.float64)
+        self._trace = []
+        self.trace_pub.publish(grid_to_msg(rows, double=True))     # columns: trial, t, x, y, vx, vy, k
+
+    def publish_trial(self, rec: dict, end, end_time: float) -> None:
         values = {'index': len(self.results) - 1, 'kind': rec['kind'],
                   'start_x': repr(rec['start'][0]), 'start_y': repr(rec['start'][1]), 'outcome': rec['outcome'],
+                  'end_x': repr(float(end[0])), 'end_y': repr(float(end[1])), 'end_time': repr(end_time),
                   'time_to_goal': repr(rec['time_to_goal']), 'steps': rec['steps'], 'k': self.p['k']}
         if isinstance(self.schedule, LearningSession):
             s = self.schedule
             values.update(trial=s.learn_done, epsilon=round(s.epsilon(), 4), crashes=s.learn_crashes,
                           eval_points=len(s.curve),
                           last_eval=s.curve[-1]['mean_time_to_goal'] if s.curve else '')
+            if rec['kind'] in ('dirichlet', 'neumann'):
+                values['pure_mean'] = s.pure_means()[rec['kind']]
         self.publish_status('mixing_policy/trial', rec['outcome'], values,
                             DiagnosticStatus.OK if rec['outcome'] == 'goal' else DiagnosticStatus.WARN)
+
+    def publish_k_map(self) -> None:
+        """The zero-velocity greedy k map (paper Fig. 2D/3C), for viewers: computed only when subscribed."""
+        s = self.schedule
+        if s.primitive or not self.k_map_pub.get_subscription_count():
+            return
+        kmap = np.array([[np.nan if v is None else v for v in row] for row in s.k_map()], dtype=np.float32)
+        self.k_map_pub.publish(grid_to_msg(kmap))
 
     def finish_session(self) -> None:
         if isinstance(self.schedule, LearningSession) and self.p['results']:
@@ -269,7 +307,15 @@ class PolicyNode(Node):
         cmd.header.frame_id = msg.header.frame_id
         cmd.accel.linear.x, cmd.accel.linear.y = float(acc[0]), float(acc[1])
         self.cmd_pub.publish(cmd)
-        if k_used == k_used and self.k_pub.get_subscription_count():     # NaN: a primitive action, no k
+        # /mixing/k on change only (k is held for decision_steps steps; constant in eval): a publish costs
+        # a tenth of a step. NaN: a primitive action, no k.
+        if self._tracing and self.in_trial:
+            self._trace.append((len(self.results), stamp[0] + stamp[1] * 1e-9, pos[0], pos[1], vel[0], vel[1],
+                                k_used))
+            if len(self._trace) >= self.p['trace_every']:
+                self.publish_trace()
+        if k_used == k_used and k_used != self._k_sent and self.k_pub.get_subscription_count():
+            self._k_sent = k_used
             self._k_msg.data = float(k_used)
             self.k_pub.publish(self._k_msg)
 

@@ -267,6 +267,11 @@ class LearningSession:
         kmap[cells[:, 0], cells[:, 1]] = np.round(ks, 4)
         return [[None if np.isnan(v) else float(v) for v in row] for row in kmap]
 
+    def pure_means(self) -> dict[str, float | None]:
+        """Mean time to goal over the stars of each pure policy (None until its baseline is complete)."""
+        return {k: _star_mean(v, self.max_steps * self.dt) if len(v) == len(self.stars) else None
+                for k, v in self.baselines.items()}
+
     def results(self) -> dict:
         pure = {k: _star_mean(v, self.max_steps * self.dt) for k, v in self.baselines.items()}
         best_pure = min((v for v in pure.values() if v is not None), default=None)
