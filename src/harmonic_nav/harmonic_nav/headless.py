@@ -123,20 +123,33 @@ def build_session(world: World, cfg: SessionConfig, learner_cfg: LearnerConfig |
                            dt=world.sim_params.dt, max_steps=world.sim_params.max_steps, learner=learner)
 
 
-def run_session(world: World, session: LearningSession, *, on_trial=None, stop_after: int | None = None) -> None:
+def run_session(world: World, session: LearningSession, *, on_trial=None, stop_after: int | None = None,
+                recorder=None) -> None:
     """Drive ``session`` to completion with the ROS-free sim (``on_trial(record)`` after each trial).
 
     ``stop_after``: stop after that many finished trials (tests of checkpoint and resume).
+    ``recorder``: a :class:`harmonic_nav.recording.Recorder` that logs every step and trial (as the
+    recorder node does for the ROS graph).
     """
     sim = world.sim()
     finished = 0
+    clock = 0.0                     # the recording's sim_time: monotone over trials, as the sim node's clock
+    if recorder is not None:
+        from .recording import record_session_trial
     while (trial := session.next_trial()) is not None:
         sim.reset(np.asarray(trial.pos, float), np.asarray(trial.vel, float))
+        t = 0.0
         while True:
-            acc, _ = session.act(sim.pos, sim.vel)
+            acc, k = session.act(sim.pos, sim.vel)
+            if recorder is not None:     # one row per state the policy acted in, with the k it chose there
+                recorder.step(clock + t, float(sim.pos[0]), float(sim.pos[1]), k)
             r = sim.step(acc)
+            t = r.t
             if r.event is not None:
                 rec = session.end_trial(r.event, r.pos, r.vel, r.steps, r.t)
+                if recorder is not None:
+                    record_session_trial(recorder, session, rec, (float(r.pos[0]), float(r.pos[1])), clock + r.t)
+                clock += r.t
                 break
         finished += 1
         if on_trial is not None:

@@ -32,6 +32,10 @@ EXECUTORS = {'events': EventsExecutor, 'single': SingleThreadedExecutor}
 NODE_MODULES = ('harmonic_field.field_node', 'robot_sim.sim_node', 'mixing_policy.policy_node')
 
 
+#: seconds the recorder process may take to come up (imports, discovery)
+RECORDER_START_TIMEOUT = 60.0
+
+
 class RunnerError(RuntimeError):
     """The graph did not produce its results (a node died, or the deadline passed)."""
 
@@ -44,6 +48,7 @@ class ResultCollector(Node):
         self.trials: list[dict] = []
         self.done = False
         self.failed = ''
+        self.recorded = -1              # trials the recorder node has logged (-1: no status yet)
         self.sub = self.create_subscription(DiagnosticArray, qos.DIAGNOSTICS, self.callback, qos.EVENTS)
 
     def callback(self, msg: DiagnosticArray) -> None:
@@ -56,6 +61,8 @@ class ResultCollector(Node):
                 for key in ('start_x', 'start_y', 'index', 'k'):
                     v.pop(key, None)
                 self.trials.append(v)
+            elif st.name == 'hnav_recorder/status':
+                self.recorded = int(v.get('trials', 0))
             elif st.name == 'mixing_policy/session':
                 if st.message == 'done':
                     self.done = True
@@ -72,6 +79,7 @@ class Graph:
     collector: ResultCollector
     nodes: list = field(default_factory=list)
     procs: list = field(default_factory=list)
+    recorder_proc: subprocess.Popen | None = None
 
     def spin_until(self, predicate, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -81,14 +89,26 @@ class Graph:
             for p in self.procs:
                 if p.poll() is not None:
                     raise RunnerError(f'{p.args[2]} exited with code {p.returncode}')
+            r = self.recorder_proc
+            if r is not None and r.poll() is not None:
+                print(f'hnav: error: the recorder exited with code {r.returncode}; the run goes on unrecorded',
+                      file=sys.stderr)
+                self.recorder_proc = None
             self.executor.spin_once(timeout_sec=0.05)
         return predicate()
 
+    def wait_recorder(self, timeout: float = 30.0) -> bool:
+        """After the session: wait until the recorder has logged every trial the collector saw."""
+        if self.recorder_proc is None:
+            return True
+        return self.spin_until(lambda: self.recorder_proc is None or
+                               self.collector.recorded >= len(self.collector.trials), timeout)
+
     def shutdown(self) -> None:
-        for p in self.procs:
+        for p in self.procs + ([self.recorder_proc] if self.recorder_proc is not None else []):
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
-        for p in self.procs:
+        for p in self.procs + ([self.recorder_proc] if self.recorder_proc is not None else []):
             try:
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
@@ -102,16 +122,24 @@ class Graph:
 
 def start_graph(env: Environment, extra_args: list[str] | None = None, *, processes: bool = False,
                 domain_id: int | None = None, executor: str = 'events',
-                nodes: tuple[str, ...] = ('field', 'sim', 'policy')) -> Graph:
+                nodes: tuple[str, ...] = ('field', 'sim', 'policy'), recorder=None) -> Graph:
     """Start the field, sim and policy nodes for ``env`` (plus ``-p`` style ``extra_args``).
 
     ``nodes`` picks a subset (tests drive the sim themselves without a policy node).
+    ``recorder``: ``{'sink': ..., 'path': ..., 'recording_id': ...}`` starts the recorder node in its own
+    process (see :mod:`harmonic_nav.recorder_node`); it may die without stopping the run.
     """
     from harmonic_field.field_node import FieldNode
     from mixing_policy.policy_node import PolicyNode
     from robot_sim.sim_node import SimNode
 
     ros_args = env.ros_args() + list(extra_args or [])
+    rec_args = []
+    if recorder is not None:
+        rec_args = [f'hnav_recorder:{k}:={v}' for k, v in recorder.items()]
+        if env.starts:
+            rec_args.append('hnav_recorder:stars:=[' + ', '.join(repr(float(c)) for xy in env.starts for c in xy) + ']')
+        rec_args = [a for r in rec_args for a in ('-p', r)]
     ctx = Context()
     init_kwargs = {'context': ctx, 'args': ['hnav'] + ros_args}
     if domain_id is not None:
@@ -122,10 +150,21 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
     executor.add_node(collector)
     graph = Graph(ctx, executor, collector)
     try:
+        envvars = dict(os.environ)
+        if domain_id is not None:
+            envvars['ROS_DOMAIN_ID'] = str(domain_id)
+        if recorder is not None:
+            graph.recorder_proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.recorder_node'] + ros_args +
+                                                   rec_args, env=envvars, stdout=subprocess.DEVNULL, stderr=None)
+            # the loop's topics are volatile: the recorder must listen before the first trial starts
+            if not graph.spin_until(lambda: graph.collector.recorded >= 0 or graph.recorder_proc is None,
+                                    RECORDER_START_TIMEOUT):
+                print(f'hnav: error: the recorder did not start within {RECORDER_START_TIMEOUT:.0f} s; '
+                      'the run goes on unrecorded', file=sys.stderr)
+                graph.recorder_proc.kill()
+                graph.recorder_proc.wait()
+                graph.recorder_proc = None
         if processes:
-            envvars = dict(os.environ)
-            if domain_id is not None:
-                envvars['ROS_DOMAIN_ID'] = str(domain_id)
             for key, mod in zip(('field', 'sim', 'policy'), NODE_MODULES):
                 if key not in nodes:
                     continue

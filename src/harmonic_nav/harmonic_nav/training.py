@@ -4,6 +4,9 @@ A run directory ``runs/<name>/`` holds
   run.json        what the run is (env, seed, trials, schedule, hyperparameters, via): checked on resume
   checkpoint.pt   the session after the last finished trial (written atomically after every trial)
   results.json    the learning curve, the pure Dirichlet/Neumann times, crashes, the zero-velocity k map
+  recording.rrd   the rerun recording (``--rerun``; a resumed run writes recording.1.rrd, ...: nothing is
+                  overwritten)
+  figures/        ``hnav figures`` (PNG)
 """
 from __future__ import annotations
 
@@ -86,11 +89,15 @@ def _progress(total: int, quiet: bool):
 def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool = False,
           processes: bool = False, resume: bool = False, quiet: bool = False,
           domain_id: int | None = None, k_map: bool = True, learner: str = 'harmonic',
-          world: World | None = None) -> dict:
+          world: World | None = None, rerun: str = 'off', warn=None) -> dict:
     """Run (or resume) a learning session; write run.json, checkpoint.pt and results.json; return results.
 
     ``world``: the solved ``build_world(env)`` when the caller has it already (solved once, not again).
+    ``rerun``: the recording sink (:func:`harmonic_nav.recording.parse_sink`); every sink but ``off``
+    writes ``recording.rrd`` in the run directory.
     """
+    from .recording import Recorder, parse_sink, resolve_sink
+    parse_sink(rerun)                   # a bad --rerun fails before anything is written
     lcfg = learner_config(env, learner)
     via = 'headless' if headless else 'ros'
     spec = run_spec(env, cfg, lcfg, via, learner)
@@ -107,6 +114,9 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
         except OSError as exc:
             raise RunDirError(f'cannot write to run directory {run_dir}: {exc.strerror}') from None
     world = world if world is not None else build_world(env)
+    rrd = recording_path(run_dir)
+    sink = resolve_sink(rerun, rrd, warn)
+    rec_id = f'{run_dir.name}-s{cfg.seed}'
     t0 = time.perf_counter()
     bar = _progress(cfg.trials, quiet)
     if headless:
@@ -129,15 +139,25 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
                 if session.curve:
                     bar.set_postfix(eval=f'{session.curve[-1]["mean_time_to_goal"]:.2f}s',
                                     crashes=session.learn_crashes)
-        run_session(world, session, on_trial=on_trial)
+        recorder = Recorder.open(sink, rrd, recording_id=rec_id, warn=warn)
+        try:
+            if recorder is not None:
+                from .recording import record_world
+                record_world(recorder, world)
+            run_session(world, session, on_trial=on_trial, recorder=recorder)
+        finally:
+            if recorder is not None:
+                recorder.close()
     else:
-        session = _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg)
+        recorder = None if sink == 'off' else {'sink': sink, 'path': str(rrd), 'recording_id': rec_id}
+        session = _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder)
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()
     results = session.results()
     results.update(env=env.name, via=via, wall_s=round(wall, 3), resumed=resume, run_dir=str(run_dir),
-                   goal=list(env.goal))
+                   goal=list(env.goal), goal_radius=world.sim_params.goal_radius,
+                   recordings=[p.name for p in sorted(run_dir.glob('recording*.rrd'))])
     if k_map:
         results['k_map'] = session.k_map()
         results['k_map_info'] = {'resolution': world.omap.resolution, 'origin': list(world.omap.origin),
@@ -149,7 +169,16 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
     return results
 
 
-def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg):
+def recording_path(run_dir: Path) -> Path:
+    """recording.rrd, or the first free recording.N.rrd (a resumed run adds a file, never overwrites one)."""
+    path, n = run_dir / 'recording.rrd', 0
+    while path.exists():
+        n += 1
+        path = run_dir / f'recording.{n}.rrd'
+    return path
+
+
+def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder=None):
     from .runner import RunnerError, start_graph
     ckpt = run_dir / 'checkpoint.pt'
     args = ['-p', 'mixing_policy:mode:=learn', '-p', f'mixing_policy:learner:={learner}',
@@ -161,7 +190,7 @@ def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, lear
     for name in LearnerConfig.__dataclass_fields__:   # the node must use exactly this process's hyperparameters
         if getattr(lcfg, name) != getattr(defaults, name):
             args += ['-p', f'mixing_policy:learner.{name}:={yaml_value(getattr(lcfg, name))}']
-    graph = start_graph(env, args, processes=processes, domain_id=domain_id)
+    graph = start_graph(env, args, processes=processes, domain_id=domain_id, recorder=recorder)
     try:
         seen = [0]
 
@@ -183,6 +212,9 @@ def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, lear
             raise RunnerError(f'learning did not finish within {budget:.0f} s')
         if graph.collector.failed:
             raise RunnerError(f'the policy node stopped: {graph.collector.failed}')
+        if not graph.wait_recorder():
+            print(f'hnav: error: the recorder logged {graph.collector.recorded} of {len(graph.collector.trials)} '
+                  'trials before the deadline', file=sys.stderr)
     finally:
         graph.shutdown()
     # the session itself lives in the policy node; rebuild it from its final checkpoint (same code)

@@ -1,0 +1,246 @@
+"""The recorder node: subscribes to the harmonic_nav graph and logs it to rerun (:mod:`harmonic_nav.recording`).
+
+Subscribes: /map, /harmonic/{dirichlet,neumann}/{gradient,potential}, /harmonic/clearance,
+/harmonic/goal, /mixing/k_map (latched), /mixing/trace (every step, batched by the policy) and
+/diagnostics (the policy's per-trial results). Publishes 'hnav_recorder/status' on /diagnostics.
+
+Messages may come in any order: a trial is logged once its result and all of its steps are in (the
+result says how many) and the map is known; trials are logged in order.
+The runner starts it in its own process (``python -m harmonic_nav.recorder_node``, parameters ``sink``
+and ``path``): in the graph's process its callbacks would cost the lockstep loop a third of its rate
+(benchmarks/loop.py). Tests build it in-process around a :class:`~harmonic_nav.recording.Recorder`.
+It reports ``hnav_recorder/status`` (trials and steps recorded) on /diagnostics every second and
+after each trial.
+"""
+from __future__ import annotations
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from harmonic_field import qos
+from harmonic_field.conversions import msg_to_grid
+from harmonic_field.node_main import spin_node
+from harmonic_field.ros_params import ParamSpec, declare_parameters
+from nav_msgs.msg import OccupancyGrid
+from rclpy.node import Node
+from std_msgs.msg import Float32MultiArray, Float64MultiArray
+
+from .recording import Recorder, RecordingError
+
+PARAMS = (
+    ParamSpec('sink', 'rrd', 'rrd, spawn, connect[=URL], serve or off (hnav run --rerun; checked at start-up).'),
+    ParamSpec('path', 'recording.rrd', 'The .rrd file every sink but off writes (hnav run: runs/<name>/recording.rrd).'),
+    ParamSpec('recording_id', '', 'The rerun recording id ("" = a random one).'),
+    ParamSpec('stars', [], 'Star starts to mark, flat [x0, y0, x1, y1, ...] (m).'),
+    ParamSpec('goal_radius', 0.4, 'Radius of the goal region drawn (m).', range=(0.0, 100.0)),
+    ParamSpec('flush_every', 25, 'Send buffered steps to rerun every this many steps.', range=(1, 100000)),
+)
+
+
+#: the latched grids the field node publishes for one goal; logged together once all are in
+GRIDS = ('dir_dirichlet', 'dir_neumann', 'pot_dirichlet', 'pot_neumann', 'clearance')
+
+
+class RecorderNode(Node):
+    """Thin adapter: graph messages -> :class:`Recorder` calls."""
+
+    def __init__(self, recorder: Recorder | None = None, **kwargs):
+        super().__init__('hnav_recorder', **kwargs)
+        p = self.p = declare_parameters(self, PARAMS)
+        flat = p['stars']
+        if len(flat) % 2:
+            raise ValueError(f'hnav_recorder: stars must hold x, y pairs, got {len(flat)} numbers')
+        self.stars = [(float(flat[i]), float(flat[i + 1])) for i in range(0, len(flat), 2)]
+        self.owns_recorder = recorder is None
+        if recorder is None:
+            recorder = Recorder.open(p['sink'], p['path'] or None, warn=lambda m: self.get_logger().error(m),
+                                     recording_id=p['recording_id'] or None, flush_every=p['flush_every'])
+        self.rec = recorder
+        self.grids: dict[str, np.ndarray] = {}
+        self.goal = None
+        self.goal_logged = None
+        self.fields_logged = False
+        self.traces: dict[int, list] = {}  # trial index -> its steps (rows of /mixing/trace) so far
+        self.results: dict[int, dict] = {} # trial index -> the policy's result, until logged
+        self.next_index = 0                # trials are logged in order
+        self.lost_steps = 0
+        self.pure_logged: set[str] = set()
+        self.eval_points = 0
+        self.k_map_pending = None
+        self.trials = 0                    # learning trials done, as the policy reports them
+        self.create_subscription(OccupancyGrid, qos.MAP, self.map_callback, qos.LATCHED)
+        for name in ('dirichlet', 'neumann'):
+            self.create_subscription(Float32MultiArray, qos.GRADIENT[name],
+                                     lambda m, n=name: self.grid_callback('dir_' + n, m), qos.LATCHED)
+            self.create_subscription(Float64MultiArray, qos.POTENTIAL[name],
+                                     lambda m, n=name: self.grid_callback('pot_' + n, m), qos.LATCHED)
+        self.create_subscription(Float32MultiArray, qos.CLEARANCE, lambda m: self.grid_callback('clearance', m),
+                                 qos.LATCHED)
+        self.create_subscription(PoseStamped, qos.ACTIVE_GOAL, self.goal_callback, qos.LATCHED)
+        self.create_subscription(Float32MultiArray, qos.K_MAP, self.k_map_callback, qos.LATCHED)
+        # every step arrives through the policy's batched /mixing/trace, not /odom and /mixing/k: a
+        # subscriber per step would cost the lockstep loop a third of its rate (benchmarks/loop.py)
+        self.create_subscription(Float64MultiArray, qos.TRACE, self.trace_callback, qos.EVENTS)
+        self.create_subscription(DiagnosticArray, qos.DIAGNOSTICS, self.diagnostics_callback, qos.EVENTS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS, qos.EVENTS)
+        self.recorded = 0                  # trials logged
+        self.steps_recorded = 0
+        self.status_timer = self.create_timer(1.0, self.publish_status)
+        self.publish_status()
+
+    def publish_status(self) -> None:
+        """'hnav_recorder/status' on /diagnostics: trials and steps recorded (the runner waits for them)."""
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        values = {'trials': self.recorded, 'steps': self.steps_recorded, 'lost_steps': self.lost_steps,
+                  'waiting_for_map': not self.ready,
+                  'recording': self.rec is not None}
+        arr.status = [DiagnosticStatus(level=DiagnosticStatus.OK, name='hnav_recorder/status',
+                                       message='recording' if self.rec is not None else 'off',
+                                       hardware_id='hnav_recorder',
+                                       values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])]
+        self.diag_pub.publish(arr)
+
+    @property
+    def ready(self) -> bool:
+        return self.rec is not None and self.rec.geo is not None
+
+    # -- latched world ------------------------------------------------------------------------
+    def map_callback(self, msg: OccupancyGrid) -> None:
+        if self.rec is None:
+            return
+        rows, cols = int(msg.info.height), int(msg.info.width)
+        data = np.frombuffer(msg.data, dtype=np.int8)
+        if data.size != rows * cols or rows == 0:
+            self.get_logger().error(f'/map rejected: {data.size} cells for {rows}x{cols}')
+            return
+        self.rec.set_map(data.reshape(rows, cols), float(msg.info.resolution),
+                         (msg.info.origin.position.x, msg.info.origin.position.y))
+        if self.stars:
+            self.rec.set_stars(self.stars)
+        self.try_world()
+        self.finish_ready()                # trials that came before the map
+
+    def grid_callback(self, name: str, msg) -> None:
+        try:
+            self.grids[name] = msg_to_grid(msg)
+        except ValueError as exc:
+            self.get_logger().error(f'{name} grid rejected: {exc}')
+            return
+        self.fields_logged = False
+        self.try_world()
+
+    def goal_callback(self, msg: PoseStamped) -> None:
+        self.goal = (msg.pose.position.x, msg.pose.position.y)
+        self.try_world()
+
+    def try_world(self) -> None:
+        if not self.ready:
+            return
+        if self.goal is not None and self.goal != self.goal_logged:
+            self.goal_logged = self.goal
+            self.rec.set_goal(self.goal, self.p['goal_radius'])
+        g = self.grids
+        if self.fields_logged or not all(n in g for n in GRIDS):
+            return
+        shape = (self.rec.geo.rows, self.rec.geo.cols)
+        if any(v.shape[:2] != shape for v in g.values()):
+            return                         # grids of another map (yet): wait for the matching set
+        self.rec.set_fields(g['clearance'] > 0, g['pot_dirichlet'], g['pot_neumann'],
+                            g['dir_dirichlet'], g['dir_neumann'])
+        self.fields_logged = True
+        if self.k_map_pending is not None:
+            self.k_map_callback(self.k_map_pending)
+
+    def k_map_callback(self, msg: Float32MultiArray) -> None:
+        if not self.ready:
+            self.k_map_pending = msg
+            return
+        self.k_map_pending = None
+        try:
+            kmap = msg_to_grid(msg)
+        except ValueError as exc:
+            self.get_logger().error(f'k map rejected: {exc}')
+            return
+        self.rec.k_map(kmap, self.trials)
+
+    # -- the loop -------------------------------------------------------------------------------
+    def trace_callback(self, msg: Float64MultiArray) -> None:
+        try:
+            rows = msg_to_grid(msg)
+            if rows.ndim != 2 or rows.shape[1] != 7:
+                raise ValueError(f'expected rows x 7, got {rows.shape}')
+        except ValueError as exc:
+            self.get_logger().error(f'/mixing/trace rejected: {exc}')
+            return
+        for row in rows:
+            self.traces.setdefault(int(row[0]), []).append(row)
+        self.steps_recorded += len(rows)
+        self.finish_ready()
+
+    def diagnostics_callback(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if st.name == 'mixing_policy/trial':
+                v = {kv.key: kv.value for kv in st.values}
+                try:
+                    self.results[int(v['index'])] = v
+                except (KeyError, ValueError):
+                    self.get_logger().error(f'trial result without an index: {v}')
+        self.finish_ready()
+
+    def finish_ready(self) -> None:
+        """Log, in order, every trial whose result and all of whose steps have arrived."""
+        if not self.ready:
+            return
+        while self.next_index in self.results:
+            v = self.results[self.next_index]
+            rows = self.traces.get(self.next_index, [])
+            steps = int(v.get('steps', 0))
+            if len(rows) < steps and self.next_index + 1 not in self.traces and \
+                    self.next_index + 1 not in self.results:
+                return                     # its last steps are still on their way
+            if len(rows) != steps:
+                self.lost_steps += abs(steps - len(rows))
+            self.log_trial(rows, v)
+            del self.results[self.next_index]
+            self.traces.pop(self.next_index, None)
+            self.next_index += 1
+            self.publish_status()
+
+    def log_trial(self, rows: list, v: dict) -> None:
+        for r in rows:
+            self.rec.step(float(r[1]), float(r[2]), float(r[3]), float(r[6]))
+        ttg = v.get('time_to_goal', 'None')
+        trials = int(v['trial']) if v.get('trial', '').isdigit() else None
+        try:
+            end = (float(v['end_x']), float(v['end_y']))
+            t = float(v['end_time'])
+        except (KeyError, ValueError):
+            end, t = None, None
+        self.rec.trial_end(v.get('kind', 'fixed'), v.get('outcome', '?'), end,
+                           time_to_goal=None if ttg in ('None', '') else float(ttg), learn_trials=trials, t=t)
+        self.recorded += 1
+        if trials is not None:
+            self.trials = trials
+        kind = v.get('kind')
+        if kind in ('dirichlet', 'neumann') and v.get('pure_mean', 'None') != 'None' and kind not in self.rec.pure:
+            self.rec.pure_line(kind, float(v['pure_mean']))
+        points = int(v.get('eval_points', '0') or 0)
+        if points > self.rec.eval_points:
+            self.rec.eval_points = points
+            last = v.get('last_eval', '')
+            self.rec.learning_point(self.trials, float(last) if last not in ('', 'None') else None,
+                                    int(v['crashes']) if v.get('crashes', '').isdigit() else None)
+
+    def destroy_node(self):
+        if self.owns_recorder and self.rec is not None:
+            self.rec.close()
+        return super().destroy_node()
+
+
+def main(args=None):
+    spin_node(RecorderNode, 'hnav_recorder', args, (ValueError, OSError, RecordingError))
+
+
+if __name__ == '__main__':
+    main()
