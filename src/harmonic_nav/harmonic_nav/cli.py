@@ -3,7 +3,8 @@
     hnav eval  --env two_room --policy dirichlet|neumann|mix [--k K] [--headless] [--processes] [--json]
     hnav eval  --map FILE.yaml --goal X,Y [--starts X,Y;X,Y...] ...
     hnav field --env two_room [--json]
-    hnav run   --env two_room            (the main job; see README)
+    hnav run   --env two_room [--rerun rrd|spawn|connect[=URL]|serve|off]   (the main job; see README)
+    hnav figures runs/<name> [--seeds EXPERIMENT_DIR] [--stars 0,1]
 
 Every error is one line on stderr and a non-zero exit (2 for bad input, 1 for a failed run).
 """
@@ -202,8 +203,19 @@ def cmd_run(args) -> int:
     if not args.resume:
         run_dir = Path(args.out or (Path('runs') / (args.name or f'{env.name}-s{args.seed}-{time.strftime("%Y%m%d-%H%M%S")}')))
     cfg = SessionConfig(trials=args.trials, eval_every=args.eval_every, seed=args.seed)
+    from .recording import parse_sink
+    parse_sink(args.rerun)
     res = train(env, run_dir, cfg, headless=args.headless, processes=args.processes, resume=bool(args.resume),
-                quiet=args.quiet or args.json, k_map=not args.no_k_map, learner=args.learner, world=world)
+                quiet=args.quiet or args.json, k_map=not args.no_k_map, learner=args.learner, world=world,
+                rerun=args.rerun, warn=lambda m: print(f'hnav: error: {m}', file=sys.stderr))
+    figures = []
+    if not args.no_figures:
+        from .figures import FigureError, make_figures
+        try:
+            figures = make_figures(run_dir, warn=_warn)
+        except FigureError as exc:        # the run itself is done and saved: say so, do not fail it
+            _warn(f'no figures: {exc}')
+        res['figures'] = [str(f) for f in figures]
     if args.json:
         print(json.dumps({k: v for k, v in res.items() if k != 'k_map'}))
         return 0
@@ -221,7 +233,24 @@ def cmd_run(args) -> int:
     print(f'learned vs better pure policy: {gain:+.1f}%; first beat both after '
           f'{res["trials_to_beat_both"]} trials; {res["crashes_during_learning"]} crashes during learning; '
           f'{res["wall_s"]:.0f} s')
-    print(f'run directory: {run_dir} (results.json, checkpoint.pt, run.json)')
+    files = ', '.join(['results.json', 'checkpoint.pt', 'run.json'] + res.get('recordings', [])[-1:])
+    print(f'run directory: {run_dir} ({files})')
+    if figures:
+        print(f'figures: {run_dir / "figures"} ({", ".join(f.name for f in figures)})')
+    return 0
+
+
+def cmd_figures(args) -> int:
+    """The paper's Figures 2/3 as PNGs from a run's results.json and recording."""
+    from .figures import make_figures
+    try:
+        stars = tuple(int(s) for s in args.stars.split(','))
+    except ValueError:
+        _die(f'--stars must be two star indices like 0,1, got {args.stars!r}')
+    files = make_figures(Path(args.run_dir), seeds_dir=Path(args.seeds) if args.seeds else None, stars=stars,
+                         warn=_warn)
+    for f in files:
+        print(f)
     return 0
 
 
@@ -248,7 +277,7 @@ def cmd_experiment(args) -> int:
         i, seed = i_seed
         cmd = [sys.executable, '-m', 'harmonic_nav.cli', 'run', *env_args, '--trials', str(args.trials),
                '--eval-every', str(args.eval_every), '--seed', str(seed), '--out', str(out / f'seed_{seed}'),
-               '--json', '--no-k-map'] + (['--headless'] if args.headless else [])
+               '--json', '--no-k-map', '--rerun', 'off', '--no-figures'] + (['--headless'] if args.headless else [])
         envvars = dict(os.environ, ROS_DOMAIN_ID=str((base_domain + i) % 230 + 1))
         proc = subprocess.run(cmd, capture_output=True, text=True, env=envvars)
         if proc.returncode != 0:
@@ -318,7 +347,10 @@ def cmd_params(args) -> int:
     from harmonic_field.ros_params import markdown_table
     from mixing_policy.policy_node import PARAMS as POLICY
     from robot_sim.sim_node import PARAMS as SIM
-    for node, specs in (('harmonic_field', FIELD), ('robot_sim', SIM), ('mixing_policy', POLICY)):
+
+    from .recorder_node import PARAMS as RECORDER
+    for node, specs in (('harmonic_field', FIELD), ('robot_sim', SIM), ('mixing_policy', POLICY),
+                        ('hnav_recorder', RECORDER)):
         print(f'#### {node}\n\n{markdown_table(specs)}\n')
     return 0
 
@@ -365,6 +397,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     p.add_argument('--no-k-map', action='store_true', help='skip the zero-velocity k map in results.json')
     p.add_argument('--learner', default='harmonic', help='harmonic (default) or primitive (the paper\'s baseline)')
+    p.add_argument('--rerun', default='rrd', metavar='SINK',
+                   help='rerun recording: rrd (default: runs/<name>/recording.rrd), spawn (open a viewer), '
+                        'connect[=URL] (a running viewer), serve (web viewer), off; all but off also write the file')
+    p.add_argument('--no-figures', action='store_true', help='do not write figures/ at the end')
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser('experiment', help='several seeds in parallel; mean and 95%% interval')
@@ -386,6 +422,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--jobs', type=int, default=None, help='parallel processes (default: the number of cores)')
     p.add_argument('--out', help='output directory (default: runs/compare-<env>-<timestamp>)')
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser('figures', help='the paper\'s Figures 2/3 as PNGs from a run (results.json + recording)')
+    p.add_argument('run_dir', help='runs/<name> (or an hnav experiment directory)')
+    p.add_argument('--seeds', metavar='EXPERIMENT_DIR', help='learning curve: the mean and 95%% band of this experiment')
+    p.add_argument('--stars', default='0,1', help='the two star starts whose trajectories are drawn (default 0,1)')
+    p.set_defaults(func=cmd_figures)
 
     p = sub.add_parser('params', help='print every node parameter (Markdown)')
     p.set_defaults(func=cmd_params)

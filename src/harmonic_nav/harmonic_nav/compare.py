@@ -24,7 +24,7 @@ PAPER = {'primitive_trials_to_match': '> 20,000', 'primitive_crashes': '> 200', 
 def _run(env_args, learner, trials, eval_every, seed, out: Path) -> dict:
     cmd = [sys.executable, '-m', 'harmonic_nav.cli', 'run', *env_args, '--learner', learner, '--trials', str(trials),
            '--eval-every', str(eval_every), '--seed', str(seed), '--out', str(out), '--headless', '--json',
-           '--no-k-map']
+           '--no-k-map', '--rerun', 'off', '--no-figures']
     proc = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
     if proc.returncode != 0:
         last = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f'exit {proc.returncode}'

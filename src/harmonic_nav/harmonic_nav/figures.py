@@ -1,0 +1,260 @@
+"""``hnav figures``: the paper's Figures 2 and 3 redrawn from a run's results.json and its rerun recording.
+
+=====================  ===============================================================  ============
+file (figures/)        what                                                             paper
+=====================  ===============================================================  ============
+``<f>a_environment``   the map, the goal region and the star starts                     2A / 3A
+``<f>bc_trajectories`` Dirichlet, Neumann and learned trajectories from two stars,      2B-C / 3A-B
+                       one circle per time step (from the recording)
+``<f>d_k_map``         greedy k at zero velocity per cell, darker = more Neumann        2D / 3C
+``<f>e_learning_curve`` greedy evaluation time vs learning trials, pure-policy lines;   2E / 3D
+                       with an experiment (``--seeds DIR``) the mean and 95% band
+=====================  ===============================================================  ============
+
+``<f>`` is ``fig2`` for two_room, ``fig3`` for horseshoe and ``fig`` otherwise. Every figure is a PNG of
+:data:`FIGSIZE` inches at :data:`DPI`.
+"""
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from .envs import EnvError
+from .recording import TYPE_COLORS, MapGeometry, k_map_image, map_image
+
+DPI = 100
+FIGSIZE = {'environment': (6.4, 3.6), 'trajectories': (12.0, 6.0), 'k_map': (7.2, 3.6), 'learning_curve': (6.4, 4.0)}
+PREFIX = {'two_room': 'fig2', 'horseshoe': 'fig3'}
+TRIAL_PATH = re.compile(r'^/world/trials/(dirichlet|neumann|learned|exploration)/(\d+)$')
+
+
+class FigureError(EnvError):
+    """A run directory figures cannot be made from (one line)."""
+
+
+def _read_json(path: Path, what: str) -> dict:
+    if not path.is_file():
+        raise FigureError(f'{path} is missing: is {path.parent} a finished hnav run ({what})?')
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise FigureError(f'{path} is unreadable: {exc}') from None
+
+
+def load_results(run_dir: Path) -> tuple[dict, dict]:
+    """run.json and results.json of a run, checked against this version's format."""
+    from mixing_policy.session import FORMAT_VERSION
+    if not run_dir.is_dir():
+        raise FigureError(f'run directory {run_dir} does not exist')
+    spec = _read_json(run_dir / 'run.json', 'run.json')
+    results = _read_json(run_dir / 'results.json', 'results.json')
+    if results.get('format_version') != FORMAT_VERSION:
+        raise FigureError(f'{run_dir / "results.json"} has format {results.get("format_version")!r}, this hnav reads '
+                          f'{FORMAT_VERSION}: re-run it (hnav run --resume cannot convert it)')
+    missing = [k for k in ('curve', 'pure', 'stars') if k not in results]
+    if missing:
+        raise FigureError(f'{run_dir / "results.json"} lacks {", ".join(missing)}')
+    return spec, results
+
+
+def recordings(run_dir: Path) -> list[Path]:
+    """recording.rrd, recording.1.rrd, ... (a resumed run adds one per resume), in order."""
+    def order(p: Path) -> int:
+        m = re.match(r'recording(?:\.(\d+))?\.rrd$', p.name)
+        return int(m.group(1) or 0) if m else -1
+    return sorted((p for p in run_dir.glob('recording*.rrd') if order(p) >= 0), key=order)
+
+
+def load_trials(paths: list[Path]) -> list[dict]:
+    """Every finished trial in the recordings: type, number, pixel positions, k per step, outcome, time."""
+    from rerun.chunk import RrdReader
+    trials = []
+    for file_no, path in enumerate(paths):
+        try:
+            chunks = RrdReader(path).stream().to_chunks()
+        except Exception as exc:       # rerun raises its own error types for a damaged file
+            raise FigureError(f'{path} is not a readable rerun recording: {exc}') from None
+        for ch in chunks:
+            m = TRIAL_PATH.match(ch.entity_path)
+            if not m:
+                continue
+            rb = ch.to_record_batch()
+            names = set(rb.schema.names)
+            if 'Points2D:positions' not in names:
+                continue
+            pos = rb.column('Points2D:positions').to_pylist()
+            ks = rb.column('k').to_pylist() if 'k' in names else [None] * len(pos)
+            outcome = rb.column('outcome').to_pylist() if 'outcome' in names else [None] * len(pos)
+            ttg = rb.column('time_to_goal').to_pylist() if 'time_to_goal' in names else [None] * len(pos)
+            for i in range(len(pos)):
+                if pos[i] is None:
+                    continue
+                t = ttg[i][0] if ttg[i] else None
+                trials.append({'type': m.group(1), 'n': (file_no, int(m.group(2))), 'px': np.asarray(pos[i], float),
+                               'k': np.asarray(ks[i] if ks[i] is not None else [], float),
+                               'outcome': outcome[i][0] if outcome[i] else None,
+                               'time_to_goal': None if t is None or t != t else float(t)})
+    trials.sort(key=lambda t: t['n'])
+    return trials
+
+
+def _geometry(spec: dict, results: dict):
+    from harmonic_field.maps import MapError, load_map
+    try:
+        omap = load_map(spec['map_yaml'])
+    except (KeyError, MapError, OSError) as exc:
+        raise FigureError(f'cannot load the run\'s map ({spec.get("map_yaml")}): {exc}') from None
+    rows, cols = omap.shape
+    return omap, MapGeometry(rows, cols, float(omap.resolution), tuple(map(float, omap.origin)))
+
+
+def _save(fig, path: Path) -> Path:
+    fig.savefig(path, dpi=DPI)
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+    return path
+
+
+def _map_axes(ax, omap, geo: MapGeometry) -> None:
+    ax.imshow(map_image(omap.data), extent=(0, geo.cols, geo.rows, 0), interpolation='nearest')
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def _goal_and_stars(ax, spec, results, geo: MapGeometry, radius: float, numbers: bool = True) -> None:
+    from matplotlib.patches import Circle
+    g = geo.to_px([spec['goal']])[0]
+    ax.add_patch(Circle(tuple(g), radius / geo.resolution, color='#ffc800', alpha=0.8, zorder=3))
+    stars = geo.to_px(results['stars'])
+    ax.plot(stars[:, 0], stars[:, 1], '*', color='black', markersize=11, zorder=4)
+    if numbers:
+        for i, (x, y) in enumerate(stars):
+            ax.annotate(str(i), (x, y), xytext=(4, 4), textcoords='offset points', fontsize=9, zorder=5)
+
+
+def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[int, int] = (0, 1),
+                 warn=None) -> list[Path]:
+    """Write the figures into ``run_dir/figures/``; returns the files written.
+
+    ``run_dir`` may also be an ``hnav experiment`` directory: its first seed's run is drawn and the
+    learning curve shows the experiment's mean and band.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    run_dir = Path(run_dir)
+    if (run_dir / 'experiment.json').is_file() and not (run_dir / 'results.json').is_file():
+        seeds_dir = seeds_dir or run_dir
+        seed_runs = sorted(p for p in run_dir.glob('seed_*') if (p / 'results.json').is_file())
+        if not seed_runs:
+            raise FigureError(f'experiment {run_dir} holds no finished seed_* runs')
+        out = run_dir / 'figures'
+        run_dir = seed_runs[0]
+    else:
+        out = run_dir / 'figures'
+    spec, results = load_results(run_dir)
+    experiment = _read_json(Path(seeds_dir) / 'experiment.json', 'experiment.json') if seeds_dir else None
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise FigureError(f'cannot write figures to {out}: {exc.strerror}') from None
+    omap, geo = _geometry(spec, results)
+    prefix = PREFIX.get(spec.get('env'), 'fig')
+    radius = float(results.get('goal_radius', 0.4))
+    written = []
+
+    # A: environment
+    fig, ax = plt.subplots(figsize=FIGSIZE['environment'])
+    _map_axes(ax, omap, geo)
+    _goal_and_stars(ax, spec, results, geo, radius)
+    ax.set_title(f'{spec.get("env")}: goal and star starts')
+    fig.tight_layout()
+    written.append(_save(fig, out / f'{prefix}a_environment.png'))
+
+    # B/C: trajectories from two stars
+    rrds = recordings(run_dir)
+    if not rrds:
+        (warn or print)(f'no recording in {run_dir} (it ran with --rerun off): no trajectory figure')
+    else:
+        trials = load_trials(rrds)
+        star_px = geo.to_px(results['stars'])
+        chosen = [s for s in stars if 0 <= s < len(star_px)] or [0]
+        fig, axes = plt.subplots(len(chosen), 3, figsize=FIGSIZE['trajectories'], squeeze=False)
+        for row, s in enumerate(chosen):
+            for col, ttype in enumerate(('dirichlet', 'neumann', 'learned')):
+                ax = axes[row][col]
+                _map_axes(ax, omap, geo)
+                _goal_and_stars(ax, spec, results, geo, radius, numbers=False)
+                from_star = [t for t in trials if t['type'] == ttype and len(t['px'])
+                             and np.hypot(*(t['px'][0] - star_px[s])) < 1e-3]
+                if from_star:
+                    t = from_star[-1]          # the learned policy: its last greedy evaluation
+                    color = np.array(TYPE_COLORS[ttype]) / 255
+                    ax.scatter(t['px'][:, 0], t['px'][:, 1], s=5, facecolors='none', edgecolors=[color],
+                               linewidths=0.5, zorder=6)
+                    when = f'{t["time_to_goal"]:.1f} s' if t['time_to_goal'] is not None else t['outcome']
+                    ax.set_title(f'{ttype} from star {s}: {when}', fontsize=10)
+                else:
+                    ax.set_title(f'{ttype} from star {s}: not recorded', fontsize=10)
+        fig.suptitle('trajectories, one circle per time step (0.1 s)')
+        fig.tight_layout()
+        written.append(_save(fig, out / f'{prefix}bc_trajectories.png'))
+
+    # D: zero-velocity k map
+    if results.get('k_map'):
+        fig, ax = plt.subplots(figsize=FIGSIZE['k_map'])
+        ax.imshow(k_map_image(results['k_map']), extent=(0, geo.cols, geo.rows, 0), interpolation='nearest')
+        ax.set_xticks([])
+        ax.set_yticks([])
+        _goal_and_stars(ax, spec, results, geo, radius, numbers=False)
+        from matplotlib.cm import ScalarMappable
+        from matplotlib.colors import LinearSegmentedColormap, Normalize
+        cmap = LinearSegmentedColormap.from_list('k', [(1, 1, 1), (0, 0, 0)])
+        fig.colorbar(ScalarMappable(Normalize(0, 1), cmap), ax=ax, label='k (0 = Dirichlet, 1 = Neumann)',
+                     fraction=0.03)
+        ax.set_title(f'greedy k at zero velocity after {results.get("trials")} trials '
+                     f'(brown: obstacle, yellow: goal)', fontsize=10)
+        fig.tight_layout()
+        written.append(_save(fig, out / f'{prefix}d_k_map.png'))
+    else:
+        (warn or print)(f'{run_dir / "results.json"} holds no k map (primitive learner or --no-k-map): '
+                        'no k-map figure')
+
+    # E: learning curve
+    fig, ax = plt.subplots(figsize=FIGSIZE['learning_curve'])
+    pure = results['pure']
+    for name in ('dirichlet', 'neumann'):
+        if pure.get(name) is not None:
+            ax.axhline(pure[name], color=np.array(TYPE_COLORS[name]) / 255, linestyle='--',
+                       label=f'{name} {pure[name]:.2f} s')
+    if experiment is not None:
+        c = experiment['curve']
+        x = [p['trials'] for p in c]
+        ax.fill_between(x, [p['ci95'][0] for p in c], [p['ci95'][1] for p in c],
+                        color=np.array(TYPE_COLORS['learned']) / 255, alpha=0.25, label='95% interval')
+        ax.plot(x, [p['mean'] for p in c], color=np.array(TYPE_COLORS['learned']) / 255,
+                label=f'learned, mean of {len(experiment["seeds"])} seeds')
+    else:
+        pts = [(p['trials'], p['mean_time_to_goal']) for p in results['curve'] if p['mean_time_to_goal'] is not None]
+        if pts:
+            ax.plot(*zip(*pts), 'o-', color=np.array(TYPE_COLORS['learned']) / 255, markersize=3,
+                    label=f'learned (seed {results.get("seed")})')
+    ax.set_xlabel('learning trials')
+    ax.set_ylabel('mean time to goal from the stars (s)')
+    ax.set_title(f'{spec.get("env")}: learning curve')
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    written.append(_save(fig, out / f'{prefix}e_learning_curve.png'))
+    return written
+
+
+def expected_size(kind: str) -> tuple[int, int]:
+    """Pixel size of a figure kind ('environment', 'trajectories', 'k_map', 'learning_curve')."""
+    w, h = FIGSIZE[kind]
+    return int(round(w * DPI)), int(round(h * DPI))
+
