@@ -1,0 +1,289 @@
+"""Rerun recording (issue 5): what a short run writes, read back with rerun.chunk.RrdReader; the figures; bad input."""
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from harmonic_nav.envs import load_environment
+from harmonic_nav.figures import FigureError, expected_size, load_trials, make_figures
+from harmonic_nav.recording import (MapGeometry, Recorder, RecordingError, parse_sink, resolve_sink)
+from harmonic_nav.training import train
+from mixing_policy.session import SessionConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+CFG = SessionConfig(trials=4, eval_every=2, seed=3)
+
+
+def read_rrd(path: Path) -> dict[str, list]:
+    """entity path -> list of record batches (one per chunk), read back from the file."""
+    from rerun.chunk import RrdReader
+    out: dict[str, list] = {}
+    for ch in RrdReader(path).stream().to_chunks():
+        out.setdefault(ch.entity_path, []).append(ch.to_record_batch())
+    return out
+
+
+def rows(entities: dict, path: str, column: str | None = None) -> int:
+    n = 0
+    for rb in entities.get(path, []):
+        if column is None:
+            n += rb.num_rows
+        elif column in rb.schema.names:
+            n += sum(v is not None for v in rb.column(column).to_pylist())
+    return n
+
+
+def trial_entities(entities: dict) -> dict[str, str]:
+    return {p: p.split('/')[3] for p in entities if p.startswith('/world/trials/') and p.count('/') == 4}
+
+
+@pytest.fixture(scope='module')
+def headless_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp('rec') / 'headless'
+    res = train(load_environment('two_room'), run_dir, CFG, headless=True, quiet=True, rerun='rrd')
+    return run_dir, res
+
+
+def check_recording(run_dir: Path, res: dict) -> dict:
+    """The entities of a recorded learning session and their row counts, from its results."""
+    e = read_rrd(run_dir / 'recording.rrd')
+    for static in ('/world/map', '/world/stars', '/world/goal', '/fields/dirichlet/potential',
+                   '/fields/neumann/potential', '/fields/dirichlet/gradient', '/fields/neumann/gradient'):
+        assert rows(e, static) == 1, static
+    n_stars = len(res['stars'])
+    n_evals = len(res['curve'])
+    kinds = list(trial_entities(e).values())
+    assert kinds.count('dirichlet') == n_stars and kinds.count('neumann') == n_stars
+    assert kinds.count('learned') == n_evals * n_stars
+    assert kinds.count('exploration') == res['trials']
+    # one robot row per control step the policy answered; k on every one of them (harmonic learner)
+    total_steps = 0
+    for path in trial_entities(e):
+        pos = [v for rb in e[path] for v in rb.column('Points2D:positions').to_pylist() if v is not None]
+        assert len(pos) == 1, path
+        total_steps += len(pos[0]) - 1          # the last point is where the trial ended
+    assert rows(e, '/world/robot', 'Points2D:positions') == total_steps
+    assert rows(e, '/policy/k', 'Scalars:scalars') == total_steps
+    assert rows(e, '/learning/learned', 'Scalars:scalars') == n_evals
+    assert rows(e, '/learning/crashes', 'Scalars:scalars') == n_evals
+    assert rows(e, '/k_map', 'Image:buffer') == n_evals
+    crashes = [p for p in e if p.endswith('/crash')]
+    assert len(crashes) == res['crashes_during_learning']
+    return e
+
+
+def test_headless_recording_has_every_entity_and_row(headless_run):
+    run_dir, res = headless_run
+    check_recording(run_dir, res)
+
+
+def test_recorded_trajectories_match_the_session(headless_run):
+    """A learned trajectory read back from the file starts at its star and ends in the goal region."""
+    run_dir, res = headless_run
+    trials = load_trials([run_dir / 'recording.rrd'])
+    om = res['k_map_info']
+    geo = MapGeometry(om['rows'], om['cols'], om['resolution'], tuple(om['origin']))
+    learned = [t for t in trials if t['type'] == 'learned']
+    assert len(learned) == len(res['curve']) * len(res['stars'])
+    last = learned[-len(res['stars']):]
+    for t, star, ttg in zip(last, res['stars'], res['learned']['times']):
+        xy = geo.to_m(t['px'])
+        assert np.allclose(xy[0], star, atol=1e-9)
+        assert np.hypot(*(xy[-1] - res['goal'])) <= res['goal_radius'] + 1e-6
+        assert t['time_to_goal'] == pytest.approx(ttg)
+        assert len(t['k']) == len(xy) and np.isnan(t['k'][-1]) and np.all((t['k'][:-1] >= 0) & (t['k'][:-1] <= 1))
+
+
+@pytest.mark.ros
+def test_ros_recording_equals_headless(headless_run, tmp_path, domain_id):
+    """The recorder node (its own process) records the same trials, steps and positions as the headless path."""
+    h_dir, h_res = headless_run
+    run_dir = tmp_path / 'ros'
+    res = train(load_environment('two_room'), run_dir, CFG, quiet=True, rerun='rrd', domain_id=domain_id)
+    check_recording(run_dir, res)
+    a = load_trials([h_dir / 'recording.rrd'])
+    b = load_trials([run_dir / 'recording.rrd'])
+    assert [(t['type'], t['outcome']) for t in a] == [(t['type'], t['outcome']) for t in b]
+    for ta, tb in zip(a, b):
+        assert np.array_equal(ta['px'], tb['px'])
+        assert np.array_equal(ta['k'], tb['k'], equal_nan=True)
+
+
+def test_figures_exist_with_their_size_and_are_not_blank(headless_run):
+    run_dir, _ = headless_run
+    files = {f.name: f for f in make_figures(run_dir)}
+    kinds = {'fig2a_environment.png': 'environment', 'fig2bc_trajectories.png': 'trajectories',
+             'fig2d_k_map.png': 'k_map', 'fig2e_learning_curve.png': 'learning_curve'}
+    assert set(files) == set(kinds)
+    for name, kind in kinds.items():
+        img = np.asarray(Image.open(files[name]).convert('L'), float)
+        assert (img.shape[1], img.shape[0]) == expected_size(kind), name
+        assert img.std() > 10, f'{name} is (nearly) blank'
+
+
+def test_trajectory_figure_draws_the_recorded_trials(headless_run, tmp_path):
+    """Without the recording the trajectory figure is left out (and said so): it is drawn from the file."""
+    run_dir, _ = headless_run
+    copy = tmp_path / 'norec'
+    copy.mkdir()
+    for name in ('run.json', 'results.json'):
+        (copy / name).write_bytes((run_dir / name).read_bytes())
+    said = []
+    names = [f.name for f in make_figures(copy, warn=said.append)]
+    assert 'fig2bc_trajectories.png' not in names and 'fig2a_environment.png' in names
+    assert any('no recording' in s for s in said)
+
+
+def test_recorder_survives_messages_before_the_map(tmp_path, domain_id):
+    """A trial's steps and result arriving before /map are logged once the map comes."""
+    import rclpy
+    import rerun as rr
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from harmonic_field import qos
+    from harmonic_field.conversions import grid_to_msg, map_to_msg
+    from harmonic_field.maps import load_map
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64MultiArray
+
+    from harmonic_nav.recorder_node import RecorderNode
+    env = load_environment('two_room')
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    stream = rr.RecordingStream('harmonic_nav_test')
+    stream.save(str(tmp_path / 'early.rrd'))
+    rec = Recorder(stream)
+    node = RecorderNode(recorder=rec, context=ctx)
+    pub_node = rclpy.create_node('feeder', context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(pub_node)
+    try:
+        trace = pub_node.create_publisher(Float64MultiArray, qos.TRACE, qos.EVENTS)
+        diag = pub_node.create_publisher(DiagnosticArray, qos.DIAGNOSTICS, qos.EVENTS)
+        mp = pub_node.create_publisher(type(map_to_msg(load_map(env.map_yaml))), qos.MAP, qos.LATCHED)
+        deadline = time.monotonic() + 10
+        while trace.get_subscription_count() == 0 or diag.get_subscription_count() == 0:
+            ex.spin_once(timeout_sec=0.05)
+            assert time.monotonic() < deadline, 'no discovery'
+        rows_ = np.array([[0, 0.1 * i, 2.0 + 0.1 * i, 11.0, 1.0, 0.0, 0.5] for i in range(5)])
+        trace.publish(grid_to_msg(rows_, double=True))
+        st = DiagnosticStatus(name='mixing_policy/trial', message='goal', values=[
+            KeyValue(key=k, value=v) for k, v in dict(index='0', kind='eval', outcome='goal', steps='5',
+                                                      time_to_goal='0.5', end_x='2.5', end_y='11.0',
+                                                      end_time='0.5').items()])
+        diag.publish(DiagnosticArray(status=[st]))
+        for _ in range(20):
+            ex.spin_once(timeout_sec=0.05)
+        assert rec.n_trials == 0 and len(node.results) == 1       # kept, not lost, not crashed
+        mp.publish(map_to_msg(load_map(env.map_yaml)))
+        deadline = time.monotonic() + 10
+        while rec.n_trials == 0:
+            ex.spin_once(timeout_sec=0.05)
+            assert time.monotonic() < deadline, 'the early trial was never logged'
+        assert node.recorded == 1 and node.lost_steps == 0
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        pub_node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        rec.close()
+    e = read_rrd(tmp_path / 'early.rrd')
+    assert rows(e, '/world/robot', 'Points2D:positions') == 5
+    assert list(trial_entities(e).values()) == ['learned']
+
+
+# -- bad input ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('spec', ['bogus', 'rrd=x', 'connect=http://nohost', 'connect=rerun+http://h/proxy'])
+def test_bad_sink_is_refused(spec):
+    with pytest.raises(RecordingError):
+        parse_sink(spec)
+
+
+def test_sinks_parse():
+    assert parse_sink('rrd') == ('rrd', None)
+    assert parse_sink('connect') == ('connect', 'rerun+http://127.0.0.1:9876/proxy')
+    assert parse_sink('connect=rerun+http://10.0.0.2:9000/proxy') == ('connect', 'rerun+http://10.0.0.2:9000/proxy')
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
+
+
+def test_connect_without_viewer_falls_back_to_the_file(tmp_path):
+    said = []
+    url = f'rerun+http://127.0.0.1:{free_port()}/proxy'
+    assert resolve_sink(f'connect={url}', tmp_path / 'r.rrd', said.append) == 'rrd'
+    assert len(said) == 1 and 'no rerun viewer' in said[0] and '\n' not in said[0]
+
+
+def test_unwritable_recording_is_refused(tmp_path):
+    blocker = tmp_path / 'file'
+    blocker.write_text('not a directory')
+    with pytest.raises(RecordingError, match='cannot write the recording'):
+        resolve_sink('rrd', blocker / 'run' / 'recording.rrd')
+
+
+def hnav(*args, timeout=300, domain_id=None):
+    import os
+    env = dict(os.environ)
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    return subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args], capture_output=True, text=True,
+                          cwd=ROOT, timeout=timeout, env=env)
+
+
+def test_cli_unwritable_output_directory_is_one_line(tmp_path):
+    blocker = tmp_path / 'file'
+    blocker.write_text('x')
+    proc = hnav('run', '--env', 'two_room', '--trials', '2', '--headless', '--out', str(blocker / 'run'))
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1 and 'cannot' in proc.stderr
+
+
+@pytest.mark.ros
+def test_cli_run_goes_on_when_the_viewer_is_missing(tmp_path, domain_id):
+    url = f'rerun+http://127.0.0.1:{free_port()}/proxy'
+    proc = hnav('run', '--env', 'two_room', '--trials', '2', '--eval-every', '2', '--out', str(tmp_path / 'r'),
+                '--rerun', f'connect={url}', '--quiet', domain_id=domain_id)
+    assert proc.returncode == 0, proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if 'no rerun viewer' in line]
+    assert len(errors) == 1
+    assert (tmp_path / 'r' / 'results.json').is_file() and (tmp_path / 'r' / 'recording.rrd').is_file()
+    assert (tmp_path / 'r' / 'figures' / 'fig2bc_trajectories.png').is_file()
+
+
+def test_figures_of_an_old_or_missing_results_file_are_one_line(headless_run, tmp_path):
+    run_dir, _ = headless_run
+    proc = hnav('figures', str(tmp_path / 'nowhere'))
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    old = tmp_path / 'old'
+    old.mkdir()
+    (old / 'run.json').write_bytes((run_dir / 'run.json').read_bytes())
+    proc = hnav('figures', str(old))
+    assert proc.returncode == 2 and 'results.json is missing' in proc.stderr
+    results = json.loads((run_dir / 'results.json').read_text())
+    results['format_version'] = 0
+    (old / 'results.json').write_text(json.dumps(results))
+    proc = hnav('figures', str(old))
+    assert proc.returncode == 2 and 'format' in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    (old / 'results.json').write_text('{not json')
+    with pytest.raises(FigureError, match='unreadable'):
+        make_figures(old)
+
+
+def test_a_file_that_is_not_a_recording_is_refused(tmp_path):
+    """`rerun rrd verify` exits 0 on a non-rrd file; the reader must not take it."""
+    bad = tmp_path / 'recording.rrd'
+    bad.write_text('this is not a rerun recording\n')
+    with pytest.raises(FigureError, match='not a readable rerun recording'):
+        load_trials([bad])
