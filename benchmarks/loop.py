@@ -7,6 +7,8 @@ Usage: scripts/with_env.sh python benchmarks/loop.py [--env two_room] [--seconds
    nav_msgs/Odometry -> geometry_msgs/AccelStamped (each answer triggers the next odometry);
 2. ours: the harmonic_nav graph (field, sim, policy nodes in one executor) drives the pure Dirichlet
    controller from every star start (5 times over) in lockstep; rate = sim steps / wall time.
+3. recorder: ours again (EventsExecutor) with the rerun recorder node recording to an .rrd file; the
+   ratio with/without is the cost of watching (issue 5: at most 10%, i.e. ratio >= 0.90).
 Both with rclpy's SingleThreadedExecutor and with its EventsExecutor (the runner's default), measured
 alternately (``--repeat`` times, best of each) so that machine noise hits all of them.
 The last line is a JSON summary.
@@ -16,7 +18,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
+import tempfile
 import time
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -89,16 +93,18 @@ def ping_pong_rate(seconds: float, domain_id: int, executor: str) -> float:
         rclpy.try_shutdown(context=ctx)
 
 
-def graph_rate(env_name: str, domain_id: int, executor: str, repeat_starts: int = 5) -> tuple[float, int]:
+def graph_rate(env_name: str, domain_id: int, executor: str, repeat_starts: int = 5,
+               record_dir: str | None = None) -> tuple[float, int]:
     from diagnostic_msgs.msg import DiagnosticStatus
     from harmonic_field import qos
     from harmonic_nav.envs import load_environment
     from harmonic_nav.runner import start_graph
     env = load_environment(env_name)
     starts = env.starts * repeat_starts        # a few thousand steps per measurement
+    recorder = None if record_dir is None else {'sink': 'rrd', 'path': os.path.join(record_dir, f'loop-{domain_id}.rrd')}
     graph = start_graph(env, ['-p', 'mixing_policy:k:=0.0', '-p', 'mixing_policy:mode:=eval',
                               '-p', 'mixing_policy:starts:=[' + ', '.join(repr(c) for xy in starts for c in xy) + ']'],
-                        domain_id=domain_id, executor=executor)
+                        domain_id=domain_id, executor=executor, recorder=recorder)
     first_reset = []
     graph.collector.create_subscription(
         DiagnosticStatus, qos.EPISODE_EVENT,
@@ -108,6 +114,8 @@ def graph_rate(env_name: str, domain_id: int, executor: str, repeat_starts: int 
         if not graph.spin_until(lambda: graph.collector.done, 120.0):
             raise RuntimeError('the graph did not finish')
         t1 = time.perf_counter()
+        if recorder is not None and not graph.wait_recorder():
+            raise RuntimeError('the recorder did not log every trial')
         steps = sum(r['steps'] for r in graph.collector.trials)
     finally:
         graph.shutdown()
@@ -123,6 +131,8 @@ def main() -> None:
     best: dict[str, dict[str, float]] = {e: {'ping_pong': 0.0, 'loop': 0.0} for e in EXECUTORS}
     steps = 0
     domain = 60
+    recorded = 0.0
+    tmp = tempfile.mkdtemp(prefix='hnav-loop-')
     for i in range(args.repeat):
         for name in EXECUTORS:
             domain += 1
@@ -133,16 +143,26 @@ def main() -> None:
             best[name]['loop'] = max(best[name]['loop'], rate)
             print(f'repeat {i} {name:>6}: ping-pong {pp:7.0f} round trips/s, harmonic_nav lockstep {rate:7.0f} '
                   f'steps/s ({steps} steps), ratio {rate / pp:.2f}', file=sys.stderr)
+        domain += 1
+        rate, _ = graph_rate(args.env, domain, 'events', record_dir=tmp)
+        recorded = max(recorded, rate)
+        print(f'repeat {i}  events: harmonic_nav lockstep with the rerun recorder {rate:7.0f} steps/s', file=sys.stderr)
     ceiling = max(b['ping_pong'] for b in best.values())
     ours = max(b['loop'] for b in best.values())
     for name, b in best.items():
         print(f'{name:>6} executor: ping-pong {b["ping_pong"]:6.0f}/s, lockstep loop {b["loop"]:6.0f}/s, '
               f'ratio {b["loop"] / b["ping_pong"]:.2f}')
     print(f'fastest loop vs fastest ping-pong: {ours:.0f} / {ceiling:.0f} = {ours / ceiling:.2f} (target >= 0.60)')
+    events = best['events']['loop']
+    print(f'with the rerun recorder: {recorded:.0f} / {events:.0f} = {recorded / events:.2f} of the rate without '
+          '(target >= 0.90)')
+    shutil.rmtree(tmp, ignore_errors=True)
     print(json.dumps({'benchmark': 'loop', 'env': args.env, 'ratio': round(ours / ceiling, 3),
                       'ping_pong_hz': round(ceiling, 1), 'lockstep_hz': round(ours, 1),
                       'per_executor': {n: {'ping_pong_hz': round(b['ping_pong'], 1), 'lockstep_hz': round(b['loop'], 1),
                                            'ratio': round(b['loop'] / b['ping_pong'], 3)} for n, b in best.items()},
+                      'recorder': {'lockstep_hz': round(recorded, 1), 'ratio': round(recorded / events, 3),
+                                   'target_ratio': 0.9},
                       'steps_per_run': steps, 'repeats': args.repeat, 'target_ratio': 0.6,
                       'machine': f'{os.cpu_count()} cores'}))
 
