@@ -25,6 +25,7 @@ import time
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
+import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
 from geometry_msgs.msg import AccelStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
@@ -132,6 +133,7 @@ def main() -> None:
     steps = 0
     domain = 60
     recorded = 0.0
+    pairwise: list[float] = []          # recorder run / the events run just before it, per repeat
     tmp = tempfile.mkdtemp(prefix='hnav-loop-')
     for i in range(args.repeat):
         for name in EXECUTORS:
@@ -140,12 +142,15 @@ def main() -> None:
             domain += 1
             rate, steps = graph_rate(args.env, domain, name)
             best[name]['ping_pong'] = max(best[name]['ping_pong'], pp)
+            if name == 'events':
+                last_events = rate
             best[name]['loop'] = max(best[name]['loop'], rate)
             print(f'repeat {i} {name:>6}: ping-pong {pp:7.0f} round trips/s, harmonic_nav lockstep {rate:7.0f} '
                   f'steps/s ({steps} steps), ratio {rate / pp:.2f}', file=sys.stderr)
         domain += 1
         rate, _ = graph_rate(args.env, domain, 'events', record_dir=tmp)
         recorded = max(recorded, rate)
+        pairwise.append(rate / last_events)
         print(f'repeat {i}  events: harmonic_nav lockstep with the rerun recorder {rate:7.0f} steps/s', file=sys.stderr)
     ceiling = max(b['ping_pong'] for b in best.values())
     ours = max(b['loop'] for b in best.values())
@@ -154,14 +159,16 @@ def main() -> None:
               f'ratio {b["loop"] / b["ping_pong"]:.2f}')
     print(f'fastest loop vs fastest ping-pong: {ours:.0f} / {ceiling:.0f} = {ours / ceiling:.2f} (target >= 0.60)')
     events = best['events']['loop']
-    print(f'with the rerun recorder: {recorded:.0f} / {events:.0f} = {recorded / events:.2f} of the rate without '
-          '(target >= 0.90)')
+    med = float(np.median(pairwise))
+    print(f'with the rerun recorder: best {recorded:.0f} / {events:.0f} = {recorded / events:.2f} of the rate without; '
+          f'per repeat {", ".join(f"{r:.2f}" for r in pairwise)}, median {med:.2f} (target >= 0.90)')
     shutil.rmtree(tmp, ignore_errors=True)
     print(json.dumps({'benchmark': 'loop', 'env': args.env, 'ratio': round(ours / ceiling, 3),
                       'ping_pong_hz': round(ceiling, 1), 'lockstep_hz': round(ours, 1),
                       'per_executor': {n: {'ping_pong_hz': round(b['ping_pong'], 1), 'lockstep_hz': round(b['loop'], 1),
                                            'ratio': round(b['loop'] / b['ping_pong'], 3)} for n, b in best.items()},
                       'recorder': {'lockstep_hz': round(recorded, 1), 'ratio': round(recorded / events, 3),
+                                   'pairwise_ratios': [round(r, 3) for r in pairwise], 'median_ratio': round(med, 3),
                                    'target_ratio': 0.9},
                       'steps_per_run': steps, 'repeats': args.repeat, 'target_ratio': 0.6,
                       'machine': f'{os.cpu_count()} cores'}))
