@@ -287,3 +287,24 @@ def test_a_file_that_is_not_a_recording_is_refused(tmp_path):
     bad.write_text('this is not a rerun recording\n')
     with pytest.raises(FigureError, match='not a readable rerun recording'):
         load_trials([bad])
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(('127.0.0.1', port)) != 0
+
+
+def test_serve_sink_serves_the_web_viewer_and_writes_the_file(tmp_path):
+    import urllib.request
+    if not (_port_free(9090) and _port_free(9876)):
+        pytest.skip('ports 9090/9876 are taken on this machine')
+    rec = Recorder.open('serve', tmp_path / 'served.rrd', warn=pytest.fail)
+    try:
+        rec.set_map(np.zeros((8, 16), np.int8), 0.2, (0.0, 0.0))
+        rec.step(0.0, 1.0, 1.0, 0.5)
+        rec.trial_end('eval', 'goal', (1.2, 1.0), time_to_goal=0.1)
+        with urllib.request.urlopen('http://127.0.0.1:9090/', timeout=10) as page:
+            assert page.status == 200
+    finally:
+        rec.close()
+    assert rows(read_rrd(tmp_path / 'served.rrd'), '/world/robot', 'Points2D:positions') == 1

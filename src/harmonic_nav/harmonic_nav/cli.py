@@ -204,6 +204,8 @@ def cmd_run(args) -> int:
         run_dir = Path(args.out or (Path('runs') / (args.name or f'{env.name}-s{args.seed}-{time.strftime("%Y%m%d-%H%M%S")}')))
     cfg = SessionConfig(trials=args.trials, eval_every=args.eval_every, seed=args.seed)
     from .recording import parse_sink
+    if args.rerun is None:   # a primitive run is tens of thousands of trials: gigabytes of recording
+        args.rerun = 'off' if args.learner == 'primitive' else 'rrd'
     parse_sink(args.rerun)
     res = train(env, run_dir, cfg, headless=args.headless, processes=args.processes, resume=bool(args.resume),
                 quiet=args.quiet or args.json, k_map=not args.no_k_map, learner=args.learner, world=world,
@@ -397,9 +399,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     p.add_argument('--no-k-map', action='store_true', help='skip the zero-velocity k map in results.json')
     p.add_argument('--learner', default='harmonic', help='harmonic (default) or primitive (the paper\'s baseline)')
-    p.add_argument('--rerun', default='rrd', metavar='SINK',
-                   help='rerun recording: rrd (default: runs/<name>/recording.rrd), spawn (open a viewer), '
-                        'connect[=URL] (a running viewer), serve (web viewer), off; all but off also write the file')
+    p.add_argument('--rerun', default=None, metavar='SINK',
+                   help='rerun recording: rrd (default: runs/<name>/recording.rrd; off for --learner primitive), '
+                        'spawn (open a viewer), connect[=URL] (a running viewer), serve (web viewer), off; '
+                        'all but off also write the file')
     p.add_argument('--no-figures', action='store_true', help='do not write figures/ at the end')
     p.set_defaults(func=cmd_run)
 

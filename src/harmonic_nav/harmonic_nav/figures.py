@@ -1,18 +1,19 @@
 """``hnav figures``: the paper's Figures 2 and 3 redrawn from a run's results.json and its rerun recording.
 
-=====================  ===============================================================  ============
-file (figures/)        what                                                             paper
-=====================  ===============================================================  ============
-``<f>a_environment``   the map, the goal region and the star starts                     2A / 3A
-``<f>bc_trajectories`` Dirichlet, Neumann and learned trajectories from two stars,      2B-C / 3A-B
-                       one circle per time step (from the recording)
-``<f>d_k_map``         greedy k at zero velocity per cell, darker = more Neumann        2D / 3C
-``<f>e_learning_curve`` greedy evaluation time vs learning trials, pure-policy lines;   2E / 3D
-                       with an experiment (``--seeds DIR``) the mean and 95% band
-=====================  ===============================================================  ============
+==================  ===============================================================  ============
+figure              what                                                             paper
+==================  ===============================================================  ============
+environment         the map, the goal region and the star starts                     2A / 3A
+trajectories        Dirichlet, Neumann and learned trajectories from two stars,      2B-C / 3A-B
+                    one circle per time step (from the recording)
+k_map               greedy k at zero velocity per cell, darker = more Neumann        2D / 3C
+learning_curve      greedy evaluation time vs learning trials, pure-policy lines;    2E / 3D
+                    with an experiment (``--seeds DIR``) the mean and 95% band
+==================  ===============================================================  ============
 
-``<f>`` is ``fig2`` for two_room, ``fig3`` for horseshoe and ``fig`` otherwise. Every figure is a PNG of
-:data:`FIGSIZE` inches at :data:`DPI`.
+The files are named after the paper's figures (:data:`NAMES`: fig2a_environment, fig2bc_trajectories,
+fig2d_k_map, fig2e_learning_curve; fig3a_environment, fig3ab_trajectories, fig3c_k_map,
+fig3d_learning_curve; fig_<what> for other maps). Every figure is a PNG of :data:`FIGSIZE` inches at :data:`DPI`.
 """
 from __future__ import annotations
 
@@ -27,7 +28,12 @@ from .recording import TYPE_COLORS, MapGeometry, k_map_image, map_image
 
 DPI = 100
 FIGSIZE = {'environment': (6.4, 3.6), 'trajectories': (12.0, 6.0), 'k_map': (7.2, 3.6), 'learning_curve': (6.4, 4.0)}
-PREFIX = {'two_room': 'fig2', 'horseshoe': 'fig3'}
+#: file names per environment: the paper's figure letters (Fig. 2 two-room, Fig. 3 horseshoe)
+NAMES = {'two_room': {'environment': 'fig2a_environment', 'trajectories': 'fig2bc_trajectories',
+                      'k_map': 'fig2d_k_map', 'learning_curve': 'fig2e_learning_curve'},
+         'horseshoe': {'environment': 'fig3a_environment', 'trajectories': 'fig3ab_trajectories',
+                       'k_map': 'fig3c_k_map', 'learning_curve': 'fig3d_learning_curve'}}
+DEFAULT_NAMES = {k: 'fig_' + k for k in FIGSIZE}
 TRIAL_PATH = re.compile(r'^/world/trials/(dirichlet|neumann|learned|exploration)/(\d+)$')
 
 
@@ -163,7 +169,7 @@ def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[i
     except OSError as exc:
         raise FigureError(f'cannot write figures to {out}: {exc.strerror}') from None
     omap, geo = _geometry(spec, results)
-    prefix = PREFIX.get(spec.get('env'), 'fig')
+    names = NAMES.get(spec.get('env'), DEFAULT_NAMES)
     radius = float(results.get('goal_radius', 0.4))
     written = []
 
@@ -173,7 +179,7 @@ def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[i
     _goal_and_stars(ax, spec, results, geo, radius)
     ax.set_title(f'{spec.get("env")}: goal and star starts')
     fig.tight_layout()
-    written.append(_save(fig, out / f'{prefix}a_environment.png'))
+    written.append(_save(fig, out / f"{names['environment']}.png"))
 
     # B/C: trajectories from two stars
     rrds = recordings(run_dir)
@@ -202,7 +208,7 @@ def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[i
                     ax.set_title(f'{ttype} from star {s}: not recorded', fontsize=10)
         fig.suptitle('trajectories, one circle per time step (0.1 s)')
         fig.tight_layout()
-        written.append(_save(fig, out / f'{prefix}bc_trajectories.png'))
+        written.append(_save(fig, out / f"{names['trajectories']}.png"))
 
     # D: zero-velocity k map
     if results.get('k_map'):
@@ -219,7 +225,7 @@ def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[i
         ax.set_title(f'greedy k at zero velocity after {results.get("trials")} trials '
                      f'(brown: obstacle, yellow: goal)', fontsize=10)
         fig.tight_layout()
-        written.append(_save(fig, out / f'{prefix}d_k_map.png'))
+        written.append(_save(fig, out / f"{names['k_map']}.png"))
     else:
         (warn or print)(f'{run_dir / "results.json"} holds no k map (primitive learner or --no-k-map): '
                         'no k-map figure')
@@ -249,7 +255,7 @@ def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[i
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    written.append(_save(fig, out / f'{prefix}e_learning_curve.png'))
+    written.append(_save(fig, out / f"{names['learning_curve']}.png"))
     return written
 
 
