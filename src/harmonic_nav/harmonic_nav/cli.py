@@ -198,6 +198,10 @@ def cmd_run(args) -> int:
                 _die(f'{spec_path} is unreadable: {exc}')
     env = _environment(args)
     world = _world(env)
+    if not env.starts or (args.map and not args.starts and not args.resume):
+        starts = _random_starts(world, 5, args.seed)      # any Nav2 map: stars at random free cells
+        env = env.with_overrides('mixing_policy', starts=[float(c) for xy in starts for c in xy])
+        world.env = env
     from .headless import check_starts
     check_starts(world, env.starts)
     if not args.resume:
@@ -343,6 +347,72 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def cmd_up(args) -> int:
+    """Start the graph (policy idle unless told otherwise) and keep it up until Ctrl-C: for inspection."""
+    import signal
+
+    from .runner import start_graph
+    env = _environment(args)
+    _world(env)
+    extra = ['-p', f'mixing_policy:mode:={args.mode}']
+    if args.realtime:
+        extra += ['-p', 'robot_sim:clock_mode:=realtime']
+    graph = start_graph(env, extra, processes=args.processes)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    print(f'hnav: graph up on ROS domain {os.environ.get("ROS_DOMAIN_ID", "0")} ({env.name}, policy {args.mode}'
+          f'{", realtime clock" if args.realtime else ""}); Ctrl-C stops it', file=sys.stderr, flush=True)
+    try:
+        graph.spin_until(lambda: bool(stop), args.duration or 1e12)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        graph.shutdown()
+    return 0
+
+
+def _tool():
+    from .graph_tools import GraphTool
+    return GraphTool()
+
+
+def cmd_topic(args) -> int:
+    with _tool() as t:
+        if args.topic_cmd == 'list':
+            for name, types in t.settled_topics().items():
+                print(f'{name} [{", ".join(types)}]' if args.show_types else name)
+        elif args.topic_cmd == 'info':
+            print(t.info(args.topic, args.verbose))
+        elif args.topic_cmd == 'echo':
+            n = t.echo(args.topic, once=args.once, field=args.field, count=args.count, timeout=args.timeout,
+                       full_arrays=args.full)
+            if n == 0 and args.timeout is not None:
+                _die(f'no message on {args.topic} within {args.timeout:g} s', code=1)
+        elif args.topic_cmd == 'hz':
+            stats = t.hz(args.topic, window=args.window, duration=args.duration)
+            if not stats and args.duration is not None:
+                _die(f'fewer than two messages on {args.topic} within {args.duration:g} s', code=1)
+    return 0
+
+
+def cmd_node(args) -> int:
+    with _tool() as t:
+        for n in t.settled_nodes():
+            print(n)
+    return 0
+
+
+def cmd_param(args) -> int:
+    with _tool() as t:
+        if args.param_cmd == 'get':
+            v = t.param_get(args.node, args.name)
+            kind = {bool: 'Boolean', int: 'Integer', float: 'Double', str: 'String'}.get(type(v), 'Array')
+            print(f'{kind} value is: {v}')            # as ros2 param get prints it
+        else:
+            print(t.param_set(args.node, args.name, args.value))
+    return 0
+
+
 def cmd_params(args) -> int:
     """Every node parameter as Markdown tables (the README's parameter section is this output)."""
     from harmonic_field.field_node import PARAMS as FIELD
@@ -432,6 +502,50 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--stars', default='0,1', help='the two star starts whose trajectories are drawn (default 0,1)')
     p.set_defaults(func=cmd_figures)
 
+    p = sub.add_parser('up', help='start the graph and keep it up until Ctrl-C (inspect it with hnav topic ...)')
+    env_args(p)
+    p.add_argument('--mode', default='idle', choices=('idle', 'eval', 'learn'), help='policy mode (default idle)')
+    p.add_argument('--realtime', action='store_true', help='the sim on its wall-clock timer (odometry flows)')
+    p.add_argument('--processes', action='store_true', help='each node in its own process')
+    p.add_argument('--duration', type=float, default=None, help='stop after this many seconds')
+    p.set_defaults(func=cmd_up)
+
+    p = sub.add_parser('topic', help='inspect topics of a running graph (like ros2 topic)')
+    tsub = p.add_subparsers(dest='topic_cmd', required=True)
+    q = tsub.add_parser('list', help='every topic')
+    q.add_argument('-t', '--show-types', action='store_true')
+    q = tsub.add_parser('info', help='type, publishers and subscribers')
+    q.add_argument('topic')
+    q.add_argument('-v', '--verbose', action='store_true', help='every endpoint with its QoS')
+    q = tsub.add_parser('echo', help='print messages as YAML')
+    q.add_argument('topic')
+    q.add_argument('--once', action='store_true', help='one message, then exit')
+    q.add_argument('--field', help='print only this field (a.b.c)')
+    q.add_argument('--count', type=int, default=None, help='stop after N messages')
+    q.add_argument('--timeout', type=float, default=None, help='give up after S seconds (exit 1 if none came)')
+    q.add_argument('--full', action='store_true', help='print arrays in full, not abbreviated')
+    q = tsub.add_parser('hz', help='message rate')
+    q.add_argument('topic')
+    q.add_argument('--window', type=int, default=10000, help='messages the statistics cover')
+    q.add_argument('--duration', type=float, default=None, help='stop after S seconds')
+    p.set_defaults(func=cmd_topic)
+
+    p = sub.add_parser('node', help='nodes of a running graph')
+    nsub = p.add_subparsers(dest='node_cmd', required=True)
+    nsub.add_parser('list')
+    p.set_defaults(func=cmd_node)
+
+    p = sub.add_parser('param', help='get or set a parameter of a running node')
+    psub = p.add_subparsers(dest='param_cmd', required=True)
+    q = psub.add_parser('get')
+    q.add_argument('node')
+    q.add_argument('name')
+    q = psub.add_parser('set')
+    q.add_argument('node')
+    q.add_argument('name')
+    q.add_argument('value', help='YAML value, as ros2 param set takes it')
+    p.set_defaults(func=cmd_param)
+
     p = sub.add_parser('params', help='print every node parameter (Markdown)')
     p.set_defaults(func=cmd_params)
     return parser
@@ -439,12 +553,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    import torch
-    torch.set_num_threads(1)      # tiny tensors: threads only add overhead (and noise to timings)
+    if args.command not in ('topic', 'node', 'param', 'params', 'figures'):   # the graph tools start fast
+        import torch
+        torch.set_num_threads(1)      # tiny tensors: threads only add overhead (and noise to timings)
     from harmonic_field.fields import FieldError
     from harmonic_field.maps import MapError
 
     from .envs import EnvError
+    from .graph_tools import ToolError
     from .runner import RunnerError
     if getattr(args, 'policy', None) == 'mix' and args.k is None:
         _die('--policy mix needs --k K with K in [0, 1]')
@@ -452,7 +568,7 @@ def main(argv=None) -> int:
         _die(f'--k must lie in [0, 1], got {args.k}')
     try:
         return args.func(args)
-    except (EnvError, MapError, FieldError) as exc:
+    except (EnvError, MapError, FieldError, ToolError) as exc:
         _die(str(exc))
     except RunnerError as exc:
         _die(str(exc), code=1)
