@@ -27,3 +27,27 @@ MIXING_K = '/mixing/k'
 K_MAP = '/mixing/k_map'
 TRACE = '/mixing/trace'
 DIAGNOSTICS = '/diagnostics'
+
+#: Every topic of the graph: name -> (message type, QoS its publisher offers). ``hnav run --record``
+#: subscribes to all of them before the nodes start (so nothing volatile is missed), and the README's
+#: topic table lists them.
+TOPICS = {
+    MAP: ('nav_msgs/msg/OccupancyGrid', LATCHED),
+    ACTIVE_GOAL: ('geometry_msgs/msg/PoseStamped', LATCHED),
+    GRADIENT['dirichlet']: ('std_msgs/msg/Float32MultiArray', LATCHED),
+    GRADIENT['neumann']: ('std_msgs/msg/Float32MultiArray', LATCHED),
+    POTENTIAL['dirichlet']: ('std_msgs/msg/Float64MultiArray', LATCHED),
+    POTENTIAL['neumann']: ('std_msgs/msg/Float64MultiArray', LATCHED),
+    CLEARANCE: ('std_msgs/msg/Float32MultiArray', LATCHED),
+    GOAL_POSE: ('geometry_msgs/msg/PoseStamped', RELIABLE),
+    ODOM: ('nav_msgs/msg/Odometry', RELIABLE),
+    CMD_ACCEL: ('geometry_msgs/msg/AccelStamped', RELIABLE),
+    CLOCK: ('rosgraph_msgs/msg/Clock', RELIABLE),
+    INITIAL_POSE: ('geometry_msgs/msg/PoseWithCovarianceStamped', RELIABLE),
+    SET_STATE: ('nav_msgs/msg/Odometry', RELIABLE),
+    EPISODE_EVENT: ('diagnostic_msgs/msg/DiagnosticStatus', EVENTS),
+    MIXING_K: ('std_msgs/msg/Float32', RELIABLE),
+    K_MAP: ('std_msgs/msg/Float32MultiArray', LATCHED),
+    TRACE: ('std_msgs/msg/Float64MultiArray', EVENTS),
+    DIAGNOSTICS: ('diagnostic_msgs/msg/DiagnosticArray', EVENTS),
+}

@@ -208,12 +208,17 @@ def cmd_run(args) -> int:
         run_dir = Path(args.out or (Path('runs') / (args.name or f'{env.name}-s{args.seed}-{time.strftime("%Y%m%d-%H%M%S")}')))
     cfg = SessionConfig(trials=args.trials, eval_every=args.eval_every, seed=args.seed)
     from .recording import parse_sink
+    if args.record:
+        if args.headless:
+            _die('--record writes the topics of the ROS graph: not with --headless')
+        from .mcap_bag import BagWriter
+        BagWriter(args.record).close()          # refuse an unwritable file now, not after the run
     if args.rerun is None:   # a primitive run is tens of thousands of trials: gigabytes of recording
         args.rerun = 'off' if args.learner == 'primitive' else 'rrd'
     parse_sink(args.rerun)
     res = train(env, run_dir, cfg, headless=args.headless, processes=args.processes, resume=bool(args.resume),
                 quiet=args.quiet or args.json, k_map=not args.no_k_map, learner=args.learner, world=world,
-                rerun=args.rerun, warn=lambda m: print(f'hnav: error: {m}', file=sys.stderr))
+                rerun=args.rerun, warn=lambda m: print(f'hnav: error: {m}', file=sys.stderr), record=args.record)
     figures = []
     if not args.no_figures:
         from .figures import FigureError, make_figures
@@ -413,6 +418,23 @@ def cmd_param(args) -> int:
     return 0
 
 
+def cmd_replay(args) -> int:
+    """Re-publish an MCAP recording (hnav run --record) with its QoS and timing."""
+    from .mcap_bag import read_bag, replay
+    summary, _ = read_bag(args.file)
+    if args.info:
+        print(json.dumps(summary, indent=1))
+        return 0
+    if args.rate < 0:
+        _die(f'--rate must be >= 0 (0: as fast as possible), got {args.rate}')
+    topics = [t for t in args.topics.split(',') if t] if args.topics else None
+    print(f'hnav: replaying {summary["messages"]} messages on {len(summary["channels"])} topics from {args.file}',
+          file=sys.stderr)
+    sent = replay(args.file, rate=args.rate, topics=topics, loop=args.loop, delay=max(args.delay, 0.0))
+    print(json.dumps({'sent': sent}))
+    return 0
+
+
 def cmd_params(args) -> int:
     """Every node parameter as Markdown tables (the README's parameter section is this output)."""
     from harmonic_field.field_node import PARAMS as FIELD
@@ -474,6 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
                         'spawn (open a viewer), connect[=URL] (a running viewer), serve (web viewer), off; '
                         'all but off also write the file')
     p.add_argument('--no-figures', action='store_true', help='do not write figures/ at the end')
+    p.add_argument('--record', metavar='FILE.mcap', help='record every topic of the run into an MCAP file')
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser('experiment', help='several seeds in parallel; mean and 95%% interval')
@@ -546,6 +569,15 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument('value', help='YAML value, as ros2 param set takes it')
     p.set_defaults(func=cmd_param)
 
+    p = sub.add_parser('replay', help='re-publish an MCAP recording of a run')
+    p.add_argument('file')
+    p.add_argument('--rate', type=float, default=1.0, help='speed factor (default 1; 0 = as fast as possible)')
+    p.add_argument('--topics', help='comma-separated topics (default: all)')
+    p.add_argument('--loop', action='store_true', help='start again at the end')
+    p.add_argument('--info', action='store_true', help='print the channels and counts, publish nothing')
+    p.add_argument('--delay', type=float, default=1.0, help='seconds for discovery before the first message')
+    p.set_defaults(func=cmd_replay)
+
     p = sub.add_parser('params', help='print every node parameter (Markdown)')
     p.set_defaults(func=cmd_params)
     return parser
@@ -553,7 +585,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command not in ('topic', 'node', 'param', 'params', 'figures'):   # the graph tools start fast
+    if args.command not in ('topic', 'node', 'param', 'params', 'figures', 'replay'):   # the graph tools start fast
         import torch
         torch.set_num_threads(1)      # tiny tensors: threads only add overhead (and noise to timings)
     from harmonic_field.fields import FieldError

@@ -49,6 +49,7 @@ class ResultCollector(Node):
         self.done = False
         self.failed = ''
         self.recorded = -1              # trials the recorder node has logged (-1: no status yet)
+        self.bag_messages = -1          # messages the MCAP bag has written (-1: no status yet)
         self.sub = self.create_subscription(DiagnosticArray, qos.DIAGNOSTICS, self.callback, qos.EVENTS)
 
     def callback(self, msg: DiagnosticArray) -> None:
@@ -61,6 +62,8 @@ class ResultCollector(Node):
                 for key in ('start_x', 'start_y', 'index', 'k'):
                     v.pop(key, None)
                 self.trials.append(v)
+            elif st.name == 'hnav_bag/status':
+                self.bag_messages = int(v.get('messages', 0))
             elif st.name == 'hnav_recorder/status':
                 self.recorded = int(v.get('trials', 0))
             elif st.name == 'mixing_policy/session':
@@ -80,6 +83,7 @@ class Graph:
     nodes: list = field(default_factory=list)
     procs: list = field(default_factory=list)
     recorder_proc: subprocess.Popen | None = None
+    bag_proc: subprocess.Popen | None = None
 
     def spin_until(self, predicate, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -105,10 +109,15 @@ class Graph:
                                self.collector.recorded >= len(self.collector.trials), timeout)
 
     def shutdown(self) -> None:
-        for p in self.procs + ([self.recorder_proc] if self.recorder_proc is not None else []):
+        # the graph's nodes first, the bag last (it records until the end)
+        children = self.procs + [p for p in (self.recorder_proc,) if p is not None]
+        for p in children:
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
-        for p in self.procs + ([self.recorder_proc] if self.recorder_proc is not None else []):
+        for p in children + [p for p in (self.bag_proc,) if p is not None]:
+            if p is self.bag_proc and p.poll() is None:
+                time.sleep(0.3)              # its last messages
+                p.send_signal(signal.SIGINT)
             try:
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
@@ -122,12 +131,15 @@ class Graph:
 
 def start_graph(env: Environment, extra_args: list[str] | None = None, *, processes: bool = False,
                 domain_id: int | None = None, executor: str = 'events',
-                nodes: tuple[str, ...] = ('field', 'sim', 'policy'), recorder=None) -> Graph:
+                nodes: tuple[str, ...] = ('field', 'sim', 'policy'), recorder=None,
+                bag: str | None = None) -> Graph:
     """Start the field, sim and policy nodes for ``env`` (plus ``-p`` style ``extra_args``).
 
     ``nodes`` picks a subset (tests drive the sim themselves without a policy node).
     ``recorder``: ``{'sink': ..., 'path': ..., 'recording_id': ...}`` starts the recorder node in its own
     process (see :mod:`harmonic_nav.recorder_node`); it may die without stopping the run.
+    ``bag``: an MCAP file: every topic is recorded into it by :mod:`harmonic_nav.mcap_bag` (own process,
+    started and listening before the nodes exist).
     """
     from harmonic_field.field_node import FieldNode
     from mixing_policy.policy_node import PolicyNode
@@ -153,6 +165,12 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
         envvars = dict(os.environ)
         if domain_id is not None:
             envvars['ROS_DOMAIN_ID'] = str(domain_id)
+        if bag is not None:
+            graph.bag_proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.mcap_bag', '--ros-args', '-p',
+                                               f'hnav_bag:path:={bag}'], env=envvars, stdout=None, stderr=None)
+            if not graph.spin_until(lambda: graph.collector.bag_messages >= 0 or graph.bag_proc.poll() is not None,
+                                    RECORDER_START_TIMEOUT) or graph.bag_proc.poll() is not None:
+                raise RunnerError(f'the MCAP recorder did not start (writing {bag})')
         if recorder is not None:
             graph.recorder_proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.recorder_node'] + ros_args +
                                                    rec_args, env=envvars, stdout=subprocess.DEVNULL, stderr=None)

@@ -89,12 +89,12 @@ def _progress(total: int, quiet: bool):
 def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool = False,
           processes: bool = False, resume: bool = False, quiet: bool = False,
           domain_id: int | None = None, k_map: bool = True, learner: str = 'harmonic',
-          world: World | None = None, rerun: str = 'off', warn=None) -> dict:
+          world: World | None = None, rerun: str = 'off', warn=None, record: str | None = None) -> dict:
     """Run (or resume) a learning session; write run.json, checkpoint.pt and results.json; return results.
 
     ``world``: the solved ``build_world(env)`` when the caller has it already (solved once, not again).
     ``rerun``: the recording sink (:func:`harmonic_nav.recording.parse_sink`); every sink but ``off``
-    writes ``recording.rrd`` in the run directory.
+    writes ``recording.rrd`` in the run directory. ``record``: an MCAP file of every topic (ROS runs only).
     """
     from .recording import Recorder, parse_sink, resolve_sink
     parse_sink(rerun)                   # a bad --rerun fails before anything is written
@@ -150,7 +150,8 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
                 recorder.close()
     else:
         recorder = None if sink == 'off' else {'sink': sink, 'path': str(rrd), 'recording_id': rec_id}
-        session = _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder)
+        session = _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder,
+                             record)
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()
@@ -178,7 +179,8 @@ def recording_path(run_dir: Path) -> Path:
     return path
 
 
-def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder=None):
+def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder=None,
+               record=None):
     from .runner import RunnerError, start_graph
     ckpt = run_dir / 'checkpoint.pt'
     args = ['-p', 'mixing_policy:mode:=learn', '-p', f'mixing_policy:learner:={learner}',
@@ -190,7 +192,7 @@ def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, lear
     for name in LearnerConfig.__dataclass_fields__:   # the node must use exactly this process's hyperparameters
         if getattr(lcfg, name) != getattr(defaults, name):
             args += ['-p', f'mixing_policy:learner.{name}:={yaml_value(getattr(lcfg, name))}']
-    graph = start_graph(env, args, processes=processes, domain_id=domain_id, recorder=recorder)
+    graph = start_graph(env, args, processes=processes, domain_id=domain_id, recorder=recorder, bag=record)
     try:
         seen = [0]
 

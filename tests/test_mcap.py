@@ -1,0 +1,138 @@
+"""MCAP recording of every topic (hnav run --record) and replay (issue 6)."""
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from harmonic_nav.mcap_bag import BagError, message_definition, read_bag, replay
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def hnav(*args, domain=None, timeout=300):
+    env = dict(os.environ)
+    if domain is not None:
+        env['ROS_DOMAIN_ID'] = str(domain)
+    return subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args], capture_output=True, text=True,
+                          cwd=ROOT, env=env, timeout=timeout)
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory):
+    d = tmp_path_factory.mktemp('mcap')
+    domain = 200 + os.getpid() % 20
+    out = hnav('run', '--env', 'two_room', '--trials', '4', '--eval-every', '2', '--out', str(d / 'run'), '--quiet',
+               '--rerun', 'off', '--no-figures', '--record', str(d / 'run.mcap'), '--json', domain=domain)
+    assert out.returncode == 0, out.stderr
+    return d / 'run.mcap', json.loads(out.stdout)
+
+
+@pytest.mark.ros
+def test_every_topic_is_recorded_and_the_counts_add_up(bag):
+    path, res = bag
+    summary, messages = read_bag(path)
+    c = summary['counts']
+    for latched in ('/map', '/harmonic/dirichlet/gradient', '/harmonic/neumann/gradient',
+                    '/harmonic/dirichlet/potential', '/harmonic/neumann/potential', '/harmonic/clearance',
+                    '/harmonic/goal'):
+        assert c[latched] == 1, latched
+    trials = 2 * len(res['stars']) + len(res['curve']) * len(res['stars']) + res['trials']
+    assert c['/sim/set_state'] >= trials and c['/sim/episode_event'] == 2 * trials    # reset + its end
+    from mcap_ros2.decoder import DecoderFactory
+    decoders, trace_rows, steps = DecoderFactory(), 0, 0
+    from mcap.reader import make_reader
+    with open(path, 'rb') as fh:
+        for schema, channel, message, decoded in make_reader(fh, decoder_factories=[decoders]).iter_decoded_messages(
+                topics=['/mixing/trace', '/sim/episode_event', '/map']):
+            if channel.topic == '/mixing/trace':
+                trace_rows += decoded.layout.dim[0].size
+            elif channel.topic == '/sim/episode_event':
+                if decoded.message != 'reset':
+                    steps += int({kv.key: kv.value for kv in decoded.values}['steps'])
+            else:
+                assert (decoded.info.width, decoded.info.height) == (128, 64)
+    assert trace_rows == steps == c['/cmd_accel'] == c['/odom']   # one command per odometry, nothing lost
+
+
+@pytest.mark.ros
+def test_rerun_reads_the_file(bag):
+    path, _ = bag
+    summary, _ = read_bag(path)
+    out = subprocess.run([str(Path(sys.executable).with_name('rerun')), 'mcap', 'info', str(path)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    text = out.stdout + out.stderr
+    assert 'ros2' in text and str(summary['messages']) in text
+
+
+@pytest.mark.ros
+def test_replay_republishes_every_message(bag, domain_id):
+    """Replay into a domain of its own; a listener counts the reliable, deep-queued topics."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from harmonic_field import qos
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    path, _ = bag
+    summary, _ = read_bag(path)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    node = rclpy.create_node('listener', context=ctx)
+    got = []
+    node.create_subscription(DiagnosticStatus, qos.EPISODE_EVENT, got.append, qos.EVENTS)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    result = {}
+    t = threading.Thread(target=lambda: result.update(replay(path, rate=0, domain_id=domain_id,
+                                                             topics=[qos.EPISODE_EVENT, qos.MAP])))
+    try:
+        end = time.monotonic() + 3
+        while time.monotonic() < end:         # the listener is up before replay starts
+            ex.spin_once(timeout_sec=0.05)
+        t.start()
+        end = time.monotonic() + 60
+        while (t.is_alive() or len(got) < summary['counts'][qos.EPISODE_EVENT]) and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+        t.join(timeout=10)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    assert result[qos.EPISODE_EVENT] == summary['counts'][qos.EPISODE_EVENT]
+    assert len(got) == summary['counts'][qos.EPISODE_EVENT]
+    assert [m.message for m in got][:2] == ['reset', got[1].message] and got[0].message == 'reset'
+
+
+def test_a_corrupt_or_missing_mcap_is_one_line(tmp_path, bag):
+    path, _ = bag
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    (tmp_path / 'text.mcap').write_text('not an mcap file')
+    for f in (cut, tmp_path / 'text.mcap', tmp_path / 'missing.mcap'):
+        out = hnav('replay', str(f))
+        assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+        with pytest.raises(BagError):
+            read_bag(f)
+
+
+def test_schema_text_has_every_dependency_once():
+    text = message_definition('nav_msgs/msg/Odometry')
+    deps = [line[5:] for line in text.splitlines() if line.startswith('MSG: ')]
+    assert len(deps) == len(set(deps))
+    assert {'std_msgs/Header', 'geometry_msgs/PoseWithCovariance', 'geometry_msgs/Pose', 'geometry_msgs/Point',
+            'geometry_msgs/Quaternion', 'geometry_msgs/TwistWithCovariance', 'geometry_msgs/Twist',
+            'geometry_msgs/Vector3', 'builtin_interfaces/Time'} == set(deps)
+    with pytest.raises(BagError, match='no .msg definition'):
+        message_definition('tf2_msgs/msg/TFMessage')
+
+
+def test_record_refuses_an_unwritable_file_before_running(tmp_path):
+    blocker = tmp_path / 'file'
+    blocker.write_text('x')
+    out = hnav('run', '--env', 'two_room', '--trials', '2', '--record', str(blocker / 'run.mcap'), '--quiet')
+    assert out.returncode == 2 and 'cannot write' in out.stderr and len(out.stderr.strip().splitlines()) == 1
