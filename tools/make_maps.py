@@ -11,6 +11,9 @@ Layouts (0.2 m cells, row 0 = bottom, 1-cell outer wall):
   the dividing wall; the goal lies in the lower part of the right room.
 - horseshoe (64 x 128 cells): a U-shaped corridor around a central block that rises from the bottom;
   the goal lies at the bottom of the right arm.
+- office (256 x 256 cells at 0.1 m, 25.6 m x 25.6 m): an office floor, a corridor across the middle,
+  four offices on each side with 1 m doors, desks and a meeting table; the size at which live goal
+  changes are measured (issue 6).
 """
 from __future__ import annotations
 
@@ -39,28 +42,50 @@ def horseshoe() -> np.ndarray:
     return wall
 
 
-MAPS = {'two_room': two_room, 'horseshoe': horseshoe}
+def office() -> np.ndarray:
+    """256 x 256 cells at 0.1 m: 2-cell walls, a 2 m corridor (rows 118-137), 8 offices with doors, furniture."""
+    n = 256
+    wall = np.zeros((n, n), bool)
+    wall[:2, :] = wall[-2:, :] = wall[:, :2] = wall[:, -2:] = True
+    wall[116:118, :] = wall[138:140, :] = True                 # the corridor's walls
+    for c in (64, 128, 192):                                   # walls between offices, both sides
+        wall[:116, c - 1:c + 1] = True
+        wall[140:, c - 1:c + 1] = True
+    for i, c0 in enumerate((2, 65, 129, 193)):                 # a 1 m door per office, off centre
+        d = c0 + 12 + 9 * i
+        wall[116:118, d:d + 10] = False
+        u = c0 + 35 - 5 * i
+        wall[138:140, u:u + 10] = False
+    for r0, c0 in ((45, 12), (30, 84), (60, 148), (30, 212), (180, 20), (200, 90), (170, 150), (200, 215)):
+        wall[r0:r0 + 6, c0:c0 + 12] = True                      # desks, 1.2 m x 0.6 m
+    wall[185:205, 140:175] = True                               # a meeting table
+    wall[60:80, 30:36] = True                                   # a shelf
+    return wall
 
 
-def pgm_bytes(wall: np.ndarray, name: str) -> bytes:
+#: name -> (layout, resolution in m)
+MAPS = {'two_room': (two_room, RESOLUTION), 'horseshoe': (horseshoe, RESOLUTION), 'office': (office, 0.1)}
+
+
+def pgm_bytes(wall: np.ndarray, name: str, resolution: float = RESOLUTION) -> bytes:
     """P5 bytes with a comment line in the header, like maps saved by nav2 map_saver."""
     img = np.where(wall, OCCUPIED, FREE).astype(np.uint8)[::-1]   # image row 0 = top
     rows, cols = img.shape
-    header = f'P5\n# CREATOR: harmonic_nav tools/make_maps.py ({name}) {RESOLUTION:.3f} m/pix\n{cols} {rows}\n255\n'
+    header = f'P5\n# CREATOR: harmonic_nav tools/make_maps.py ({name}) {resolution:.3f} m/pix\n{cols} {rows}\n255\n'
     return header.encode('ascii') + img.tobytes()
 
 
-def yaml_text(name: str) -> str:
-    return (f'image: {name}.pgm\nmode: trinary\nresolution: {RESOLUTION}\norigin: [0.0, 0.0, 0.0]\n'
+def yaml_text(name: str, resolution: float = RESOLUTION) -> str:
+    return (f'image: {name}.pgm\nmode: trinary\nresolution: {resolution}\norigin: [0.0, 0.0, 0.0]\n'
             'negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.25\n')
 
 
 def write_all(out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, make in MAPS.items():
-        (out / f'{name}.pgm').write_bytes(pgm_bytes(make(), name))
-        (out / f'{name}.yaml').write_text(yaml_text(name))
+    for name, (make, res) in MAPS.items():
+        (out / f'{name}.pgm').write_bytes(pgm_bytes(make(), name, res))
+        (out / f'{name}.yaml').write_text(yaml_text(name, res))
         written += [out / f'{name}.pgm', out / f'{name}.yaml']
     return written
 

@@ -46,7 +46,7 @@ def main():
         return
     print('| env | policy | via | time to goal per star (s) | mean (s) | crashes |')
     print('|---|---|---|---|---|---|')
-    for env in ('two_room', 'horseshoe'):
+    for env in ('two_room', 'horseshoe', 'office'):
         for policy in ('dirichlet', 'neumann'):
             for via in ('ros', 'headless'):
                 r = hnav('eval', '--env', env, '--policy', policy, *(['--headless'] if via == 'headless' else []))
@@ -57,7 +57,7 @@ def main():
     print('| env | grid | free cells | Dirichlet solve (s) | Neumann solve (s) | min gradient D / N | '
           'descent reaches goal D / N |')
     print('|---|---|---|---|---|---|---|')
-    for env in ('two_room', 'horseshoe'):
+    for env in ('two_room', 'horseshoe', 'office'):
         f = hnav('field', '--env', env)
         g = f['min_gradient_norm']
         d = f['descent_reaches_goal']

@@ -160,8 +160,14 @@ class PolicyNode(Node):
                                res, origin)
         self.controller = MixedController(sampler, self.cparams)
         self.idle_agent = FixedMixAgent(self.controller, float(self.p['k']))
-        if self.schedule is not None:
-            return                      # new grids (a new goal) keep the running schedule
+        if self.schedule is not None:   # new grids (a new goal): the running schedule drives with them
+            if isinstance(self.schedule, FixedSchedule):
+                self.schedule.agent = self.idle_agent
+            else:
+                self.schedule.controller = self.controller
+                self.get_logger().warning('new fields during learning: the controller follows the new goal, but '
+                                          'the learned k(s) was learned for the old one (it stays safe, not fast)')
+            return
         if self.p['mode'] == 'eval':
             self.schedule = FixedSchedule(self.idle_agent, self.starts)
         elif self.p['mode'] == 'learn':
