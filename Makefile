@@ -27,8 +27,11 @@ $(STAMP_WS): $(STAMP_VENV) $(SRC_FILES)
 		--event-handlers console_cohesion- summary- >/dev/null
 	@touch $@
 
+# Without the ROS 2 wheels (published for x86_64 only) the main job runs the headless trainer.
+HEADLESS = $(shell $(PY) -c 'import rclpy' 2>/dev/null || echo --headless)
+
 run: setup
-	./hnav run --env $(ENV) $(if $(TRIALS),--trials $(TRIALS))
+	./hnav run --env $(ENV) $(if $(TRIALS),--trials $(TRIALS)) $(HEADLESS)
 
 test: setup
 	./scripts/run_tests.sh $(PYTEST_ARGS)

@@ -1,8 +1,122 @@
-"""Shared pytest setup: --runslow, and a private ROS domain id per test."""
+"""Shared pytest setup: --runslow, a private ROS domain id per test, and platforms without ROS 2.
+
+The ros-* wheels (rclpy, the rmw, the messages) are published on PyPI for x86_64 only. Where they
+are missing (aarch64), the ROS-free core is still tested in full; every test marked ``ros`` is
+skipped with that reason, and so are the modules whose imports reach rclpy or a message package
+(found by reading their top-level imports, following the project's own modules), instead of
+failing to collect. ``tests/test_platform.py`` states which case this run is in.
+"""
+import ast
+import contextlib
+import functools
+import importlib.util
 import itertools
 import os
+import platform
+from pathlib import Path
 
 import pytest
+
+HAVE_ROS = importlib.util.find_spec('rclpy') is not None
+NO_ROS_REASON = (f'ROS 2 (rclpy) is not installed: PyPI publishes the ros-* wheels for x86_64 only and this '
+                 f'machine is {platform.machine()}')
+_ROOT = Path(__file__).resolve().parent
+_OWN = {p.name: p / p.name for p in (_ROOT / 'src').iterdir() if (p / p.name / '__init__.py').is_file()}
+_ROS_ROOTS = ('rclpy', 'rosidl_runtime_py', 'rosidl_parser', 'builtin_interfaces', 'rosgraph_msgs')
+_not_collected: list[str] = []
+
+
+def _is_ros_module(name: str) -> bool:
+    top = name.split('.')[0]
+    return top in _ROS_ROOTS or top.endswith('_msgs') or top.endswith('_srvs')
+
+
+def _own_module_file(name: str) -> Path | None:
+    parts = name.split('.')
+    base = _OWN.get(parts[0])
+    if base is None:
+        return None
+    path = base.joinpath(*parts[1:])
+    for cand in (path.with_suffix('.py'), path / '__init__.py'):
+        if cand.is_file():
+            return cand
+    return None
+
+
+@functools.cache
+def imports_ros(path: Path) -> bool:
+    """True if ``path``'s top-level imports reach a ROS module, directly or through our own modules."""
+    try:
+        tree = ast.parse(path.read_text())
+    except (OSError, SyntaxError):
+        return False
+    package = None
+    if path.parent.name in _OWN and _OWN[path.parent.name] == path.parent:
+        package = path.parent.name
+    for node in tree.body:                              # top level only: lazy imports stay lazy
+        names = []
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level and package:
+                mod = package + ('.' + node.module if node.module else '')
+                names = [mod] + [f'{mod}.{a.name}' for a in node.names]
+            elif node.module:
+                names = [node.module] + [f'{node.module}.{a.name}' for a in node.names]
+        for name in names:
+            if _is_ros_module(name):
+                return True
+            own = _own_module_file(name)
+            if own is not None and own != path and imports_ros(own):
+                return True
+    return False
+
+
+def pytest_ignore_collect(collection_path, config):
+    if HAVE_ROS or collection_path.suffix != '.py' or not collection_path.is_file():
+        return None
+    if imports_ros(collection_path):
+        _not_collected.append(str(collection_path.relative_to(_ROOT)))
+        return True
+    return None
+
+
+class BadInputCount:
+    """Cases of bad input tried, and held (the case body ran to its end: the input was refused or clamped)."""
+
+    def __init__(self):
+        self.tried = 0
+        self.held = 0
+        self.failed: list[str] = []
+
+    @contextlib.contextmanager
+    def case(self, name: str):
+        self.tried += 1
+        try:
+            yield
+        except BaseException:
+            self.failed.append(name)
+            raise
+        self.held += 1
+
+
+_BAD_INPUT = pytest.StashKey[BadInputCount]()
+
+
+@pytest.fixture(scope='session')
+def bad_input(request) -> BadInputCount:
+    """Count bad-input cases: ``with bad_input.case('what'): ...`` (reported at the end of the run)."""
+    return request.config.stash.setdefault(_BAD_INPUT, BadInputCount())
+
+
+def pytest_terminal_summary(terminalreporter):
+    count = terminalreporter.config.stash.get(_BAD_INPUT, None)
+    if count is not None and count.tried:
+        terminalreporter.write_line(f'bad input: {count.tried} cases tried, {count.held} held'
+                                    + (f'; not held: {", ".join(count.failed[:10])}' if count.failed else ''))
+    if _not_collected:
+        terminalreporter.write_line(f'{len(_not_collected)} modules not collected ({NO_ROS_REASON}): '
+                                    + ', '.join(sorted(_not_collected)))
 
 _domains = itertools.count(1 + (os.getpid() % 50))
 
@@ -12,12 +126,13 @@ def pytest_addoption(parser):
 
 
 def pytest_collection_modifyitems(config, items):
-    if config.getoption('--runslow'):
-        return
-    skip = pytest.mark.skip(reason='slow experiment: run with --runslow (make test-all)')
+    skip_ros = pytest.mark.skip(reason=NO_ROS_REASON)
+    skip_slow = pytest.mark.skip(reason='slow experiment: run with --runslow (make test-all)')
     for item in items:
-        if 'slow' in item.keywords:
-            item.add_marker(skip)
+        if not HAVE_ROS and 'ros' in item.keywords:
+            item.add_marker(skip_ros)
+        elif 'slow' in item.keywords and not config.getoption('--runslow'):
+            item.add_marker(skip_slow)
 
 
 @pytest.fixture

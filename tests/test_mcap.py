@@ -108,6 +108,7 @@ def test_replay_republishes_every_message(bag, domain_id):
     assert [m.message for m in got][:2] == ['reset', got[1].message] and got[0].message == 'reset'
 
 
+@pytest.mark.ros
 def test_a_corrupt_or_missing_mcap_is_one_line(tmp_path, bag):
     path, _ = bag
     cut = tmp_path / 'cut.mcap'
@@ -120,6 +121,7 @@ def test_a_corrupt_or_missing_mcap_is_one_line(tmp_path, bag):
             read_bag(f)
 
 
+@pytest.mark.ros  # the .msg files ship in the ros-* wheels
 def test_schema_text_has_every_dependency_once():
     text = message_definition('nav_msgs/msg/Odometry')
     deps = [line[5:] for line in text.splitlines() if line.startswith('MSG: ')]

@@ -140,6 +140,7 @@ def test_trajectory_figure_draws_the_recorded_trials(headless_run, tmp_path):
     assert any('no recording' in s for s in said)
 
 
+@pytest.mark.ros
 def test_recorder_survives_messages_before_the_map(tmp_path, domain_id):
     """A trial's steps and result arriving before /map are logged once the map comes."""
     import rclpy

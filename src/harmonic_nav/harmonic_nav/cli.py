@@ -437,12 +437,12 @@ def cmd_replay(args) -> int:
 
 def cmd_params(args) -> int:
     """Every node parameter as Markdown tables (the README's parameter section is this output)."""
-    from harmonic_field.field_node import PARAMS as FIELD
-    from harmonic_field.ros_params import markdown_table
-    from mixing_policy.policy_node import PARAMS as POLICY
-    from robot_sim.sim_node import PARAMS as SIM
+    from harmonic_field.params import PARAMS as FIELD
+    from harmonic_field.params import markdown_table
+    from mixing_policy.params import PARAMS as POLICY
+    from robot_sim.params import PARAMS as SIM
 
-    from .recorder_node import PARAMS as RECORDER
+    from .recorder_params import PARAMS as RECORDER
     for node, specs in (('harmonic_field', FIELD), ('robot_sim', SIM), ('mixing_policy', POLICY),
                         ('hnav_recorder', RECORDER)):
         print(f'#### {node}\n\n{markdown_table(specs)}\n')
@@ -592,8 +592,7 @@ def main(argv=None) -> int:
     from harmonic_field.maps import MapError
 
     from .envs import EnvError
-    from .graph_tools import ToolError
-    from .runner import RunnerError
+    from .errors import RunnerError, ToolError, is_ros_import_error, no_ros_message
     if getattr(args, 'policy', None) == 'mix' and args.k is None:
         _die('--policy mix needs --k K with K in [0, 1]')
     if getattr(args, 'k', None) is not None and not (0.0 <= args.k <= 1.0):
@@ -608,6 +607,10 @@ def main(argv=None) -> int:
         _die(str(exc), code=1)
     except ValueError as exc:
         _die(str(exc))
+    except ModuleNotFoundError as exc:
+        if not is_ros_import_error(exc):
+            raise
+        _die(no_ros_message(f'hnav {args.command}'))
     except KeyboardInterrupt:
         _die('interrupted', code=130)
     return 0

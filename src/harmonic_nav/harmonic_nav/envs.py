@@ -41,9 +41,9 @@ def known_environments() -> list[str]:
 
 
 def node_defaults() -> dict[str, dict[str, Any]]:
-    from harmonic_field.field_node import PARAMS as FIELD
-    from mixing_policy.policy_node import PARAMS as POLICY
-    from robot_sim.sim_node import PARAMS as SIM
+    from harmonic_field.params import PARAMS as FIELD
+    from mixing_policy.params import PARAMS as POLICY
+    from robot_sim.params import PARAMS as SIM
     return {name: {s.name: s.default for s in specs}
             for name, specs in zip(NODES, (FIELD, SIM, POLICY))}
 

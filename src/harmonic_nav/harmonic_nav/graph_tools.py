@@ -20,14 +20,12 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from .errors import ToolError  # noqa: F401  (re-exported)
+
 #: seconds to let discovery complete before answering a graph question
 DISCOVERY_S = 1.5
 #: numeric arrays longer than this are printed abbreviated
 ARRAY_HEAD = 8
-
-
-class ToolError(RuntimeError):
-    """A question the graph cannot answer (no such topic, type, node, parameter): one line, exit 2."""
 
 
 class GraphTool:

@@ -20,21 +20,14 @@ from geometry_msgs.msg import PoseStamped
 from harmonic_field import qos
 from harmonic_field.conversions import msg_to_grid
 from harmonic_field.node_main import spin_node
-from harmonic_field.ros_params import ParamSpec, declare_parameters
+from harmonic_field.ros_params import declare_parameters
 from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
 from std_msgs.msg import Float32MultiArray, Float64MultiArray
 
+from .recorder_params import PARAMS
 from .recording import Recorder, RecordingError
 
-PARAMS = (
-    ParamSpec('sink', 'rrd', 'rrd, spawn, connect[=URL], serve or off (hnav run --rerun; checked at start-up).'),
-    ParamSpec('path', 'recording.rrd', 'The .rrd file every sink but off writes (hnav run: runs/<name>/recording.rrd).'),
-    ParamSpec('recording_id', '', 'The rerun recording id ("" = a random one).'),
-    ParamSpec('stars', [], 'Star starts to mark, flat [x0, y0, x1, y1, ...] (m).'),
-    ParamSpec('goal_radius', 0.4, 'Radius of the goal region drawn (m).', range=(0.0, 100.0)),
-    ParamSpec('flush_every', 25, 'Send buffered steps to rerun every this many steps.', range=(1, 100000)),
-)
 
 
 #: the latched grids the field node publishes for one goal; logged together once all are in

@@ -1,0 +1,43 @@
+"""Parameters of the mixing_policy node (ROS-free; see harmonic_field.params)."""
+from dataclasses import fields as dc_fields
+
+from harmonic_field.params import AUTOSTART, ParamSpec
+
+from .learner import LearnerConfig, config_docs
+
+PARAMS = (
+    ParamSpec('k', 0.0, 'Mixing coefficient of the fixed policy (eval, idle): 0 = Dirichlet, 1 = Neumann.',
+              range=(0.0, 1.0)),
+    ParamSpec('v_max', 1.0, 'Cruise speed the PD controller tracks (m/s).', range=(1e-3, 100.0)),
+    ParamSpec('a_max', 1.0, 'Largest acceleration norm the controller commands (m/s^2).', range=(1e-3, 100.0)),
+    ParamSpec('dt', 0.1, 'Control period (s): must equal the sim\'s dt (the safety filter looks one step '
+              'ahead).', range=(1e-4, 1.0)),
+    ParamSpec('max_steps', 1500, 'The sim\'s timeout in steps (a failed evaluation counts as that long).',
+              range=(1, 10_000_000)),
+    ParamSpec('kp', 3.0, 'PD gain on the velocity error (1/s).', range=(1e-3, 1000.0)),
+    ParamSpec('brake_fraction', 0.8, 'Fraction of a_max the braking governor plans with.', range=(0.01, 1.0)),
+    ParamSpec('margin', 0.1, 'Distance (m) the governor keeps from configuration-space walls.',
+              range=(0.0, 10.0)),
+    ParamSpec('governor', 'directional', 'Braking governor: directional, isotropic or off.',
+              choices=('directional', 'isotropic', 'off')),
+    ParamSpec('mode', 'eval', 'eval: fixed k from each start, then stop; learn: learn k(s) online; '
+              'idle: control only.', choices=('eval', 'learn', 'idle')),
+    ParamSpec('starts', [], 'Star starts, flat [x0, y0, x1, y1, ...] (m).'),
+    ParamSpec('learner', 'harmonic', 'learn: harmonic (k(s) over the two fields) or primitive (the 9 raw '
+              'accelerations, the paper\'s baseline).', choices=('harmonic', 'primitive')),
+    ParamSpec('trials', 300, 'learn: learning trials.', range=(1, 10_000_000)),
+    ParamSpec('eval_every', 25, 'learn: greedy evaluation from the stars after this many trials.',
+              range=(1, 10_000_000)),
+    ParamSpec('seed', 0, 'learn: seed of start draws and exploration.', range=(0, 2**31 - 1)),
+    ParamSpec('checkpoint', '', 'learn: checkpoint file, rewritten after every trial ("" = none).'),
+    ParamSpec('resume', False, 'learn: continue from the checkpoint file.'),
+    ParamSpec('results', '', 'learn: JSON file the session results are written to when done ("" = none).'),
+    ParamSpec('stall_timeout', 3.0, 'A trial with no /odom for this long (wall s; the sim died or restarted) is '
+              'abandoned: learning goes back to the last checkpoint and the trial is redone.', range=(0.05, 3600.0)),
+    ParamSpec('resend_timeout', 1.0, 'Re-send a trial start after this long without an answer (wall s).',
+              range=(0.01, 60.0)),
+    ParamSpec('frame_id', 'map', 'Frame of the start states.'),
+    ParamSpec('trace_every', 20, 'Steps per /mixing/trace message (while subscribed).', range=(1, 100000)),
+    AUTOSTART,
+) + tuple(ParamSpec(f'learner.{f.name}', f.default, 'learn: ' + config_docs()[f.name])
+          for f in dc_fields(LearnerConfig))
