@@ -100,7 +100,9 @@ class SimDriver:
 
     def __init__(self, domain_id):
         self.env = load_environment('two_room')
-        self.graph = start_graph(self.env, domain_id=domain_id, nodes=('field', 'sim'))
+        # no lockstep resends here: these tests count every /odom themselves
+        self.graph = start_graph(self.env, ['-p', 'robot_sim:odom_resend_timeout:=60.0'], domain_id=domain_id,
+                                 nodes=('field', 'sim'))
         self.sim = next(n for n in self.graph.nodes if n.get_name() == 'robot_sim')
         self.odoms = []
         node = self.graph.collector

@@ -5,6 +5,11 @@ executor (ros2/examples ``executors/composed.py``; rclpy's EventsExecutor by def
 ``processes=True`` each node
 runs as ``python -m <package>.<node>`` with the same ``--ros-args`` and the runner keeps only a small
 collector node. Either way the runner learns the results from /diagnostics, like any other client.
+
+The three nodes are managed (lifecycle) nodes. The runner starts them with ``autostart:=false`` and
+drives their transitions through each node's ``~/change_state`` service, as Nav2's lifecycle manager
+does: configure all (field, sim, policy), then activate all; on shutdown deactivate in reverse order
+(the policy node saves its checkpoint) and clean up, before the processes are stopped.
 """
 from __future__ import annotations
 
@@ -18,26 +23,31 @@ from dataclasses import dataclass, field
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from harmonic_field import qos
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
 from .envs import Environment
+from .errors import RunnerError  # noqa: F401  (re-exported)
 
 #: rclpy's EventsExecutor (rclpy.experimental) runs the lockstep loop about 3x faster than the
 #: SingleThreadedExecutor on these machines (benchmarks/loop.py measures both).
 EXECUTORS = {'events': EventsExecutor, 'single': SingleThreadedExecutor}
 
 NODE_MODULES = ('harmonic_field.field_node', 'robot_sim.sim_node', 'mixing_policy.policy_node')
+NODE_NAMES = {'field': 'harmonic_field', 'sim': 'robot_sim', 'policy': 'mixing_policy'}
+
+#: seconds a node may take to answer a lifecycle transition (configure solves both fields)
+TRANSITION_TIMEOUT = 120.0
+#: times the runner restarts one node process that died (processes mode) before it gives up
+MAX_RESTARTS = 3
 
 
 #: seconds the recorder process may take to come up (imports, discovery)
 RECORDER_START_TIMEOUT = 60.0
-
-
-class RunnerError(RuntimeError):
-    """The graph did not produce its results (a node died, or the deadline passed)."""
 
 
 class ResultCollector(Node):
@@ -48,6 +58,7 @@ class ResultCollector(Node):
         self.trials: list[dict] = []
         self.done = False
         self.failed = ''
+        self.seen: set[int] = set()     # trial indices reported (a restarted policy may report one again)
         self.recorded = -1              # trials the recorder node has logged (-1: no status yet)
         self.bag_messages = -1          # messages the MCAP bag has written (-1: no status yet)
         self.sub = self.create_subscription(DiagnosticArray, qos.DIAGNOSTICS, self.callback, qos.EVENTS)
@@ -56,10 +67,15 @@ class ResultCollector(Node):
         for st in msg.status:
             v = {kv.key: kv.value for kv in st.values}
             if st.name == 'mixing_policy/trial':
+                index = int(v.get('index', len(self.trials)))
+                if index in self.seen:
+                    continue
+                self.seen.add(index)
                 ttg = v.get('time_to_goal', 'None')
                 v.update(start=[float(v['start_x']), float(v['start_y'])] if v.get('start_x') else None,
                          time_to_goal=None if ttg == 'None' else float(ttg), steps=int(v['steps']))
-                for key in ('start_x', 'start_y', 'index', 'k'):
+                v['index'] = index
+                for key in ('start_x', 'start_y', 'k'):
                     v.pop(key, None)
                 self.trials.append(v)
             elif st.name == 'hnav_bag/status':
@@ -84,15 +100,24 @@ class Graph:
     procs: list = field(default_factory=list)
     recorder_proc: subprocess.Popen | None = None
     bag_proc: subprocess.Popen | None = None
+    managed: list = field(default_factory=list)      # node names, in start-up order
+    _lc_clients: dict = field(default_factory=dict)
+    commands: list = field(default_factory=list)     # (node name, argv) of each entry of procs
+    supervise: bool = False                          # restart a node process that dies
+    restarts: dict = field(default_factory=dict)     # node name -> restarts so far
+    envvars: dict | None = None
 
     def spin_until(self, predicate, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if predicate():
                 return True
-            for p in self.procs:
+            for i, p in enumerate(self.procs):
                 if p.poll() is not None:
-                    raise RunnerError(f'{p.args[2]} exited with code {p.returncode}')
+                    name = self.commands[i][0] if i < len(self.commands) else p.args[2]
+                    if not self.supervise or self.restarts.get(name, 0) >= MAX_RESTARTS:
+                        raise RunnerError(f'{p.args[2]} exited with code {p.returncode}')
+                    self.restart(i)
             r = self.recorder_proc
             if r is not None and r.poll() is not None:
                 print(f'hnav: error: the recorder exited with code {r.returncode}; the run goes on unrecorded',
@@ -108,7 +133,97 @@ class Graph:
         return self.spin_until(lambda: self.recorder_proc is None or
                                self.collector.recorded >= len(self.collector.trials), timeout)
 
+    # -- lifecycle ------------------------------------------------------------------------------
+    def _client(self, name: str, srv: str):
+        key = (name, srv)
+        if key not in self._lc_clients:
+            srv_type = ChangeState if srv == 'change_state' else GetState
+            self._lc_clients[key] = self.collector.create_client(srv_type, f'/{name}/{srv}')
+        return self._lc_clients[key]
+
+    def _call(self, name: str, srv: str, request, timeout: float, attempt_s: float = 5.0):
+        """Call a lifecycle service, re-sending after ``attempt_s`` until ``timeout``.
+
+        A node process that was just restarted is seen twice for a while: the dead one's service stays
+        in the DDS graph until its lease runs out, and a request that went to it is never answered.
+        """
+        client = self._client(name, srv)
+        deadline = time.monotonic() + timeout
+        while True:
+            if not self.spin_until(client.service_is_ready, max(deadline - time.monotonic(), 0.0)):
+                raise RunnerError(f'{name}: no /{name}/{srv} service within {timeout:.0f} s')
+            future = client.call_async(request)
+            if self.spin_until(future.done, min(attempt_s, max(deadline - time.monotonic(), 0.0))):
+                return future.result()
+            client.remove_pending_request(future)
+            if time.monotonic() >= deadline:
+                raise RunnerError(f'{name}: /{name}/{srv} did not answer within {timeout:.0f} s')
+
+    def state(self, name: str, timeout: float = 10.0) -> str:
+        """The lifecycle state of a node (``unconfigured``, ``inactive``, ``active``, ...)."""
+        return self._call(name, 'get_state', GetState.Request(), timeout).current_state.label
+
+    #: transition -> (its name, the state it leads to)
+    TRANSITIONS = {Transition.TRANSITION_CONFIGURE: ('configure', 'inactive'),
+                   Transition.TRANSITION_ACTIVATE: ('activate', 'active'),
+                   Transition.TRANSITION_DEACTIVATE: ('deactivate', 'inactive'),
+                   Transition.TRANSITION_CLEANUP: ('cleanup', 'unconfigured')}
+
+    def transition(self, name: str, transition: int, timeout: float = TRANSITION_TIMEOUT) -> None:
+        """Ask ``name`` for a lifecycle transition; a refusal or failure is a RunnerError naming its cause.
+
+        A refusal because the node is already where the transition leads (a re-sent request whose first
+        copy was carried out) counts as done.
+        """
+        label, target = self.TRANSITIONS.get(transition, (str(transition), None))
+        req = ChangeState.Request()
+        req.transition = Transition(id=transition)
+        if self._call(name, 'change_state', req, timeout).success:
+            return
+        if target is not None and self.state(name) == target:
+            return
+        node = next((n for n in self.nodes if n.get_name() == name), None)
+        why = f': {node.lc_error}' if node is not None and getattr(node, 'lc_error', None) else ' (see its log)'
+        raise RunnerError(f'{name}: {label} failed{why}')
+
+    def restart(self, i: int) -> None:
+        """Start node process ``i`` again and bring it up; a policy resumes from its checkpoint."""
+        name, argv = self.commands[i]
+        n = self.restarts[name] = self.restarts.get(name, 0) + 1
+        print(f'hnav: warning: {name} exited with code {self.procs[i].returncode}; restarting it '
+              f'({n} of {MAX_RESTARTS})', file=sys.stderr)
+        argv = list(argv)
+        if name == NODE_NAMES['policy']:
+            ckpt = next((a.split(':=', 1)[1] for a in argv if a.startswith('mixing_policy:checkpoint:=')), '')
+            if ckpt and os.path.isfile(ckpt):
+                argv += ['-p', 'mixing_policy:resume:=true']
+        self.procs[i] = subprocess.Popen(argv, env=self.envvars, stdout=subprocess.DEVNULL, stderr=None)
+        for tr in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+            self.transition(name, tr)
+
+    def bring_up(self) -> None:
+        """configure every managed node, then activate every one (Nav2's order)."""
+        for tr in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+            for name in self.managed:
+                self.transition(name, tr)
+
+    def bring_down(self, timeout: float = 10.0) -> None:
+        """deactivate (the policy saves its checkpoint) and clean up, in reverse order; best effort."""
+        for name in reversed(self.managed):
+            for tr, needs in ((Transition.TRANSITION_DEACTIVATE, 'active'),
+                              (Transition.TRANSITION_CLEANUP, 'inactive')):
+                try:
+                    if self.state(name, timeout) == needs:
+                        self.transition(name, tr, timeout)
+                except RunnerError as exc:
+                    print(f'hnav: warning: {exc}', file=sys.stderr)
+                    break
+
     def shutdown(self) -> None:
+        if self.managed and rclpy.ok(context=self.context):
+            alive = all(p.poll() is None for p in self.procs)
+            if alive:
+                self.bring_down()
         # the graph's nodes first, the bag last (it records until the end)
         children = self.procs + [p for p in (self.recorder_proc,) if p is not None]
         for p in children:
@@ -132,7 +247,7 @@ class Graph:
 def start_graph(env: Environment, extra_args: list[str] | None = None, *, processes: bool = False,
                 domain_id: int | None = None, executor: str = 'events',
                 nodes: tuple[str, ...] = ('field', 'sim', 'policy'), recorder=None,
-                bag: str | None = None) -> Graph:
+                bag: str | None = None, supervise: bool = True) -> Graph:
     """Start the field, sim and policy nodes for ``env`` (plus ``-p`` style ``extra_args``).
 
     ``nodes`` picks a subset (tests drive the sim themselves without a policy node).
@@ -140,18 +255,24 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
     process (see :mod:`harmonic_nav.recorder_node`); it may die without stopping the run.
     ``bag``: an MCAP file: every topic is recorded into it by :mod:`harmonic_nav.mcap_bag` (own process,
     started and listening before the nodes exist).
+    ``supervise`` (processes mode): a node process that dies is restarted (up to MAX_RESTARTS times)
+    and brought up again; the policy resumes from its checkpoint and redoes the interrupted trial.
     """
     from harmonic_field.field_node import FieldNode
     from mixing_policy.policy_node import PolicyNode
     from robot_sim.sim_node import SimNode
 
-    ros_args = env.ros_args() + list(extra_args or [])
+    managed = [NODE_NAMES[k] for k in ('field', 'sim', 'policy') if k in nodes]
+    ros_args = env.ros_args() + [a for name in managed for a in ('-p', f'{name}:autostart:=false')] + \
+        list(extra_args or [])
     rec_args = []
     if recorder is not None:
         rec_args = [f'hnav_recorder:{k}:={v}' for k, v in recorder.items()]
         if env.starts:
             rec_args.append('hnav_recorder:stars:=[' + ', '.join(repr(float(c)) for xy in env.starts for c in xy) + ']')
         rec_args = [a for r in rec_args for a in ('-p', r)]
+    # DDS stays on this machine unless the user says otherwise (README: running across machines)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     ctx = Context()
     init_kwargs = {'context': ctx, 'args': ['hnav'] + ros_args}
     if domain_id is not None:
@@ -182,12 +303,15 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
                 graph.recorder_proc.kill()
                 graph.recorder_proc.wait()
                 graph.recorder_proc = None
+        graph.envvars = envvars
         if processes:
+            graph.supervise = supervise
             for key, mod in zip(('field', 'sim', 'policy'), NODE_MODULES):
                 if key not in nodes:
                     continue
-                graph.procs.append(subprocess.Popen([sys.executable, '-m', mod] + ros_args, env=envvars,
-                                                    stdout=subprocess.DEVNULL, stderr=None))
+                argv = [sys.executable, '-m', mod] + ros_args
+                graph.commands.append((NODE_NAMES[key], argv))
+                graph.procs.append(subprocess.Popen(argv, env=envvars, stdout=subprocess.DEVNULL, stderr=None))
         else:
             for key, cls in zip(('field', 'sim', 'policy'), (FieldNode, SimNode, PolicyNode)):
                 if key not in nodes:
@@ -195,6 +319,8 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
                 node = cls(context=ctx)
                 graph.nodes.append(node)
                 executor.add_node(node)
+        graph.managed = managed
+        graph.bring_up()
     except BaseException:
         graph.shutdown()
         raise

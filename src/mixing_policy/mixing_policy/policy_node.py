@@ -30,50 +30,18 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped
 from harmonic_field import qos
 from harmonic_field.conversions import grid_to_msg, msg_to_grid
-from harmonic_field.ros_params import ParamSpec, declare_parameters
+from harmonic_field.ros_params import declare_parameters
+from harmonic_field.lifecycle import ManagedNode
 from harmonic_field.node_main import spin_node
 from nav_msgs.msg import OccupancyGrid, Odometry
-from rclpy.node import Node
 from std_msgs.msg import Float32, Float32MultiArray, Float64MultiArray
 
 from .agent import FixedMixAgent, FixedSchedule
 from .controller import ControllerParams, FieldSampler, MixedController
-from .learner import LearnerConfig, config_docs
+from .learner import LearnerConfig
+from .params import PARAMS
 from .session import GridInfo, LearningSession, SessionConfig, atomic_save
 
-PARAMS = (
-    ParamSpec('k', 0.0, 'Mixing coefficient of the fixed policy (eval, idle): 0 = Dirichlet, 1 = Neumann.',
-              range=(0.0, 1.0)),
-    ParamSpec('v_max', 1.0, 'Cruise speed the PD controller tracks (m/s).', range=(1e-3, 100.0)),
-    ParamSpec('a_max', 1.0, 'Largest acceleration norm the controller commands (m/s^2).', range=(1e-3, 100.0)),
-    ParamSpec('dt', 0.1, 'Control period (s): must equal the sim\'s dt (the safety filter looks one step '
-              'ahead).', range=(1e-4, 1.0)),
-    ParamSpec('max_steps', 1500, 'The sim\'s timeout in steps (a failed evaluation counts as that long).',
-              range=(1, 10_000_000)),
-    ParamSpec('kp', 3.0, 'PD gain on the velocity error (1/s).', range=(1e-3, 1000.0)),
-    ParamSpec('brake_fraction', 0.8, 'Fraction of a_max the braking governor plans with.', range=(0.01, 1.0)),
-    ParamSpec('margin', 0.1, 'Distance (m) the governor keeps from configuration-space walls.',
-              range=(0.0, 10.0)),
-    ParamSpec('governor', 'directional', 'Braking governor: directional, isotropic or off.',
-              choices=('directional', 'isotropic', 'off')),
-    ParamSpec('mode', 'eval', 'eval: fixed k from each start, then stop; learn: learn k(s) online; '
-              'idle: control only.', choices=('eval', 'learn', 'idle')),
-    ParamSpec('starts', [], 'Star starts, flat [x0, y0, x1, y1, ...] (m).'),
-    ParamSpec('learner', 'harmonic', 'learn: harmonic (k(s) over the two fields) or primitive (the 9 raw '
-              'accelerations, the paper\'s baseline).', choices=('harmonic', 'primitive')),
-    ParamSpec('trials', 300, 'learn: learning trials.', range=(1, 10_000_000)),
-    ParamSpec('eval_every', 25, 'learn: greedy evaluation from the stars after this many trials.',
-              range=(1, 10_000_000)),
-    ParamSpec('seed', 0, 'learn: seed of start draws and exploration.', range=(0, 2**31 - 1)),
-    ParamSpec('checkpoint', '', 'learn: checkpoint file, rewritten after every trial ("" = none).'),
-    ParamSpec('resume', False, 'learn: continue from the checkpoint file.'),
-    ParamSpec('results', '', 'learn: JSON file the session results are written to when done ("" = none).'),
-    ParamSpec('resend_timeout', 1.0, 'Re-send a trial start after this long without an answer (wall s).',
-              range=(0.01, 60.0)),
-    ParamSpec('frame_id', 'map', 'Frame of the start states.'),
-    ParamSpec('trace_every', 20, 'Steps per /mixing/trace message (while subscribed).', range=(1, 100000)),
-) + tuple(ParamSpec(f'learner.{f.name}', f.default, 'learn: ' + config_docs()[f.name])
-          for f in dc_fields(LearnerConfig))
 
 
 def status(name: str, message: str, values: dict, level=DiagnosticStatus.OK) -> DiagnosticStatus:
@@ -81,8 +49,14 @@ def status(name: str, message: str, values: dict, level=DiagnosticStatus.OK) -> 
                             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
 
 
-class PolicyNode(Node):
-    """Thin adapter: grids -> controller; a schedule (fixed k or learning session) drives the trials."""
+class PolicyNode(ManagedNode):
+    """Thin adapter: grids -> controller; a schedule (fixed k or learning session) drives the trials.
+
+    A managed node: configure creates the topics; activate starts (or resumes) the schedule, reloading
+    the checkpoint it saved on deactivate; deactivate stops driving and saves the checkpoint (the trial
+    in progress, if any, is abandoned and redone on activate, as after a kill and --resume); cleanup
+    drops the topics and the schedule.
+    """
 
     def __init__(self, **kwargs):
         super().__init__('mixing_policy', **kwargs)
@@ -115,6 +89,12 @@ class PolicyNode(Node):
         self.request_ns = 0             # stamp of the current start request
         self._eval_points = 0           # evaluation points already published (k map)
 
+        self._paused = False            # deactivated with a schedule: reload it on activate
+        self.last_odom_wall = 0.0       # when the last /odom of the running trial arrived
+        self.abandoned = 0              # trials abandoned after a stall (sim died, or restarted)
+        self.autostart(p['autostart'])
+
+    def configure(self) -> None:
         self._cmd_msg = AccelStamped()
         self._k_msg = Float32()
         self._k_sent = None             # the k last published on /mixing/k
@@ -135,18 +115,84 @@ class PolicyNode(Node):
         self.event_sub = self.create_subscription(DiagnosticStatus, qos.EPISODE_EVENT, self.event_callback, qos.EVENTS)
         self.driver_timer = self.create_timer(0.05, self.drive)
 
+    def activate(self) -> None:
+        if self._paused and self.rewind():
+            self.get_logger().info(f'reactivated: reloaded {self.p["checkpoint"]} after '
+                                   f'{self.schedule.learn_done} trials')
+        self._paused = False
+
+    def rewind(self) -> bool:
+        """Back to the state after the last finished trial: the checkpoint (learning) or the trial's start.
+
+        Nothing learned during an interrupted trial survives it, so the trial is redone exactly.
+        Returns True when a checkpoint was reloaded.
+        """
+        s = self.schedule
+        self.in_trial = False
+        self.requested = None
+        self.last_answered = None
+        self._trace = []
+        if isinstance(s, FixedSchedule):
+            s.current = None            # the interrupted trial is redone (next_index moves on at its end)
+        elif isinstance(s, LearningSession):
+            if self.p['checkpoint'] and os.path.isfile(self.p['checkpoint']):
+                s.load_state_dict(torch.load(self.p['checkpoint'], weights_only=False))
+                self._eval_points = s.eval_points
+                return True
+            if s.current is not None:   # no checkpoint yet (or none kept): restart the trial, keep what was learned
+                s._reset_decision()
+                s.learner.begin_trial()
+        return False
+
+    def deactivate(self) -> None:
+        s = self.schedule
+        if isinstance(s, LearningSession):
+            if s.current is None and self.p['checkpoint']:
+                atomic_save(s.state_dict(), self.p['checkpoint'])
+            elif s.current is not None and not self.p['checkpoint']:
+                self.get_logger().warning('deactivated mid-trial without a checkpoint file: the trial cannot be '
+                                          'redone exactly')
+            self._paused = True
+        elif isinstance(s, FixedSchedule) and s.current is not None:
+            s.current = None            # the interrupted trial is redone (next_index moves on at its end)
+        self.in_trial = False
+        self.requested = None
+        self.last_answered = None
+        self._trace = []
+
+    def cleanup(self) -> None:
+        self.destroy_timer(self.driver_timer)
+        for pub in (self.cmd_pub, self.k_pub, self.start_pub, self.diag_pub, self.k_map_pub, self.trace_pub):
+            self.destroy_publisher(pub)
+        for sub in self.grid_subs + [self.map_sub, self.odom_sub, self.event_sub]:
+            self.destroy_subscription(sub)
+        self.schedule = self.controller = self.idle_agent = None
+        self.grids = {}
+        self.map_info = None
+        self._paused = False
+
     # -- fields -------------------------------------------------------------------------------
     def map_callback(self, msg: OccupancyGrid) -> None:
-        self.map_info = (float(msg.info.resolution), (msg.info.origin.position.x, msg.info.origin.position.y),
-                         (int(msg.info.height), int(msg.info.width)))
+        info = (float(msg.info.resolution), (msg.info.origin.position.x, msg.info.origin.position.y),
+                (int(msg.info.height), int(msg.info.width)))
+        if info == self.map_info:
+            return
+        self.map_info = info
         self.build()
 
     def grid_callback(self, name: str, msg: Float32MultiArray) -> None:
         try:
-            self.grids[name] = msg_to_grid(msg)
+            grid = msg_to_grid(msg)
         except ValueError as exc:
             self.get_logger().error(f'{name} grid rejected: {exc}')
             return
+        if not np.all(np.isfinite(grid)):
+            self.get_logger().error(f'{name} grid rejected: it holds NaN or inf')
+            return
+        old = self.grids.get(name)
+        if old is not None and old.shape == grid.shape and np.array_equal(old, grid):
+            return                      # the same grid again (a restarted field node latches it anew)
+        self.grids[name] = grid
         self.build()
 
     def build(self) -> None:
@@ -184,7 +230,13 @@ class PolicyNode(Node):
     # -- trials -------------------------------------------------------------------------------
     def drive(self) -> None:
         """Timer: start the next trial once everything is there; re-send an unanswered start."""
-        if self.schedule is None or self.done or self.in_trial:
+        if self.in_trial and self.lc_active and self.p['mode'] != 'idle' and \
+                time.monotonic() - self.last_odom_wall > self.p['stall_timeout']:
+            self.abandoned += 1
+            self.get_logger().warning(f'no /odom for {self.p["stall_timeout"]} s during a trial (the sim died or '
+                                      'restarted?): the trial is abandoned and redone from the last checkpoint')
+            self.rewind()
+        if not self.lc_active or self.schedule is None or self.done or self.in_trial:
             return
         if self.start_pub.get_subscription_count() == 0:
             return
@@ -219,6 +271,7 @@ class PolicyNode(Node):
             return
         self.requested = None
         self.in_trial = True
+        self.last_odom_wall = time.monotonic()
         self._k_sent = None             # every trial publishes its first k
         self._tracing = self.trace_pub.get_subscription_count() > 0
 
@@ -239,13 +292,15 @@ class PolicyNode(Node):
             self.publish_trace()
             rec = self.schedule.end_trial(msg.message, pos, vel, int(v['steps']), float(v['time']))
             self.results.append(rec)
+            # the checkpoint first, then the report: a kill between the two loses a report (the checkpoint
+            # holds the trial), never counts a trial twice
+            if isinstance(self.schedule, LearningSession) and self.p['checkpoint']:
+                atomic_save(self.schedule.state_dict(), self.p['checkpoint'])
             eval_closed = isinstance(self.schedule, LearningSession) and self.schedule.eval_points > self._eval_points
             self.publish_trial(rec, pos, int(v['stamp_ns']) * 1e-9 if 'stamp_ns' in v else float(v['time']))
             if eval_closed:
                 self._eval_points = self.schedule.eval_points
                 self.publish_k_map()
-            if isinstance(self.schedule, LearningSession) and self.p['checkpoint']:
-                atomic_save(self.schedule.state_dict(), self.p['checkpoint'])
 
     def publish_status(self, name: str, message: str, values: dict, level=DiagnosticStatus.OK) -> None:
         arr = DiagnosticArray()
@@ -260,8 +315,13 @@ class PolicyNode(Node):
         self._trace = []
         self.trace_pub.publish(grid_to_msg(rows, double=True))     # columns: trial, t, x, y, vx, vy, k
 
+    def trial_number(self) -> int:
+        """The index the running trial's report gets: its place in the session (stable across restarts)."""
+        s = self.schedule
+        return len(s.records) if isinstance(s, LearningSession) else len(self.results)
+
     def publish_trial(self, rec: dict, end, end_time: float) -> None:
-        values = {'index': len(self.results) - 1, 'kind': rec['kind'],
+        values = {'index': self.trial_number() - 1, 'kind': rec['kind'],
                   'start_x': repr(rec['start'][0]), 'start_y': repr(rec['start'][1]), 'outcome': rec['outcome'],
                   'end_x': repr(float(end[0])), 'end_y': repr(float(end[1])), 'end_time': repr(end_time),
                   'time_to_goal': repr(rec['time_to_goal']), 'steps': rec['steps'], 'k': self.p['k']}
@@ -293,13 +353,22 @@ class PolicyNode(Node):
 
     # -- control ------------------------------------------------------------------------------
     def odom_callback(self, msg: Odometry) -> None:
-        if self.controller is None:
+        if self.controller is None or not self.lc_active:
             return
         stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
         if stamp == self.last_answered:
-            return                      # a repeat (the sim re-answered a re-sent start): act once per stamp
+            # a repeat (the sim's lockstep resend rule, or its answer to a re-sent start): act once per
+            # stamp, but send that stamp's command again, since it may be the command that was lost
+            self.last_odom_wall = time.monotonic()
+            self.cmd_pub.publish(self._cmd_msg)
+            return
         pos = np.array([msg.pose.pose.position.x, msg.pose.pose.position.y])
         vel = np.array([msg.twist.twist.linear.x, msg.twist.twist.linear.y])
+        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+            self.get_logger().error(f'/odom with a non-finite state {pos.tolist()}, {vel.tolist()} rejected',
+                                    throttle_duration_sec=1.0)
+            return
+        self.last_odom_wall = time.monotonic()
         if self.p['mode'] == 'idle':
             acc, k_used = self.idle_agent.act(pos, vel)
         else:
@@ -316,7 +385,7 @@ class PolicyNode(Node):
         # /mixing/k on change only (k is held for decision_steps steps; constant in eval): a publish costs
         # a tenth of a step. NaN: a primitive action, no k.
         if self._tracing and self.in_trial:
-            self._trace.append((len(self.results), stamp[0] + stamp[1] * 1e-9, pos[0], pos[1], vel[0], vel[1],
+            self._trace.append((self.trial_number(), stamp[0] + stamp[1] * 1e-9, pos[0], pos[1], vel[0], vel[1],
                                 k_used))
             if len(self._trace) >= self.p['trace_every']:
                 self.publish_trace()

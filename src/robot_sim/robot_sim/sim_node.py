@@ -26,33 +26,16 @@ from geometry_msgs.msg import AccelStamped, PoseStamped, PoseWithCovarianceStamp
 from harmonic_field import qos
 from harmonic_field.conversions import msg_to_map
 from harmonic_field.grid import inflate
+from harmonic_field.lifecycle import ManagedNode
 from harmonic_field.maps import obstacle_mask
-from harmonic_field.ros_params import ParamSpec, declare_parameters
+from harmonic_field.ros_params import declare_parameters
 from harmonic_field.node_main import spin_node
 from nav_msgs.msg import OccupancyGrid, Odometry
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from .dynamics import PointMassSim, SimParams
+from .params import PARAMS
 
-PARAMS = (
-    ParamSpec('dt', 0.1, 'Integration step (s) of the exact constant-acceleration update.', range=(1e-4, 1.0)),
-    ParamSpec('a_max', 1.0, 'Largest acceleration norm (m/s^2); commands are clipped to it.',
-              range=(1e-3, 100.0)),
-    ParamSpec('robot_radius', 0.2, 'Robot radius (m): obstacles are inflated by it for collisions.',
-              range=(0.0, 10.0)),
-    ParamSpec('goal_radius', 0.4, 'A trial ends at the goal when the swept path enters this disc (m).',
-              range=(0.01, 100.0)),
-    ParamSpec('max_steps', 1500, 'Steps before a trial ends with a timeout.', range=(1, 10_000_000)),
-    ParamSpec('clock_mode', 'lockstep', 'lockstep: advance one dt per answered /odom; realtime: wall '
-              'timer at real_time_factor/dt with zero-order hold and a braking watchdog.',
-              choices=('lockstep', 'realtime')),
-    ParamSpec('real_time_factor', 1.0, 'Realtime mode: sim seconds per wall second.', range=(0.01, 100.0)),
-    ParamSpec('watchdog_timeout', 0.25, 'Realtime mode: brake when no command arrived for this long '
-              '(wall s).', range=(0.001, 60.0)),
-    ParamSpec('frame_id', 'map', 'Frame of /odom poses.'),
-    ParamSpec('child_frame_id', 'base_link', 'Child frame of /odom (the robot never rotates).'),
-)
 
 
 def ns_to_time(ns: int) -> Time:
@@ -63,8 +46,12 @@ def time_to_ns(t: Time) -> int:
     return int(t.sec) * 1_000_000_000 + int(t.nanosec)
 
 
-class SimNode(Node):
-    """Thin adapter around :class:`robot_sim.dynamics.PointMassSim`."""
+class SimNode(ManagedNode):
+    """Thin adapter around :class:`robot_sim.dynamics.PointMassSim` (a managed node).
+
+    configure: topics and timers; activate: accept reset requests and commands (and step, in realtime
+    mode); deactivate: ignore them (a running trial freezes where it is); cleanup: drop the topics.
+    """
 
     def __init__(self, **kwargs):
         super().__init__('robot_sim', **kwargs)
@@ -83,10 +70,14 @@ class SimNode(Node):
         self.last_request_ns = 0        # stamp of the last accepted reset request
         self.trial = 0
         self.stats = {'steps': 0, 'stale_commands': 0, 'rejected_commands': 0, 'stale_requests': 0, 'crashes': 0,
-                      'goals': 0, 'timeouts': 0}
+                      'goals': 0, 'timeouts': 0, 'odom_resends': 0}
+        self.last_odom_wall = -math.inf  # when the unanswered /odom went out (lockstep resend rule)
         self.last_cmd = np.zeros(2)
         self.last_cmd_wall = -math.inf
+        self.autostart(p['autostart'])
 
+    def configure(self) -> None:
+        p = self.p
         self._odom_msg = Odometry()
         self._odom_msg.header.frame_id = p['frame_id']
         self._odom_msg.child_frame_id = p['child_frame_id']
@@ -108,20 +99,43 @@ class SimNode(Node):
         self.step_timer = None
         if p['clock_mode'] == 'realtime':
             self.step_timer = self.create_timer(p['dt'] / p['real_time_factor'], self.realtime_tick)
+        else:
+            self.step_timer = self.create_timer(min(0.1, p['odom_resend_timeout'] / 2), self.resend_tick)
+
+    def activate(self) -> None:
         self.publish_clock()
+
+    def cleanup(self) -> None:
+        for t in (self.diag_timer, self.step_timer):
+            if t is not None:
+                self.destroy_timer(t)
+        for pub in (self.odom_pub, self.clock_pub, self.event_pub, self.diag_pub):
+            self.destroy_publisher(pub)
+        for sub in (self.map_sub, self.goal_sub, self.cmd_sub, self.initialpose_sub, self.set_state_sub):
+            self.destroy_subscription(sub)
+        self.sim = None
+        self.active = False
 
     # -- inputs -------------------------------------------------------------------------------
     def map_callback(self, msg: OccupancyGrid) -> None:
         try:
-            self.omap = msg_to_map(msg)
+            omap = msg_to_map(msg)
         except ValueError as exc:
             self.get_logger().error(f'/map rejected: {exc}')
             return
+        old = self.omap
+        if old is not None and old.resolution == omap.resolution and old.origin == omap.origin and \
+                np.array_equal(old.data, omap.data):
+            return                      # the same map again (a restarted field node latches it anew)
+        self.omap = omap
         self.blocked = inflate(obstacle_mask(self.omap), self.params.robot_radius, self.omap.resolution)
         self.rebuild()
 
     def goal_callback(self, msg: PoseStamped) -> None:
-        self.goal = (msg.pose.position.x, msg.pose.position.y)
+        goal = (msg.pose.position.x, msg.pose.position.y)
+        if goal == self.goal:
+            return                      # the same goal again: the running trial goes on untouched
+        self.goal = goal
         self.rebuild()
 
     def rebuild(self) -> None:
@@ -139,11 +153,11 @@ class SimNode(Node):
             self.reset(pos, vel)
 
     def initialpose_callback(self, msg: PoseWithCovarianceStamped) -> None:
-        if self.fresh_request(msg.header.stamp):
+        if self.lc_active and self.fresh_request(msg.header.stamp):
             self.reset((msg.pose.pose.position.x, msg.pose.pose.position.y), (0.0, 0.0))
 
     def set_state_callback(self, msg: Odometry) -> None:
-        if self.fresh_request(msg.header.stamp):
+        if self.lc_active and self.fresh_request(msg.header.stamp):
             self.reset((msg.pose.pose.position.x, msg.pose.pose.position.y),
                        (msg.twist.twist.linear.x, msg.twist.twist.linear.y))
 
@@ -176,7 +190,7 @@ class SimNode(Node):
             self.last_cmd = acc
             self.last_cmd_wall = time.monotonic()
             return
-        if not self.active or time_to_ns(msg.header.stamp) != self.last_odom_ns:
+        if not self.lc_active or not self.active or time_to_ns(msg.header.stamp) != self.last_odom_ns:
             self.stats['stale_commands'] += 1
             return
         self.advance(acc)
@@ -212,8 +226,20 @@ class SimNode(Node):
         self.stats[{'goal': 'goals', 'crash': 'crashes', 'timeout': 'timeouts'}[result.event]] += 1
         self.publish_event(result.event)
 
+    def resend_tick(self) -> None:
+        """Lockstep resend rule: an /odom unanswered for odom_resend_timeout goes out again, same stamp.
+
+        The policy answers a repeated stamp with the command it already sent for it, and the sim steps
+        only on the first command for its stamp, so a lost /odom and a lost /cmd_accel both heal without
+        stepping twice or changing the trajectory.
+        """
+        if self.lc_active and self.active and self.sim is not None and \
+                time.monotonic() - self.last_odom_wall > self.p['odom_resend_timeout']:
+            self.stats['odom_resends'] += 1
+            self.publish_odom()
+
     def realtime_tick(self) -> None:
-        if not self.active or self.sim is None:
+        if not self.lc_active or not self.active or self.sim is None:
             self.publish_clock()
             return
         acc = self.last_cmd
@@ -245,6 +271,7 @@ class SimNode(Node):
         msg.pose.pose.position.x, msg.pose.pose.position.y = float(pos[0]), float(pos[1])
         msg.twist.twist.linear.x, msg.twist.twist.linear.y = float(vel[0]), float(vel[1])
         self.last_odom_ns = self.now_ns
+        self.last_odom_wall = time.monotonic()
         self.odom_pub.publish(msg)
 
     def publish_event(self, kind: str, reason: str = '') -> None:

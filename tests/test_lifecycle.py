@@ -1,0 +1,72 @@
+"""Managed nodes: the runner's transitions, and the policy's checkpoint on deactivate / reload on activate."""
+import time
+
+import pytest
+import torch
+from harmonic_nav.envs import load_environment
+from harmonic_nav.errors import RunnerError
+from harmonic_nav.runner import start_graph
+from harmonic_nav.training import train
+from lifecycle_msgs.msg import Transition
+from mixing_policy.session import SessionConfig
+
+pytestmark = pytest.mark.ros
+POLICY = 'mixing_policy'
+
+
+def learn_args(ckpt, trials=10, eval_every=5, seed=2):
+    return ['-p', 'mixing_policy:mode:=learn', '-p', f'mixing_policy:trials:={trials}',
+            '-p', f'mixing_policy:eval_every:={eval_every}', '-p', f'mixing_policy:seed:={seed}',
+            '-p', f'mixing_policy:checkpoint:={ckpt}']
+
+
+def test_runner_configures_and_activates_every_node_and_brings_them_down(domain_id):
+    env = load_environment('two_room')
+    graph = start_graph(env, ['-p', 'mixing_policy:mode:=idle'], domain_id=domain_id)
+    try:
+        assert graph.managed == ['harmonic_field', 'robot_sim', POLICY]
+        assert [graph.state(n) for n in graph.managed] == ['active'] * 3
+        graph.bring_down()
+        assert [graph.state(n) for n in graph.managed] == ['unconfigured'] * 3
+        graph.bring_up()                                  # and up again: configure after cleanup works
+        assert [graph.state(n) for n in graph.managed] == ['active'] * 3
+    finally:
+        graph.shutdown()
+
+
+def test_deactivate_saves_the_checkpoint_and_activate_resumes_from_it(tmp_path, domain_id):
+    """Pause a learning policy between trials: nothing is driven while inactive; the curve is unchanged."""
+    env = load_environment('two_room')
+    ckpt = tmp_path / 'checkpoint.pt'
+    graph = start_graph(env, learn_args(ckpt), domain_id=domain_id)
+    try:
+        col = graph.collector
+        assert graph.spin_until(lambda: sum(t.get('kind') == 'learn' for t in col.trials) >= 3, 120)
+        graph.transition(POLICY, Transition.TRANSITION_DEACTIVATE)
+        assert graph.state(POLICY) == 'inactive'
+        saved = torch.load(ckpt, weights_only=False)
+        n_at_pause = len(col.trials)
+        assert 3 <= saved['learn_done'] <= 10
+        graph.spin_until(lambda: False, 1.5)               # inactive: no trial starts, none ends
+        assert len(col.trials) <= n_at_pause + 1           # at most the trial that was running is reported
+        assert torch.load(ckpt, weights_only=False)['learn_done'] == saved['learn_done']
+        graph.transition(POLICY, Transition.TRANSITION_ACTIVATE)
+        assert graph.spin_until(lambda: col.done or bool(col.failed), 300) and not col.failed
+    finally:
+        graph.shutdown()
+    final = torch.load(ckpt, weights_only=False)
+    train(env, tmp_path / 'ref', SessionConfig(trials=10, eval_every=5, seed=2), headless=True, quiet=True,
+                k_map=False)
+    learn = [r['index'] for r in final['records'] if r['kind'] == 'learn']
+    assert learn == list(range(10)), 'no learning trial lost or counted twice'
+    assert [r for r in final['records'] if r['kind'] == 'learn'] == \
+        [r for r in torch.load(tmp_path / 'ref' / 'checkpoint.pt', weights_only=False)['records']
+         if r['kind'] == 'learn'], 'a pause must not change what is learned'
+
+
+def test_a_failed_configure_is_a_one_line_runner_error(tmp_path, domain_id):
+    env = load_environment('two_room').with_overrides('harmonic_field', map_yaml=str(tmp_path / 'missing.yaml'))
+    t0 = time.monotonic()
+    with pytest.raises(RunnerError, match='harmonic_field: configure failed.*does not exist') as info:
+        start_graph(env, ['-p', 'mixing_policy:mode:=idle'], domain_id=domain_id)
+    assert '\n' not in str(info.value) and time.monotonic() - t0 < 60
