@@ -311,6 +311,11 @@ def load_map(yaml_path) -> OccupancyMap:
     resolution = _number(doc, 'resolution', path)
     if not math.isfinite(resolution) or resolution <= 0.0:
         raise MapError(f'{path}: resolution must be finite and > 0, got {doc["resolution"]!r}')
+    with np.errstate(over="ignore"):
+        r32 = float(np.float32(resolution))  # what nav_msgs/OccupancyGrid can carry
+    if not math.isfinite(r32) or r32 <= 0.0:
+        raise MapError(f'{path}: resolution {doc["resolution"]!r} is outside the float32 range of '
+                       'nav_msgs/OccupancyGrid')
 
     origin = doc['origin']
     if not isinstance(origin, (list, tuple)) or len(origin) != 3:

@@ -334,8 +334,28 @@ class LearningSession:
 def atomic_save(obj, path: str) -> None:
     """torch.save to ``path`` via a temporary file and a rename: a torn checkpoint is never seen."""
     tmp = f'{path}.tmp'
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, 'wb') as fh:
+            torch.save(obj, fh)
+            fh.flush()
+            os.fsync(fh.fileno())      # the bytes are on disk before the name points at them
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    try:
+        dir_fd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(dir_fd)               # and the rename itself survives a power cut
+    except OSError:
+        pass
+    finally:
+        os.close(dir_fd)
 
 
 def _star_mean(recs: list[dict], fail_time: float) -> float | None:

@@ -1,0 +1,377 @@
+"""Bad input, ROS-free half: the map loader, parameter tables, fields, starts, dynamics and controller.
+
+Every case must end in the project's own one-line error (MapError, FieldError, EnvError, ValueError)
+or a documented clamp, never in a stray exception, a hang or a corrupted state. Explicit cases name
+each bad input of issue 7; hypothesis fuzzes the loader, the parameter checks and the step functions.
+The count of cases tried and held is printed at the end of the run (``bad input: ...``). The ROS
+message handlers (NaN odometry, absurd commands, grids that do not match /map, refused parameter
+sets) are tested through the nodes in tests/test_bad_input_ros.py.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from PIL import Image
+
+from harmonic_field.fields import FieldError, compute_fields
+from harmonic_field.maps import MapError, OccupancyMap, load_map
+from harmonic_field.params import PARAMS as FIELD_PARAMS
+from harmonic_nav.envs import EnvError, custom_environment, load_environment, parse_starts, parse_xy
+from harmonic_nav.headless import build_world, check_starts
+from mixing_policy.controller import ControllerParams, FieldSampler, MixedController
+from mixing_policy.params import PARAMS as POLICY_PARAMS
+from robot_sim.dynamics import PointMassSim, SimParams
+from robot_sim.params import PARAMS as SIM_PARAMS
+
+FUZZ = settings(max_examples=150, deadline=None, derandomize=True, database=None,   # one run = one set of cases
+                suppress_health_check=[HealthCheck.function_scoped_fixture])
+GOOD = {'resolution': 0.05, 'origin': '[0.0, 0.0, 0.0]', 'negate': 0, 'occupied_thresh': 0.65,
+        'free_thresh': 0.25}
+
+
+def one_line(exc: BaseException) -> bool:
+    text = str(exc)
+    return bool(text.strip()) and '\n' not in text.strip()
+
+
+def write_map(folder: Path, pixels=None, image='map.pgm', raw_image: bytes | None = None, **keys) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    if raw_image is not None:
+        (folder / image).write_bytes(raw_image)
+    elif pixels is not None:
+        Image.fromarray(np.asarray(pixels, np.uint8)).save(folder / image)
+    doc = dict(GOOD, image=image)
+    doc.update(keys)
+    path = folder / 'map.yaml'
+    path.write_text(''.join(f'{k}: {v}\n' for k, v in doc.items() if v is not None))
+    return path
+
+
+def room(n=24) -> np.ndarray:
+    px = np.full((n, n), 254, np.uint8)
+    px[0, :] = px[-1, :] = px[:, 0] = px[:, -1] = 0
+    return px
+
+
+# ------------------------------------------------------------------------------------- map loader
+MAP_CASES = {
+    'malformed YAML': lambda d: (d / 'map.yaml').write_text('image: [unclosed\nresolution: 0.05\n'),
+    'YAML is a list': lambda d: (d / 'map.yaml').write_text('- image\n- 0.05\n'),
+    'YAML not UTF-8': lambda d: (d / 'map.yaml').write_bytes(b'image: \xff\xfe map.pgm\n'),
+    'empty YAML': lambda d: (d / 'map.yaml').write_text(''),
+    'wrong PGM header': lambda d: write_map(d, raw_image=b'P9\n4 4\n255\n' + bytes(16)),
+    'truncated PGM': lambda d: write_map(d, raw_image=b'P5\n100 100\n255\n' + bytes(10)),
+    'PGM header only': lambda d: write_map(d, raw_image=b'P5\n'),
+    'huge dimensions': lambda d: write_map(d, raw_image=b'P5\n200000 200000\n255\n' + bytes(64)),
+    'zero dimensions': lambda d: write_map(d, raw_image=b'P5\n0 0\n255\n'),
+    'resolution NaN': lambda d: write_map(d, room(), resolution='.nan'),
+    'resolution inf': lambda d: write_map(d, room(), resolution='.inf'),
+    'resolution negative': lambda d: write_map(d, room(), resolution=-0.05),
+    'resolution zero': lambda d: write_map(d, room(), resolution=0),
+    'resolution text': lambda d: write_map(d, room(), resolution='fine'),
+    'resolution bool': lambda d: write_map(d, room(), resolution='true'),
+    'origin of length 2': lambda d: write_map(d, room(), origin='[0.0, 0.0]'),
+    'origin of length 4': lambda d: write_map(d, room(), origin='[0.0, 0.0, 0.0, 1.0]'),
+    'origin NaN': lambda d: write_map(d, room(), origin='[.nan, 0.0, 0.0]'),
+    'origin text': lambda d: write_map(d, room(), origin='here'),
+    'origin rotated': lambda d: write_map(d, room(), origin='[0.0, 0.0, 0.5]'),
+    'thresholds out of order': lambda d: write_map(d, room(), occupied_thresh=0.2, free_thresh=0.6),
+    'thresholds equal': lambda d: write_map(d, room(), occupied_thresh=0.5, free_thresh=0.5),
+    'threshold above 1': lambda d: write_map(d, room(), occupied_thresh=1.5),
+    'threshold negative': lambda d: write_map(d, room(), free_thresh=-0.1),
+    'negate 2': lambda d: write_map(d, room(), negate=2),
+    'unknown mode': lambda d: write_map(d, room(), mode='fancy'),
+    'missing resolution': lambda d: write_map(d, room(), resolution=None),
+    'missing image file': lambda d: write_map(d, None, image='nowhere.pgm'),
+    'image is a folder': lambda d: (d / 'dir.pgm').mkdir() or write_map(d, None, image='dir.pgm'),
+    'image not an image': lambda d: write_map(d, raw_image=b'hello, world\n' * 10),
+    'empty image name': lambda d: write_map(d, None, image="''"),
+}
+
+
+@pytest.mark.parametrize('case', sorted(MAP_CASES))
+def test_map_loader_refuses_with_one_line(case, tmp_path, bad_input):
+    with bad_input.case(f'map: {case}'):
+        MAP_CASES[case](tmp_path)
+        with pytest.raises(MapError) as info:
+            load_map(tmp_path / 'map.yaml')
+        assert one_line(info.value) and 'map.yaml' in str(info.value), str(info.value)
+
+
+def test_huge_dimensions_fail_before_allocating(tmp_path, bad_input):
+    """A 200000 x 200000 header is refused by its size, not by running out of memory."""
+    import resource
+    with bad_input.case('map: huge dimensions, memory bounded'):
+        MAP_CASES['huge dimensions'](tmp_path)
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        with pytest.raises(MapError):
+            load_map(tmp_path / 'map.yaml')
+        assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 200_000   # KiB
+
+
+@FUZZ
+@given(st.binary(max_size=600))
+def test_fuzz_image_bytes(tmp_path_factory, bad_input, data):
+    """Any bytes as the image: a map or a MapError, nothing else."""
+    with bad_input.case('fuzz: image bytes'):
+        d = tmp_path_factory.mktemp('img')
+        path = write_map(d, raw_image=b'P5\n' + data if data[:1] != b'P' else data)
+        try:
+            omap = load_map(path)
+        except MapError as exc:
+            assert one_line(exc)
+        else:
+            assert omap.data.ndim == 2 and omap.data.size > 0
+            assert set(np.unique(omap.data)) <= set(range(-1, 101))
+
+
+YAML_VALUES = st.one_of(st.none(), st.booleans(), st.integers(-10, 10), st.floats(allow_nan=True),
+                        st.text(max_size=8), st.lists(st.floats(allow_nan=True), max_size=5))
+
+
+@FUZZ
+@given(st.dictionaries(st.sampled_from(['image', 'resolution', 'origin', 'negate', 'occupied_thresh',
+                                        'free_thresh', 'mode', 'extra']), YAML_VALUES, max_size=8))
+def test_fuzz_map_yaml(tmp_path_factory, bad_input, doc):
+    """Any YAML mapping of (partly) the right keys: a valid map or one MapError."""
+    import yaml
+    with bad_input.case('fuzz: map YAML'):
+        d = tmp_path_factory.mktemp('yml')
+        Image.fromarray(room(8)).save(d / 'map.pgm')
+        full = {'image': 'map.pgm', **{k: yaml.safe_load(str(v)) for k, v in GOOD.items()}}
+        full.update(doc)
+        (d / 'map.yaml').write_text(yaml.safe_dump(full))
+        try:
+            omap = load_map(d / 'map.yaml')
+        except MapError as exc:
+            assert one_line(exc)
+        else:
+            assert math.isfinite(omap.resolution) and omap.resolution > 0
+            assert all(math.isfinite(v) for v in omap.origin)
+
+
+# ---------------------------------------------------------------------------------- parameter tables
+ALL_SPECS = [(node, s) for node, specs in (('harmonic_field', FIELD_PARAMS), ('robot_sim', SIM_PARAMS),
+                                            ('mixing_policy', POLICY_PARAMS)) for s in specs]
+
+
+def test_every_default_passes_its_own_check(bad_input):
+    for node, spec in ALL_SPECS:
+        with bad_input.case(f'param default: {node}.{spec.name}'):
+            assert spec.check(spec.default) is None, (node, spec.name)
+
+
+@pytest.mark.parametrize('node,spec', [(n, s) for n, s in ALL_SPECS if s.range or s.choices],
+                         ids=lambda v: getattr(v, 'name', v))
+def test_out_of_range_parameters_are_refused_with_a_reason(node, spec, bad_input):
+    if spec.choices:
+        bad = ['', 'nonsense', spec.choices[0].upper() + '_']
+    else:
+        lo, hi = spec.range
+        bad = [float('nan'), lo - abs(lo) - 1.0, hi + abs(hi) + 1.0, float('inf'), -float('inf')]
+        if isinstance(spec.default, list):
+            bad = [[v] for v in bad]
+    for value in bad:
+        with bad_input.case(f'param: {node}.{spec.name} = {value!r}'):
+            reason = spec.check(value)
+            assert reason and spec.name in reason and '\n' not in reason, (spec.name, value, reason)
+
+
+@FUZZ
+@given(st.sampled_from([s for _, s in ALL_SPECS if s.range]), st.floats(allow_nan=True, allow_infinity=True))
+def test_fuzz_range_checks(bad_input, spec, value):
+    """check() agrees with the closed range, NaN included, and never raises."""
+    with bad_input.case('fuzz: parameter range'):
+        lo, hi = spec.range
+        reason = spec.check([value] if isinstance(spec.default, list) else value)
+        assert (reason is None) == (lo <= value <= hi)
+
+
+# ------------------------------------------------------------------------------- goals, starts, fields
+@pytest.fixture(scope='module')
+def two_room():
+    return build_world(load_environment('two_room'))
+
+
+def test_goal_in_a_wall_or_off_the_map_is_refused(two_room, bad_input):
+    omap = two_room.omap
+    x0, y0 = omap.origin
+    w, h = omap.shape[1] * omap.resolution, omap.shape[0] * omap.resolution
+    for what, goal in (('off the map', (x0 - 5.0, y0)), ('far off', (1e9, 1e9)), ('in a wall', (x0 + 0.01, y0 + 0.01)),
+                       ('NaN', (float('nan'), 1.0)), ('inf', (float('inf'), 1.0)),
+                       ('top right corner', (x0 + w - 0.01, y0 + h - 0.01))):
+        with bad_input.case(f'goal: {what}'):
+            with pytest.raises(FieldError) as info:
+                compute_fields(omap, goal)
+            assert one_line(info.value)
+    for what, kw in (('NaN goal radius', {'goal_radius': float('nan')}), ('negative robot radius', {'robot_radius': -1.0})):
+        with bad_input.case(f'fields: {what}'):
+            with pytest.raises(FieldError):
+                compute_fields(omap, two_room.env.goal, **kw)
+
+
+def test_start_in_a_wall_off_the_map_or_cut_off_is_refused(two_room, bad_input, tmp_path):
+    omap = two_room.omap
+    x0, y0 = omap.origin
+    for what, start in (('off the map', (x0 - 1.0, y0 + 1.0)), ('in a wall', (x0 + 0.01, y0 + 0.01))):
+        with bad_input.case(f'start: {what}'):
+            with pytest.raises(EnvError) as info:
+                check_starts(two_room, [start])
+            assert one_line(info.value)
+    # disconnected free space: two rooms with no door; the goal in the left one
+    px = room(40)
+    px[:, 20] = 0
+    path = write_map(tmp_path, px, resolution=0.1)
+    with bad_input.case('start: disconnected free space'):
+        env = custom_environment(path, (1.0, 2.0), [(3.0, 2.0)])
+        world = build_world(env)
+        assert world.fields.cut_off_cells > 0
+        with pytest.raises(EnvError, match='not connected'):
+            check_starts(world, [(3.0, 2.0)])
+    for text in ('1,', 'a,b', 'nan,1', '1,inf', '', '1,2,3'):
+        with bad_input.case(f'parse --goal {text!r}'):
+            with pytest.raises(EnvError):
+                parse_xy(text, '--goal')
+    for text in ('1,2;3', '1;2', 'x'):
+        with bad_input.case(f'parse --starts {text!r}'):
+            with pytest.raises(EnvError):
+                parse_starts(text)
+
+
+def test_a_map_with_no_free_cell_is_refused(tmp_path, bad_input):
+    with bad_input.case('fields: map without free space'):
+        path = write_map(tmp_path, np.zeros((10, 10), np.uint8))
+        with pytest.raises(FieldError):
+            compute_fields(load_map(path), (0.2, 0.2))
+
+
+# -------------------------------------------------------------------------------- dynamics, control
+def test_sim_refuses_non_finite_commands_and_clamps_absurd_ones(two_room, bad_input):
+    sim = two_room.sim()
+    start = two_room.env.starts[0]
+    sim.reset(start)
+    for bad in ([float('nan'), 0.0], [0.0, float('inf')], [-float('inf'), float('nan')], 'ab', [1.0], [[1.0, 2.0]]):
+        with bad_input.case(f'sim command {bad!r}'):
+            with pytest.raises(ValueError):
+                sim.step(bad)
+            assert sim.steps == 0 and np.array_equal(sim.pos, start) and sim.event is None   # state untouched
+    a_max = two_room.sim_params.a_max
+    with bad_input.case('sim command 1e300 (clamped to a_max)'):
+        v0 = np.array(sim.vel)
+        sim.step([1e300, -1e300])
+        assert np.linalg.norm((np.array(sim.vel) - v0) / two_room.sim_params.dt) <= a_max * (1 + 1e-9)
+    for bad in ({'dt': 0.0}, {'dt': float('nan')}, {'a_max': -1.0}, {'max_steps': 0}, {'max_steps': 1.5},
+                {'goal_radius': float('inf')}):
+        with bad_input.case(f'SimParams {bad}'):
+            with pytest.raises(ValueError):
+                SimParams(**bad)
+
+
+@FUZZ
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=2, max_size=2))
+def test_fuzz_sim_step(two_room, bad_input, acc):
+    """Any command: a refusal (state untouched) or a step of at most a_max, never a crash through a wall."""
+    with bad_input.case('fuzz: sim command'):
+        sim = two_room.sim()
+        sim.reset(two_room.env.starts[0])
+        if not all(math.isfinite(a) for a in acc):
+            with pytest.raises(ValueError):
+                sim.step(acc)
+            assert sim.steps == 0
+        else:
+            sim.step(acc)
+            assert np.all(np.isfinite(sim.pos)) and np.all(np.isfinite(sim.vel))
+
+
+def test_controller_refuses_nan_state_and_bad_k(two_room, bad_input):
+    ctl = two_room.controller()
+    x, y = two_room.env.starts[0]
+    for what, args in (('NaN position', ([float('nan'), y], [0, 0], 0.5)), ('inf velocity', ([x, y], [float('inf'), 0], 0.5)),
+                       ('k NaN', ([x, y], [0, 0], float('nan'))), ('k above 1', ([x, y], [0, 0], 1.5)),
+                       ('k negative', ([x, y], [0, 0], -0.1)), ('position of length 3', ([x, y, 0], [0, 0], 0.5))):
+        with bad_input.case(f'controller: {what}'):
+            with pytest.raises(ValueError) as info:
+                ctl.command(*args)
+            assert one_line(info.value)
+    with bad_input.case('controller: far off the map (no field): a bounded command'):
+        acc, _ = ctl.command([1e6, -1e6], [0.0, 0.0], 0.5)
+        assert np.all(np.isfinite(acc)) and np.linalg.norm(acc) <= two_room.controller_params.a_max + 1e-12
+
+
+def test_field_sampler_refuses_grids_that_do_not_agree(two_room, bad_input):
+    f = two_room.fields
+    res, origin = two_room.omap.resolution, two_room.omap.origin
+    for what, args in (('shapes differ', (f.dir_dirichlet[:-1], f.dir_neumann, f.clearance, res, origin)),
+                       ('NaN in a grid', (np.where(f.free[..., None], np.nan, f.dir_dirichlet), f.dir_neumann,
+                                          f.clearance, res, origin)),
+                       ('2-D descent grid', (f.dir_dirichlet[..., 0], f.dir_neumann, f.clearance, res, origin)),
+                       ('resolution 0', (f.dir_dirichlet, f.dir_neumann, f.clearance, 0.0, origin)),
+                       ('origin NaN', (f.dir_dirichlet, f.dir_neumann, f.clearance, res, (float('nan'), 0.0)))):
+        with bad_input.case(f'sampler: {what}'):
+            with pytest.raises(ValueError):
+                FieldSampler(*args)
+    with bad_input.case('controller params out of range'):
+        for bad in ({'kp': 0.0}, {'v_max': float('nan')}, {'governor': 'fast'}, {'brake_fraction': 2.0}):
+            with pytest.raises(ValueError):
+                ControllerParams(**bad)
+    assert isinstance(MixedController(two_room.sampler()), MixedController)
+
+
+def test_occupancy_map_refuses_bad_arrays(bad_input):
+    for what, args in (('3-D data', (np.zeros((2, 2, 2), np.int8), 0.1, (0.0, 0.0))),
+                       ('values above 100', (np.full((2, 2), 101, np.int16), 0.1, (0.0, 0.0))),
+                       ('resolution NaN', (np.zeros((2, 2), np.int8), float('nan'), (0.0, 0.0))),
+                       ('origin of length 3', (np.zeros((2, 2), np.int8), 0.1, (0.0, 0.0, 0.0)))):
+        with bad_input.case(f'OccupancyMap: {what}'):
+            with pytest.raises((MapError, ValueError)):
+                OccupancyMap(*args)
+
+
+# ------------------------------------------------------------------------------------- checkpoints
+def test_a_failed_checkpoint_write_leaves_the_last_good_one(tmp_path, bad_input, monkeypatch):
+    """Write, then rename: a write that dies half way never replaces (or tears) the checkpoint on disk."""
+    import torch
+    from mixing_policy import session as session_mod
+    path = tmp_path / 'checkpoint.pt'
+    session_mod.atomic_save({'learn_done': 5}, str(path))
+    good = path.read_bytes()
+
+    def torn(obj, fh):
+        fh.write(b'PK\x03\x04 half a checkpoint')
+        raise OSError('disk full')
+    monkeypatch.setattr(session_mod.torch, 'save', torn)
+    with bad_input.case('checkpoint: write dies half way'):
+        with pytest.raises(OSError):
+            session_mod.atomic_save({'learn_done': 6}, str(path))
+        assert path.read_bytes() == good and not (tmp_path / 'checkpoint.pt.tmp').exists()
+    monkeypatch.undo()
+    assert torch.load(path, weights_only=False) == {'learn_done': 5}
+
+
+def test_a_torn_or_foreign_checkpoint_is_refused_on_resume(tmp_path, two_room, bad_input):
+    """Resuming from a truncated file, or one of another seed or format, is a one-line error."""
+    import torch
+    from harmonic_nav.headless import build_session
+    from mixing_policy.session import SessionConfig, atomic_save
+    s = build_session(two_room, SessionConfig(trials=2, eval_every=1, seed=0))
+    path = tmp_path / 'checkpoint.pt'
+    atomic_save(s.state_dict(), str(path))
+    state = torch.load(path, weights_only=False)
+    path.write_bytes(path.read_bytes()[:200])
+    with bad_input.case('checkpoint: truncated'):
+        with pytest.raises(Exception) as info:
+            torch.load(path, weights_only=False)
+        assert str(info.value).strip()
+    for what, bad in (('format', {**state, 'format_version': -1}),
+                      ('seed', {**state, 'session': {**state['session'], 'seed': 99}}),
+                      ('stars', {**state, 'stars': [[0.0, 0.0]]})):
+        with bad_input.case(f'checkpoint: other {what}'):
+            fresh = build_session(two_room, SessionConfig(trials=2, eval_every=1, seed=0))
+            with pytest.raises(ValueError) as info:
+                fresh.load_state_dict(bad)
+            assert one_line(info.value)

@@ -1,0 +1,41 @@
+"""Isolation: DDS stays on localhost unless told otherwise; a normal exit leaves no shared memory behind."""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from harmonic_nav.envs import load_environment
+
+pytestmark = pytest.mark.ros
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def shm() -> set[str]:
+    return {p.name for p in Path('/dev/shm').iterdir() if 'fastdds' in p.name or 'fast_datasharing' in p.name} \
+        if Path('/dev/shm').is_dir() else set()
+
+
+def test_runner_defaults_discovery_to_localhost_and_keeps_a_users_choice(monkeypatch, domain_id):
+    from harmonic_nav.runner import start_graph
+    env = load_environment('two_room')
+    monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE', raising=False)
+    graph = start_graph(env, nodes=('field',), domain_id=domain_id)
+    graph.shutdown()
+    assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET')
+    graph = start_graph(env, nodes=('field',), domain_id=domain_id)
+    graph.shutdown()
+    assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+
+
+@pytest.mark.parametrize('processes', [False, True], ids=['in-process', 'processes'])
+def test_a_normal_exit_leaves_no_shared_memory_segments(processes, domain_id):
+    before = shm()
+    envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
+    args = [sys.executable, '-m', 'harmonic_nav.cli', 'eval', '--env', 'two_room', '--policy', 'dirichlet', '--json']
+    out = subprocess.run(args + (['--processes'] if processes else []), capture_output=True, text=True, cwd=ROOT,
+                         env=envvars, timeout=600)
+    assert out.returncode == 0, out.stderr
+    left = shm() - before
+    assert not left, f'shared memory left behind: {sorted(left)[:5]}'
