@@ -39,3 +39,41 @@ def test_a_normal_exit_leaves_no_shared_memory_segments(processes, domain_id):
     assert out.returncode == 0, out.stderr
     left = shm() - before
     assert not left, f'shared memory left behind: {sorted(left)[:5]}'
+
+
+def children(pid: int) -> set[int]:
+    try:
+        return {int(c) for c in Path(f'/proc/{pid}/task/{pid}/children').read_text().split()}
+    except OSError:
+        return set()
+
+
+def test_no_child_outlives_a_killed_runner(tmp_path, domain_id):
+    """SIGKILL the runner of a --processes run with a recorder: its nodes and recorder end with it."""
+    import signal
+    import time
+    envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
+    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', 'run', '--env', 'two_room', '--trials', '200',
+                             '--processes', '--quiet', '--no-figures', '--out', str(tmp_path / 'run')], cwd=ROOT,
+                            env=envvars, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 300
+        while len(children(proc.pid)) < 4 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)                               # field, sim, policy and the recorder
+        kids = children(proc.pid)
+        assert len(kids) >= 4, f'only {len(kids)} children came up'
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    def running(k):
+        try:
+            return '(zombie)' not in Path(f'/proc/{k}/status').read_text()
+        except OSError:
+            return False
+    deadline = time.monotonic() + 30
+    while any(running(k) for k in kids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    alive = [k for k in kids if running(k)]
+    for k in alive:
+        os.kill(k, signal.SIGKILL)
+    assert not alive, f'{len(alive)} children outlived the runner'

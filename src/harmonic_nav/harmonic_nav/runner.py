@@ -50,6 +50,20 @@ MAX_RESTARTS = 3
 RECORDER_START_TIMEOUT = 60.0
 
 
+def _die_with_parent() -> None:
+    """In a child process: get SIGTERM when the runner dies (even by SIGKILL), so no node is orphaned."""
+    try:
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)     # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def spawn(argv: list[str], env: dict | None, stdout=subprocess.DEVNULL) -> subprocess.Popen:
+    """A child process of the runner: a node, the recorder or the bag (ends when the runner ends)."""
+    return subprocess.Popen(argv, env=env, stdout=stdout, stderr=None, preexec_fn=_die_with_parent)
+
+
 class ResultCollector(Node):
     """Listens to /diagnostics for the policy node's per-trial results and its 'done' (or 'failed')."""
 
@@ -197,7 +211,7 @@ class Graph:
             ckpt = next((a.split(':=', 1)[1] for a in argv if a.startswith('mixing_policy:checkpoint:=')), '')
             if ckpt and os.path.isfile(ckpt):
                 argv += ['-p', 'mixing_policy:resume:=true']
-        self.procs[i] = subprocess.Popen(argv, env=self.envvars, stdout=subprocess.DEVNULL, stderr=None)
+        self.procs[i] = spawn(argv, self.envvars)
         for tr in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
             self.transition(name, tr)
 
@@ -287,14 +301,14 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
         if domain_id is not None:
             envvars['ROS_DOMAIN_ID'] = str(domain_id)
         if bag is not None:
-            graph.bag_proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.mcap_bag', '--ros-args', '-p',
-                                               f'hnav_bag:path:={bag}'], env=envvars, stdout=None, stderr=None)
+            graph.bag_proc = spawn([sys.executable, '-m', 'harmonic_nav.mcap_bag', '--ros-args', '-p',
+                                    f'hnav_bag:path:={bag}'], envvars, stdout=None)
             if not graph.spin_until(lambda: graph.collector.bag_messages >= 0 or graph.bag_proc.poll() is not None,
                                     RECORDER_START_TIMEOUT) or graph.bag_proc.poll() is not None:
                 raise RunnerError(f'the MCAP recorder did not start (writing {bag})')
         if recorder is not None:
-            graph.recorder_proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.recorder_node'] + ros_args +
-                                                   rec_args, env=envvars, stdout=subprocess.DEVNULL, stderr=None)
+            graph.recorder_proc = spawn([sys.executable, '-m', 'harmonic_nav.recorder_node'] + ros_args + rec_args,
+                                        envvars)
             # the loop's topics are volatile: the recorder must listen before the first trial starts
             if not graph.spin_until(lambda: graph.collector.recorded >= 0 or graph.recorder_proc is None,
                                     RECORDER_START_TIMEOUT):
@@ -311,7 +325,7 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
                     continue
                 argv = [sys.executable, '-m', mod] + ros_args
                 graph.commands.append((NODE_NAMES[key], argv))
-                graph.procs.append(subprocess.Popen(argv, env=envvars, stdout=subprocess.DEVNULL, stderr=None))
+                graph.procs.append(spawn(argv, envvars))
         else:
             for key, cls in zip(('field', 'sim', 'policy'), (FieldNode, SimNode, PolicyNode)):
                 if key not in nodes:
