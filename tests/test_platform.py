@@ -24,3 +24,19 @@ def test_import_scan_finds_ros_modules():
     assert imports_ros(src / 'harmonic_nav' / 'harmonic_nav' / 'runner.py')
     assert not imports_ros(src / 'robot_sim' / 'robot_sim' / 'dynamics.py')
     assert not imports_ros(src / 'harmonic_field' / 'harmonic_field' / 'laplace.py')
+
+
+@pytest.mark.parametrize('args', [['run', '--env', 'two_room', '--trials', '2'], ['eval', '--env', 'two_room'],
+                                  ['up', '--env', 'two_room'], ['topic', 'list'], ['node', 'list']],
+                         ids=lambda a: a[0])
+def test_graph_commands_without_ros_say_why_in_one_line_and_write_nothing(args, tmp_path):
+    import subprocess
+    import sys
+    if HAVE_ROS:
+        pytest.skip('ROS 2 is installed: the graph commands run (tested elsewhere)')
+    extra = ['--out', str(tmp_path / 'run')] if args[0] == 'run' else []
+    out = subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args, *extra], capture_output=True, text=True,
+                         cwd=_ROOT, timeout=120)
+    assert out.returncode == 2
+    assert out.stderr.strip().count('\n') == 0 and 'needs ROS 2' in out.stderr and platform.machine() in out.stderr
+    assert not (tmp_path / 'run').exists()

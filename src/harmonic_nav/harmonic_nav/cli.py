@@ -593,6 +593,13 @@ def main(argv=None) -> int:
 
     from .envs import EnvError
     from .errors import RunnerError, ToolError, is_ros_import_error, no_ros_message
+    graph_command = args.command in ('up', 'topic', 'node', 'param') or \
+        (args.command == 'replay' and not args.info) or \
+        (args.command in ('run', 'eval', 'experiment') and not getattr(args, 'headless', False))
+    if graph_command:                 # say so before anything is written or started
+        import importlib.util
+        if importlib.util.find_spec('rclpy') is None:
+            _die(no_ros_message(f'hnav {args.command}'))
     if getattr(args, 'policy', None) == 'mix' and args.k is None:
         _die('--policy mix needs --k K with K in [0, 1]')
     if getattr(args, 'k', None) is not None and not (0.0 <= args.k <= 1.0):
