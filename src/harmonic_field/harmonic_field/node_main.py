@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException
 
 
@@ -14,6 +15,11 @@ def spin_node(factory, name: str, args=None, errors: tuple = (ValueError,)) -> N
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # SIGINT while the executor builds its wait set: the signal handler has shut the context down
+        # between two checks (seen on a normal end of a soak run). That is a shutdown, not an error.
+        if rclpy.ok():
+            raise
     except errors as exc:
         print(f'{name}: error: {exc}', flush=True)
         raise SystemExit(2)

@@ -91,6 +91,12 @@ class GraphTool:
 
     def info(self, topic: str, verbose: bool = False) -> str:
         ttype = self.topic_type(topic)
+
+        def unnamed() -> bool:     # an endpoint is discovered before the node that owns it is
+            return any(e.node_name == '_NODE_NAME_UNKNOWN_' for e in
+                       self.node.get_publishers_info_by_topic(topic) + self.node.get_subscriptions_info_by_topic(topic))
+        if verbose:
+            self.spin(3.0, until=lambda: not unnamed())
         pubs = self.node.get_publishers_info_by_topic(topic)
         subs = self.node.get_subscriptions_info_by_topic(topic)
         lines = [f'Type: {ttype}', '', f'Publisher count: {len(pubs)}']
