@@ -28,6 +28,25 @@ K_MAP = '/mixing/k_map'
 TRACE = '/mixing/trace'
 DIAGNOSTICS = '/diagnostics'
 
+#: A robot's own topics: namespaced per robot when several robots run (/robot_i/odom, ...).
+ROBOT_TOPICS = (ODOM, CMD_ACCEL, CLOCK, INITIAL_POSE, SET_STATE, EPISODE_EVENT, MIXING_K)
+
+
+def relative(topic: str) -> str:
+    """A robot topic as a relative name (resolved in the node's namespace; '/odom' in the root one)."""
+    return topic.lstrip('/')
+
+
+def robot_topic(topic: str, namespace: str = '') -> str:
+    """The absolute name of a robot topic in ``namespace`` ('' = the root namespace).
+
+    >>> robot_topic('/odom', 'robot_1'), robot_topic('/odom')
+    ('/robot_1/odom', '/odom')
+    """
+    ns = namespace.strip('/')
+    return f'/{ns}{topic}' if ns else topic
+
+
 #: Every topic of the graph: name -> (message type, QoS its publisher offers). ``hnav run --record``
 #: subscribes to all of them before the nodes start (so nothing volatile is missed), and the README's
 #: topic table lists them.

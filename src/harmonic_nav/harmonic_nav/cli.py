@@ -182,6 +182,10 @@ def cmd_run(args) -> int:
     _check_trials(args)
     if args.learner not in ('harmonic', 'primitive'):
         _die(f'unknown learner {args.learner!r} (harmonic or primitive)')
+    if args.robots < 1:
+        _die(f'--robots must be at least 1, got {args.robots}')
+    if args.robots > 1 and args.rerun not in (None, 'off'):
+        _die('--rerun records one robot: with --robots > 1 use --rerun off (the default then)')
     if args.resume:
         run_dir = Path(args.resume)
         spec_path = run_dir / 'run.json'
@@ -194,6 +198,7 @@ def cmd_run(args) -> int:
                     args.trials = saved['session']['trials']
                 args.seed = saved['session']['seed']
                 args.eval_every = saved['session']['eval_every']
+                args.robots = int(saved.get('robots', args.robots))
             except (OSError, ValueError, KeyError) as exc:
                 _die(f'{spec_path} is unreadable: {exc}')
     env = _environment(args)
@@ -204,6 +209,11 @@ def cmd_run(args) -> int:
         world.env = env
     from .headless import check_starts
     check_starts(world, env.starts)
+    if args.robots > 1:
+        from .training import free_start_cells
+        cells = free_start_cells(world)
+        if args.robots > cells:
+            _die(f'--robots {args.robots} is more than the {cells} free start cells of this map')
     if not args.resume:
         run_dir = Path(args.out or (Path('runs') / (args.name or f'{env.name}-s{args.seed}-{time.strftime("%Y%m%d-%H%M%S")}')))
     cfg = SessionConfig(trials=args.trials, eval_every=args.eval_every, seed=args.seed)
@@ -214,11 +224,12 @@ def cmd_run(args) -> int:
         from .mcap_bag import BagWriter
         BagWriter(args.record).close()          # refuse an unwritable file now, not after the run
     if args.rerun is None:   # a primitive run is tens of thousands of trials: gigabytes of recording
-        args.rerun = 'off' if args.learner == 'primitive' else 'rrd'
+        args.rerun = 'off' if args.learner == 'primitive' or args.robots > 1 else 'rrd'
     parse_sink(args.rerun)
     res = train(env, run_dir, cfg, headless=args.headless, processes=args.processes, resume=bool(args.resume),
                 quiet=args.quiet or args.json, k_map=not args.no_k_map, learner=args.learner, world=world,
-                rerun=args.rerun, warn=lambda m: print(f'hnav: error: {m}', file=sys.stderr), record=args.record)
+                rerun=args.rerun, warn=lambda m: print(f'hnav: error: {m}', file=sys.stderr), record=args.record,
+                robots=args.robots)
     figures = []
     if not args.no_figures:
         from .figures import FigureError, make_figures
@@ -497,6 +508,8 @@ def build_parser() -> argparse.ArgumentParser:
                         'all but off also write the file')
     p.add_argument('--no-figures', action='store_true', help='do not write figures/ at the end')
     p.add_argument('--record', metavar='FILE.mcap', help='record every topic of the run into an MCAP file')
+    p.add_argument('--robots', type=int, default=1, metavar='N',
+                   help='N robots (namespaces robot_0 .. robot_N-1) feeding one learner (default 1: /odom, ...)')
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser('experiment', help='several seeds in parallel; mean and 95%% interval')

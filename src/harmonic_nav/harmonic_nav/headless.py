@@ -116,11 +116,13 @@ def grid_info(world: World) -> GridInfo:
 
 
 def build_session(world: World, cfg: SessionConfig, learner_cfg: LearnerConfig | None = None,
-                  learner: str = 'harmonic') -> LearningSession:
-    """A learning session on ``world`` with the environment's stars (``learner``: harmonic or primitive)."""
+                  learner: str = 'harmonic', robots: int = 1) -> LearningSession:
+    """A learning session on ``world`` with the environment's stars (``learner``: harmonic or primitive;
+    ``robots``: how many robots feed the one learner)."""
     check_starts(world, world.env.starts)
     return LearningSession(world.controller(), grid_info(world), world.env.starts, cfg, learner_cfg,
-                           dt=world.sim_params.dt, max_steps=world.sim_params.max_steps, learner=learner)
+                           dt=world.sim_params.dt, max_steps=world.sim_params.max_steps, learner=learner,
+                           robots=robots)
 
 
 def run_session(world: World, session: LearningSession, *, on_trial=None, stop_after: int | None = None,
@@ -131,6 +133,10 @@ def run_session(world: World, session: LearningSession, *, on_trial=None, stop_a
     ``recorder``: a :class:`harmonic_nav.recording.Recorder` that logs every step and trial (as the
     recorder node does for the ROS graph).
     """
+    if session.robots > 1:
+        if recorder is not None:
+            raise ValueError('recording several robots is not supported (use --rerun off)')
+        return run_session_robots(world, session, on_trial=on_trial, stop_after=stop_after)
     sim = world.sim()
     finished = 0
     clock = 0.0                     # the recording's sim_time: monotone over trials, as the sim node's clock
@@ -156,3 +162,44 @@ def run_session(world: World, session: LearningSession, *, on_trial=None, stop_a
             on_trial(rec)
         if stop_after is not None and finished >= stop_after:
             return
+
+
+def run_session_robots(world: World, session: LearningSession, *, on_trial=None,
+                       stop_after: int | None = None) -> None:
+    """Drive a several-robot ``session`` in rounds, exactly as the policy node does through ROS.
+
+    Each robot has its own sim. A round hands every robot with a trial its input, in robot order: the
+    state after its last command (the policy acts, the sim steps) or the end of its trial (the policy
+    learns from it and records it). After the round, robots without a trial get the next one, in robot
+    order; a new trial's start state is that robot's input in the next round. The policy node waits
+    for the input of every robot with a trial before it processes a round, so one seed gives the same
+    run through the graph.
+    """
+    sims = [world.sim() for _ in range(session.robots)]
+    inputs: dict[int, object] = {}          # robot -> None (the start state) or the sim's StepResult
+    finished = 0
+
+    def assign() -> None:
+        for i, sim in enumerate(sims):
+            if i not in inputs and session.lanes[i].current is None:
+                trial = session.next_trial(i)
+                if trial is not None:
+                    sim.reset(np.asarray(trial.pos, float), np.asarray(trial.vel, float))
+                    inputs[i] = None
+
+    assign()
+    while inputs:
+        arrived, inputs = inputs, {}
+        for i in sorted(arrived):
+            r, sim = arrived[i], sims[i]
+            if r is None or r.event is None:
+                acc, _k = session.act(sim.pos, sim.vel, lane=i)
+                inputs[i] = sim.step(acc)
+                continue
+            rec = session.end_trial(r.event, r.pos, r.vel, r.steps, r.t, lane=i)
+            finished += 1
+            if on_trial is not None:
+                on_trial(rec)
+            if stop_after is not None and finished >= stop_after and not session.running():
+                return
+        assign()

@@ -14,9 +14,11 @@ does: configure all (field, sim, policy), then activate all; on shutdown deactiv
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 
@@ -120,6 +122,7 @@ class Graph:
     supervise: bool = False                          # restart a node process that dies
     restarts: dict = field(default_factory=dict)     # node name -> restarts so far
     envvars: dict | None = None
+    tmpdir: str | None = None                        # files of this graph (the robots' params file)
 
     def spin_until(self, predicate, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -256,12 +259,65 @@ class Graph:
         for n in self.nodes + [self.collector]:
             n.destroy_node()
         rclpy.try_shutdown(context=self.context)
+        if self.tmpdir is not None:
+            shutil.rmtree(self.tmpdir, ignore_errors=True)
+
+
+def robot_namespaces(robots: int, prefix: str = 'robot_') -> list[str]:
+    """The robots' namespaces: [''] (the root namespace) for one robot, robot_0 .. robot_{N-1} for more.
+
+    >>> robot_namespaces(1), robot_namespaces(3)
+    ([''], ['robot_0', 'robot_1', 'robot_2'])
+    """
+    if isinstance(robots, bool) or not isinstance(robots, int) or robots < 1:
+        raise RunnerError(f'--robots must be an integer >= 1, got {robots!r}')
+    return [''] if robots == 1 else [f'{prefix}{i}' for i in range(robots)]
+
+
+def _sim_params(env: Environment, ros_args: list[str]) -> dict:
+    """The robot_sim parameters of ``env`` with every ``-p robot_sim:name:=value`` of ``ros_args`` applied.
+
+    Namespaced sims (/robot_i/robot_sim) do not match the ``robot_sim:`` rules of the params file and
+    of ``-p`` (those name the node /robot_sim), so the runner hands them these values in a params file
+    of their own, under the wildcard key ``/**/robot_sim``.
+    """
+    import yaml
+    values = dict(env.params['robot_sim'])
+    for i, a in enumerate(ros_args[:-1]):
+        if a == '-p' and ros_args[i + 1].startswith('robot_sim:'):
+            name, _, value = ros_args[i + 1][len('robot_sim:'):].partition(':=')
+            values[name] = yaml.safe_load(value)
+    return values
+
+
+def namespace_in_use(collector: Node, namespaces: list[str], wait: float = 3.0, executor=None) -> str | None:
+    """A node or topic already in one of ``namespaces`` on this ROS domain (polled for ``wait`` s of discovery)."""
+    wanted = {f'/{ns}' for ns in namespaces if ns}
+
+    def found() -> str | None:
+        for name, ns in collector.get_node_names_and_namespaces():
+            if ns in wanted:
+                return f'node {ns}/{name}'
+        for topic, _types in collector.get_topic_names_and_types():
+            if any(topic.startswith(w + '/') for w in wanted):
+                return f'topic {topic}'
+        return None
+
+    deadline = time.monotonic() + wait
+    while True:
+        hit = found()
+        if hit is not None or time.monotonic() >= deadline:
+            return hit
+        if executor is not None:
+            executor.spin_once(timeout_sec=0.05)
+        else:
+            time.sleep(0.05)
 
 
 def start_graph(env: Environment, extra_args: list[str] | None = None, *, processes: bool = False,
                 domain_id: int | None = None, executor: str = 'events',
                 nodes: tuple[str, ...] = ('field', 'sim', 'policy'), recorder=None,
-                bag: str | None = None, supervise: bool = True) -> Graph:
+                bag: str | None = None, supervise: bool = True, robots: int = 1) -> Graph:
     """Start the field, sim and policy nodes for ``env`` (plus ``-p`` style ``extra_args``).
 
     ``nodes`` picks a subset (tests drive the sim themselves without a policy node).
@@ -271,14 +327,23 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
     started and listening before the nodes exist).
     ``supervise`` (processes mode): a node process that dies is restarted (up to MAX_RESTARTS times)
     and brought up again; the policy resumes from its checkpoint and redoes the interrupted trial.
+    ``robots``: N > 1 starts N sims in the namespaces robot_0 .. robot_{N-1} (each its own process in
+    processes mode) and tells the policy node to drive them all, feeding one learner. A namespace
+    already in use on the domain is a RunnerError before anything starts.
     """
     from harmonic_field.field_node import FieldNode
     from mixing_policy.policy_node import PolicyNode
     from robot_sim.sim_node import SimNode
 
+    namespaces = robot_namespaces(robots)
+    sim_names = [f'{ns}/{NODE_NAMES["sim"]}' if ns else NODE_NAMES['sim'] for ns in namespaces]
     managed = [NODE_NAMES[k] for k in ('field', 'sim', 'policy') if k in nodes]
     ros_args = env.ros_args() + [a for name in managed for a in ('-p', f'{name}:autostart:=false')] + \
         list(extra_args or [])
+    if robots > 1:
+        ros_args += ['-p', f'mixing_policy:robots:={robots}']
+        if 'sim' in nodes:
+            managed = [n for name in managed for n in (sim_names if name == NODE_NAMES['sim'] else [name])]
     rec_args = []
     if recorder is not None:
         rec_args = [f'hnav_recorder:{k}:={v}' for k, v in recorder.items()]
@@ -297,6 +362,17 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
     executor.add_node(collector)
     graph = Graph(ctx, executor, collector)
     try:
+        sims_file = None
+        if robots > 1 and 'sim' in nodes:
+            used = namespace_in_use(collector, namespaces, executor=executor)
+            if used is not None:
+                raise RunnerError(f'namespace /{used.split("/")[1]} is already in use on this ROS domain ({used}); '
+                                  'stop that graph, or run on another ROS_DOMAIN_ID')
+            import yaml
+            graph.tmpdir = tempfile.mkdtemp(prefix='hnav-robots-')
+            sims_file = os.path.join(graph.tmpdir, 'robot_sim.yaml')
+            with open(sims_file, 'w') as fh:
+                yaml.safe_dump({'/**/robot_sim': {'ros__parameters': _sim_params(env, ros_args)}}, fh)
         envvars = dict(os.environ)
         if domain_id is not None:
             envvars['ROS_DOMAIN_ID'] = str(domain_id)
@@ -323,12 +399,26 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
             for key, mod in zip(('field', 'sim', 'policy'), NODE_MODULES):
                 if key not in nodes:
                     continue
+                if key == 'sim' and sims_file is not None:
+                    for ns, name in zip(namespaces, sim_names):
+                        argv = [sys.executable, '-m', mod, '--ros-args', '-r', f'__ns:=/{ns}',
+                                '--params-file', sims_file]
+                        graph.commands.append((name, argv))
+                        graph.procs.append(spawn(argv, envvars))
+                    continue
                 argv = [sys.executable, '-m', mod] + ros_args
                 graph.commands.append((NODE_NAMES[key], argv))
                 graph.procs.append(spawn(argv, envvars))
         else:
             for key, cls in zip(('field', 'sim', 'policy'), (FieldNode, SimNode, PolicyNode)):
                 if key not in nodes:
+                    continue
+                if key == 'sim' and sims_file is not None:
+                    for ns in namespaces:
+                        node = SimNode(context=ctx, namespace=ns, use_global_arguments=False,
+                                       cli_args=['--ros-args', '--params-file', sims_file])
+                        graph.nodes.append(node)
+                        executor.add_node(node)
                     continue
                 node = cls(context=ctx)
                 graph.nodes.append(node)

@@ -47,8 +47,17 @@ def learner_config(env: Environment, learner: str = 'harmonic') -> LearnerConfig
                             for name, f in fields.items()})
 
 
-def run_spec(env: Environment, cfg: SessionConfig, lcfg: LearnerConfig, via: str, learner: str = 'harmonic') -> dict:
-    return {'format': RESULTS_FORMAT, 'env': env.name, 'learner': learner, 'map_yaml': str(env.map_yaml),
+def free_start_cells(world: World) -> int:
+    """How many cells a learning trial may start in (each robot needs one to start from)."""
+    from .headless import grid_info
+    g, cp = grid_info(world), world.controller_params
+    return int((g.free & ~g.goal & (g.clearance > cp.margin + g.resolution)).sum())
+
+
+def run_spec(env: Environment, cfg: SessionConfig, lcfg: LearnerConfig, via: str, learner: str = 'harmonic',
+             robots: int = 1) -> dict:
+    return {'format': RESULTS_FORMAT, 'env': env.name, 'learner': learner, 'robots': robots,
+            'map_yaml': str(env.map_yaml),
             'goal': list(env.goal),
             'stars': [list(s) for s in env.starts], 'session': asdict(cfg), 'hyperparameters': lcfg.as_dict(),
             'controller': {k: env.params['mixing_policy'][k] for k in
@@ -68,6 +77,8 @@ def check_resume(run_dir: Path, spec: dict) -> None:
         raise RunDirError(f'{path} is unreadable: {exc}') from None
     if saved.get('env') != spec['env'] or saved.get('stars') != spec['stars'] or saved.get('goal') != spec['goal']:
         raise RunDirError(f'{run_dir} is a run of environment {saved.get("env")!r}, not {spec["env"]!r}')
+    if int(saved.get('robots', 1)) != spec['robots']:
+        raise RunDirError(f'{run_dir} is a run of {saved.get("robots", 1)} robots, not {spec["robots"]}')
     if saved.get('learner', 'harmonic') != spec['learner']:
         raise RunDirError(f'{run_dir} is a run of the {saved.get("learner")} learner, not {spec["learner"]}')
     for key in ('hyperparameters', 'controller'):
@@ -89,7 +100,8 @@ def _progress(total: int, quiet: bool):
 def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool = False,
           processes: bool = False, resume: bool = False, quiet: bool = False,
           domain_id: int | None = None, k_map: bool = True, learner: str = 'harmonic',
-          world: World | None = None, rerun: str = 'off', warn=None, record: str | None = None) -> dict:
+          world: World | None = None, rerun: str = 'off', warn=None, record: str | None = None,
+          robots: int = 1) -> dict:
     """Run (or resume) a learning session; write run.json, checkpoint.pt and results.json; return results.
 
     ``world``: the solved ``build_world(env)`` when the caller has it already (solved once, not again).
@@ -100,7 +112,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
     parse_sink(rerun)                   # a bad --rerun fails before anything is written
     lcfg = learner_config(env, learner)
     via = 'headless' if headless else 'ros'
-    spec = run_spec(env, cfg, lcfg, via, learner)
+    spec = run_spec(env, cfg, lcfg, via, learner, robots)
     k_map = k_map and learner == 'harmonic'
     ckpt = run_dir / 'checkpoint.pt'
     if resume:
@@ -120,7 +132,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
     t0 = time.perf_counter()
     bar = _progress(cfg.trials, quiet)
     if headless:
-        session = build_session(world, cfg, lcfg, learner)
+        session = build_session(world, cfg, lcfg, learner, robots)
         if resume:
             session.load_state_dict(torch.load(ckpt, weights_only=False))
         if bar is not None:
@@ -131,7 +143,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
         def on_trial(rec):
             # the checkpoint grows with the records: headless runs (long ones) save it at most every
             # CHECKPOINT_EVERY_S seconds and at the end; a killed run redoes those trials identically
-            if session.done or time.monotonic() - last_save[0] >= CHECKPOINT_EVERY_S:
+            if not session.running() and (session.done or time.monotonic() - last_save[0] >= CHECKPOINT_EVERY_S):
                 atomic_save(session.state_dict(), str(ckpt))
                 last_save[0] = time.monotonic()
             if bar is not None and rec['kind'] == 'learn':
@@ -151,7 +163,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
     else:
         recorder = None if sink == 'off' else {'sink': sink, 'path': str(rrd), 'recording_id': rec_id}
         session = _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder,
-                             record)
+                             record, robots)
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()
@@ -180,7 +192,7 @@ def recording_path(run_dir: Path) -> Path:
 
 
 def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder=None,
-               record=None):
+               record=None, robots=1):
     from .runner import RunnerError, start_graph
     ckpt = run_dir / 'checkpoint.pt'
     args = ['-p', 'mixing_policy:mode:=learn', '-p', f'mixing_policy:learner:={learner}',
@@ -192,7 +204,8 @@ def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, lear
     for name in LearnerConfig.__dataclass_fields__:   # the node must use exactly this process's hyperparameters
         if getattr(lcfg, name) != getattr(defaults, name):
             args += ['-p', f'mixing_policy:learner.{name}:={yaml_value(getattr(lcfg, name))}']
-    graph = start_graph(env, args, processes=processes, domain_id=domain_id, recorder=recorder, bag=record)
+    graph = start_graph(env, args, processes=processes, domain_id=domain_id, recorder=recorder, bag=record,
+                        robots=robots)
     try:
         seen = [0]
 
@@ -220,6 +233,6 @@ def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, lear
     finally:
         graph.shutdown()
     # the session itself lives in the policy node; rebuild it from its final checkpoint (same code)
-    session = build_session(world, cfg, lcfg, learner)
+    session = build_session(world, cfg, lcfg, learner, robots)
     session.load_state_dict(torch.load(ckpt, weights_only=False))
     return session

@@ -175,7 +175,7 @@ class HarmonicLearner:
         self.v_max = float(v_max)
         self.baseline = baseline
         self.net = self._make_network(cfg)
-        self.trace = torch.zeros_like(self.net.weight)
+        self.traces = {0: torch.zeros_like(self.net.weight)}     # eligibility trace of each robot's trial
         self._dense = torch.linspace(0.0, 1.0, cfg.dense_k, dtype=torch.float64)
         self._dense_psi = self.net.k_features(self._dense)               # (dense_k, n_k)
         self._starts = torch.linspace(0.0, 1.0, cfg.inversion_starts, dtype=torch.float64)
@@ -183,6 +183,17 @@ class HarmonicLearner:
         self._phi_cache: dict[tuple, torch.Tensor] = {}
 
     kind = 'harmonic'
+
+    @property
+    def trace(self) -> torch.Tensor:
+        """The eligibility trace of robot 0 (the only one in a one-robot session)."""
+        return self.traces[0]
+
+    def _trace(self, lane: int) -> torch.Tensor:
+        t = self.traces.get(lane)
+        if t is None:
+            t = self.traces[lane] = torch.zeros_like(self.net.weight)
+        return t
 
     def _make_network(self, cfg: LearnerConfig) -> RBFQNetwork:
         return RBFQNetwork(cfg)
@@ -205,7 +216,7 @@ class HarmonicLearner:
             return hit
         with torch.no_grad():
             value = self.net.state_features(self.normalise(pos, vel))
-        if len(self._phi_cache) >= 4:
+        if len(self._phi_cache) >= 8:
             self._phi_cache.pop(next(iter(self._phi_cache)))
         self._phi_cache[key] = value
         return value
@@ -281,15 +292,16 @@ class HarmonicLearner:
     def q(self, pos, vel, k: float) -> float:
         return float((self.features(pos, vel, k) * self.net.weight.detach()).sum()) + self.v0(pos)
 
-    def begin_trial(self) -> None:
-        self.trace.zero_()
+    def begin_trial(self, lane: int = 0) -> None:
+        self._trace(lane).zero_()
 
     def update(self, pos, vel, k: float, reward: float, duration: float, q_next: float | None,
-               cut_traces: bool) -> dict:
+               cut_traces: bool, lane: int = 0) -> dict:
         """One Q(lambda) step for the decision (s, k) that earned ``reward`` over ``duration`` seconds.
 
         ``q_next`` is max_k Q(s', k) at the next decision point, or None when the trial ended there
         (goal or crash: no bootstrap). ``cut_traces``: the next action is exploratory (Watkins).
+        ``lane``: the robot whose trial this is (each robot has its own trace; the weights are shared).
         Returns metrics ``train/td_error`` and ``train/q``.
         """
         cfg = self.cfg
@@ -298,13 +310,14 @@ class HarmonicLearner:
         discount = cfg.gamma ** duration
         target = reward if q_next is None else reward + discount * q_next
         delta = target - q_sa
+        trace = self._trace(lane)
         with torch.no_grad():
-            self.trace.mul_(discount * cfg.lam)
-            torch.maximum(self.trace, f, out=self.trace)            # replacing traces
+            trace.mul_(discount * cfg.lam)
+            torch.maximum(trace, f, out=trace)                      # replacing traces
             step = cfg.alpha / float((f * f).sum())
-            self.net.weight.add_(step * delta * self.trace)
+            self.net.weight.add_(step * delta * trace)
             if cut_traces or q_next is None:
-                self.trace.zero_()
+                trace.zero_()
         self.stats['updates'] += 1
         return {'train/td_error': delta, 'train/q': q_sa}
 
@@ -321,7 +334,8 @@ class HarmonicLearner:
         with torch.no_grad():
             self.net.weight.copy_(state['weight'])
         self.stats = dict(state['stats'])
-        self.trace.zero_()
+        for t in self.traces.values():
+            t.zero_()
 
 
 #: The primitive learner's actions: a_max times {zero, the 8 compass directions} (index 0 = zero).

@@ -32,6 +32,10 @@ PARAMS = (
     ParamSpec('checkpoint', '', 'learn: checkpoint file, rewritten after every trial ("" = none).'),
     ParamSpec('resume', False, 'learn: continue from the checkpoint file.'),
     ParamSpec('results', '', 'learn: JSON file the session results are written to when done ("" = none).'),
+    ParamSpec('robots', 1, 'learn: robots feeding the one learner. 1: the robot in the root namespace (/odom, '
+              '...); N > 1: robots <robot_prefix>0 .. N-1 (/robot_0/odom, ...), stepped in rounds.',
+              range=(1, 256)),
+    ParamSpec('robot_prefix', 'robot_', 'Namespace prefix of the robots when robots > 1.'),
     ParamSpec('stall_timeout', 3.0, 'A trial with no /odom for this long (wall s; the sim died or restarted) is '
               'abandoned: learning goes back to the last checkpoint and the trial is redone.', range=(0.05, 3600.0)),
     ParamSpec('resend_timeout', 1.0, 'Re-send a trial start after this long without an answer (wall s).',

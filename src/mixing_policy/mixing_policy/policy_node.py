@@ -49,6 +49,50 @@ def status(name: str, message: str, values: dict, level=DiagnosticStatus.OK) -> 
                             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
 
 
+class RobotLink:
+    """One robot as the policy node sees it: its topics and the state of its running trial.
+
+    One robot (``robots`` = 1) lives in the root namespace (/odom, /cmd_accel, ...); with several, robot
+    i lives in ``<robot_prefix>i`` (/robot_0/odom, ...). /map, the grids and /diagnostics are shared.
+    """
+
+    def __init__(self, node: 'PolicyNode', index: int, namespace: str):
+        self.index = index
+        self.namespace = namespace
+        t = lambda name: qos.robot_topic(name, namespace)  # noqa: E731
+        self.cmd_pub = node.create_publisher(AccelStamped, t(qos.CMD_ACCEL), qos.RELIABLE)
+        self.k_pub = node.create_publisher(Float32, t(qos.MIXING_K), qos.RELIABLE)
+        self.start_pub = node.create_publisher(Odometry, t(qos.SET_STATE), qos.RELIABLE)
+        self.odom_sub = node.create_subscription(Odometry, t(qos.ODOM), lambda m: node.odom_callback(m, self),
+                                                 qos.RELIABLE)
+        self.event_sub = node.create_subscription(DiagnosticStatus, t(qos.EPISODE_EVENT),
+                                                  lambda m: node.event_callback(m, self), qos.EVENTS)
+        self.cmd_msg = AccelStamped()
+        self.k_msg = Float32()
+        self.reset()
+        self.request_ns = 0             # stamp of the current start request
+
+    def reset(self) -> None:
+        self.requested = None           # the Trial we asked the sim for, until it answers
+        self.requested_at = 0.0
+        self.in_trial = False
+        self.last_answered = None       # stamp of the last /odom answered with a command
+        self.last_odom_wall = 0.0       # when the last /odom of the running trial arrived
+        self.k_sent = None              # the k last published on /mixing/k
+        self.pending = None             # this round's input: ('odom', msg, pos, vel) | ('end', msg)
+
+    @property
+    def busy(self) -> bool:
+        """The robot has a trial: asked for (waiting for its start state) or running."""
+        return self.in_trial or self.requested is not None
+
+    def destroy(self, node) -> None:
+        for pub in (self.cmd_pub, self.k_pub, self.start_pub):
+            node.destroy_publisher(pub)
+        for sub in (self.odom_sub, self.event_sub):
+            node.destroy_subscription(sub)
+
+
 class PolicyNode(ManagedNode):
     """Thin adapter: grids -> controller; a schedule (fixed k or learning session) drives the trials.
 
@@ -56,6 +100,12 @@ class PolicyNode(ManagedNode):
     the checkpoint it saved on deactivate; deactivate stops driving and saves the checkpoint (the trial
     in progress, if any, is abandoned and redone on activate, as after a kill and --resume); cleanup
     drops the topics and the schedule.
+
+    Rounds. Every input of a robot with a trial (the /odom after its last command, or the end of its
+    trial) is held until every robot with a trial has its input; then the round is processed in robot
+    order and robots without a trial get the next one, in robot order. With one robot a round is one
+    message; with several it makes the run the same as the headless trainer's for one seed
+    (:func:`harmonic_nav.headless.run_session_robots`).
     """
 
     def __init__(self, **kwargs):
@@ -75,32 +125,34 @@ class PolicyNode(ManagedNode):
         self.starts = [(float(flat[i]), float(flat[i + 1])) for i in range(0, len(flat), 2)]
         if p['mode'] == 'learn' and not self.starts:
             raise ValueError('mixing_policy: mode learn needs star starts')
+        if p['robots'] > 1 and p['mode'] != 'learn':
+            raise ValueError(f'mixing_policy: robots = {p["robots"]} needs mode learn (eval and idle drive one robot)')
+        if p['robots'] > 1 and not p['robot_prefix'].strip('/'):
+            raise ValueError('mixing_policy: robot_prefix must not be empty when robots > 1')
+        self.namespaces = [''] if p['robots'] == 1 else [f'{p["robot_prefix"].strip("/")}{i}'
+                                                          for i in range(p['robots'])]
         self.grids: dict[str, np.ndarray] = {}
         self.map_info = None
         self.controller: MixedController | None = None
         self.schedule = None            # FixedSchedule | LearningSession
         self.idle_agent: FixedMixAgent | None = None
-        self.requested = None           # the Trial we asked the sim for, until it answers
-        self.requested_at = 0.0
-        self.in_trial = False
+        self.links: list[RobotLink] = []
         self.done = False
         self.results: list[dict] = []
-        self.last_answered = None       # stamp of the last /odom answered with a command
-        self.request_ns = 0             # stamp of the current start request
         self._eval_points = 0           # evaluation points already published (k map)
-
         self._paused = False            # deactivated with a schedule: reload it on activate
-        self.last_odom_wall = 0.0       # when the last /odom of the running trial arrived
         self.abandoned = 0              # trials abandoned after a stall (sim died, or restarted)
+        self._reports: list[tuple] = []  # (index, record, end position, end time) of this round's ends
         self.autostart(p['autostart'])
 
+    # one robot: its link's state under the names the single-robot node always had
+    cmd_pub = property(lambda self: self.links[0].cmd_pub)
+    start_pub = property(lambda self: self.links[0].start_pub)
+    in_trial = property(lambda self: self.links[0].in_trial)
+    requested = property(lambda self: self.links[0].requested)
+
     def configure(self) -> None:
-        self._cmd_msg = AccelStamped()
-        self._k_msg = Float32()
-        self._k_sent = None             # the k last published on /mixing/k
-        self.cmd_pub = self.create_publisher(AccelStamped, qos.CMD_ACCEL, qos.RELIABLE)
-        self.k_pub = self.create_publisher(Float32, qos.MIXING_K, qos.RELIABLE)
-        self.start_pub = self.create_publisher(Odometry, qos.SET_STATE, qos.RELIABLE)
+        self.links = [RobotLink(self, i, ns) for i, ns in enumerate(self.namespaces)]
         self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS, qos.EVENTS)
         self.k_map_pub = self.create_publisher(Float32MultiArray, qos.K_MAP, qos.LATCHED)
         self.trace_pub = self.create_publisher(Float64MultiArray, qos.TRACE, qos.EVENTS)
@@ -111,8 +163,6 @@ class PolicyNode(ManagedNode):
             for name, topic in (('dirichlet', qos.GRADIENT['dirichlet']), ('neumann', qos.GRADIENT['neumann']),
                                 ('clearance', qos.CLEARANCE))]
         self.map_sub = self.create_subscription(OccupancyGrid, qos.MAP, self.map_callback, qos.LATCHED)
-        self.odom_sub = self.create_subscription(Odometry, qos.ODOM, self.odom_callback, qos.RELIABLE)
-        self.event_sub = self.create_subscription(DiagnosticStatus, qos.EPISODE_EVENT, self.event_callback, qos.EVENTS)
         self.driver_timer = self.create_timer(0.05, self.drive)
 
     def activate(self) -> None:
@@ -124,13 +174,13 @@ class PolicyNode(ManagedNode):
     def rewind(self) -> bool:
         """Back to the state after the last finished trial: the checkpoint (learning) or the trial's start.
 
-        Nothing learned during an interrupted trial survives it, so the trial is redone exactly.
+        Nothing learned during an interrupted trial survives it, so the trial is redone exactly (with
+        several robots: every trial since the last checkpoint, which is written when all robots are idle).
         Returns True when a checkpoint was reloaded.
         """
         s = self.schedule
-        self.in_trial = False
-        self.requested = None
-        self.last_answered = None
+        for link in self.links:
+            link.reset()
         self._trace = []
         if isinstance(s, FixedSchedule):
             s.current = None            # the interrupted trial is redone (next_index moves on at its end)
@@ -139,32 +189,35 @@ class PolicyNode(ManagedNode):
                 s.load_state_dict(torch.load(self.p['checkpoint'], weights_only=False))
                 self._eval_points = s.eval_points
                 return True
-            if s.current is not None:   # no checkpoint yet (or none kept): restart the trial, keep what was learned
-                s._reset_decision()
-                s.learner.begin_trial()
+            for i, ln in enumerate(s.lanes):   # no checkpoint yet (or none kept): restart the trials
+                if ln.current is not None:
+                    s._reset_decision(i)
+                    s.learner.begin_trial(i)
         return False
 
     def deactivate(self) -> None:
         s = self.schedule
         if isinstance(s, LearningSession):
-            if s.current is None and self.p['checkpoint']:
+            if not s.running() and self.p['checkpoint']:
                 atomic_save(s.state_dict(), self.p['checkpoint'])
-            elif s.current is not None and not self.p['checkpoint']:
+            elif s.running() and not self.p['checkpoint']:
                 self.get_logger().warning('deactivated mid-trial without a checkpoint file: the trial cannot be '
                                           'redone exactly')
             self._paused = True
         elif isinstance(s, FixedSchedule) and s.current is not None:
             s.current = None            # the interrupted trial is redone (next_index moves on at its end)
-        self.in_trial = False
-        self.requested = None
-        self.last_answered = None
+        for link in self.links:
+            link.reset()
         self._trace = []
 
     def cleanup(self) -> None:
         self.destroy_timer(self.driver_timer)
-        for pub in (self.cmd_pub, self.k_pub, self.start_pub, self.diag_pub, self.k_map_pub, self.trace_pub):
+        for link in self.links:
+            link.destroy(self)
+        self.links = []
+        for pub in (self.diag_pub, self.k_map_pub, self.trace_pub):
             self.destroy_publisher(pub)
-        for sub in self.grid_subs + [self.map_sub, self.odom_sub, self.event_sub]:
+        for sub in self.grid_subs + [self.map_sub]:
             self.destroy_subscription(sub)
         self.schedule = self.controller = self.idle_agent = None
         self.grids = {}
@@ -219,8 +272,15 @@ class PolicyNode(ManagedNode):
         elif self.p['mode'] == 'learn':
             grid = GridInfo(self.grids['dirichlet'], self.grids['neumann'], self.grids['clearance'], res, origin,
                             self.cparams.v_max)
-            session = LearningSession(self.controller, grid, self.starts, self.session_cfg, self.learner_cfg,
-                                      dt=self.p['dt'], max_steps=self.p['max_steps'], learner=self.p['learner'])
+            try:
+                session = LearningSession(self.controller, grid, self.starts, self.session_cfg, self.learner_cfg,
+                                          dt=self.p['dt'], max_steps=self.p['max_steps'], learner=self.p['learner'],
+                                          robots=self.p['robots'])
+            except ValueError as exc:
+                self.get_logger().error(f'cannot learn on these grids: {exc}')
+                self.done = True
+                self.publish_status('mixing_policy/session', 'failed', {'reason': str(exc)}, DiagnosticStatus.ERROR)
+                return
             if self.p['resume']:
                 session.load_state_dict(torch.load(self.p['checkpoint'], weights_only=False))
                 self.get_logger().info(f'resumed from {self.p["checkpoint"]} after {session.learn_done} trials')
@@ -229,78 +289,124 @@ class PolicyNode(ManagedNode):
 
     # -- trials -------------------------------------------------------------------------------
     def drive(self) -> None:
-        """Timer: start the next trial once everything is there; re-send an unanswered start."""
-        if self.in_trial and self.lc_active and self.p['mode'] != 'idle' and \
-                time.monotonic() - self.last_odom_wall > self.p['stall_timeout']:
+        """Timer: stalls, re-sends of unanswered starts, and the first trials once everything is there."""
+        if not self.lc_active or self.p['mode'] == 'idle':
+            return
+        now = time.monotonic()
+        stalled = [ln for ln in self.links if ln.in_trial and now - ln.last_odom_wall > self.p['stall_timeout']]
+        if stalled:
             self.abandoned += 1
-            self.get_logger().warning(f'no /odom for {self.p["stall_timeout"]} s during a trial (the sim died or '
-                                      'restarted?): the trial is abandoned and redone from the last checkpoint')
+            names = ', '.join(ln.namespace or '/' for ln in stalled)
+            self.get_logger().warning(f'no /odom for {self.p["stall_timeout"]} s during a trial (robot {names}: the '
+                                      'sim died or restarted?): the trial is abandoned and redone from the last '
+                                      'checkpoint')
             self.rewind()
-        if not self.lc_active or self.schedule is None or self.done or self.in_trial:
+        if self.schedule is None or self.done:
             return
-        if self.start_pub.get_subscription_count() == 0:
-            return
-        if self.requested is not None:
-            if time.monotonic() - self.requested_at > self.p['resend_timeout']:
-                self.send_start(self.requested)
-            return
-        trial = self.schedule.next_trial()
-        if trial is None:
+        for link in self.links:
+            if link.requested is not None and not link.in_trial and now - link.requested_at > self.p['resend_timeout']:
+                self.send_start(link, link.requested)
+        if not any(link.busy for link in self.links):
+            if any(link.start_pub.get_subscription_count() == 0 for link in self.links):
+                return                  # every robot's sim must listen before the first trials go out
+            self.assign()
+
+    def assign(self) -> None:
+        """Robots without a trial get the next one, in robot order; the session ends when none is left."""
+        s = self.schedule
+        for link in self.links:
+            if link.busy:
+                continue
+            trial = s.next_trial(link.index) if isinstance(s, LearningSession) else s.next_trial()
+            if trial is None:
+                continue
+            # a new request gets a new, strictly increasing stamp; a re-send keeps it (the sim tells them apart)
+            link.request_ns = max(link.request_ns + 1, time.time_ns())
+            self.send_start(link, trial)
+        if not any(link.busy for link in self.links) and s.done:
             self.done = True
             self.finish_session()
-            return
-        # a new request gets a new, strictly increasing stamp; a re-send keeps it (the sim tells them apart)
-        self.request_ns = max(self.request_ns + 1, time.time_ns())
-        self.send_start(trial)
 
-    def send_start(self, trial) -> None:
+    def send_start(self, link: RobotLink, trial) -> None:
         msg = Odometry()
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.request_ns, 1_000_000_000)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(link.request_ns, 1_000_000_000)
         msg.header.frame_id = self.p['frame_id']
         msg.pose.pose.position.x, msg.pose.pose.position.y = trial.pos
         msg.pose.pose.orientation.w = 1.0
         msg.twist.twist.linear.x, msg.twist.twist.linear.y = trial.vel
-        self.requested = trial
-        self.requested_at = time.monotonic()
-        self.start_pub.publish(msg)
+        link.requested = trial
+        link.requested_at = time.monotonic()
+        link.start_pub.publish(msg)
 
-    def maybe_begin_trial(self, pos: np.ndarray, vel: np.ndarray) -> None:
+    def begins_trial(self, link: RobotLink, pos: np.ndarray, vel: np.ndarray) -> bool:
         """The first /odom of the requested start state begins the trial; until then the start is re-sent."""
-        t = self.requested
-        if self.in_trial or t is None or tuple(pos) != tuple(t.pos) or tuple(vel) != tuple(t.vel):
-            return
-        self.requested = None
-        self.in_trial = True
-        self.last_odom_wall = time.monotonic()
-        self._k_sent = None             # every trial publishes its first k
-        self._tracing = self.trace_pub.get_subscription_count() > 0
+        t = link.requested
+        if link.in_trial or t is None or tuple(pos) != tuple(t.pos) or tuple(vel) != tuple(t.vel):
+            return False
+        link.requested = None
+        link.in_trial = True
+        link.last_odom_wall = time.monotonic()
+        link.k_sent = None              # every trial publishes its first k
+        self._tracing = len(self.links) == 1 and self.trace_pub.get_subscription_count() > 0
+        return True
 
-    def event_callback(self, msg: DiagnosticStatus) -> None:
+    def event_callback(self, msg: DiagnosticStatus, link: RobotLink | None = None) -> None:
+        link = link or self.links[0]
         v = {kv.key: kv.value for kv in msg.values}
-        pos = np.array([float(v['x']), float(v['y'])])
-        vel = np.array([float(v['vx']), float(v['vy'])])
-        # 'reset' is informational: a trial begins on its first /odom (maybe_begin_trial). Beginning it on
+        # 'reset' is informational: a trial begins on its first /odom (begins_trial). Beginning it on
         # the event lost trials when /odom was not matched yet: the start was then never re-sent.
-        if msg.message == 'rejected' and self.requested is not None:
-            self.get_logger().error(f'start {self.requested.pos} rejected by the sim: {v.get("reason", "")}; '
+        if msg.message == 'rejected' and link.requested is not None:
+            self.get_logger().error(f'start {link.requested.pos} rejected by the sim: {v.get("reason", "")}; '
                                     'stopping')
             self.done = True
             self.publish_status('mixing_policy/session', 'failed', {'reason': v.get('reason', '')},
                                 DiagnosticStatus.ERROR)
-        elif msg.message in ('goal', 'crash', 'timeout') and self.in_trial:
-            self.in_trial = False
-            self.publish_trace()
-            rec = self.schedule.end_trial(msg.message, pos, vel, int(v['steps']), float(v['time']))
-            self.results.append(rec)
-            # the checkpoint first, then the report: a kill between the two loses a report (the checkpoint
-            # holds the trial), never counts a trial twice
-            if isinstance(self.schedule, LearningSession) and self.p['checkpoint']:
-                atomic_save(self.schedule.state_dict(), self.p['checkpoint'])
-            eval_closed = isinstance(self.schedule, LearningSession) and self.schedule.eval_points > self._eval_points
-            self.publish_trial(rec, pos, int(v['stamp_ns']) * 1e-9 if 'stamp_ns' in v else float(v['time']))
-            if eval_closed:
-                self._eval_points = self.schedule.eval_points
+        elif msg.message in ('goal', 'crash', 'timeout') and link.in_trial and link.pending is None:
+            link.pending = ('end', msg)
+            self.process_round()
+
+    def process_round(self) -> None:
+        """Process the round once every robot with a trial has its input (at once with one robot)."""
+        if not all(ln.pending is not None for ln in self.links if ln.busy):
+            return
+        ended = False
+        for link in self.links:
+            item, link.pending = link.pending, None
+            if item is None:
+                continue
+            if item[0] == 'odom':
+                self.act(link, *item[1:])
+            else:
+                self.end(link, item[1])
+                ended = True
+        if ended and not self.done:
+            s = self.schedule
+            # the checkpoint first, then the reports: a kill between the two loses a report (the checkpoint
+            # holds the trial), never counts a trial twice; several robots: when all of them are idle
+            if isinstance(s, LearningSession) and self.p['checkpoint'] and not s.running():
+                atomic_save(s.state_dict(), self.p['checkpoint'])
+            for report in self._reports:
+                self.publish_trial(*report)
+            self._reports = []
+            if isinstance(s, LearningSession) and s.eval_points > self._eval_points:
+                self._eval_points = s.eval_points
                 self.publish_k_map()
+            self.assign()
+
+    def end(self, link: RobotLink, msg: DiagnosticStatus) -> None:
+        v = {kv.key: kv.value for kv in msg.values}
+        pos = np.array([float(v['x']), float(v['y'])])
+        vel = np.array([float(v['vx']), float(v['vy'])])
+        link.in_trial = False
+        self.publish_trace()
+        s = self.schedule
+        if isinstance(s, LearningSession):
+            rec = s.end_trial(msg.message, pos, vel, int(v['steps']), float(v['time']), lane=link.index)
+        else:
+            rec = s.end_trial(msg.message, pos, vel, int(v['steps']), float(v['time']))
+        self.results.append(rec)
+        end_time = int(v['stamp_ns']) * 1e-9 if 'stamp_ns' in v else float(v['time'])
+        self._reports.append((self.trial_number() - 1, rec, pos, end_time))
 
     def publish_status(self, name: str, message: str, values: dict, level=DiagnosticStatus.OK) -> None:
         arr = DiagnosticArray()
@@ -320,13 +426,15 @@ class PolicyNode(ManagedNode):
         s = self.schedule
         return len(s.records) if isinstance(s, LearningSession) else len(self.results)
 
-    def publish_trial(self, rec: dict, end, end_time: float) -> None:
-        values = {'index': self.trial_number() - 1, 'kind': rec['kind'],
+    def publish_trial(self, index: int, rec: dict, end, end_time: float) -> None:
+        s = self.schedule
+        values = {'index': index, 'kind': rec['kind'],
                   'start_x': repr(rec['start'][0]), 'start_y': repr(rec['start'][1]), 'outcome': rec['outcome'],
                   'end_x': repr(float(end[0])), 'end_y': repr(float(end[1])), 'end_time': repr(end_time),
                   'time_to_goal': repr(rec['time_to_goal']), 'steps': rec['steps'], 'k': self.p['k']}
-        if isinstance(self.schedule, LearningSession):
-            s = self.schedule
+        if 'robot' in rec:
+            values['robot'] = rec['robot']
+        if isinstance(s, LearningSession):
             values.update(trial=s.learn_done, epsilon=round(s.epsilon(), 4), crashes=s.learn_crashes,
                           eval_points=len(s.curve),
                           last_eval=s.curve[-1]['mean_time_to_goal'] if s.curve else '')
@@ -352,15 +460,16 @@ class PolicyNode(ManagedNode):
         self.publish_status('mixing_policy/session', 'done', {'trials': len(self.results)})
 
     # -- control ------------------------------------------------------------------------------
-    def odom_callback(self, msg: Odometry) -> None:
+    def odom_callback(self, msg: Odometry, link: RobotLink | None = None) -> None:
+        link = link or self.links[0]
         if self.controller is None or not self.lc_active:
             return
         stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
-        if stamp == self.last_answered:
+        if stamp == link.last_answered:
             # a repeat (the sim's lockstep resend rule, or its answer to a re-sent start): act once per
             # stamp, but send that stamp's command again, since it may be the command that was lost
-            self.last_odom_wall = time.monotonic()
-            self.cmd_pub.publish(self._cmd_msg)
+            link.last_odom_wall = time.monotonic()
+            link.cmd_pub.publish(link.cmd_msg)
             return
         pos = np.array([msg.pose.pose.position.x, msg.pose.pose.position.y])
         vel = np.array([msg.twist.twist.linear.x, msg.twist.twist.linear.y])
@@ -368,31 +477,42 @@ class PolicyNode(ManagedNode):
             self.get_logger().error(f'/odom with a non-finite state {pos.tolist()}, {vel.tolist()} rejected',
                                     throttle_duration_sec=1.0)
             return
-        self.last_odom_wall = time.monotonic()
+        link.last_odom_wall = time.monotonic()
         if self.p['mode'] == 'idle':
             acc, k_used = self.idle_agent.act(pos, vel)
+            self.send_command(link, msg, stamp, pos, vel, acc, k_used)
+            return
+        if link.pending is not None or not (link.in_trial or self.begins_trial(link, pos, vel)):
+            return
+        link.pending = ('odom', msg, stamp, pos, vel)
+        self.process_round()
+
+    def act(self, link: RobotLink, msg: Odometry, stamp, pos: np.ndarray, vel: np.ndarray) -> None:
+        s = self.schedule
+        if isinstance(s, LearningSession):
+            acc, k_used = s.act(pos, vel, lane=link.index)
         else:
-            self.maybe_begin_trial(pos, vel)
-            if not self.in_trial:
-                return
-            acc, k_used = self.schedule.act(pos, vel)
-        self.last_answered = stamp
-        cmd = self._cmd_msg              # preallocated and refilled: the hot path of the loop
+            acc, k_used = s.act(pos, vel)
+        self.send_command(link, msg, stamp, pos, vel, acc, k_used)
+
+    def send_command(self, link: RobotLink, msg: Odometry, stamp, pos, vel, acc, k_used: float) -> None:
+        link.last_answered = stamp
+        cmd = link.cmd_msg               # preallocated and refilled: the hot path of the loop
         cmd.header.stamp = msg.header.stamp
         cmd.header.frame_id = msg.header.frame_id
         cmd.accel.linear.x, cmd.accel.linear.y = float(acc[0]), float(acc[1])
-        self.cmd_pub.publish(cmd)
+        link.cmd_pub.publish(cmd)
         # /mixing/k on change only (k is held for decision_steps steps; constant in eval): a publish costs
         # a tenth of a step. NaN: a primitive action, no k.
-        if self._tracing and self.in_trial:
+        if self._tracing and link.in_trial:
             self._trace.append((self.trial_number(), stamp[0] + stamp[1] * 1e-9, pos[0], pos[1], vel[0], vel[1],
                                 k_used))
             if len(self._trace) >= self.p['trace_every']:
                 self.publish_trace()
-        if k_used == k_used and k_used != self._k_sent and self.k_pub.get_subscription_count():
-            self._k_sent = k_used
-            self._k_msg.data = float(k_used)
-            self.k_pub.publish(self._k_msg)
+        if k_used == k_used and k_used != link.k_sent and link.k_pub.get_subscription_count():
+            link.k_sent = k_used
+            link.k_msg.data = float(k_used)
+            link.k_pub.publish(link.k_msg)
 
 
 def main(args=None):

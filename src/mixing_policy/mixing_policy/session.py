@@ -93,13 +93,17 @@ class LearningSession:
 
     def __init__(self, controller: MixedController, grid: GridInfo, stars, cfg: SessionConfig,
                  learner_cfg: LearnerConfig | None = None, dt: float = 0.1, max_steps: int = 1500,
-                 learner: str = 'harmonic'):
+                 learner: str = 'harmonic', robots: int = 1):
         self.controller = controller
         self.grid = grid
         self.stars = [(float(x), float(y)) for x, y in stars]
         if not self.stars:
             raise ValueError('a learning session needs at least one star start')
         self.cfg = cfg
+        if isinstance(robots, bool) or not isinstance(robots, (int, np.integer)) or int(robots) < 1:
+            raise ValueError(f'robots must be an integer >= 1, got {robots!r}')
+        self.robots = int(robots)
+        self.lanes = [_Lane() for _ in range(self.robots)]
         self.learner_cfg = learner_cfg or LearnerConfig()
         self.dt = float(dt)
         self.max_steps = int(max_steps)
@@ -114,10 +118,12 @@ class LearningSession:
         self.start_cells = np.argwhere(ok)
         if len(self.start_cells) == 0:
             raise ValueError('no free cell far enough from the walls to start a trial')
+        if self.robots > len(self.start_cells):
+            raise ValueError(f'{self.robots} robots but only {len(self.start_cells)} free start cells')
         self.queue: list[Trial] = []
         self.learn_done = 0             # learning trials finished
+        self.learn_started = 0          # learning trials handed to a robot
         self.eval_points = 0
-        self.current: Trial | None = None
         self.records: list[dict] = []   # every finished trial
         self.curve: list[dict] = []     # evaluation points
         self.baselines: dict[str, list[dict]] = {'dirichlet': [], 'neumann': []}
@@ -125,7 +131,26 @@ class LearningSession:
         self.learn_timeouts = 0
         self._eval_buffer: list[dict] = []
         self._schedule_start()
-        self._reset_decision()
+        for i in range(self.robots):
+            self._reset_decision(i)
+
+    # -- robots (lanes) -----------------------------------------------------------------------
+    @property
+    def current(self) -> Trial | None:
+        """The trial robot 0 is running (the only robot of a one-robot session)."""
+        return self.lanes[0].current
+
+    @current.setter
+    def current(self, trial: Trial | None) -> None:
+        self.lanes[0].current = trial
+
+    def running(self) -> list[Trial]:
+        return [ln.current for ln in self.lanes if ln.current is not None]
+
+    def _lane(self, lane: int) -> '_Lane':
+        if not (0 <= int(lane) < self.robots):
+            raise ValueError(f'robot {lane!r} out of range (0..{self.robots - 1})')
+        return self.lanes[int(lane)]
 
     # -- schedule -----------------------------------------------------------------------------
     def _schedule_start(self) -> None:
@@ -150,85 +175,113 @@ class LearningSession:
 
     @property
     def done(self) -> bool:
-        return self.current is None and not self.queue and self.learn_done >= self.cfg.trials
+        return not self.running() and not self.queue and self.learn_done >= self.cfg.trials
 
-    def next_trial(self) -> Trial | None:
-        """The next trial to run (None when the session is complete). Idempotent until it ends."""
-        if self.current is not None:
-            return self.current
-        if not self.queue:
-            if self.learn_done >= self.cfg.trials:
+    def _eval_boundary(self) -> int:
+        """The learning-trial count at which the next greedy evaluation is due."""
+        e = self.cfg.eval_every
+        return min(self.cfg.trials, (self.learn_done // e + 1) * e)
+
+    def next_trial(self, lane: int = 0) -> Trial | None:
+        """The next trial for robot ``lane``: None when the session is complete or, with several robots,
+        when this robot must wait. Idempotent until the trial ends.
+
+        With several robots, star trials (baselines, greedy evaluations) and learning trials never run at
+        the same time: an evaluation starts when every learning trial before it has ended (the weights
+        are frozen while it runs) and learning resumes when the whole evaluation has ended. With one
+        robot this is the plain sequence.
+        """
+        ln = self._lane(lane)
+        if ln.current is not None:
+            return ln.current
+        running = self.running()
+        if self.queue:
+            if any(t.kind == 'learn' for t in running):
+                return None
+            trial = self.queue.pop(0)
+        else:
+            if self.learn_done >= self.cfg.trials and not running:
+                return None
+            if any(t.kind != 'learn' for t in running) or self.learn_started >= self._eval_boundary():
                 return None
             pos, vel = self._random_start()
-            self.queue.append(Trial('learn', pos, vel, None, self.learn_done))
-        self.current = self.queue.pop(0)
-        self._reset_decision()
-        self.learner.begin_trial()
-        return self.current
+            trial = Trial('learn', pos, vel, None, self.learn_started)
+            self.learn_started += 1
+        ln.current = trial
+        self._reset_decision(lane)
+        self.learner.begin_trial(lane)
+        return trial
 
     # -- acting -------------------------------------------------------------------------------
-    def _reset_decision(self) -> None:
-        self.step = 0
-        self.k = 0.0
-        self.prev = None                # (pos, vel, k, step) of the last learning decision
-        self.exploratory = False
+    def _reset_decision(self, lane: int = 0) -> None:
+        ln = self.lanes[lane]
+        ln.step = 0
+        ln.k = 0.0
+        ln.prev = None                  # (pos, vel, k, step) of the last learning decision
+        ln.exploratory = False
 
     def epsilon(self) -> float:
         lc = self.learner_cfg
         return linear_schedule(lc.epsilon_start, lc.epsilon_end, lc.epsilon_decay_trials, self.learn_done)
 
-    def act(self, pos, vel) -> tuple[np.ndarray, float]:
-        """Acceleration command and k for the current state of the current trial."""
-        trial = self.current
+    def act(self, pos, vel, lane: int = 0) -> tuple[np.ndarray, float]:
+        """Acceleration command and k for the current state of robot ``lane``'s trial."""
+        ln = self._lane(lane)
+        trial = ln.current
         if trial is None:
             raise RuntimeError('act() outside a trial: call next_trial() first')
         pos = np.asarray(pos, float)
         vel = np.asarray(vel, float)
         if trial.kind in ('dirichlet', 'neumann'):
-            self.k = 0.0 if trial.kind == 'dirichlet' else 1.0
-        elif self.step % self.learner_cfg.decision_steps == 0:
+            ln.k = 0.0 if trial.kind == 'dirichlet' else 1.0
+        elif ln.step % self.learner_cfg.decision_steps == 0:
             k_greedy, q_greedy = self.learner.greedy(pos, vel)
             explore = trial.kind == 'learn' and self.rng.random() < self.epsilon()
             if self.primitive:       # the action is an index into PRIMITIVE_DIRECTIONS
                 k = int(self.rng.integers(PrimitiveLearner.n_actions)) if explore else k_greedy
             else:
                 k = float(self.rng.random()) if explore else k_greedy
-            if trial.kind == 'learn' and self.prev is not None:
-                self._learn_from_prev(q_greedy, explore)
-            self.k, self.exploratory = k, explore
+            if trial.kind == 'learn' and ln.prev is not None:
+                self._learn_from_prev(lane, q_greedy, explore)
+            ln.k, ln.exploratory = k, explore
             if trial.kind == 'learn':
-                self.prev = (pos.copy(), vel.copy(), k, self.step)
-        self.step += 1
+                ln.prev = (pos.copy(), vel.copy(), k, ln.step)
+        ln.step += 1
         if self.primitive and trial.kind in ('eval', 'learn'):
-            return PrimitiveLearner.acceleration(self.k, self.controller.params.a_max), float('nan')
-        acc, _info = self.controller.command(pos, vel, self.k)
-        return acc, self.k
+            return PrimitiveLearner.acceleration(ln.k, self.controller.params.a_max), float('nan')
+        acc, _info = self.controller.command(pos, vel, ln.k)
+        return acc, ln.k
 
-    def _learn_from_prev(self, q_next: float | None, cut: bool, extra_cost: float = 0.0) -> None:
-        ppos, pvel, pk, pstep = self.prev
-        duration = (self.step - pstep) * self.dt
-        self.learner.update(ppos, pvel, pk, -duration - extra_cost, duration, q_next, cut)
+    def _learn_from_prev(self, lane: int, q_next: float | None, cut: bool, extra_cost: float = 0.0) -> None:
+        ln = self.lanes[lane]
+        ppos, pvel, pk, pstep = ln.prev
+        duration = (ln.step - pstep) * self.dt
+        self.learner.update(ppos, pvel, pk, -duration - extra_cost, duration, q_next, cut, lane=lane)
 
     # -- trial ends ---------------------------------------------------------------------------
-    def end_trial(self, outcome: str, pos, vel, steps: int, time: float) -> dict:
-        """Record the trial's outcome (goal | crash | timeout); learn from its last decision."""
-        trial = self.current
+    def end_trial(self, outcome: str, pos, vel, steps: int, time: float, lane: int = 0) -> dict:
+        """Record the outcome (goal | crash | timeout) of robot ``lane``'s trial; learn from its last decision."""
+        ln = self._lane(lane)
+        trial = ln.current
         if trial is None:
             raise RuntimeError('end_trial() outside a trial')
         if outcome not in ('goal', 'crash', 'timeout'):
             raise ValueError(f'unknown outcome {outcome!r}')
-        if trial.kind == 'learn' and self.prev is not None:
-            self.step = int(steps)
+        if trial.kind == 'learn' and ln.prev is not None:
+            ln.step = int(steps)
             if outcome == 'timeout':
                 _, q_next = self.learner.greedy(np.asarray(pos, float), np.asarray(vel, float))
-                self._learn_from_prev(q_next, True)
+                self._learn_from_prev(lane, q_next, True)
             else:
-                self._learn_from_prev(None, True, self.learner_cfg.crash_penalty if outcome == 'crash' else 0.0)
+                self._learn_from_prev(lane, None, True,
+                                      self.learner_cfg.crash_penalty if outcome == 'crash' else 0.0)
         rec = {'kind': trial.kind, 'index': trial.index, 'star': trial.star, 'start': list(trial.pos),
                'start_vel': list(trial.vel), 'outcome': outcome, 'steps': int(steps),
                'time_to_goal': float(time) if outcome == 'goal' else None}
+        if self.robots > 1:
+            rec['robot'] = int(lane)
         self.records.append(rec)
-        self.current = None
+        ln.current = None
         if trial.kind in ('dirichlet', 'neumann'):
             self.baselines[trial.kind].append(rec)
         elif trial.kind == 'eval':
@@ -244,7 +297,7 @@ class LearningSession:
         return rec
 
     def _close_eval_point(self) -> None:
-        recs = self._eval_buffer
+        recs = sorted(self._eval_buffer, key=lambda r: r['star'])     # robots finish stars in any order
         self._eval_buffer = []
         self.curve.append({'trials': self.learn_done, 'mean_time_to_goal': _star_mean(recs, self.max_steps * self.dt),
                            'times': [r['time_to_goal'] for r in recs],
@@ -269,11 +322,13 @@ class LearningSession:
 
     def pure_means(self) -> dict[str, float | None]:
         """Mean time to goal over the stars of each pure policy (None until its baseline is complete)."""
-        return {k: _star_mean(v, self.max_steps * self.dt) if len(v) == len(self.stars) else None
-                for k, v in self.baselines.items()}
+        return {k: _star_mean(sorted(v, key=lambda r: r['star']), self.max_steps * self.dt)
+                if len(v) == len(self.stars) else None for k, v in self.baselines.items()}
 
     def results(self) -> dict:
-        pure = {k: _star_mean(v, self.max_steps * self.dt) for k, v in self.baselines.items()}
+        # in star order (several robots finish them in any order): the same sums, to the last bit
+        by_star = {k: sorted(v, key=lambda r: r['star']) for k, v in self.baselines.items()}
+        pure = {k: _star_mean(v, self.max_steps * self.dt) for k, v in by_star.items()}
         best_pure = min((v for v in pure.values() if v is not None), default=None)
         beat = next((p['trials'] for p in self.curve
                      if best_pure is not None and p['mean_time_to_goal'] is not None
@@ -281,8 +336,8 @@ class LearningSession:
         return {'format_version': FORMAT_VERSION,
                 'curve': self.curve,
                 'pure': {'dirichlet': pure['dirichlet'], 'neumann': pure['neumann'],
-                         'dirichlet_times': [r['time_to_goal'] for r in self.baselines['dirichlet']],
-                         'neumann_times': [r['time_to_goal'] for r in self.baselines['neumann']]},
+                         'dirichlet_times': [r['time_to_goal'] for r in by_star['dirichlet']],
+                         'neumann_times': [r['time_to_goal'] for r in by_star['neumann']]},
                 'learned': self.curve[-1] if self.curve else None,
                 'trials': self.learn_done,
                 'crashes_during_learning': self.learn_crashes,
@@ -290,6 +345,7 @@ class LearningSession:
                 'trials_to_beat_both': beat,
                 'stars': [list(s) for s in self.stars],
                 'seed': self.cfg.seed,
+                'robots': self.robots,
                 'session': asdict(self.cfg),
                 'learner': self.learner.kind,
                 'hyperparameters': self.learner_cfg.as_dict(),
@@ -298,11 +354,11 @@ class LearningSession:
     # -- checkpoint ---------------------------------------------------------------------------
     def state_dict(self) -> dict:
         """Everything needed to continue exactly where the last finished trial left off."""
-        if self.current is not None:
-            raise RuntimeError('checkpoint between trials only')
+        if self.running():
+            raise RuntimeError('checkpoint between trials only (with several robots: when all are idle)')
         return copy.deepcopy({'format_version': FORMAT_VERSION, 'learner': self.learner.state_dict(),
                 'rng': self.rng.bit_generator.state, 'queue': [asdict(t) for t in self.queue],
-                'learn_done': self.learn_done, 'eval_points': self.eval_points, 'records': self.records,
+                'learn_done': self.learn_done, 'learn_started': self.learn_started, 'robots': self.robots, 'eval_points': self.eval_points, 'records': self.records,
                 'curve': self.curve, 'baselines': self.baselines, 'learn_crashes': self.learn_crashes,
                 'learn_timeouts': self.learn_timeouts, 'eval_buffer': self._eval_buffer,
                 'session': asdict(self.cfg), 'stars': self.stars})   # a snapshot, not live lists
@@ -316,10 +372,13 @@ class LearningSession:
         mine = asdict(self.cfg)
         if saved['seed'] != mine['seed'] or saved['eval_every'] != mine['eval_every']:
             raise ValueError('checkpoint was made with another seed or evaluation schedule')
+        if int(state.get('robots', 1)) != self.robots:
+            raise ValueError(f'checkpoint was made with {state.get("robots", 1)} robots, not {self.robots}')
         self.learner.load_state_dict(state['learner'])
         self.rng.bit_generator.state = state['rng']
         self.queue = [Trial(**{**t, 'pos': tuple(t['pos']), 'vel': tuple(t['vel'])}) for t in state['queue']]
         self.learn_done = int(state['learn_done'])
+        self.learn_started = int(state.get('learn_started', self.learn_done))
         self.eval_points = int(state['eval_points'])
         self.records = list(state['records'])
         self.curve = list(state['curve'])
@@ -327,8 +386,22 @@ class LearningSession:
         self.learn_crashes = int(state['learn_crashes'])
         self.learn_timeouts = int(state['learn_timeouts'])
         self._eval_buffer = list(state['eval_buffer'])
-        self.current = None
-        self._reset_decision()
+        for i, ln in enumerate(self.lanes):
+            ln.current = None
+            self._reset_decision(i)
+
+
+class _Lane:
+    """What one robot's running trial needs: the trial, its step count, the k in use, the last decision."""
+
+    __slots__ = ('current', 'step', 'k', 'prev', 'exploratory')
+
+    def __init__(self):
+        self.current: Trial | None = None
+        self.step = 0
+        self.k = 0.0
+        self.prev = None
+        self.exploratory = False
 
 
 def atomic_save(obj, path: str) -> None:

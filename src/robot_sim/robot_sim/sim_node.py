@@ -83,17 +83,20 @@ class SimNode(ManagedNode):
         self._odom_msg.child_frame_id = p['child_frame_id']
         self._odom_msg.pose.pose.orientation.w = 1.0
         self._clock_msg = Clock()
-        self.odom_pub = self.create_publisher(Odometry, qos.ODOM, qos.RELIABLE)
-        self.clock_pub = self.create_publisher(Clock, qos.CLOCK, qos.RELIABLE)
-        self.event_pub = self.create_publisher(DiagnosticStatus, qos.EPISODE_EVENT, qos.EVENTS)
+        # the robot's own topics are relative: in a namespace (hnav run --robots N) they become
+        # /robot_i/odom, ...; /map, /harmonic/goal and /diagnostics are shared by every robot
+        rel = qos.relative
+        self.odom_pub = self.create_publisher(Odometry, rel(qos.ODOM), qos.RELIABLE)
+        self.clock_pub = self.create_publisher(Clock, rel(qos.CLOCK), qos.RELIABLE)
+        self.event_pub = self.create_publisher(DiagnosticStatus, rel(qos.EPISODE_EVENT), qos.EVENTS)
         self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS, qos.RELIABLE)
         self.map_sub = self.create_subscription(OccupancyGrid, qos.MAP, self.map_callback, qos.LATCHED)
         self.goal_sub = self.create_subscription(PoseStamped, qos.ACTIVE_GOAL, self.goal_callback,
                                                  qos.LATCHED)
-        self.cmd_sub = self.create_subscription(AccelStamped, qos.CMD_ACCEL, self.cmd_callback, qos.RELIABLE)
-        self.initialpose_sub = self.create_subscription(PoseWithCovarianceStamped, qos.INITIAL_POSE,
+        self.cmd_sub = self.create_subscription(AccelStamped, rel(qos.CMD_ACCEL), self.cmd_callback, qos.RELIABLE)
+        self.initialpose_sub = self.create_subscription(PoseWithCovarianceStamped, rel(qos.INITIAL_POSE),
                                                         self.initialpose_callback, qos.RELIABLE)
-        self.set_state_sub = self.create_subscription(Odometry, qos.SET_STATE, self.set_state_callback,
+        self.set_state_sub = self.create_subscription(Odometry, rel(qos.SET_STATE), self.set_state_callback,
                                                       qos.RELIABLE)
         self.diag_timer = self.create_timer(1.0, self.publish_diagnostics)
         self.step_timer = None

@@ -1,0 +1,92 @@
+"""Several robots in their own namespaces feeding one learner through the ROS graph (hnav run --robots N)."""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from harmonic_nav.envs import load_environment
+from harmonic_nav.runner import RunnerError, start_graph
+from harmonic_nav.training import train
+from mixing_policy.session import SessionConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.ros
+
+
+def records(run_dir: Path) -> list[dict]:
+    return torch.load(run_dir / 'checkpoint.pt', weights_only=False)['records']
+
+
+@pytest.mark.parametrize('robots,processes', [(2, False), (3, True)])
+def test_robots_through_ros_equal_headless(tmp_path, domain_id, robots, processes):
+    env = load_environment('two_room')
+    cfg = SessionConfig(trials=6, eval_every=3, seed=4)
+    ros = train(env, tmp_path / 'ros', cfg, quiet=True, domain_id=domain_id, processes=processes, robots=robots,
+                k_map=False)
+    headless = train(env, tmp_path / 'headless', cfg, headless=True, quiet=True, robots=robots, k_map=False)
+    assert ros['robots'] == headless['robots'] == robots
+    assert ros['curve'] == headless['curve'], 'one seed must give one run through ROS and headless'
+    assert ros['pure'] == headless['pure']
+    recs = records(tmp_path / 'ros')
+    assert recs == records(tmp_path / 'headless')
+    assert {r['robot'] for r in recs} == set(range(robots))
+    assert sorted(r['index'] for r in recs if r['kind'] == 'learn') == list(range(cfg.trials))
+
+
+def test_robots_live_in_their_namespaces(domain_id):
+    env = load_environment('two_room')
+    graph = start_graph(env, ['-p', 'robot_sim:max_steps:=777'], domain_id=domain_id, nodes=('field', 'sim'),
+                        robots=2)
+    try:
+        topics = dict(graph.collector.get_topic_names_and_types())
+        for i in (0, 1):
+            for name, kind in (('odom', 'nav_msgs/msg/Odometry'), ('sim/episode_event',
+                                                                    'diagnostic_msgs/msg/DiagnosticStatus')):
+                assert topics.get(f'/robot_{i}/{name}') == [kind]
+        assert '/odom' not in topics and '/map' in topics      # the map is shared, the robots' topics are not
+        names = {(ns, n) for n, ns in graph.collector.get_node_names_and_namespaces()}
+        assert {('/robot_0', 'robot_sim'), ('/robot_1', 'robot_sim')} <= names
+        sims = [n for n in graph.nodes if n.get_name() == 'robot_sim']
+        # the environment's sim parameters and the -p override reach the namespaced sims
+        assert [s.p['max_steps'] for s in sims] == [777, 777]
+        assert all(s.lc_active for s in sims)
+        # a second graph with the same robot namespaces on this domain is refused before it starts anything
+        with pytest.raises(RunnerError, match='already in use'):
+            start_graph(env, [], domain_id=domain_id, robots=2)
+    finally:
+        graph.shutdown()
+
+
+def hnav(*args, env=None):
+    return subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args], capture_output=True, text=True,
+                          cwd=ROOT, env=env, timeout=300)
+
+
+def test_bad_robot_counts_are_one_line_errors(tmp_path, bad_input, domain_id):
+    envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
+    for what, extra in (('--robots 0', ['--robots', '0']), ('--robots -3', ['--robots', '-3']),
+                        ('more robots than start cells', ['--robots', '1000000']),
+                        ('--robots with a rerun sink', ['--robots', '2', '--rerun', 'rrd'])):
+        with bad_input.case(f'hnav run {what}'):
+            out = tmp_path / what.replace(' ', '_')
+            r = hnav('run', '--env', 'two_room', '--trials', '2', '--quiet', '--out', str(out), *extra, env=envvars)
+            assert r.returncode != 0
+            lines = r.stderr.strip().splitlines()
+            assert len(lines) == 1 and lines[0].startswith('hnav: error:'), r.stderr
+            assert not (out / 'checkpoint.pt').exists()
+
+
+def test_namespace_collision_is_a_one_line_error(tmp_path, bad_input, domain_id):
+    env = load_environment('two_room')
+    graph = start_graph(env, [], domain_id=domain_id, nodes=('sim',), robots=2)
+    try:
+        with bad_input.case('hnav run --robots 2 beside a graph that has /robot_0 and /robot_1'):
+            r = hnav('run', '--env', 'two_room', '--trials', '2', '--quiet', '--robots', '2', '--out',
+                     str(tmp_path / 'run'), env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)))
+            assert r.returncode != 0
+            lines = [ln for ln in r.stderr.strip().splitlines() if ln.startswith('hnav:')]
+            assert len(lines) == 1 and 'already in use' in lines[0], r.stderr
+    finally:
+        graph.shutdown()
