@@ -179,6 +179,11 @@ class HarmonicLearner:
         self._dense = torch.linspace(0.0, 1.0, cfg.dense_k, dtype=torch.float64)
         self._dense_psi = self.net.k_features(self._dense)               # (dense_k, n_k)
         self._starts = torch.linspace(0.0, 1.0, cfg.inversion_starts, dtype=torch.float64)
+        # the inversion runs in numpy on these (n_k centres, S starts: a few numbers each, where torch's
+        # per-call overhead, autograd's above all, cost 2.4 ms a decision)
+        self._ck = self.net.ck.numpy().copy()
+        self._sk = float(self.net.sk)
+        self._starts_np = self._starts.numpy().copy()
         self.stats = {'updates': 0, 'inversion_disagreements': 0, 'inversions': 0}
         self._phi_cache: dict[tuple, torch.Tensor] = {}
 
@@ -234,7 +239,44 @@ class HarmonicLearner:
 
     # -- greedy k by network inversion --------------------------------------------------------
     def greedy(self, pos, vel) -> tuple[float, float]:
-        """(k*, Q(s, k*)): gradient ascent on k from several starts, cross-checked on a dense grid."""
+        """(k*, Q(s, k*)): gradient ascent on k from several starts, cross-checked on a dense grid.
+
+        Sign ascent with a halving step (bisects onto the peak) on q(k) = psi(k) . a, a = phi(s) W, with
+        the analytic derivative of the normalised Gaussian features (G = sum_j g_j):
+        dq/dk = (sum_j a_j g_j' G - sum_j a_j g_j sum_j g_j') / G^2, g_j' = -g_j (k - c_j) / s^2;
+        only its sign is used, i.e. the sign of the numerator. :meth:`greedy_autograd` is the same
+        ascent with torch autograd (the reference the tests compare against).
+        """
+        with torch.no_grad():
+            a_t = self.phi(pos, vel) @ self.net.weight                  # (n_k,)
+        a = a_t.numpy()
+        c, s2 = self._ck, self._sk * self._sk
+        k = self._starts_np.copy()
+        lr = self.cfg.inversion_lr
+        for _ in range(self.cfg.inversion_iters):
+            d = k[:, None] - c                                          # (S, n_k)
+            g = np.exp(-0.5 * d * d / s2)
+            gp = -g * d / s2
+            num = (gp @ a) * g.sum(1) - (g @ a) * gp.sum(1)
+            k = np.clip(k + lr * np.sign(num), 0.0, 1.0)
+            lr *= 0.6
+        # the values with the network's own torch features: Q(s, k) is the same number, to the last bit,
+        # wherever it is evaluated (update targets, tests, the k map)
+        with torch.no_grad():
+            k_t = torch.from_numpy(k)
+            q_asc = self.net.k_features(k_t) @ a_t
+            i = int(torch.argmax(q_asc))
+            k_asc, q_best = float(k_t[i]), float(q_asc[i])
+            q_dense = self._dense_psi @ a_t
+            j = int(torch.argmax(q_dense))
+        self.stats['inversions'] += 1
+        if float(q_dense[j]) > q_best + 1e-9:
+            self.stats['inversion_disagreements'] += 1
+            k_asc, q_best = float(self._dense[j]), float(q_dense[j])
+        return k_asc, q_best + self.v0(pos)
+
+    def greedy_autograd(self, pos, vel) -> tuple[float, float]:
+        """The inversion of :meth:`greedy` with torch autograd for dq/dk (slower; the tests' reference)."""
         with torch.no_grad():
             a = self.phi(pos, vel) @ self.net.weight      # (n_k,)
         k = self._starts.clone().requires_grad_(True)

@@ -623,3 +623,14 @@ def test_state_dict_is_a_snapshot(world):
     n = len(state['records'])
     drive(s, sim, stop_after=1)
     assert len(state['records']) == n
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_numpy_inversion_equals_the_autograd_reference_to_the_last_bit(seed):
+    """greedy() ascends with the analytic dq/dk in numpy; greedy_autograd() with torch autograd: same (k, Q)."""
+    rng = np.random.default_rng(seed)
+    lrn = learner(baseline=lambda x, y: -0.1 * x)
+    set_weight(lrn, rng.normal(0.0, 3.0, tuple(lrn.net.weight.shape)))
+    for _ in range(200):
+        pos, vel = random_state(rng)
+        assert lrn.greedy(pos, vel) == lrn.greedy_autograd(pos, vel)
