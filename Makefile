@@ -39,10 +39,9 @@ test: setup
 test-all: setup
 	./scripts/run_tests.sh --runslow $(PYTEST_ARGS)
 
+# every benchmark, its JSON summary in runs/bench/, and the README's performance section rewritten
 bench: setup
-	./scripts/with_env.sh python benchmarks/solver.py
-	./scripts/with_env.sh python benchmarks/loop.py
-	./scripts/with_env.sh python benchmarks/learning.py
+	./scripts/with_env.sh python tools/bench_report.py --write-readme
 
 clean:
 	rm -rf $(WS)/build $(WS)/install $(WS)/log

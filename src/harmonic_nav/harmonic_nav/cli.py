@@ -243,7 +243,7 @@ def cmd_run(args) -> int:
         return 0
     pure, learned = res['pure'], res['learned']
     print(f'{env.name}: time to goal (s) per star start after {res["trials"]} trials of the {args.learner} learner '
-          f'(via {res["via"]}, seed {args.seed})')
+          f'(via {res["via"]}, seed {args.seed}{f", {args.robots} robots" if args.robots > 1 else ""})')
     print(f'{"start":>16}  {"dirichlet":>10}  {"neumann":>10}  {"learned":>10}')
     for i, st in enumerate(env.starts):
         cells = [pure['dirichlet_times'][i], pure['neumann_times'][i], learned['times'][i]]
