@@ -37,7 +37,8 @@ import numpy as np
 from scipy import ndimage
 
 from .grid import connected_to, geodesic_distance, goal_region, inflate
-from .laplace import default_neumann_source, solve_dirichlet, solve_neumann
+from .laplace import (PERMC_SPECS, default_neumann_source, grid_nested_dissection, solve_dirichlet,
+                      solve_neumann)
 from .maps import OccupancyMap, obstacle_mask
 
 __all__ = [
@@ -85,7 +86,9 @@ class HarmonicFields:
         (cells outside the map count as blocked); 0 outside ``free``.
     solve_seconds : dict
         ``{'dirichlet': s, 'neumann': s, 'both_wall': s}``: each field's solve
-        and the wall time of both (less than the sum when solved in parallel).
+        and the wall time of both (less than the sum when solved in parallel);
+        with ``permc_spec='GRID_ND'`` also ``'ordering'``, the shared nested
+        dissection, which ``both_wall`` includes.
     goal_xy : tuple of float
     goal_radius : float
     source : numpy.ndarray of bool
@@ -235,7 +238,7 @@ def _clearance(free, resolution):
 def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
                    robot_radius: float = 0.2, neumann_source=None,
                    method: str = 'direct', wall_slip: bool = True,
-                   parallel: bool = True) -> HarmonicFields:
+                   parallel: bool = True, permc_spec: str = 'MMD_AT_PLUS_A') -> HarmonicFields:
     """Solve both harmonic fields for a goal on a map.
 
     Parameters
@@ -259,6 +262,10 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
     parallel : bool
         Solve the two fields in two threads when more than one CPU is available
         (SuperLU releases the GIL). The results are identical either way.
+    permc_spec : str
+        ``method='direct'`` only: the symmetric ordering (see
+        :func:`harmonic_field.laplace.solve_dirichlet`; ``'GRID_ND'`` is the
+        nested dissection of :func:`harmonic_field.laplace.grid_nested_dissection`).
 
     Returns
     -------
@@ -296,6 +303,8 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         raise FieldError(f'goal_radius must be finite and >= 0, got {goal_radius}')
     if not (math.isfinite(robot_radius) and robot_radius >= 0):
         raise FieldError(f'robot_radius must be finite and >= 0, got {robot_radius}')
+    if permc_spec not in PERMC_SPECS:
+        raise FieldError(f'permc_spec must be one of {PERMC_SPECS}, got {permc_spec!r}')
     if not omap.contains(gx, gy):
         raise FieldError(f'goal ({gx}, {gy}) lies outside the map (x in [{omap.origin[0]}, '
                          f'{omap.origin[0] + omap.width_m}), y in [{omap.origin[1]}, '
@@ -328,13 +337,19 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
     stats = {'dirichlet': {}, 'neumann': {}}
     seconds = {}
 
+    order = None
+    if method == 'direct' and permc_spec == 'GRID_ND':
+        start = time.perf_counter()
+        order = grid_nested_dissection(free)      # one ordering for both fields
+        seconds['ordering'] = time.perf_counter() - start
+
     def timed(kind, solve, *masks):
         start = time.perf_counter()
-        out = solve(*masks, method=method, stats=stats[kind])
+        out = solve(*masks, method=method, stats=stats[kind], permc_spec=permc_spec, order=order)
         seconds[kind] = time.perf_counter() - start
         return out
 
-    start = time.perf_counter()
+    start = time.perf_counter() - seconds.get('ordering', 0.0)
     if parallel and (os.cpu_count() or 1) > 1:
         # SuperLU releases the GIL: the two factorisations run side by side
         with ThreadPoolExecutor(max_workers=2) as pool:

@@ -28,6 +28,19 @@ default ordering ``MMD_AT_PLUS_A`` was measured against ``COLAMD`` on a
 An absolute-residual iteration (SOR to 1e-8) cannot give this: on the horseshoe
 test map it returns negative values where p ~ 1e-26 (see benchmarks/solver.py).
 
+``permc_spec='GRID_ND'`` is a nested-dissection ordering of our own
+(:func:`grid_nested_dissection`: recursive bisection of the cells by grid lines,
+preferring lines that cross few free cells, i.e. walls and doorways); the matrix is
+permuted symmetrically with it and SuperLU is called with ``NATURAL``, so the pivots
+stay diagonal and the precision argument above is unchanged. It is not the default:
+in ``benchmarks/scaling.py`` (README, "Large maps") it was faster than
+``MMD_AT_PLUS_A`` at some sizes and slower at others (more fill, 96 M vs 66 M
+entries at 1024 x 1024), within the noise of this shared machine.
+
+Free cells not 4-connected to the goal (islands) are not solved for in the Dirichlet
+problem: their exact value is 0 (no path to a cell held at 1), so they are set to 0
+and left out of the system.
+
 The one limit left is the float64 exponent: values below ~1e-300 lose digits
 (subnormal) and below ~5e-324 become 0. They are *reported*, never hidden: pass a
 ``stats`` dict and read ``underflow_cells`` (free cells connected to the goal with
@@ -45,8 +58,10 @@ from scipy.sparse import linalg as splinalg
 from .grid import FOUR_CONNECTED, geodesic_distance
 
 __all__ = [
+    'PERMC_SPECS',
     'UNDERFLOW_LEVEL',
     'default_neumann_source',
+    'grid_nested_dissection',
     'laplacian_residual',
     'optimal_omega',
     'solve_dirichlet',
@@ -57,7 +72,9 @@ __all__ = [
 UNDERFLOW_LEVEL = 1e-300
 
 _METHODS = ('direct', 'sor')
-_PERMC = ('MMD_AT_PLUS_A', 'COLAMD', 'MMD_ATA', 'NATURAL')
+_PERMC = ('MMD_AT_PLUS_A', 'COLAMD', 'MMD_ATA', 'NATURAL', 'GRID_ND')
+#: The orderings ``permc_spec`` accepts (direct method).
+PERMC_SPECS = _PERMC
 
 
 # ----------------------------------------------------------------------------- validation
@@ -135,7 +152,8 @@ def _assemble(unknown, diag, rhs_count):
 
 
 def _dirichlet_system(free, goal):
-    unknown = free & ~goal
+    # islands (free cells with no 4-path to the goal) are exactly 0: not unknowns
+    unknown = free & ~goal & _connected_to_any(free, goal)
     diag = np.where(unknown, 4, 0)
     rhs = _count_neighbours(unknown, goal)
     return unknown, _assemble(unknown, diag, rhs)
@@ -163,18 +181,150 @@ def optimal_omega(shape) -> float:
     return 2.0 / (1.0 + math.sin(math.pi / max(n, 2)))
 
 
-def _direct(matrix, rhs, permc_spec, stats):
+def _check_permc(permc_spec):
     if permc_spec not in _PERMC:
         raise ValueError(f'permc_spec must be one of {_PERMC}, got {permc_spec!r}')
+
+
+def _restrict_order(order, free, unknown):
+    """An order of the ``free`` cells (row-major numbering) restricted to ``unknown`` cells."""
+    order = np.asarray(order)
+    n_free = int(free.sum())
+    if (order.shape != (n_free,) or not np.issubdtype(order.dtype, np.integer)
+            or (n_free and (order.min() < 0 or order.max() >= n_free
+                            or not (np.bincount(order, minlength=n_free) == 1).all()))):
+        raise ValueError(f'order must be a permutation of the {n_free} free cells '
+                         '(grid_nested_dissection(free))')
+    cells = np.flatnonzero(free.ravel())[order]          # flat grid indices, elimination order
+    index = np.full(free.size, -1, np.int64)
+    index[unknown.ravel()] = np.arange(int(unknown.sum()))
+    mapped = index[cells]
+    return mapped[mapped >= 0]
+
+
+def _direct(matrix, rhs, permc_spec, stats, unknown, free, order):
+    _check_permc(permc_spec)
+    if order is not None and permc_spec != 'GRID_ND':
+        raise ValueError("order is used with permc_spec='GRID_ND' only")
     if matrix.shape[0] == 0:
-        stats.update(symmetric_pivots=True, factor_nnz=0)
+        stats.update(symmetric_pivots=True, factor_nnz=0, permc_spec=permc_spec)
         return np.zeros(0)
-    lu = splinalg.splu(matrix, permc_spec=permc_spec, diag_pivot_thresh=0.0,
-                       options={'SymmetricMode': True})
-    x = lu.solve(rhs)
+    perm = None
+    if permc_spec == 'GRID_ND':
+        start = time.perf_counter()
+        if order is None:
+            perm = grid_nested_dissection(unknown)
+        else:
+            perm = _restrict_order(order, free, unknown)
+        stats['ordering_seconds'] = time.perf_counter() - start
+        inverse = np.empty_like(perm)
+        inverse[perm] = np.arange(perm.size)
+        coo = matrix.tocoo()
+        matrix = sparse.csc_matrix((coo.data, (inverse[coo.row], inverse[coo.col])),
+                                   shape=matrix.shape)
+        rhs = rhs[perm]
+    lu = splinalg.splu(matrix, permc_spec='NATURAL' if perm is not None else permc_spec,
+                       diag_pivot_thresh=0.0, options={'SymmetricMode': True})
+    y = lu.solve(rhs)
+    # lu.nnz counts the entries of L and U as SuperLU stores them; building lu.L and lu.U to
+    # count them would copy both factors (a quarter of the solve time at 512 x 512)
     stats.update(symmetric_pivots=bool(np.array_equal(lu.perm_r, lu.perm_c)),
-                 factor_nnz=int(lu.L.nnz + lu.U.nnz), permc_spec=permc_spec)
+                 factor_nnz=int(lu.nnz), permc_spec=permc_spec)
+    del lu
+    if perm is None:
+        return y
+    x = np.empty_like(y)
+    x[perm] = y
     return x
+
+
+def grid_nested_dissection(cells, *, leaf: int = 16, band: float = 0.3) -> np.ndarray:
+    """Nested-dissection order of the ``True`` cells of a grid (4-neighbour graph).
+
+    The cells are numbered row-major (as the assembled systems number them). Each
+    set is split by one grid line across the longer side of its bounding box; among
+    the lines in the middle ``1 - 2 * band`` of that side the one holding the fewest
+    cells is taken (a wall or a doorway when there is one; ties go to the middle).
+    The cells on the line form the separator and are ordered after both halves;
+    each half is split again until at most ``leaf`` cells are left. Every
+    4-neighbour of a set lies in it or in a separator of an ancestor, which is what
+    bounds the fill of the factors. (Any symmetric order keeps the pivots diagonal
+    and positive: the systems are symmetric positive definite.) All sets of one
+    level are split at once (vectorised), so the cost is O(cells x levels).
+
+    Parameters
+    ----------
+    cells : numpy.ndarray of bool, shape (rows, cols)
+    leaf : int
+        Sets of at most this many cells are not split (kept in row-major order); >= 1.
+    band : float
+        In [0, 0.5): how far from the middle of the side a separator line may lie.
+
+    Returns
+    -------
+    numpy.ndarray of int64
+        ``perm``: position k of the new order holds the row-major index ``perm[k]``.
+
+    Examples
+    --------
+    A 1 x 7 corridor: the middle cell is eliminated last, then the middle of each half.
+
+    >>> grid_nested_dissection(np.ones((1, 7), bool), leaf=1)
+    array([0, 2, 1, 4, 6, 5, 3])
+    """
+    cells = _bool_grid(cells, 'cells')
+    if int(leaf) != leaf or leaf < 1:
+        raise ValueError(f'leaf must be a positive integer, got {leaf}')
+    if not (0.0 <= band < 0.5):
+        raise ValueError(f'band must lie in [0, 0.5), got {band}')
+    rr, cc = (v.astype(np.int32) for v in np.nonzero(cells))
+    n = rr.size
+    start = np.zeros(n, np.int64)      # first position of the range owned by each cell's set
+    active = np.arange(n)
+    node = np.zeros(n, np.int64)       # set of each active cell, 0..sets-1 at this level
+    sets = 1 if n else 0
+    big = np.iinfo(np.int32).max
+    while active.size:
+        r, c = rr[active], cc[active]
+        count = np.bincount(node, minlength=sets)
+        rmin = np.full(sets, big, np.int32)
+        rmax = np.full(sets, -1, np.int32)
+        cmin = np.full(sets, big, np.int32)
+        cmax = np.full(sets, -1, np.int32)
+        np.minimum.at(rmin, node, r)
+        np.maximum.at(rmax, node, r)
+        np.minimum.at(cmin, node, c)
+        np.maximum.at(cmax, node, c)
+        by_row = (rmax - rmin) >= (cmax - cmin)     # cut across the longer side
+        length = np.where(by_row, rmax - rmin, cmax - cmin) + 1
+        coord = np.where(by_row[node], r - rmin[node], c - cmin[node])
+        offset = np.concatenate(([0], np.cumsum(length)[:-1]))
+        total = int(length.sum())
+        on_line = np.bincount(offset[node] + coord, minlength=total)   # cells per line
+        owner = np.repeat(np.arange(sets), length)
+        pos = np.arange(total) - offset[owner]
+        span = length[owner] - 1
+        allowed = (pos >= np.floor(band * span)) & (pos <= np.ceil((1.0 - band) * span))
+        score = np.where(allowed, on_line * (2.0 * total + 2.0) + np.abs(pos - span / 2.0), np.inf)
+        best = np.minimum.reduceat(score, offset)
+        hit = np.flatnonzero(score == best[owner])
+        first_owner, first = np.unique(owner[hit], return_index=True)
+        line = np.zeros(sets, np.int64)
+        line[first_owner] = pos[hit[first]]
+        side = np.where(coord < line[node], 0, np.where(coord > line[node], 1, 2))
+        side[(count <= leaf)[node]] = 2                      # a leaf: done as a whole
+        n_low = np.bincount(node[side == 0], minlength=sets)
+        n_high = np.bincount(node[side == 1], minlength=sets)
+        start[active] += np.where(side == 1, n_low[node],
+                                  np.where(side == 2, n_low[node] + n_high[node], 0))
+        more = side < 2
+        child = 2 * node[more] + side[more]
+        present = np.zeros(2 * sets, bool)
+        present[child] = True
+        node = (np.cumsum(present) - 1)[child]
+        sets = int(present.sum())
+        active = active[more]
+    return np.argsort(start, kind='stable')
 
 
 def _sor(matrix, rhs, unknown, x0, tol, maxiter, omega, residuals, stats):
@@ -226,12 +376,12 @@ def _sor(matrix, rhs, unknown, x0, tol, maxiter, omega, residuals, stats):
 
 
 def _solve(kind, unknown, system, free, goal, *, fixed_one, method, tol, maxiter, omega,
-           residuals, stats, x0, permc_spec):
+           residuals, stats, x0, permc_spec, order=None):
     matrix, rhs, index = system
     start = time.perf_counter()
     info = {'method': method, 'unknowns': int(matrix.shape[0])}
     if method == 'direct':
-        x = _direct(matrix, rhs, permc_spec, info)
+        x = _direct(matrix, rhs, permc_spec, info, unknown, free, order)
         info.update(iterations=0, converged=True)
     else:
         if maxiter is None:
@@ -273,7 +423,7 @@ def _connected_to_any(free, seeds):
 
 def solve_dirichlet(free, goal, *, method: str = 'direct', tol: float = 1e-8, maxiter=None,
                     omega=None, residuals=None, stats=None, x0=None,
-                    permc_spec: str = 'MMD_AT_PLUS_A') -> np.ndarray:
+                    permc_spec: str = 'MMD_AT_PLUS_A', order=None) -> np.ndarray:
     """Harmonic potential ``p`` with p = 1 on the goal and p = 0 on obstacles and off the map.
 
     Parameters
@@ -303,7 +453,13 @@ def solve_dirichlet(free, goal, *, method: str = 'direct', tol: float = 1e-8, ma
     x0 : numpy.ndarray, optional
         SOR only: initial values on the grid (default 0).
     permc_spec : str
-        Direct only: SuperLU column ordering, applied symmetrically.
+        Direct only: SuperLU column ordering, applied symmetrically: one of
+        ``MMD_AT_PLUS_A`` (default), ``COLAMD``, ``MMD_ATA``, ``NATURAL``, or
+        ``GRID_ND`` (:func:`grid_nested_dissection`, then ``NATURAL``).
+    order : numpy.ndarray, optional
+        ``GRID_ND`` only: ``grid_nested_dissection(free)`` computed beforehand, so
+        that both fields of one map share it (restricted to each system's unknowns,
+        an order stays a valid nested dissection). Default: computed here.
 
     Returns
     -------
@@ -335,12 +491,12 @@ def solve_dirichlet(free, goal, *, method: str = 'direct', tol: float = 1e-8, ma
     unknown, system = _dirichlet_system(free, goal)
     return _solve('dirichlet', unknown, system, free, goal, fixed_one=goal, method=method, tol=tol,
                   maxiter=maxiter, omega=omega, residuals=residuals, stats=stats, x0=x0,
-                  permc_spec=permc_spec)
+                  permc_spec=permc_spec, order=order)
 
 
 def solve_neumann(free, goal, source, *, method: str = 'direct', tol: float = 1e-8, maxiter=None,
                   omega=None, residuals=None, stats=None, x0=None,
-                  permc_spec: str = 'MMD_AT_PLUS_A') -> np.ndarray:
+                  permc_spec: str = 'MMD_AT_PLUS_A', order=None) -> np.ndarray:
     """Harmonic potential ``phi`` with zero normal derivative at obstacles.
 
     ``phi = 0`` on ``goal``, ``phi = 1`` on ``source``; on every other free cell the
@@ -353,7 +509,7 @@ def solve_neumann(free, goal, source, *, method: str = 'direct', tol: float = 1e
         ``goal`` and ``source`` are non-empty, disjoint subsets of ``free``.
         Every free cell must be 4-connected to a goal or source cell, otherwise
         the problem is singular there and ``ValueError`` is raised.
-    method, tol, maxiter, omega, residuals, stats, x0, permc_spec
+    method, tol, maxiter, omega, residuals, stats, x0, permc_spec, order
         As in :func:`solve_dirichlet` (the SOR residual is of the Neumann system,
         diagonal = number of free neighbours).
 
@@ -393,7 +549,7 @@ def solve_neumann(free, goal, source, *, method: str = 'direct', tol: float = 1e
     unknown, system = _neumann_system(free, goal, source)
     return _solve('neumann', unknown, system, free, goal, fixed_one=source, method=method, tol=tol,
                   maxiter=maxiter, omega=omega, residuals=residuals, stats=stats, x0=x0,
-                  permc_spec=permc_spec)
+                  permc_spec=permc_spec, order=order)
 
 
 def default_neumann_source(free, goal) -> np.ndarray:
