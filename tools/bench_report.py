@@ -31,7 +31,7 @@ BENCHMARKS = {
     'loop': ['--repeat', '3'],
     'policy_step': ['--trials', '100'],
     'learning': [],
-    'multi_robot': [],
+    'multi_robot': ['--seeds', '0,1,2,3,4'],
 }
 
 
@@ -83,11 +83,22 @@ def render(res: dict) -> str:
     s = res.get('scaling')
     if s:
         ex = s.get('exponents', {})
-        ex_txt = ', '.join(f'{k} {v:.2f}' for k, v in ex.items() if v is not None)
-        big = s.get('largest', {})
-        rows.append(('Solver scaling (both fields)', f'fitted exponent of time vs unknowns: {ex_txt}; '
-                     + (f'{big.get("size")}: {fmt(big.get("seconds"), 1, " s")}' if big else ''),
-                     'exponent <= 1.3 (1024x1024)', met(s.get('target_met'))))
+        loc = s.get('local_exponents', {}).get('direct', [])
+        runs = s.get('runs', [])
+        direct = {r['size']: r['solve_s'] for r in runs if r.get('method') == 'direct' and r.get('size')}
+        wh = next((r for r in s.get('warehouse', []) if r.get('method') == 'direct'), None)
+        sizes = ', '.join(f'{n}x{n} {direct[n]:.1f} s' for n in sorted(direct) if n >= 512)
+        rows.append(('Solver scaling, both fields (benchmarks/scaling.py)',
+                     'fitted exponent of time vs free cells: ' + ', '.join(f'{k} **{v:.2f}**' if k == 'direct'
+                                                                          else f'{k} {v:.2f}' for k, v in ex.items()
+                                                                          if v is not None)
+                     + (f'; direct between consecutive sizes {", ".join(f"{x:.2f}" for x in loc)}' if loc else '')
+                     + f'; direct {sizes}'
+                     + (f'; warehouse 1000x1700 {wh["solve_s"]:.1f} s, descent {wh["descent_d"]:.6f} / '
+                        f'{wh["descent_n"]:.6f}' if wh else ''),
+                     'exponent <= 1.3; 1024x1024 solved; descent from every free cell',
+                     met(s.get('target_exponent_le_1_3_direct') and s.get('target_1024_both_fields_solved')
+                         and s.get('target_descent_everywhere_exact_methods'))))
     lp = res.get('loop')
     if lp:
         pe = lp['per_executor']
@@ -124,6 +135,10 @@ def render(res: dict) -> str:
             else:
                 parts.append(f'{n} robots: median per-seed ratio **{fmt(v["median_ratio_vs_1"])}** '
                              f'({", ".join(f"{x:.2f}" for x in v["per_seed_ratio_vs_1"])}; reached {v["reached"]})')
+        one = sm['1']['median_steps_per_s']
+        parts.append('loop rate (all robots) ' + ', '.join(f'{n}: {v["median_steps_per_s"]:.0f} steps/s'
+                                                          f' ({v["median_steps_per_s"] / one:.2f}x)'
+                                                          for n, v in sm.items()))
         rows.append(('Many robots, one learner: wall time to beat both pure policies', '; '.join(parts),
                      '2 robots <= 0.65x', met(mr['target_met'])))
     out = [BEGIN, '',

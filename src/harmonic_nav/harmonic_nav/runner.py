@@ -352,6 +352,9 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
         rec_args = [a for r in rec_args for a in ('-p', r)]
     # DDS stays on this machine unless the user says otherwise (README: running across machines)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    # Fast DDS publishes from the caller's thread: with its default (asynchronous: a flow-controller
+    # thread sends) the lockstep loop between node processes ran 340 steps/s instead of 448 (one robot)
+    os.environ.setdefault('RMW_FASTRTPS_PUBLICATION_MODE', 'SYNCHRONOUS')
     ctx = Context()
     init_kwargs = {'context': ctx, 'args': ['hnav'] + ros_args}
     if domain_id is not None:
