@@ -40,9 +40,11 @@ def measure(env_name: str, n_goals: int, domain_id: int) -> dict:
     field = next(n for n in graph.nodes if isinstance(n, FieldNode))
     pub = graph.collector.create_publisher(PoseStamped, qos.GOAL_POSE, qos.RELIABLE)
     latencies, solves = [], []
+    shape = None
     try:
         if not graph.spin_until(lambda: policy.controller is not None and pub.get_subscription_count() > 0, 60):
             raise RuntimeError('the graph did not come up')
+        shape = list(field.omap.shape)          # the managed field node drops its map at cleanup
         for goal in GOALS[env_name][:n_goals]:
             before = policy.controller
             msg = PoseStamped()
@@ -60,7 +62,6 @@ def measure(env_name: str, n_goals: int, domain_id: int) -> dict:
                   f'(field solve {solves[-1] * 1e3:.0f} ms)', file=sys.stderr)
     finally:
         graph.shutdown()
-    shape = list(field.omap.shape)
     return {'env': env_name, 'grid': shape, 'goals': len(latencies),
             'latency_ms': {'median': round(1e3 * float(np.median(latencies)), 1), 'max': round(1e3 * max(latencies), 1),
                            'all': [round(1e3 * x, 1) for x in latencies]},
