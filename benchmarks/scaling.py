@@ -61,26 +61,15 @@ from harmonic_field.fields import (HarmonicFields, compute_fields, descent_direc
 from harmonic_field.laplace import UNDERFLOW_LEVEL  # noqa: E402
 from harmonic_field.maps import OccupancyMap, load_map  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from solver import two_room_occupancy  # noqa: E402  (the layout benchmarks/solver.py times, scaled)
+
 METHODS = ('direct', 'grid_nd', 'sor', 'amg')
 TWO_ROOM_RES = 0.05
 WAREHOUSE_ROBOT_RADIUS = 0.2
 
 
 # ----------------------------------------------------------------------------- maps
-
-
-def two_room_occupancy(rows, cols):
-    """OccupancyGrid values of the scaled two-room layout (the one of benchmarks/solver.py)."""
-    data = np.zeros((rows, cols), np.int8)
-    data[[0, -1], :] = 100
-    data[:, [0, -1]] = 100
-    thick = max(2, cols // 64)
-    mid = cols // 2
-    data[:, mid - thick // 2:mid - thick // 2 + thick] = 100
-    door = max(4, rows // 8)
-    lo = rows // 2 - door // 2
-    data[lo:lo + door, mid - thick // 2:mid - thick // 2 + thick] = 0
-    return data
 
 
 def load_case(spec):

@@ -49,9 +49,10 @@ def learner_config(env: Environment, learner: str = 'harmonic') -> LearnerConfig
 
 def free_start_cells(world: World) -> int:
     """How many cells a learning trial may start in (each robot needs one to start from)."""
+    from mixing_policy.session import start_cell_mask
+
     from .headless import grid_info
-    g, cp = grid_info(world), world.controller_params
-    return int((g.free & ~g.goal & (g.clearance > cp.margin + g.resolution)).sum())
+    return int(start_cell_mask(grid_info(world), world.controller_params.margin).sum())
 
 
 def run_spec(env: Environment, cfg: SessionConfig, lcfg: LearnerConfig, via: str, learner: str = 'harmonic',

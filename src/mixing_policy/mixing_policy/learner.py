@@ -260,14 +260,19 @@ class HarmonicLearner:
             num = (gp @ a) * g.sum(1) - (g @ a) * gp.sum(1)
             k = np.clip(k + lr * np.sign(num), 0.0, 1.0)
             lr *= 0.6
-        # the values with the network's own torch features: Q(s, k) is the same number, to the last bit,
-        # wherever it is evaluated (update targets, tests, the k map)
+        return self._best_of(torch.from_numpy(k), a_t, pos)
+
+    def _best_of(self, k: torch.Tensor, a: torch.Tensor, pos) -> tuple[float, float]:
+        """The best ascent end point, cross-checked on the dense k grid: (k*, Q(s, k*)).
+
+        The values come from the network's own torch features, so Q(s, k) is the same number, to the
+        last bit, wherever it is evaluated (update targets, tests, the k map).
+        """
         with torch.no_grad():
-            k_t = torch.from_numpy(k)
-            q_asc = self.net.k_features(k_t) @ a_t
+            q_asc = self.net.k_features(k) @ a
             i = int(torch.argmax(q_asc))
-            k_asc, q_best = float(k_t[i]), float(q_asc[i])
-            q_dense = self._dense_psi @ a_t
+            k_asc, q_best = float(k[i]), float(q_asc[i])
+            q_dense = self._dense_psi @ a
             j = int(torch.argmax(q_dense))
         self.stats['inversions'] += 1
         if float(q_dense[j]) > q_best + 1e-9:
@@ -288,17 +293,7 @@ class HarmonicLearner:
                 k += lr * torch.sign(grad)       # sign ascent with a halving step: bisects onto the peak
                 k.clamp_(0.0, 1.0)
             lr *= 0.6
-        with torch.no_grad():
-            q_asc = self.net.k_features(k) @ a
-            i = int(torch.argmax(q_asc))
-            k_asc, q_best = float(k[i]), float(q_asc[i])
-            q_dense = self._dense_psi @ a
-            j = int(torch.argmax(q_dense))
-        self.stats['inversions'] += 1
-        if float(q_dense[j]) > q_best + 1e-9:
-            self.stats['inversion_disagreements'] += 1
-            k_asc, q_best = float(self._dense[j]), float(q_dense[j])
-        return k_asc, q_best + self.v0(pos)
+        return self._best_of(k.detach(), a, pos)
 
     def greedy_batch(self, states: np.ndarray) -> np.ndarray:
         """Greedy k for many states at once, shape (N, 4) = x, y, vx, vy in metres and m/s (same method)."""

@@ -148,8 +148,6 @@ class PolicyNode(ManagedNode):
     # one robot: its link's state under the names the single-robot node always had
     cmd_pub = property(lambda self: self.links[0].cmd_pub)
     start_pub = property(lambda self: self.links[0].start_pub)
-    in_trial = property(lambda self: self.links[0].in_trial)
-    requested = property(lambda self: self.links[0].requested)
 
     def configure(self) -> None:
         self.links = [RobotLink(self, i, ns) for i, ns in enumerate(self.namespaces)]

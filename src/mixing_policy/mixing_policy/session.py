@@ -88,6 +88,11 @@ class GridInfo:
         return -float(d) / self.v_max if math.isfinite(d) else 0.0
 
 
+def start_cell_mask(grid: GridInfo, margin: float) -> np.ndarray:
+    """Cells a learning trial may start in: free, not goal, clearance above ``margin`` + one cell."""
+    return grid.free & ~grid.goal & (grid.clearance > margin + grid.resolution)
+
+
 class LearningSession:
     """Trial schedule + harmonic learner + PD controller for one run."""
 
@@ -114,8 +119,7 @@ class LearningSession:
         self.primitive = isinstance(self.learner, PrimitiveLearner)
         cp = controller.params
         # random starts: free, non-goal cells with some clearance; speed inside the braking envelope
-        ok = grid.free & ~grid.goal & (grid.clearance > cp.margin + grid.resolution)
-        self.start_cells = np.argwhere(ok)
+        self.start_cells = np.argwhere(start_cell_mask(grid, cp.margin))
         if len(self.start_cells) == 0:
             raise ValueError('no free cell far enough from the walls to start a trial')
         if self.robots > len(self.start_cells):
