@@ -18,9 +18,9 @@ robot_sim:
     clock_mode: lockstep
 mixing_policy:
   ros__parameters:
-    v_max: 1.0
-    kp: 3.0
+    v_max: 0.0          # m/s; 0 = no cap: |a| <= a_max is the only dynamical constraint (the paper's)
+    kp: 8.0
     brake_fraction: 0.8
     margin: 0.1
-    governor: directional
+    governor: streamline
     starts: [2.0, 1.5, 6.0, 5.0, 4.0, 11.0, 12.8, 11.0, 20.0, 10.5]

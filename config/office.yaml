@@ -17,9 +17,9 @@ robot_sim:
     clock_mode: lockstep
 mixing_policy:
   ros__parameters:
-    v_max: 1.0
-    kp: 3.0
+    v_max: 0.0          # m/s; 0 = no cap: |a| <= a_max is the only dynamical constraint (the paper's)
+    kp: 8.0
     brake_fraction: 0.8
     margin: 0.1
-    governor: directional
+    governor: streamline
     starts: [3.0, 3.0, 10.0, 9.0, 22.0, 6.0, 4.0, 22.0, 12.0, 16.0, 23.0, 23.0]

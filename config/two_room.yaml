@@ -18,9 +18,9 @@ robot_sim:
     clock_mode: lockstep
 mixing_policy:
   ros__parameters:
-    v_max: 1.0
-    kp: 3.0
+    v_max: 0.0          # m/s; 0 = no cap: |a| <= a_max is the only dynamical constraint (the paper's)
+    kp: 8.0
     brake_fraction: 0.8
     margin: 0.1
-    governor: directional
+    governor: streamline
     starts: [2.0, 2.0, 6.0, 10.5, 9.0, 4.0, 16.0, 2.0, 17.0, 11.0, 24.0, 11.0]

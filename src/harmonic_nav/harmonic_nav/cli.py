@@ -44,9 +44,25 @@ def _parse_overrides(items: list[str]) -> dict[str, dict]:
     return out
 
 
+def _file_overrides(paths: list[str]) -> dict[str, dict]:
+    """``--params-file`` files as {node: {name: value}} (a ``/**`` section applies to every node)."""
+    from pathlib import Path
+
+    from .envs import NODES, read_params_file
+    out: dict[str, dict] = {}
+    for path in paths or []:
+        doc = read_params_file(Path(path))
+        for section, values in doc.items():
+            for node in (NODES if section == '/**' else (section.lstrip('/'),)):
+                out.setdefault(node, {}).update(values)
+    return out
+
+
 def _environment(args):
     from .envs import custom_environment, load_environment, parse_starts, parse_xy
-    overrides = _parse_overrides(getattr(args, 'param', []))
+    overrides = _file_overrides(getattr(args, 'params_file', []))
+    for node, values in _parse_overrides(getattr(args, 'param', [])).items():
+        overrides.setdefault(node, {}).update(values)
     starts = parse_starts(args.starts) if getattr(args, 'starts', None) else None
     goal = parse_xy(args.goal, 'goal') if getattr(args, 'goal', None) else None
     if args.map:
@@ -67,6 +83,8 @@ def _env_cli_args(args, starts: bool = True) -> list[str]:
     out = ['--env', args.env] if args.env else ['--map', args.map, '--goal', args.goal]
     if starts and getattr(args, 'starts', None):
         out += ['--starts', args.starts]
+    for item in getattr(args, 'params_file', []):
+        out += ['--params-file', item]
     for item in args.param:
         out += ['-p', item]
     return out
@@ -128,6 +146,27 @@ def cmd_eval(args) -> int:
         print(f'mean time to goal {mean:.2f} s, {out["crashes"]} crashes' if mean is not None
               else f'no start reached the goal, {out["crashes"]} crashes')
     return 0 if out['reached'] == len(results) else 1
+
+
+def cmd_headroom(args) -> int:
+    """Per star: a physical lower bound, both pure controllers, the best constant k, the learned policy."""
+    from .headless import check_starts
+    from .headroom import headroom, markdown
+    env = _environment(args)
+    world = _world(env)
+    starts = env.starts
+    if not starts or (args.map and not args.starts):
+        starts = _random_starts(world, 5, args.seed)
+        world.env = env = env.with_overrides('mixing_policy', starts=[float(c) for xy in starts for c in xy])
+    check_starts(world, starts)
+    if args.run and not Path(args.run).is_dir():
+        _die(f'run directory {args.run} does not exist')
+    try:
+        doc = headroom(world, starts, Path(args.run) if args.run else None)
+    except ValueError as exc:
+        _die(str(exc))
+    print(json.dumps(doc) if args.json else markdown(doc))
+    return 0
 
 
 def cmd_field(args) -> int:
@@ -470,6 +509,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument('--goal', help='goal X,Y in metres (map frame)')
         if starts:
             p.add_argument('--starts', help='start positions X,Y;X,Y;... (default: the environment\'s stars)')
+        p.add_argument('--params-file', action='append', default=[], metavar='FILE',
+                       help='a ROS 2 parameters file laid over the environment (repeatable; -p wins), e.g. '
+                            'config/cruise/cruise.yaml for the cruise-capped setup')
         p.add_argument('-p', '--param', action='append', default=[], metavar='NODE:NAME:=VALUE',
                        help='override a node parameter, as in --ros-args -p (repeatable)')
         p.add_argument('--seed', type=int, default=0, help='seed (random starts on a --map without --starts)')
@@ -482,6 +524,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--headless', action='store_true', help='the ROS-free cores in one loop')
     p.add_argument('--processes', action='store_true', help='each node in its own process')
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser('headroom', help='per star: lower bound, both pure controllers, best constant k, learned')
+    env_args(p)
+    p.add_argument('--run', help='a run directory (runs/<name>) whose last evaluation fills the learned column')
+    p.set_defaults(func=cmd_headroom)
 
     p = sub.add_parser('field', help='solve both fields and check them')
     env_args(p, starts=False)

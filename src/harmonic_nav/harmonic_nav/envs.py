@@ -98,7 +98,7 @@ def yaml_value(value: Any) -> str:
     return str(value)
 
 
-def _read_params_file(path: Path) -> dict[str, dict[str, Any]]:
+def read_params_file(path: Path) -> dict[str, dict[str, Any]]:
     try:
         doc = yaml.safe_load(path.read_text())
     except OSError as exc:
@@ -117,7 +117,7 @@ def _read_params_file(path: Path) -> dict[str, dict[str, Any]]:
 
 def resolve(params_file: Path | None, overrides: dict[str, dict[str, Any]], name: str) -> Environment:
     base = node_defaults()
-    from_file = _read_params_file(params_file) if params_file else {}
+    from_file = read_params_file(params_file) if params_file else {}
     common = from_file.get('/**', {})
     params: dict[str, dict[str, Any]] = {}
     for node in NODES:

@@ -52,9 +52,10 @@ def build_world(env: Environment) -> World:
     sim_params = SimParams(dt=float(sp['dt']), a_max=float(sp['a_max']), robot_radius=float(sp['robot_radius']),
                            goal_radius=float(sp['goal_radius']), max_steps=int(sp['max_steps']))
     blocked = inflate(obstacle_mask(omap), sim_params.robot_radius, omap.resolution)
-    cparams = ControllerParams(v_max=float(pp['v_max']), a_max=float(pp['a_max']), kp=float(pp['kp']),
-                               brake_fraction=float(pp['brake_fraction']), margin=float(pp['margin']),
-                               governor=pp['governor'], dt=float(pp['dt']))
+    try:
+        cparams = ControllerParams.from_mapping(pp)
+    except ValueError as exc:
+        raise EnvError(f'mixing_policy: {exc}') from None
     return World(env, omap, fields, blocked, sim_params, cparams)
 
 
@@ -112,7 +113,7 @@ def evaluate(world: World, k: float, starts=None, *, record: bool = False) -> li
 def grid_info(world: World) -> GridInfo:
     f = world.fields
     return GridInfo(f.dir_dirichlet, f.dir_neumann, f.clearance, world.omap.resolution, world.omap.origin,
-                    world.controller_params.v_max)
+                    world.controller_params.v_max, world.controller_params.a_max)
 
 
 def build_session(world: World, cfg: SessionConfig, learner_cfg: LearnerConfig | None = None,

@@ -62,7 +62,8 @@ def run_spec(env: Environment, cfg: SessionConfig, lcfg: LearnerConfig, via: str
             'goal': list(env.goal),
             'stars': [list(s) for s in env.starts], 'session': asdict(cfg), 'hyperparameters': lcfg.as_dict(),
             'controller': {k: env.params['mixing_policy'][k] for k in
-                           ('v_max', 'a_max', 'kp', 'brake_fraction', 'margin', 'governor', 'dt')},
+                           ('v_max', 'a_max', 'kp', 'brake_fraction', 'margin', 'governor', 'dt',
+                                                   'lat_fraction', 'lookahead_points')},
             'via': via}
 
 

@@ -84,7 +84,7 @@ __all__ = [
     'mixed_direction',
 ]
 
-GOVERNOR_MODES = ('directional', 'isotropic', 'off')
+GOVERNOR_MODES = ('streamline', 'directional', 'isotropic', 'off')
 """Allowed values of ``ControllerParams.governor``."""
 
 MIN_MIX_NORM = 1e-2
@@ -107,7 +107,8 @@ class ControllerParams:
     Parameters
     ----------
     v_max : float
-        Cruise speed in m/s, the reference speed far from walls. ``v_max > 0``.
+        Speed cap in m/s; ``0`` (the default) means **no cap**, the paper's dynamics, where ``|a| <= a_max``
+        is the only constraint. ``v_max >= 0``, finite.
     a_max : float
         Acceleration bound in m/s^2; must equal the simulator's. ``a_max > 0``.
     kp : float
@@ -118,8 +119,16 @@ class ControllerParams:
     margin : float
         Distance in metres the governor keeps from the first non-free cell. ``margin >= 0``.
     governor : str
-        Speed envelope of the reference: ``'directional'`` (braking distance along ``u``),
-        ``'isotropic'`` (along the clearance, the calibration prototype) or ``'off'`` (``v_max``).
+        Speed envelope of the reference: ``'streamline'`` (the default: braking and cornering along the
+        streamline the mixed field will take, then the directional slide at walls), ``'directional'``
+        (braking distance along the straight ray ``u``), ``'isotropic'`` (along the clearance, the
+        calibration prototype) or ``'off'`` (``v_max``; needs a cap).
+    lat_fraction : float
+        Streamline envelope: the lateral acceleration ``|v|^2 kappa`` it plans for in a turn of curvature
+        ``kappa``, as a fraction of ``a_max``. ``0 < lat_fraction <= 1``.
+    lookahead_points : int
+        Streamline envelope: most samples of the streamline integrated ahead (the step grows with the
+        braking distance, never below half a cell). ``4 <= lookahead_points <= 1000``.
     safety_filter : bool
         One-step look-ahead that overrides the PD command with braking whenever straight-line braking from
         the next state could no longer stop before a non-free cell (see the module notes).
@@ -134,20 +143,22 @@ class ControllerParams:
     >>> ControllerParams(governor='fast')  # doctest: +ELLIPSIS
     Traceback (most recent call last):
         ...
-    ValueError: ControllerParams.governor = 'fast' is out of range; allowed: one of ('directional', ...)
+    ValueError: ControllerParams.governor = 'fast' is out of range; allowed: one of ('streamline', ...)
     """
 
-    v_max: float = 1.0
+    v_max: float = 0.0
     a_max: float = 1.0
-    kp: float = 3.0
+    kp: float = 8.0
     brake_fraction: float = 0.8
     margin: float = 0.1
-    governor: str = 'directional'
+    governor: str = 'streamline'
     safety_filter: bool = True
     dt: float = 0.1
+    lat_fraction: float = 0.6
+    lookahead_points: int = 40
 
     def __post_init__(self):
-        _check_real('v_max', self.v_max, lambda v: v > 0, 'v_max > 0')
+        _check_real('v_max', self.v_max, lambda v: v >= 0, 'v_max >= 0 (0 = no cap)')
         _check_real('a_max', self.a_max, lambda v: v > 0, 'a_max > 0')
         _check_real('kp', self.kp, lambda v: v > 0, 'kp > 0')
         _check_real('brake_fraction', self.brake_fraction, lambda v: 0 < v <= 1,
@@ -160,6 +171,30 @@ class ControllerParams:
         if self.governor not in GOVERNOR_MODES:
             raise ValueError(f'ControllerParams.governor = {self.governor!r} is out of range; '
                              f'allowed: one of {GOVERNOR_MODES}')
+        if self.governor == 'off' and self.v_max == 0:
+            raise ValueError("ControllerParams.governor = 'off' needs a speed cap; allowed: v_max > 0 with it")
+        _check_real('lat_fraction', self.lat_fraction, lambda v: 0 < v <= 1, '0 < lat_fraction <= 1')
+        if isinstance(self.lookahead_points, bool) or not isinstance(self.lookahead_points, numbers.Integral) \
+                or not 4 <= self.lookahead_points <= 1000:
+            raise ValueError(f'ControllerParams.lookahead_points = {self.lookahead_points!r} is out of range; '
+                             'allowed: integer 4 <= lookahead_points <= 1000')
+
+    @classmethod
+    def from_mapping(cls, values) -> 'ControllerParams':
+        """The controller's settings out of a parameter mapping (the policy node's, or an environment's):
+        every field of this class present in ``values``, the defaults for the rest."""
+        from dataclasses import fields as _fields
+        kw = {}
+        for f in _fields(cls):
+            if f.name in values:
+                v = values[f.name]
+                kw[f.name] = v if isinstance(v, (str, bool)) or f.name == 'lookahead_points' else float(v)
+        return cls(**kw)
+
+    @property
+    def speed_cap(self) -> float:
+        """The cap in m/s: ``v_max``, or infinity where ``v_max == 0`` (no cap)."""
+        return math.inf if self.v_max == 0 else float(self.v_max)
 
 
 class ControlInfo(NamedTuple):
@@ -436,8 +471,10 @@ class MixedController:
     >>> cl = np.ones((3, 20), np.float32)
     >>> ctl = MixedController(FieldSampler(d, d, cl, 0.2, (0.0, 0.0)), ControllerParams())
     >>> acc, info = ctl.command([0.5, 0.3], [0.0, 0.0], 0.3)
-    >>> acc.round(12).tolist(), info.mode, info.speed_limit   # kp * v_max = 3, clipped to a_max = 1
-    ([1.0, 0.0], 'track', 1.0)
+    >>> acc.round(12).tolist(), info.mode   # no cap: the reference leads |v| by a_max (1/kp + 2 dt)
+    ([1.0, 0.0], 'track')
+    >>> round(info.speed_limit, 6)
+    0.325
     """
 
     def __init__(self, sampler, params=None):
@@ -451,7 +488,12 @@ class MixedController:
         self._bfa2 = 2.0 * p.brake_fraction * p.a_max
         # Look-ahead reserve: the extra distance of the last, partial braking step, plus a hair.
         self._reserve = p.a_max * p.dt * p.dt / 8.0 + 2.0 * PATH_TOL_CELLS * sampler.resolution
-        self._u_cap = p.v_max * p.v_max / self._bfa2 + p.margin
+        self._cap = p.speed_cap
+        self._diag = math.hypot(sampler._rows, sampler._cols) * sampler.resolution + 1.0
+        self._alat = p.lat_fraction * p.a_max
+        # the PD saturates (|kp (s u - v)| >= a_max along v) once the reference is this much above |v|:
+        # the streamline envelope need not look further ahead than the braking distance of |v| + probe
+        self._probe = p.a_max * (1.0 / p.kp + 2.0 * p.dt)
 
     @property
     def params(self):
@@ -484,31 +526,122 @@ class MixedController:
         ddx, ddy, dnx, dny, clr = smp._sample_xy(px, py)
         ux, uy, k_used = _mix_xy(ddx, ddy, dnx, dny, k, MIN_MIX_NORM)
         mode = p.governor
+        ffx = ffy = 0.0
         if ux == 0.0 and uy == 0.0:
             rx = ry = s = 0.0
+        elif mode == 'streamline':
+            sp = math.hypot(vx, vy)
+            # A command is held for dt: both envelopes plan to reach each limit one step of travel early.
+            lead = sp * p.dt
+            cap = self._streamline_speed(px, py, ux, uy, k_used, sp, lead)
+            rx, ry, s = self._directional_ref(px, py, ux, uy, cap, self._reserve + lead)
         elif mode == 'directional':
-            rx, ry, s = self._directional_ref(px, py, ux, uy)
+            rx, ry, s = self._directional_ref(px, py, ux, uy, self._cap)
         else:
             if mode == 'isotropic':
-                s = min(p.v_max, math.sqrt(self._bfa2 * max(clr - p.margin, 0.0)))
+                s = min(self._cap, math.sqrt(self._bfa2 * max(clr - p.margin, 0.0)))
             else:
                 s = p.v_max
             rx = s * ux
             ry = s * uy
-        ax, ay = _clip(p.kp * (rx - vx), p.kp * (ry - vy), p.a_max)
+        ax, ay = _clip(p.kp * (rx - vx) + ffx, p.kp * (ry - vy) + ffy, p.a_max)
         action = 'track'
         if p.safety_filter and not self._safe(px, py, vx, vy, ax, ay):
             ax, ay, action = self._override(px, py, vx, vy, ax, ay)
         return np.array([ax, ay]), ControlInfo(k_used, np.array([rx, ry]), s, action)
 
-    def _directional_ref(self, px, py, ux, uy):
-        """Reference velocity of the directional envelope: (rx, ry, |v_ref|)."""
+    def streamline_speed(self, pos, vel, k):
+        """The speed the streamline envelope allows at (``pos``, ``vel``) under ``k`` (m/s; see
+        :meth:`_streamline_speed`), before the slide at walls."""
+        px, py = _vec2(pos, 'pos')
+        vx, vy = _vec2(vel, 'vel')
+        ddx, ddy, dnx, dny, _ = self._sampler._sample_xy(px, py)
+        ux, uy, k_used = _mix_xy(ddx, ddy, dnx, dny, _check_k(k), MIN_MIX_NORM)
+        if ux == 0.0 and uy == 0.0:
+            return 0.0
+        sp = math.hypot(vx, vy)
+        return self._streamline_speed(px, py, ux, uy, k_used, sp, sp * (1.0 / self._params.kp + self._params.dt))
+
+    def _streamline_speed(self, px, py, ux, uy, k, speed, lead=0.0):
+        """Braking and cornering envelope along the streamline of the mixed field (k held) from (px, py).
+
+        The streamline is integrated ahead (Euler, step ``h``) and the reference speed is the largest
+        ``s`` from which braking at ``bf a_max`` meets every speed limit ahead of it:
+        ``s^2 <= v_lim(sigma)^2 + 2 bf a_max sigma`` for every arc length ``sigma``, with
+        ``v_lim^2 = lat_fraction a_max / kappa`` at a turn of curvature ``kappa`` (the turning angle between
+        two steps over ``h``), ``v_lim = 0`` at ``margin`` before a non-free cell the streamline would
+        enter and cannot slide past (it slides along the face, as the reference does), and no limit
+        inside the goal (where both directions are zero; a vanishing mix elsewhere is moved off by
+        Appendix B). The look-ahead ends where no limit further on
+        can bind (``2 bf a_max sigma >= s^2``), at most ``lookahead_points`` steps ahead, and it never
+        looks beyond the braking distance of ``min(cap, |v| + probe)``: a reference that far above the
+        current speed saturates the PD anyway. Every limit is planned ``lead`` metres early (the PD's lag).
+        """
+        p = self._params
+        smp = self._sampler
+        free = smp._free
+        rows, cols = smp._rows, smp._cols
+        ox, oy, inv = smp._ox, smp._oy, smp._inv_res
+        res = smp._res
+        bfa2 = self._bfa2
+        alat = self._alat
+        margin = p.margin + lead
+        s_hi = min(self._cap, speed + self._probe)
+        s2 = s_hi * s_hi
+        reach = s2 / bfa2 + margin + res
+        n = p.lookahead_points
+        h = max(0.5 * res, reach / n)
+        x, y, dx, dy = px, py, ux, uy
+        sigma = 0.0
+        for _ in range(n):
+            nx_, ny_ = x + h * dx, y + h * dy
+            c = math.floor((nx_ - ox) * inv)
+            r = math.floor((ny_ - oy) * inv)
+            if not (0 <= r < rows and 0 <= c < cols and free[r, c]):
+                # slide along the face the step would cross (as the directional reference does)
+                moved = False
+                for sx, sy in ((dx, 0.0), (0.0, dy)):
+                    l = abs(sx + sy)
+                    if l < 1e-9:
+                        continue
+                    tx, ty = x + h * sx / l, y + h * sy / l
+                    tc = math.floor((tx - ox) * inv)
+                    tr = math.floor((ty - oy) * inv)
+                    if 0 <= tr < rows and 0 <= tc < cols and free[tr, tc]:
+                        nx_, ny_, moved = tx, ty, True
+                        break
+                if not moved:
+                    stop2 = bfa2 * max(sigma - margin, 0.0)
+                    return math.sqrt(min(s2, stop2))
+            sigma += h
+            ddx, ddy, dnx, dny, _ = smp._sample_xy(nx_, ny_)
+            ex, ey, _k = _mix_xy(ddx, ddy, dnx, dny, k, MIN_MIX_NORM)
+            if ex == 0.0 and ey == 0.0:         # a free point with no direction: inside the goal
+                break                           # (no stop required there)
+            cosang = dx * ex + dy * ey
+            if cosang < 1.0:
+                ang = math.acos(max(cosang, -1.0))
+                if ang > 1e-6:
+                    # the turn happens over the step just taken: its limit holds from sigma - h on
+                    lim2 = alat * h / ang + bfa2 * max(sigma - h - lead, 0.0)
+                    if lim2 < s2:
+                        s2 = lim2
+            if bfa2 * (sigma - lead) >= s2:
+                break
+            x, y, dx, dy = nx_, ny_, ex, ey
+        return math.sqrt(s2)
+
+    def _directional_ref(self, px, py, ux, uy, cap, slack=0.0):
+        """Reference velocity of the directional envelope under the speed ``cap``: (rx, ry, |v_ref|);
+        it brakes to stop ``margin + slack`` before the wall."""
         p = self._params
         grid = self._sampler._grid
-        dist, face = grid._ray_hit(px, py, ux, uy, self._u_cap)
+        margin = p.margin + slack
+        reach = min(cap * cap / self._bfa2 + margin, self._diag)   # no ray on the map is longer
+        dist, face = grid._ray_hit(px, py, ux, uy, reach)
         if face < 0:                       # nothing within braking range along u
-            return p.v_max * ux, p.v_max * uy, p.v_max
-        s_u = min(p.v_max, math.sqrt(self._bfa2 * max(dist - p.margin, 0.0)))
+            return cap * ux, cap * uy, cap
+        s_u = min(cap, math.sqrt(self._bfa2 * max(dist - margin, 0.0)))
         # Slide candidate: split u at the (axis-aligned) face it hits first into the approach part
         # (normal to the face) and the part along the face; brake only the approach.
         if face == 0:
@@ -517,11 +650,11 @@ class MixedController:
             un, tx, ty = uy, ux, 0.0
         c = abs(un)
         lt = abs(tx + ty)
-        if lt < 1e-9 or s_u >= p.v_max:
+        if lt < 1e-9 or s_u >= cap:
             return s_u * ux, s_u * uy, s_u
-        vn = min(p.v_max * c, math.sqrt(self._bfa2 * max(dist * c - p.margin, 0.0)))
-        dist_t = grid._ray_xy(px, py, tx / lt, ty / lt, self._u_cap)
-        vt = min(p.v_max * lt, math.sqrt(self._bfa2 * max(dist_t - p.margin, 0.0)))
+        vn = min(cap * c, math.sqrt(self._bfa2 * max(dist * c - margin, 0.0)))
+        dist_t = grid._ray_xy(px, py, tx / lt, ty / lt, reach)
+        vt = min(cap * lt, math.sqrt(self._bfa2 * max(dist_t - margin, 0.0)))
         if vt * lt + vn * c <= s_u:        # progress along u: sliding does not help
             return s_u * ux, s_u * uy, s_u
         if face == 0:

@@ -7,9 +7,9 @@ one input is ``phi(s) (outer) psi(k)`` and
 
     Q(s, k) = V0(s) + sum_ij W[i, j] phi_i(s) psi_j(k)
 
-``V0(s) = -d_geo(s) / v_max`` is a fixed, admissible baseline: no policy reaches the goal faster
-than the geodesic distance at top speed, so initial values are optimistic but bounded, and the
-network only learns the (negative) excess time. The greedy k is found by network inversion: gradient
+``V0(s)`` is a fixed, optimistic baseline: minus the least time to cover the geodesic distance from
+rest with ``|a| <= a_max`` (:class:`mixing_policy.session.GridInfo`), so initial values are optimistic
+but bounded, and the network only learns the (negative) excess time. The greedy k is found by network inversion: gradient
 ascent on k from several starting points, clamped to [0, 1], cross-checked against a dense grid of k
 (the better of the two wins; disagreements are counted). Learning is Watkins-style Q(lambda) over
 decisions taken every ``decision_steps`` control steps (semi-MDP: the reward of a decision is minus
@@ -35,7 +35,7 @@ class LearnerConfig:
     n_y: int = 6
     """RBF centres along y (over the map's height)."""
     n_v: int = 3
-    """RBF centres per velocity axis (over [-v_max, v_max])."""
+    """RBF centres per velocity axis (over [-v_scale, v_scale], the reachable speed, see GridInfo)."""
     n_k: int = 5
     """RBF centres along k (over [0, 1])."""
     width: float = 0.75
@@ -115,7 +115,8 @@ def _centres(n: int, lo: float, hi: float) -> torch.Tensor:
 class RBFQNetwork(nn.Module):
     """Q(s, k) with a normalised radial-basis hidden layer on a product grid and a linear output.
 
-    Inputs are normalised: x, y in [0, 1] over the map, vx, vy in [-1, 1] (units of v_max), k in [0, 1].
+    Inputs are normalised: x, y in [0, 1] over the map, vx, vy in [-1, 1] (units of the reachable speed
+    ``v_scale``), k in [0, 1].
     """
 
     def __init__(self, cfg: LearnerConfig, n_out: int | None = None):

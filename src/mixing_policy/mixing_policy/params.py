@@ -8,18 +8,24 @@ from .learner import LearnerConfig, config_docs
 PARAMS = (
     ParamSpec('k', 0.0, 'Mixing coefficient of the fixed policy (eval, idle): 0 = Dirichlet, 1 = Neumann.',
               range=(0.0, 1.0)),
-    ParamSpec('v_max', 1.0, 'Cruise speed the PD controller tracks (m/s).', range=(1e-3, 100.0)),
+    ParamSpec('v_max', 0.0, 'Speed cap (m/s); 0 = no cap (the paper\'s dynamics: |a| <= a_max is the only '
+              'constraint). config/cruise/ holds the capped setup.', range=(0.0, 1000.0)),
     ParamSpec('a_max', 1.0, 'Largest acceleration norm the controller commands (m/s^2).', range=(1e-3, 100.0)),
     ParamSpec('dt', 0.1, 'Control period (s): must equal the sim\'s dt (the safety filter looks one step '
               'ahead).', range=(1e-4, 1.0)),
     ParamSpec('max_steps', 1500, 'The sim\'s timeout in steps (a failed evaluation counts as that long).',
               range=(1, 10_000_000)),
-    ParamSpec('kp', 3.0, 'PD gain on the velocity error (1/s).', range=(1e-3, 1000.0)),
+    ParamSpec('kp', 8.0, 'PD gain on the velocity error (1/s).', range=(1e-3, 1000.0)),
     ParamSpec('brake_fraction', 0.8, 'Fraction of a_max the braking governor plans with.', range=(0.01, 1.0)),
     ParamSpec('margin', 0.1, 'Distance (m) the governor keeps from configuration-space walls.',
               range=(0.0, 10.0)),
-    ParamSpec('governor', 'directional', 'Braking governor: directional, isotropic or off.',
-              choices=('directional', 'isotropic', 'off')),
+    ParamSpec('governor', 'streamline', 'Speed envelope: streamline (braking and cornering along the mixed '
+              'field\'s streamline ahead), directional (braking along the straight ray), isotropic or off '
+              '(needs v_max > 0).', choices=('streamline', 'directional', 'isotropic', 'off')),
+    ParamSpec('lat_fraction', 0.6, 'streamline envelope: lateral acceleration planned in turns, as a fraction '
+              'of a_max.', range=(0.01, 1.0)),
+    ParamSpec('lookahead_points', 40, 'streamline envelope: most streamline samples integrated ahead.',
+              range=(4, 1000)),
     ParamSpec('mode', 'eval', 'eval: fixed k from each start, then stop; learn: learn k(s) online; '
               'idle: control only.', choices=('eval', 'learn', 'idle')),
     ParamSpec('starts', [], 'Star starts, flat [x0, y0, x1, y1, ...] (m).'),

@@ -112,9 +112,7 @@ class PolicyNode(ManagedNode):
         super().__init__('mixing_policy', **kwargs)
         torch.set_num_threads(1)          # per-step tensors are tiny: threads only add latency
         p = self.p = declare_parameters(self, PARAMS)
-        self.cparams = ControllerParams(v_max=p['v_max'], a_max=p['a_max'], kp=p['kp'],
-                                        brake_fraction=p['brake_fraction'], margin=p['margin'],
-                                        governor=p['governor'], dt=p['dt'])
+        self.cparams = ControllerParams.from_mapping(p)
         self.learner_cfg = LearnerConfig(**{f.name: p[f'learner.{f.name}'] for f in dc_fields(LearnerConfig)})
         self.session_cfg = SessionConfig(trials=p['trials'], eval_every=p['eval_every'], seed=p['seed'])
         if p['resume'] and not p['checkpoint']:
@@ -269,7 +267,7 @@ class PolicyNode(ManagedNode):
             self.schedule = FixedSchedule(self.idle_agent, self.starts)
         elif self.p['mode'] == 'learn':
             grid = GridInfo(self.grids['dirichlet'], self.grids['neumann'], self.grids['clearance'], res, origin,
-                            self.cparams.v_max)
+                            self.cparams.v_max, self.cparams.a_max)
             try:
                 session = LearningSession(self.controller, grid, self.starts, self.session_cfg, self.learner_cfg,
                                           dt=self.p['dt'], max_steps=self.p['max_steps'], learner=self.p['learner'],

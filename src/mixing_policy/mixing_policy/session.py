@@ -21,6 +21,7 @@ from harmonic_field.grid import geodesic_distance
 from robot_sim.dynamics import max_start_speed
 
 from .controller import MixedController
+from .profile import min_time_lower_bound
 from .learner import LEARNERS, LearnerConfig, PrimitiveLearner, linear_schedule, seed_everything
 
 FORMAT_VERSION = 1
@@ -57,10 +58,14 @@ class GridInfo:
     """What the learner needs of the map, derived from the published float32 grids only.
 
     free = clearance > 0; goal = free cells where both descent directions are zero; the baseline
-    V0 = -(8-connected geodesic distance to the goal) / v_max, sampled at the nearest cell.
+    V0 = -(least time from rest over the 8-connected geodesic distance to the goal with |a| <= a_max and
+    the speed cap, :func:`mixing_policy.profile.min_time_lower_bound`), sampled at the nearest cell.
+    ``v_max = 0`` means no cap. ``v_scale`` is the speed the learner normalises velocities by: the cap, or
+    where it is higher or absent, the top speed of a straight run along the longest free row or column
+    (accelerate over half of it, brake over the other half: ``sqrt(a_max L)``).
     """
 
-    def __init__(self, dir_d, dir_n, clearance, resolution: float, origin, v_max: float):
+    def __init__(self, dir_d, dir_n, clearance, resolution: float, origin, v_max: float, a_max: float = 1.0):
         self.clearance = np.asarray(clearance, np.float32)
         self.free = self.clearance > 0
         zero = (np.abs(np.asarray(dir_d)).sum(-1) == 0) & (np.abs(np.asarray(dir_n)).sum(-1) == 0)
@@ -72,6 +77,9 @@ class GridInfo:
         self.shape = self.free.shape
         self.geodesic = geodesic_distance(self.free, self.goal, connectivity=8) * self.resolution
         self.v_max = float(v_max)
+        self.a_max = float(a_max)
+        self.cap = math.inf if self.v_max == 0 else self.v_max
+        self.v_scale = min(self.cap, math.sqrt(self.a_max * _longest_free_run(self.free) * self.resolution))
         rows, cols = self.shape
         self.bounds = (self.origin[0], self.origin[1], cols * self.resolution, rows * self.resolution)
 
@@ -85,7 +93,20 @@ class GridInfo:
 
     def baseline(self, x: float, y: float) -> float:
         d = self.geodesic[self.cell(x, y)]
-        return -float(d) / self.v_max if math.isfinite(d) else 0.0
+        return -min_time_lower_bound(float(d), self.a_max, self.cap) if math.isfinite(d) else 0.0
+
+
+def _longest_free_run(free: np.ndarray) -> int:
+    """Cells in the longest run of free cells along a row or a column (at least 1)."""
+    best = 1
+    for a in (free, free.T):
+        pad = np.zeros((a.shape[0], 1), bool)
+        edges = np.diff(np.concatenate([pad, a, pad], axis=1).astype(np.int8), axis=1)
+        starts = np.argwhere(edges == 1)
+        ends = np.argwhere(edges == -1)
+        if len(starts):
+            best = max(best, int((ends[:, 1] - starts[:, 1]).max()))
+    return best
 
 
 def start_cell_mask(grid: GridInfo, margin: float) -> np.ndarray:
@@ -115,7 +136,7 @@ class LearningSession:
         self.rng = seed_everything(cfg.seed)
         if learner not in LEARNERS:
             raise ValueError(f'unknown learner {learner!r} (one of: {", ".join(LEARNERS)})')
-        self.learner = LEARNERS[learner](self.learner_cfg, grid.bounds, controller.params.v_max, grid.baseline)
+        self.learner = LEARNERS[learner](self.learner_cfg, grid.bounds, grid.v_scale, grid.baseline)
         self.primitive = isinstance(self.learner, PrimitiveLearner)
         cp = controller.params
         # random starts: free, non-goal cells with some clearance; speed inside the braking envelope
@@ -173,7 +194,7 @@ class LearningSession:
         pos = (cx + float(jitter[0]), cy + float(jitter[1]))
         reserve = cp.a_max * self.dt ** 2 / 8 + 2e-3 * g.resolution
         room = float(g.clearance[r, c]) - 0.75 * g.resolution - cp.margin - reserve
-        speed = self.rng.random() * min(cp.v_max, max_start_speed(room, cp.a_max, cp.brake_fraction))
+        speed = self.rng.random() * min(cp.speed_cap, max_start_speed(room, cp.a_max, cp.brake_fraction))
         heading = self.rng.random() * 2 * math.pi
         return pos, (speed * math.cos(heading), speed * math.sin(heading))
 

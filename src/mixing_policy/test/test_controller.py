@@ -70,6 +70,10 @@ def run_episode(ctl, sim, start, vel=(0.0, 0.0), k=0.0, steps=1000):
     return r, modes
 
 
+CRUISE = {'v_max': 1.0, 'kp': 3.0}
+"""The cruise-capped settings (config/cruise/cruise.yaml) the tests of the older envelopes use."""
+
+
 def corridor(rows, cols, res, mode, end_wall=None, **kw):
     """Map with a wall along the bottom row (and optionally a wall at column end_wall), field +x."""
     blocked = np.zeros((rows, cols), bool)
@@ -79,12 +83,13 @@ def corridor(rows, cols, res, mode, end_wall=None, **kw):
     free = ~blocked
     field = uniform_field(free, [1.0, 0.0])
     sampler = FieldSampler(field, field, clearance_of(free, res), res, (0.0, 0.0))
-    return blocked, MixedController(sampler, ControllerParams(governor=mode, **kw))
+    return blocked, MixedController(sampler, ControllerParams(governor=mode, **{**CRUISE, **kw}))
 
 
 # --------------------------------------------------------------------------- params
 @pytest.mark.parametrize('field, bad', [
-    ('v_max', 0.0), ('a_max', -1.0), ('kp', 0.0), ('brake_fraction', 0.0), ('brake_fraction', 1.2),
+    ('v_max', -0.5), ('v_max', float('inf')), ('lat_fraction', 0.0), ('lat_fraction', 1.5),
+    ('lookahead_points', 3), ('lookahead_points', 2.5), ('a_max', -1.0), ('kp', 0.0), ('brake_fraction', 0.0), ('brake_fraction', 1.2),
     ('margin', -0.1), ('governor', 'on'), ('dt', 0.0), ('kp', float('inf')), ('v_max', True),
     ('safety_filter', 1),
 ])
@@ -97,7 +102,10 @@ def test_controller_params_refuse_bad_values(field, bad):
 def test_controller_params_defaults():
     p = ControllerParams()
     assert (p.v_max, p.a_max, p.kp, p.brake_fraction, p.margin, p.governor, p.safety_filter,
-            p.dt) == (1.0, 1.0, 3.0, 0.8, 0.1, 'directional', True, 0.1)
+            p.dt, p.lat_fraction, p.lookahead_points) == (0.0, 1.0, 8.0, 0.8, 0.1, 'streamline', True, 0.1, 0.6, 40)
+    assert p.speed_cap == math.inf and ControllerParams(v_max=2.0).speed_cap == 2.0
+    with pytest.raises(ValueError, match='needs a speed cap'):
+        ControllerParams(governor='off')
 
 
 # --------------------------------------------------------------------------- sampler
@@ -271,19 +279,20 @@ def test_pd_law_in_open_space_and_in_the_goal():
     free = np.ones((20, 20), bool)
     field = uniform_field(free, [1.0, 0.0])
     s = FieldSampler(field, field, clearance_of(free, 0.2), 0.2, (0.0, 0.0))
-    ctl = MixedController(s, ControllerParams())
+    ctl = MixedController(s, ControllerParams(governor='directional', **CRUISE))
     acc, info = ctl.command([2.0, 2.0], [0.8, 0.1], 0.5)
     assert isinstance(info, ControlInfo) and info.mode == 'track' and info.speed_limit == 1.0
     assert_allclose(acc, [3.0 * 0.2, -3.0 * 0.1], atol=1e-15)
     assert_allclose(info.v_ref, [1.0, 0.0])
     z = np.zeros_like(field)
-    ctl0 = MixedController(FieldSampler(z, z, clearance_of(free, 0.2), 0.2, (0.0, 0.0)))
+    ctl0 = MixedController(FieldSampler(z, z, clearance_of(free, 0.2), 0.2, (0.0, 0.0)),
+                           ControllerParams(governor='directional', **CRUISE))
     acc, info = ctl0.command([2.0, 2.0], [0.1, -0.2], 0.5)   # no direction: brake to rest
     assert info.speed_limit == 0.0 and not info.v_ref.any()
     assert_allclose(acc, [-0.3, 0.6], atol=1e-15)
 
 
-@pytest.mark.parametrize('mode', ['directional', 'isotropic', 'off'])
+@pytest.mark.parametrize('mode', ['streamline', 'directional', 'isotropic', 'off'])
 @pytest.mark.parametrize('safety_filter', [True, False])
 def test_acceleration_bounded_and_deterministic(mode, safety_filter):
     rng = np.random.default_rng(3)
@@ -308,8 +317,12 @@ def test_acceleration_bounded_and_deterministic(mode, safety_filter):
         acc2, info2 = ctl.command(p, v, k)
         assert np.array_equal(acc, acc2) and info2 == info[:1] + info2[1:2] + info[2:]
         modes.add(info.mode)
-    # every branch of the filter was exercised, or none when it is off
-    assert modes == ({'track', 'turn_brake', 'brake'} if safety_filter else {'track'})
+    # every branch of the filter was exercised, or none when it is off (the streamline envelope brakes
+    # for the turns of these random fields early enough that the filter never needs to keep the turn)
+    if mode == 'streamline' and safety_filter:
+        assert {'track', 'brake'} <= modes <= {'track', 'turn_brake', 'brake'}, modes
+    else:
+        assert modes == ({'track', 'turn_brake', 'brake'} if safety_filter else {'track'})
 
 
 def test_command_refuses_bad_inputs():
@@ -376,10 +389,11 @@ def test_directional_filter_never_crashes_on_adversarial_fields():
     prm = ControllerParams(v_max=2.0)
     reserve = prm.a_max * prm.dt ** 2 / 8 + 2e-3 * res
     crashes = {}
-    variants = {'directional': ('directional', True), 'isotropic': ('isotropic', True),
-                'filter only': ('off', True), 'unguarded': ('off', False)}
-    for name, (mode, safety) in variants.items():
-        ctl = MixedController(s, ControllerParams(v_max=2.0, governor=mode, safety_filter=safety))
+    variants = {'streamline': ('streamline', True, 2.0), 'streamline, no cap': ('streamline', True, 0.0),
+                'directional': ('directional', True, 2.0), 'isotropic': ('isotropic', True, 2.0),
+                'filter only': ('off', True, 2.0), 'unguarded': ('off', False, 2.0)}
+    for name, (mode, safety, cap) in variants.items():
+        ctl = MixedController(s, ControllerParams(v_max=cap, governor=mode, safety_filter=safety))
         sim = PointMassSim(~free, res, (0.0, 0.0), (-1.0, -1.0), SimParams(goal_radius=0.01))
         ep_rng = np.random.default_rng(6)
         crashes[name] = 0
@@ -398,6 +412,7 @@ def test_directional_filter_never_crashes_on_adversarial_fields():
                 if r.event:
                     break
             crashes[name] += r.event == 'crash'
+    assert crashes['streamline'] == crashes['streamline, no cap'] == 0, crashes
     assert crashes['directional'] == crashes['isotropic'] == crashes['filter only'] == 0, crashes
     assert crashes['unguarded'] >= 5, crashes
 
@@ -406,7 +421,7 @@ def _constant_field_controller(blocked, res, direction, **kw):
     free = ~blocked
     field = uniform_field(free, np.asarray(direction) / np.linalg.norm(direction))
     sampler = FieldSampler(field, field, clearance_of(free, res), res, (0.0, 0.0))
-    return MixedController(sampler, ControllerParams(**kw))
+    return MixedController(sampler, ControllerParams(**{'governor': 'directional', 'kp': 3.0, **kw}))
 
 
 def test_directional_slides_along_a_wall_the_field_leans_into():

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from mixing_policy.profile import min_time_lower_bound
 from numpy.testing import assert_allclose
 
 _SRC = Path(__file__).resolve().parents[2]
@@ -424,8 +425,16 @@ def test_grid_info(world):
         x, y = g.center(r, c)
         assert g.cell(x, y) == (r, c)
         euclid = min(math.hypot(x - (cc + 0.5) * RES, y - (rr + 0.5) * RES) for rr, cc in zip(gy, gx))
-        assert -1.09 * euclid / V_MAX <= g.baseline(x, y) <= -euclid / V_MAX + 1e-9
+        # V0 = -(least time from rest over the 8-connected distance, which is within 1.09 of the Euclidean)
+        lo = -min_time_lower_bound(1.09 * euclid, world.params.a_max, world.params.speed_cap)
+        assert lo <= g.baseline(x, y) <= -min_time_lower_bound(euclid, world.params.a_max) + 1e-9
     assert g.cell(-5.0, 100.0) == (ROWS - 1, 0)           # clamped onto the map
+    # no cap: the learner's speed scale is the top speed of a straight run over the longest free row/column
+    run = max(max(len(m) for m in ''.join('1' if v else '0' for v in line).split('0')) for a in (g.free, g.free.T)
+              for line in a)
+    assert g.v_scale == pytest.approx(math.sqrt(world.params.a_max * run * RES))
+    capped = GridInfo(world.dd, world.dn, world.clearance, RES, (0.0, 0.0), 0.5)
+    assert capped.v_scale == 0.5 and capped.baseline(*g.center(0, 0)) <= g.baseline(*g.center(0, 0))
     with pytest.raises(ValueError, match='goal'):
         GridInfo(np.ones_like(world.dd), world.dn, world.clearance, RES, (0.0, 0.0), 1.0)
 
@@ -488,14 +497,14 @@ def test_session_schedule(world):
     # only learning trials learn
     assert all(n == 0 for kind, n in kinds_updates if kind != 'learn')
     assert all(n > 0 for kind, n in kinds_updates if kind == 'learn')
-    # random learning starts: free non-goal cells away from the walls, speed within v_max
+    # random learning starts: free non-goal cells away from the walls, speed within the cap (if any)
     learn = [t for t in trials if t.kind == 'learn']
     assert len({t.pos for t in learn}) == len(learn) and any(np.hypot(*t.vel) > 0 for t in learn)
     for t in learn:
         r, c = g.cell(*t.pos)
         assert g.free[r, c] and not g.goal[r, c]
         assert g.clearance[r, c] > world.params.margin + RES
-        assert np.hypot(*t.vel) <= world.params.v_max
+        assert np.hypot(*t.vel) <= world.params.speed_cap
         cx, cy = g.center(r, c)
         assert abs(t.pos[0] - cx) <= 0.25 * RES and abs(t.pos[1] - cy) <= 0.25 * RES
 
