@@ -79,7 +79,7 @@ def test_topic_hz_of_the_realtime_odometry(graph):
 
 def test_param_get_set_and_a_refused_value(graph):
     out = hnav('param', 'get', '/mixing_policy', 'v_max', domain=graph)
-    assert out.returncode == 0 and out.stdout.strip() == 'Double value is: 1.0', out.stderr
+    assert out.returncode == 0 and out.stdout.strip() == 'Double value is: 0.0', out.stderr
     out = hnav('param', 'set', 'mixing_policy', 'k', '0.25', domain=graph)
     assert out.returncode == 0 and 'successful' in out.stdout, out.stderr
     assert hnav('param', 'get', 'mixing_policy', 'k', domain=graph).stdout.strip() == 'Double value is: 0.25'

@@ -1,0 +1,82 @@
+#!/usr/bin/env python3
+"""Time efficiency of the pure controllers: measured time / the time-optimal profile along the field's streamline.
+
+Usage: scripts/with_env.sh python benchmarks/envelope.py [--envs two_room,horseshoe] [--caps 2,4,0]
+
+For every star of each environment, pure Dirichlet (k = 0) and pure Neumann (k = 1) run headless under each
+speed cap (0 = no cap) with the default streamline envelope and, side by side, with the straight-ray
+('directional') envelope. Each time is divided by the minimum time along that field's own streamline from
+the star (mixing_policy.profile: forward-backward pass over arc length, |a| <= a_max shared between the
+tangential part and v^2 kappa, from rest, no stop at the goal). Targets (issue 12): every ratio <= 1.15
+(below 1 is fine: the robot cut a corner), and the time non-increasing in the cap (2% or one step of slack).
+Also the safety filter's share of the steps. The last line is a JSON summary.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+
+import numpy as np
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--envs', default='two_room,horseshoe')
+    parser.add_argument('--caps', default='2,4,0')
+    args = parser.parse_args()
+    from harmonic_nav.envs import load_environment
+    from harmonic_nav.headless import build_world
+    from mixing_policy.profile import field_streamline, optimal_profile_time, path_curvature
+
+    caps = [float(c) for c in args.caps.split(',')]
+    summary = {'target_ratio': 1.15, 'envs': {}}
+    for name in args.envs.split(','):
+        env_out = {}
+        for gov in ('streamline', 'directional'):
+            for k, pol in ((0.0, 'dirichlet'), (1.0, 'neumann')):
+                rows = {}
+                for cap in caps:
+                    world = build_world(load_environment(name, {'mixing_policy': {'v_max': cap, 'governor': gov}}))
+                    ctl, sim, smp = world.controller(), world.sim(), world.sampler()
+                    times, ratios, modes = [], [], collections.Counter()
+                    for star in world.env.starts:
+                        sim.reset(np.asarray(star, float), np.zeros(2))
+                        while True:
+                            acc, info = ctl.command(sim.pos, sim.vel, k)
+                            modes[info.mode] += 1
+                            r = sim.step(acc)
+                            if r.event:
+                                break
+                        t = float(r.t) if r.event == 'goal' else None
+                        pts = field_streamline(smp, star, k, world.fields.goal_xy, world.sim_params.goal_radius)
+                        s, kap = path_curvature(pts, world.omap.resolution)
+                        opt = optimal_profile_time(s, kap, world.sim_params.a_max, world.controller_params.speed_cap)
+                        times.append(t)
+                        ratios.append(None if t is None else round(t / opt, 3))
+                    n = sum(modes.values())
+                    rows[cap] = {'times': times, 'ratio': ratios, 'filter_share': round(1 - modes['track'] / n, 4)}
+                    ok = [x for x in ratios if x is not None]
+                    print(f'{name:>10} {gov:>11} {pol:>9} cap {cap or "none":>4}: ratio per star '
+                          f'{ratios} mean {np.mean(ok):.2f} max {max(ok):.2f}; filter {100 * rows[cap]["filter_share"]:.1f}%'
+                          f' of steps', flush=True)
+                mono = True
+                for lo, hi in zip(caps, caps[1:]):
+                    for a, b in zip(rows[lo]['times'], rows[hi]['times']):
+                        if a is None or b is None or b > max(1.02 * a, a + 0.1) + 1e-9:
+                            mono = False
+                env_out[f'{gov}/{pol}'] = {'caps': {str(c): v for c, v in rows.items()}, 'monotone': mono}
+        summary['envs'][name] = env_out
+    met = all(all(x is not None and x <= 1.15 for c in v['caps'].values() for x in c['ratio'])
+              for e in summary['envs'].values() for key, v in e.items() if key.startswith('streamline'))
+    mono = all(v['monotone'] for e in summary['envs'].values() for key, v in e.items() if key.startswith('streamline'))
+    summary['efficient_met'] = met
+    summary['monotone_met'] = mono
+    print(f'streamline envelope: every ratio <= 1.15: {"met" if met else "NOT met"}; monotone in the cap: '
+          f'{"met" if mono else "NOT met"}')
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
