@@ -135,7 +135,7 @@ def test_cruise_parameters_file_reproduces_the_capped_setup():
     res = hnav('eval', '--env', 'two_room', '--headless', '--json', '--params-file', 'config/cruise/cruise.yaml')
     assert res.returncode == 0, res.stderr
     doc = json.loads(res.stdout)
-    times = [s['time_to_goal'] for s in doc['starts']]
-    assert all(t is not None for t in times)
-    assert min(times) >= min(t for t in times) and doc['mean_time_to_goal'] > 1.5 * json.loads(
+    # the capped setup's pure Dirichlet times, to the step, as they were before the paper's regime
+    assert [s['time_to_goal'] for s in doc['starts']] == pytest.approx([24.7, 18.4, 19.6, 5.5, 9.1, 9.0])
+    assert doc['mean_time_to_goal'] > 1.5 * json.loads(
         hnav('eval', '--env', 'two_room', '--headless', '--json').stdout)['mean_time_to_goal']

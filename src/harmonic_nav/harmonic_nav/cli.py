@@ -46,8 +46,6 @@ def _parse_overrides(items: list[str]) -> dict[str, dict]:
 
 def _file_overrides(paths: list[str]) -> dict[str, dict]:
     """``--params-file`` files as {node: {name: value}} (a ``/**`` section applies to every node)."""
-    from pathlib import Path
-
     from .envs import NODES, read_params_file
     out: dict[str, dict] = {}
     for path in paths or []:
@@ -106,19 +104,27 @@ def _random_starts(world, n: int, seed: int) -> list[tuple[float, float]]:
     return [world.omap.center_of(int(r), int(c)) for r, c in picks]
 
 
-def cmd_eval(args) -> int:
-    from mixing_policy.agent import policy_k
-
-    from .headless import check_starts, evaluate
-    k = policy_k(args.policy, args.k if args.policy == 'mix' else None)
-    env = _environment(args)
-    world = _world(env)
+def _stars(args, world):
+    """The star starts of a command: the environment's, or five random free cells on a --map without
+    --starts (seeded by --seed; ``world.env`` then carries them); refused if one is not a valid start."""
+    from .headless import check_starts
+    env = world.env
     starts = env.starts
     if not starts or (args.map and not args.starts):
         starts = _random_starts(world, 5, args.seed)
-        env = env.with_overrides('mixing_policy', starts=[float(c) for xy in starts for c in xy])
-        world.env = env
+        world.env = env.with_overrides('mixing_policy', starts=[float(c) for xy in starts for c in xy])
     check_starts(world, starts)
+    return starts
+
+
+def cmd_eval(args) -> int:
+    from mixing_policy.agent import policy_k
+
+    from .headless import evaluate
+    k = policy_k(args.policy, args.k if args.policy == 'mix' else None)
+    world = _world(_environment(args))
+    starts = _stars(args, world)
+    env = world.env
     t0 = time.perf_counter()
     if args.headless:
         results = [r.as_dict() for r in evaluate(world, k, starts)]
@@ -150,15 +156,9 @@ def cmd_eval(args) -> int:
 
 def cmd_headroom(args) -> int:
     """Per star: a physical lower bound, both pure controllers, the best constant k, the learned policy."""
-    from .headless import check_starts
     from .headroom import headroom, markdown
-    env = _environment(args)
-    world = _world(env)
-    starts = env.starts
-    if not starts or (args.map and not args.starts):
-        starts = _random_starts(world, 5, args.seed)
-        world.env = env = env.with_overrides('mixing_policy', starts=[float(c) for xy in starts for c in xy])
-    check_starts(world, starts)
+    world = _world(_environment(args))
+    starts = _stars(args, world)
     if args.run and not Path(args.run).is_dir():
         _die(f'run directory {args.run} does not exist')
     try:

@@ -25,9 +25,6 @@ OCTILE_EXCESS = math.sqrt(4.0 - 2.0 * math.sqrt(2.0))
 CONSTANT_KS = tuple(round(0.1 * i, 1) for i in range(11))
 """The constant mixing coefficients tried for ``best_constant``."""
 
-KEYS = ('lower_bound', 'dirichlet', 'neumann', 'best_constant', 'learned')
-
-
 def lower_bounds(world: World, starts) -> list[float]:
     """The physical lower bound on the time to the goal from rest at every start (see module notes)."""
     g = grid_info(world)
@@ -90,8 +87,10 @@ def headroom(world: World, starts, run_dir: Path | None = None) -> dict:
             'best_constant': {'k': None, 'time': _mean(s['best_constant']['time'] for s in stars)},
             'best_single_constant': {'k': best_k[0], 'time': best_k[1]},
             'learned': _mean(learned) if learned is not None else None,
-            'failures': {key: sum(1 for s in stars if (s[key]['time'] if key == 'best_constant' else s[key]) is None)
-                         for key in KEYS if key != 'lower_bound' and (key != 'learned' or learned is not None)}}
+            'failures': {'dirichlet': per_k[0.0].count(None), 'neumann': per_k[1.0].count(None),
+                         'best_constant': sum(s['best_constant']['time'] is None for s in stars)}}
+    if learned is not None:
+        mean['failures']['learned'] = learned.count(None)
     return {'env': world.env.name, 'stars': stars, 'mean': mean,
             'constant_ks': list(CONSTANT_KS), 'a_max': world.controller_params.a_max,
             'v_max': world.controller_params.v_max}

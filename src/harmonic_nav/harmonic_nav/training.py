@@ -15,9 +15,11 @@ import os
 import sys
 import time
 from dataclasses import asdict
+from dataclasses import fields as dc_fields
 from pathlib import Path
 
 import torch
+from mixing_policy.controller import ControllerParams
 from mixing_policy.learner import LearnerConfig
 from mixing_policy.session import SessionConfig, atomic_save
 
@@ -61,9 +63,8 @@ def run_spec(env: Environment, cfg: SessionConfig, lcfg: LearnerConfig, via: str
             'map_yaml': str(env.map_yaml),
             'goal': list(env.goal),
             'stars': [list(s) for s in env.starts], 'session': asdict(cfg), 'hyperparameters': lcfg.as_dict(),
-            'controller': {k: env.params['mixing_policy'][k] for k in
-                           ('v_max', 'a_max', 'kp', 'brake_fraction', 'margin', 'governor', 'dt',
-                                                   'lat_fraction', 'lookahead_points')},
+            'controller': {f.name: env.params['mixing_policy'][f.name] for f in dc_fields(ControllerParams)
+                           if f.name in env.params['mixing_policy']},
             'via': via}
 
 

@@ -184,17 +184,28 @@ class ControllerParams:
         """The controller's settings out of a parameter mapping (the policy node's, or an environment's):
         every field of this class present in ``values``, the defaults for the rest."""
         from dataclasses import fields as _fields
-        kw = {}
-        for f in _fields(cls):
-            if f.name in values:
-                v = values[f.name]
-                kw[f.name] = v if isinstance(v, (str, bool)) or f.name == 'lookahead_points' else float(v)
-        return cls(**kw)
+        # ROS hands a double parameter written as 1 over as an int: make floats floats (the checks refuse
+        # a bool or a str in a numeric field with their own message)
+        return cls(**{f.name: float(values[f.name]) if f.type == 'float' and _is_number(values[f.name])
+                      else values[f.name] for f in _fields(cls) if f.name in values})
 
     @property
     def speed_cap(self) -> float:
         """The cap in m/s: ``v_max``, or infinity where ``v_max == 0`` (no cap)."""
-        return math.inf if self.v_max == 0 else float(self.v_max)
+        return speed_cap(self.v_max)
+
+
+def speed_cap(v_max: float) -> float:
+    """The speed cap a ``v_max`` parameter stands for: ``v_max``, or infinity for 0 (no cap).
+
+    >>> speed_cap(0.0), speed_cap(2.5)
+    (inf, 2.5)
+    """
+    return math.inf if v_max == 0 else float(v_max)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
 
 
 class ControlInfo(NamedTuple):
@@ -370,6 +381,27 @@ class FieldSampler:
             dnx = dny = 0.0
         return ddx, ddy, dnx, dny, clr
 
+    def _is_free_xy(self, x, y):
+        c = math.floor((x - self._ox) * self._inv_res)
+        r = math.floor((y - self._oy) * self._inv_res)
+        return 0 <= r < self._rows and 0 <= c < self._cols and bool(self._free[r, c])
+
+    def _slide_step(self, x, y, dx, dy, h):
+        """One streamline step of ``h`` metres along the unit (dx, dy): the point it lands on if that is
+        free, else the step along the x or the y part alone (sliding along the face it would cross, as the
+        directional reference does), else None."""
+        nx, ny = x + h * dx, y + h * dy
+        if self._is_free_xy(nx, ny):
+            return nx, ny
+        for sx, sy in ((dx, 0.0), (0.0, dy)):
+            ln = abs(sx + sy)
+            if ln < 1e-9:
+                continue
+            tx, ty = x + h * sx / ln, y + h * sy / ln
+            if self._is_free_xy(tx, ty):
+                return tx, ty
+        return None
+
     def ray_clearance(self, pos, direction, max_dist):
         """Free distance (m) from ``pos`` along ``direction`` to the first non-free cell, ``<= max_dist``.
 
@@ -526,7 +558,6 @@ class MixedController:
         ddx, ddy, dnx, dny, clr = smp._sample_xy(px, py)
         ux, uy, k_used = _mix_xy(ddx, ddy, dnx, dny, k, MIN_MIX_NORM)
         mode = p.governor
-        ffx = ffy = 0.0
         if ux == 0.0 and uy == 0.0:
             rx = ry = s = 0.0
         elif mode == 'streamline':
@@ -544,25 +575,13 @@ class MixedController:
                 s = p.v_max
             rx = s * ux
             ry = s * uy
-        ax, ay = _clip(p.kp * (rx - vx) + ffx, p.kp * (ry - vy) + ffy, p.a_max)
+        ax, ay = _clip(p.kp * (rx - vx), p.kp * (ry - vy), p.a_max)
         action = 'track'
         if p.safety_filter and not self._safe(px, py, vx, vy, ax, ay):
             ax, ay, action = self._override(px, py, vx, vy, ax, ay)
         return np.array([ax, ay]), ControlInfo(k_used, np.array([rx, ry]), s, action)
 
-    def streamline_speed(self, pos, vel, k):
-        """The speed the streamline envelope allows at (``pos``, ``vel``) under ``k`` (m/s; see
-        :meth:`_streamline_speed`), before the slide at walls."""
-        px, py = _vec2(pos, 'pos')
-        vx, vy = _vec2(vel, 'vel')
-        ddx, ddy, dnx, dny, _ = self._sampler._sample_xy(px, py)
-        ux, uy, k_used = _mix_xy(ddx, ddy, dnx, dny, _check_k(k), MIN_MIX_NORM)
-        if ux == 0.0 and uy == 0.0:
-            return 0.0
-        sp = math.hypot(vx, vy)
-        return self._streamline_speed(px, py, ux, uy, k_used, sp, sp * (1.0 / self._params.kp + self._params.dt))
-
-    def _streamline_speed(self, px, py, ux, uy, k, speed, lead=0.0):
+    def _streamline_speed(self, px, py, ux, uy, k, speed, lead):
         """Braking and cornering envelope along the streamline of the mixed field (k held) from (px, py).
 
         The streamline is integrated ahead (Euler, step ``h``) and the reference speed is the largest
@@ -575,13 +594,11 @@ class MixedController:
         Appendix B). The look-ahead ends where no limit further on
         can bind (``2 bf a_max sigma >= s^2``), at most ``lookahead_points`` steps ahead, and it never
         looks beyond the braking distance of ``min(cap, |v| + probe)``: a reference that far above the
-        current speed saturates the PD anyway. Every limit is planned ``lead`` metres early (the PD's lag).
+        current speed saturates the PD anyway. Every limit is planned ``lead`` metres early (the travel of
+        one held command).
         """
         p = self._params
         smp = self._sampler
-        free = smp._free
-        rows, cols = smp._rows, smp._cols
-        ox, oy, inv = smp._ox, smp._oy, smp._inv_res
         res = smp._res
         bfa2 = self._bfa2
         alat = self._alat
@@ -593,26 +610,12 @@ class MixedController:
         h = max(0.5 * res, reach / n)
         x, y, dx, dy = px, py, ux, uy
         sigma = 0.0
+        step = smp._slide_step
         for _ in range(n):
-            nx_, ny_ = x + h * dx, y + h * dy
-            c = math.floor((nx_ - ox) * inv)
-            r = math.floor((ny_ - oy) * inv)
-            if not (0 <= r < rows and 0 <= c < cols and free[r, c]):
-                # slide along the face the step would cross (as the directional reference does)
-                moved = False
-                for sx, sy in ((dx, 0.0), (0.0, dy)):
-                    l = abs(sx + sy)
-                    if l < 1e-9:
-                        continue
-                    tx, ty = x + h * sx / l, y + h * sy / l
-                    tc = math.floor((tx - ox) * inv)
-                    tr = math.floor((ty - oy) * inv)
-                    if 0 <= tr < rows and 0 <= tc < cols and free[tr, tc]:
-                        nx_, ny_, moved = tx, ty, True
-                        break
-                if not moved:
-                    stop2 = bfa2 * max(sigma - margin, 0.0)
-                    return math.sqrt(min(s2, stop2))
+            nxt = step(x, y, dx, dy, h)
+            if nxt is None:                     # a wall it cannot slide along: stop before it
+                return math.sqrt(min(s2, bfa2 * max(sigma - margin, 0.0)))
+            nx_, ny_ = nxt
             sigma += h
             ddx, ddy, dnx, dny, _ = smp._sample_xy(nx_, ny_)
             ex, ey, _k = _mix_xy(ddx, ddy, dnx, dny, k, MIN_MIX_NORM)

@@ -36,37 +36,23 @@ def field_streamline(sampler: FieldSampler, start, k: float, goal_xy, goal_radiu
     res = sampler.resolution
     h = 0.25 * res if step is None else float(step)
     free = sampler.free
-    rows, cols = free.shape
-    ox, oy = sampler.origin
     if max_length is None:
         max_length = float(free.sum()) * res     # a path through every free cell once
     gx, gy = float(goal_xy[0]), float(goal_xy[1])
     r2 = float(goal_radius) ** 2
     x, y = float(start[0]), float(start[1])
     pts = [(x, y)]
-    n = int(max_length / h) + 1
-
-    def is_free(px, py):
-        c = math.floor((px - ox) / res)
-        r = math.floor((py - oy) / res)
-        return 0 <= r < rows and 0 <= c < cols and bool(free[r, c])
-
-    for _ in range(n):
+    for _ in range(int(max_length / h) + 1):
         if (x - gx) ** 2 + (y - gy) ** 2 <= r2:
             return np.asarray(pts)
         ddx, ddy, dnx, dny, _ = sampler._sample_xy(x, y)
         ux, uy, _k = _mix_xy(ddx, ddy, dnx, dny, float(k), MIN_MIX_NORM)
         if ux == 0.0 and uy == 0.0:
             return None
-        nx, ny = x + h * ux, y + h * uy
-        if not is_free(nx, ny):
-            for sx, sy in ((math.copysign(1.0, ux), 0.0), (0.0, math.copysign(1.0, uy))):
-                if is_free(x + h * sx, y + h * sy):
-                    nx, ny = x + h * sx, y + h * sy
-                    break
-            else:
-                return None
-        x, y = nx, ny
+        nxt = sampler._slide_step(x, y, ux, uy, h)
+        if nxt is None:
+            return None
+        x, y = nxt
         pts.append((x, y))
     return None
 

@@ -20,7 +20,7 @@ import torch
 from harmonic_field.grid import geodesic_distance
 from robot_sim.dynamics import max_start_speed
 
-from .controller import MixedController
+from .controller import MixedController, speed_cap
 from .profile import min_time_lower_bound
 from .learner import LEARNERS, LearnerConfig, PrimitiveLearner, linear_schedule, seed_everything
 
@@ -78,7 +78,7 @@ class GridInfo:
         self.geodesic = geodesic_distance(self.free, self.goal, connectivity=8) * self.resolution
         self.v_max = float(v_max)
         self.a_max = float(a_max)
-        self.cap = math.inf if self.v_max == 0 else self.v_max
+        self.cap = speed_cap(self.v_max)
         self.v_scale = min(self.cap, math.sqrt(self.a_max * _longest_free_run(self.free) * self.resolution))
         rows, cols = self.shape
         self.bounds = (self.origin[0], self.origin[1], cols * self.resolution, rows * self.resolution)
