@@ -39,9 +39,9 @@ test: setup
 test-all: setup
 	./scripts/run_tests.sh --runslow $(PYTEST_ARGS)
 
-# every benchmark, its JSON summary in runs/bench/, and the README's performance section rewritten
+# every benchmark, its JSON summary in runs/bench/, and the performance section of docs/PERFORMANCE.md rewritten
 bench: setup
-	./scripts/with_env.sh python tools/bench_report.py --write-readme
+	./scripts/with_env.sh python tools/bench_report.py --write
 
 clean:
 	rm -rf $(WS)/build $(WS)/install $(WS)/log

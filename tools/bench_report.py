@@ -1,12 +1,12 @@
 #!/usr/bin/env python3
-"""`make bench`: run every benchmark, keep each one's JSON summary, write the README's performance section.
+"""`make bench`: run every benchmark, keep each one's JSON summary, write the performance section of docs/PERFORMANCE.md.
 
-Usage: scripts/with_env.sh python tools/bench_report.py [--only a,b] [--from-json] [--write-readme]
+Usage: scripts/with_env.sh python tools/bench_report.py [--only a,b] [--from-json] [--write]
 
 Each benchmark runs in its own process (benchmarks/<name>.py); its last stdout line is its JSON
 summary, saved as runs/bench/<name>.json next to its full output (<name>.log). ``--from-json``
-renders from the saved files without running anything; ``--write-readme`` replaces the text between
-the ``bench-report`` markers of README.md with the rendered section. Every ratio in the section was
+renders from the saved files without running anything; ``--write`` replaces the text between
+the ``bench-report`` markers of docs/PERFORMANCE.md with the rendered section. Every ratio in the section was
 measured side by side in one run of one benchmark on the machine named in it.
 """
 from __future__ import annotations
@@ -152,11 +152,15 @@ def render(res: dict) -> str:
     return '\n'.join(out)
 
 
-def write_readme(section: str) -> None:
-    path = ROOT / 'README.md'
+REPORT = ROOT / 'docs' / 'PERFORMANCE.md'
+"""The page whose ``bench-report`` section ``--write`` rewrites."""
+
+
+def write_report(section: str) -> None:
+    path = REPORT
     text = path.read_text()
     if BEGIN not in text or END not in text:
-        raise SystemExit(f'bench_report: error: README.md has no {BEGIN} ... {END} markers')
+        raise SystemExit(f'bench_report: error: {path.relative_to(ROOT)} has no {BEGIN} ... {END} markers')
     head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
     path.write_text(head + section + tail)
@@ -166,7 +170,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--only', help='comma-separated benchmarks (default: all)')
     parser.add_argument('--from-json', action='store_true', help='render from runs/bench/*.json, run nothing')
-    parser.add_argument('--write-readme', action='store_true', help='replace the README section')
+    parser.add_argument('--write', '--write-readme', dest='write', action='store_true',
+                        help='replace the performance section of docs/PERFORMANCE.md')
     args = parser.parse_args()
     names = list(BENCHMARKS) if not args.only else args.only.split(',')
     unknown = [n for n in names if n not in BENCHMARKS]
@@ -183,9 +188,9 @@ def main() -> int:
         raise SystemExit('bench_report: error: no benchmark results (run without --from-json first)')
     section = render(res)
     print(section)
-    if args.write_readme:
-        write_readme(section)
-        print('[bench] README.md performance section rewritten', file=sys.stderr)
+    if args.write:
+        write_report(section)
+        print('[bench] docs/PERFORMANCE.md performance section rewritten', file=sys.stderr)
     return 0
 
 
