@@ -309,3 +309,34 @@ def test_serve_sink_serves_the_web_viewer_and_writes_the_file(tmp_path):
     finally:
         rec.close()
     assert rows(read_rrd(tmp_path / 'served.rrd'), '/world/robot', 'Points2D:positions') == 1
+
+
+def test_learning_curve_framed_on_the_data_and_one_colour_per_policy():
+    """Series colours are the trajectories' colours; the layout is re-sent as the curve's range grows."""
+    from harmonic_nav.recording import SERIES, TYPE_COLORS, curve_range
+
+    class Stream:
+        def __init__(self):
+            self.logged, self.blueprints = [], []
+
+        def log(self, path, *archetypes, **kw):
+            self.logged.append((path, archetypes, kw))
+
+        def send_blueprint(self, bp, **kw):
+            self.blueprints.append(bp)
+
+        def set_time(self, *a, **kw):
+            pass
+
+    stream = Stream()
+    rec = Recorder(stream)
+    styles = {p: a for p, a, kw in stream.logged if kw.get('static')}
+    for name in ('dirichlet', 'neumann', 'learned'):
+        assert SERIES[f'learning/{name}'][1] == TYPE_COLORS[name] and f'learning/{name}' in styles
+    rec.pure_line('dirichlet', 8.0)
+    rec.pure_line('neumann', 11.0)
+    assert rec._y_range == curve_range([8.0]) and len(stream.blueprints) == 1
+    rec.learning_point(25, 9.0, 0)
+    assert rec._y_range == curve_range([8.0, 9.0]) and len(stream.blueprints) == 2
+    rec.learning_point(50, 8.5, 0)                    # inside the range: no new layout
+    assert len(stream.blueprints) == 2

@@ -20,7 +20,7 @@ of the map image, so the map appears upright in rerun's y-down 2D view); metres 
 ``policy/k``                       the current mixing coefficient (Scalars, ``step``/``sim_time``)
 ``learning/learned``               greedy evaluation mean time to goal (Scalars, ``trial``)
 ``learning/dirichlet``, ``learning/neumann``  the pure policies' mean times (Scalars lines)
-``learning/crashes``               crashes during learning so far (Scalars, ``trial``)
+``learning/crashes``               crashes during learning so far (Scalars, ``trial``; its own view)
 ``k_map``                          the zero-velocity greedy k after each evaluation (Image, ``trial``;
                                    darker = more Neumann)
 =================================  ======================================================================
@@ -45,6 +45,12 @@ TRIAL_TYPES = {'dirichlet': 'dirichlet', 'neumann': 'neumann', 'eval': 'learned'
 TYPE_COLORS = {'dirichlet': (31, 119, 180), 'neumann': (214, 39, 40), 'learned': (44, 160, 44),
                'exploration': (150, 150, 150)}
 CRASH_COLOR = (255, 0, 255)
+#: one colour per policy in every view and figure: the learning-curve series use the trajectories' colours
+SERIES = {'learning/dirichlet': ('pure Dirichlet', TYPE_COLORS['dirichlet']),
+          'learning/neumann': ('pure Neumann', TYPE_COLORS['neumann']),
+          'learning/learned': ('learned (greedy evaluation)', TYPE_COLORS['learned']),
+          'learning/crashes': ('crashes during learning', CRASH_COLOR),
+          'policy/k': ('k (0 = Dirichlet, 1 = Neumann)', (200, 200, 200))}   # light: the plot is dark
 OBSTACLE_RGB = (120, 85, 60)
 SINKS = ('rrd', 'spawn', 'connect', 'serve', 'off')
 DEFAULT_CONNECT_URL = 'rerun+http://127.0.0.1:9876/proxy'
@@ -197,21 +203,42 @@ def k_map_image(kmap) -> np.ndarray:
     return np.flipud(img)
 
 
-def blueprint():
+def curve_range(values) -> tuple[float, float] | None:
+    """The learning curve's y range (s): its values (pure lines and evaluations) with 10% margins.
+
+    >>> curve_range([8.0, 10.0])
+    (7.8, 10.2)
+    """
+    vals = [float(v) for v in values if v is not None and np.isfinite(v)]
+    if not vals:
+        return None
+    lo, hi = min(vals), max(vals)
+    pad = 0.1 * (hi - lo) if hi > lo else max(0.05 * abs(hi), 0.1)
+    return round(lo - pad, 6), round(hi + pad, 6)
+
+
+def blueprint(y_range: tuple[float, float] | None = None):
+    """The viewer layout: map and trajectories, the k map, the learning curve framed on ``y_range``; the
+    time panel on the ``trial`` timeline, following the latest data (a finished recording opens on its
+    last evaluation and its final k map)."""
     import rerun.blueprint as rrb
+    every_trial = rrb.VisibleTimeRange('trial', start=rrb.TimeRangeBoundary.infinite(),
+                                       end=rrb.TimeRangeBoundary.infinite())
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial2DView(name='map + trajectories', origin='world'),
             rrb.Vertical(
                 rrb.Spatial2DView(name='k map (darker = more Neumann)', origin='k_map'),
-                rrb.TimeSeriesView(name='learning curve', origin='learning',
-                                   time_ranges=rrb.VisibleTimeRange('trial', start=rrb.TimeRangeBoundary.infinite(),
-                                                                    end=rrb.TimeRangeBoundary.infinite())),
+                rrb.TimeSeriesView(name='learning curve (s)', origin='learning', time_ranges=every_trial,
+                                   contents=['+ $origin/**', '- /learning/crashes'],
+                                   axis_y=rrb.ScalarAxis(range=y_range, zoom_lock=False) if y_range else None),
                 rrb.Tabs(rrb.TimeSeriesView(name='k', origin='policy'),
+                         rrb.TimeSeriesView(name='crashes', origin='learning/crashes', time_ranges=every_trial),
                          rrb.Spatial2DView(name='Dirichlet', origin='fields/dirichlet'),
                          rrb.Spatial2DView(name='Neumann', origin='fields/neumann')),
             ),
             column_shares=[3, 2]),
+        rrb.TimePanel(timeline='trial', play_state='following'),
         collapse_panels=False)
 
 
@@ -241,8 +268,13 @@ class Recorder:
         self._trail_xy: list[tuple[float, float]] = []
         self._trail_k: list[float] = []
         self.pure: dict[str, float] = {}
+        self._curve: list[float] = []   # evaluation means so far (the learning curve's y range)
+        self._y_range = None
         self.eval_points = 0        # evaluation points recorded
         self.closed = False
+        import rerun as rr
+        for path, (name, color) in SERIES.items():
+            self.rr.log(path, rr.SeriesLines(colors=[color], names=[name], widths=[2.0]), static=True)
 
     # -- sinks ----------------------------------------------------------------------------------
     @classmethod
@@ -411,6 +443,15 @@ class Recorder:
         self._set_time()
         for name, v in self.pure.items():
             self.rr.log(f'learning/{name}', rr.Scalars(v))
+        self._frame_curve()
+
+    def _frame_curve(self) -> None:
+        """Send the layout again when the learning curve's y range changed: framed on the evaluations and
+        the better pure policy, so the gain stays visible (the other pure line may lie above it)."""
+        y = curve_range([min(self.pure.values(), default=None), *self._curve])
+        if y is not None and y != self._y_range:
+            self._y_range = y
+            self.rr.send_blueprint(blueprint(y))
 
     def learning_point(self, trials: int, mean_time_to_goal: float | None, crashes: int | None = None) -> None:
         """A greedy evaluation after ``trials`` learning trials (None: it did not reach the goal from every star)."""
@@ -419,6 +460,7 @@ class Recorder:
         self._set_time()
         if mean_time_to_goal is not None:
             self.rr.log('learning/learned', rr.Scalars(float(mean_time_to_goal)))
+            self._curve.append(float(mean_time_to_goal))
         if crashes is not None:
             self.rr.log('learning/crashes', rr.Scalars(float(crashes)))
         self._log_pure()
