@@ -3,6 +3,8 @@
 
 Usage: scripts/with_env.sh python tools/results_table.py              (pure controllers and fields)
        scripts/with_env.sh python tools/results_table.py EXPERIMENT.json... (learning, from hnav experiment)
+       scripts/with_env.sh python tools/results_table.py --k-map RUN_DIR X1,X2,...
+           (the zero-velocity greedy k of a run, mean per band of x between the given metres)
 Runs `hnav eval --json` for both pure controllers in both environments, through the ROS graph and
 headless, and `hnav field --json`, and prints the tables exactly as the README shows them; given
 experiment.json files written by `hnav experiment`, prints the learning tables instead.
@@ -40,7 +42,29 @@ def learning_tables(paths):
         print()
 
 
+def k_map_bands(run_dir, edges):
+    """Mean greedy k at zero velocity (results.json's k_map, paper Fig. 2D / 3C) per band of x."""
+    import numpy as np
+    res = json.load(open(f'{run_dir}/results.json'))
+    spec = json.load(open(f'{run_dir}/run.json'))
+    import yaml
+    meta = yaml.safe_load(open(spec['map_yaml']))
+    k = np.array([[np.nan if v is None else v for v in row] for row in res['k_map']], float)
+    x = meta['origin'][0] + (np.arange(k.shape[1]) + 0.5) * meta['resolution']
+    bounds = [-np.inf, *edges, np.inf]
+    cells = []
+    for lo, hi in zip(bounds, bounds[1:]):
+        band = k[:, (x >= lo) & (x < hi)]
+        name = (f'x < {hi:g} m' if lo == -np.inf else f'x >= {lo:g} m' if hi == np.inf else f'{lo:g} <= x < {hi:g} m')
+        cells.append(f'{name}: {np.nanmean(band):.2f}')
+    print(f'{res.get("env", run_dir)} (seed {res["seed"]}, {res["trials"]} trials): mean greedy k at zero velocity, '
+          + '; '.join(cells))
+
+
 def main():
+    if len(sys.argv) > 1 and sys.argv[1] == '--k-map':
+        k_map_bands(sys.argv[2], [float(v) for v in sys.argv[3].split(',')])
+        return
     if len(sys.argv) > 1:
         learning_tables(sys.argv[1:])
         return

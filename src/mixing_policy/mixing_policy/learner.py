@@ -34,9 +34,9 @@ class LearnerConfig:
     """RBF centres along x (spread over the map's width)."""
     n_y: int = 6
     """RBF centres along y (over the map's height)."""
-    n_v: int = 3
+    n_v: int = 5
     """RBF centres per velocity axis (over [-v_scale, v_scale], the reachable speed, see GridInfo)."""
-    n_k: int = 5
+    n_k: int = 9
     """RBF centres along k (over [0, 1])."""
     width: float = 0.75
     """Gaussian width in units of the centre spacing (same along every axis)."""

@@ -43,6 +43,10 @@ BOUNDS = (0.0, 0.0, 4.0, 3.0)       # x0, y0, width, height (m)
 V_MAX = 1.0
 
 
+K5 = LearnerConfig(n_k=5)
+"""Five k centres (at 0, 0.25, ..., 1): the layer the known-function inversion tests are written for."""
+
+
 def learner(cfg=None, baseline=None):
     return HarmonicLearner(cfg or LearnerConfig(), BOUNDS, V_MAX, baseline)
 
@@ -68,7 +72,7 @@ def test_learner_config_refuses_bad_values(field, bad):
 
 def test_learner_config_defaults_and_schedule():
     cfg = LearnerConfig()
-    assert cfg.as_dict()['n_k'] == 5 and cfg.as_dict() == LearnerConfig().as_dict()
+    assert cfg.as_dict()['n_k'] == 9 and cfg.as_dict() == LearnerConfig().as_dict()
     LearnerConfig(alpha=1.0, lam=0.0, gamma=1.0, n_x=1)   # the closed ends are allowed
     assert_allclose([linear_schedule(0.3, 0.05, 200, t) for t in (-5, 0, 200, 201, 10_000)],
                     [0.3, 0.3, 0.05, 0.05, 0.05], rtol=1e-12)
@@ -177,7 +181,7 @@ def dense_argmax(lrn, pos, vel):
     ([0.0, -5.0, -5.0, -5.0, -0.5], 0.0),      # two maxima at the ends, the left one higher
 ])
 def test_greedy_finds_the_argmax_of_a_known_function(values, k_near):
-    lrn = learner(baseline=lambda x, y: -2.0)
+    lrn = learner(K5, baseline=lambda x, y: -2.0)
     w = np.tile(np.asarray(values), (lrn.net.n_state, 1))   # Q(s, k) = sum_j values_j psi_j(k) - 2
     set_weight(lrn, w)
     rng = np.random.default_rng(3)
@@ -215,7 +219,7 @@ def test_greedy_matches_brute_force_on_random_weights():
 
 
 def test_greedy_batch_equals_greedy():
-    lrn = learner(baseline=lambda x, y: -x - y)      # the baseline does not move the argmax
+    lrn = learner(K5, baseline=lambda x, y: -x - y)  # the baseline does not move the argmax
     rng = np.random.default_rng(5)
     set_weight(lrn, rng.normal(size=lrn.net.weight.shape))
     states = np.column_stack([rng.uniform(0, 4, 300), rng.uniform(0, 3, 300), rng.uniform(-1, 1, (300, 2))])
@@ -269,7 +273,7 @@ S2 = (np.array([3.9, 2.9]), np.zeros(2))            # opposite corner: the featu
 @pytest.mark.parametrize('gamma', [1.0, 0.9])
 def test_two_step_chain_bootstraps(gamma):
     """s1 -> s2 -> terminal, reward -1 per step: Q(s1, k) -> -1 + gamma * max_k Q(s2, k) = -1 - gamma."""
-    lrn = learner(LearnerConfig(gamma=gamma))
+    lrn = learner(LearnerConfig(gamma=gamma, n_k=5))        # six k samples pin the five centres
     k1 = 0.4
     errors = []
     for _ in range(150):
