@@ -291,6 +291,24 @@ class FieldSampler:
         self._inv_res = 1.0 / self._res
         self._ox, self._oy = ox, oy
         self._grid = CollisionGrid(~self._free, self._res, (ox, oy))
+        self._make_views()
+
+    _VIEWS = ('_cl_m', '_dd_m', '_dn_m', '_free_m')
+
+    def _make_views(self):
+        # flat, zero-copy views for the per-step scalar reads (a memoryview index is a few times cheaper
+        # than ndarray.item and returns the same Python float)
+        self._cl_m = memoryview(self._cl.reshape(-1))
+        self._dd_m = memoryview(self._dd.reshape(-1))
+        self._dn_m = memoryview(self._dn.reshape(-1))
+        self._free_m = memoryview(self._free.reshape(-1).view(np.uint8))
+
+    def __getstate__(self):   # memoryviews neither pickle nor copy: rebuilt from the arrays
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._make_views()
 
     @property
     def free(self):
@@ -335,7 +353,7 @@ class FieldSampler:
         fx = gx - c0
         fy = gy - r0
         rows, cols = self._rows, self._cols
-        cl, dd, dn = self._cl, self._dd, self._dn
+        cl, dd, dn = self._cl_m, self._dd_m, self._dn_m
         sw = 0.0
         nfree = 0
         a0 = a1 = a2 = a3 = a4 = 0.0   # weighted sums: ddx, ddy, dnx, dny, clearance
@@ -343,12 +361,14 @@ class FieldSampler:
         for r, c, w in ((r0, c0, (1.0 - fx) * (1.0 - fy)), (r0, c0 + 1, fx * (1.0 - fy)),
                         (r0 + 1, c0, (1.0 - fx) * fy), (r0 + 1, c0 + 1, fx * fy)):
             if 0 <= r < rows and 0 <= c < cols:
-                k = cl.item(r, c)
+                i = r * cols + c
+                k = cl[i]
                 if k > 0.0:
-                    v0 = dd.item(r, c, 0)
-                    v1 = dd.item(r, c, 1)
-                    v2 = dn.item(r, c, 0)
-                    v3 = dn.item(r, c, 1)
+                    i += i
+                    v0 = dd[i]
+                    v1 = dd[i + 1]
+                    v2 = dn[i]
+                    v3 = dn[i + 1]
                     nfree += 1
                     sw += w
                     a0 += w * v0
@@ -384,7 +404,7 @@ class FieldSampler:
     def _is_free_xy(self, x, y):
         c = math.floor((x - self._ox) * self._inv_res)
         r = math.floor((y - self._oy) * self._inv_res)
-        return 0 <= r < self._rows and 0 <= c < self._cols and bool(self._free[r, c])
+        return 0 <= r < self._rows and 0 <= c < self._cols and self._free_m[r * self._cols + c] != 0
 
     def _slide_step(self, x, y, dx, dy, h):
         """One streamline step of ``h`` metres along the unit (dx, dy): the point it lands on if that is

@@ -185,6 +185,14 @@ class HarmonicLearner:
         self._ck = self.net.ck.numpy().copy()
         self._sk = float(self.net.sk)
         self._starts_np = self._starts.numpy().copy()
+        self._gauss_m = -0.5 / (self._sk * self._sk)
+        # one-state feature path (see _state_phi): every axis's centres in one padded (4, n) block
+        net, n = self.net, max(cfg.n_x, cfg.n_y, cfg.n_v)
+        self._cen = np.zeros((4, n))
+        for row, cen in enumerate((net.cx, net.cy, net.cv, net.cv)):
+            self._cen[row, :len(cen)] = cen.numpy()
+        self._wid = np.array([[net.sx], [net.sy], [net.sv], [net.sv]])
+        self._a2 = np.ones((len(self._ck), 2))                          # [a, 1], a filled per inversion
         self.stats = {'updates': 0, 'inversion_disagreements': 0, 'inversions': 0}
         self._phi_cache: dict[tuple, torch.Tensor] = {}
 
@@ -220,12 +228,34 @@ class HarmonicLearner:
         hit = self._phi_cache.get(key)
         if hit is not None:
             return hit
-        with torch.no_grad():
-            value = self.net.state_features(self.normalise(pos, vel))
+        value = self._state_phi(key)
         if len(self._phi_cache) >= 8:
             self._phi_cache.pop(next(iter(self._phi_cache)))
         self._phi_cache[key] = value
         return value
+
+    def _state_phi(self, s) -> torch.Tensor:
+        """``net.state_features(normalise(pos, vel))`` for one state ``s = (x, y, vx, vy)``, to the bit.
+
+        The same IEEE operations in the same order as the network's torch path (the exponential and the
+        sum are torch's own), on all four axes at once: a quarter of the time of the per-axis torch calls,
+        whose cost is per call, not per element. ``test_learner`` checks the equality on random states.
+        """
+        x0, y0, w, h = self.bounds
+        u = (np.array([[(s[0] - x0) / w], [(s[1] - y0) / h], [s[2] / self.v_max], [s[3] / self.v_max]])
+             - self._cen) / self._wid
+        g = torch.from_numpy(-0.5 * (u * u)).exp_().numpy()
+        cfg = self.cfg
+        nx, ny, nv = cfg.n_x, cfg.n_y, cfg.n_v
+        phi = torch.from_numpy((g[0, :nx, None, None, None] * g[1, None, :ny, None, None]
+                                * g[2, None, None, :nv, None] * g[3, None, None, None, :nv]).reshape(-1))
+        return phi / phi.sum(-1, keepdim=True)
+
+    def _k_psi(self, k: np.ndarray) -> torch.Tensor:
+        """``net.k_features(torch.from_numpy(k))`` to the bit, by the route of :meth:`_state_phi`."""
+        u = (k[..., None] - self._ck) / self._sk
+        g = torch.from_numpy(-0.5 * (u * u)).exp_()
+        return g / g.sum(-1, keepdim=True)
 
     def v0(self, pos) -> float:
         return float(self.baseline(pos[0], pos[1])) if self.baseline is not None else 0.0
@@ -250,16 +280,20 @@ class HarmonicLearner:
         """
         with torch.no_grad():
             a_t = self.phi(pos, vel) @ self.net.weight                  # (n_k,)
-        a = a_t.numpy()
-        c, s2 = self._ck, self._sk * self._sk
+        # sign(dq/dk) = sign((sum_j a_j g_j)(sum_j g_j d_j) - (sum_j a_j g_j d_j)(sum_j g_j)), d_j = k - c_j
+        # (the numerator times s^2 > 0): two (S, n_k) @ (n_k, 2) products against [a, 1] per iteration
+        a2 = self._a2
+        a2[:, 0] = a_t.numpy()
+        c, m = self._ck, self._gauss_m
         k = self._starts_np.copy()
         lr = self.cfg.inversion_lr
         for _ in range(self.cfg.inversion_iters):
             d = k[:, None] - c                                          # (S, n_k)
-            g = np.exp(-0.5 * d * d / s2)
-            gp = -g * d / s2
-            num = (gp @ a) * g.sum(1) - (g @ a) * gp.sum(1)
-            k = np.clip(k + lr * np.sign(num), 0.0, 1.0)
+            g = np.exp(d * d * m)
+            m1 = g @ a2                                                 # (S, 2): sum a g, sum g
+            m2 = (g * d) @ a2                                           # (S, 2): sum a g d, sum g d
+            k += lr * np.sign(m1[:, 0] * m2[:, 1] - m2[:, 0] * m1[:, 1])
+            np.clip(k, 0.0, 1.0, out=k)
             lr *= 0.6
         return self._best_of(torch.from_numpy(k), a_t, pos)
 
@@ -270,7 +304,7 @@ class HarmonicLearner:
         last bit, wherever it is evaluated (update targets, tests, the k map).
         """
         with torch.no_grad():
-            q_asc = self.net.k_features(k) @ a
+            q_asc = self._k_psi(k.numpy()) @ a
             i = int(torch.argmax(q_asc))
             k_asc, q_best = float(k[i]), float(q_asc[i])
             q_dense = self._dense_psi @ a
@@ -324,7 +358,7 @@ class HarmonicLearner:
     def features(self, pos, vel, k: float) -> torch.Tensor:
         with torch.no_grad():
             phi = self.phi(pos, vel)
-            psi = self.net.k_features(torch.tensor(float(k), dtype=torch.float64))
+            psi = self._k_psi(np.array(float(k)))
             return phi[:, None] * psi[None, :]
 
     def q(self, pos, vel, k: float) -> float:

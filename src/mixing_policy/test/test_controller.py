@@ -185,6 +185,20 @@ def test_sampler_output_is_unit_or_zero():
             assert n == 0.0 or abs(n - 1.0) < 1e-12
 
 
+def test_sampler_survives_pickle_and_deepcopy():
+    """The sampler's flat read views are rebuilt on unpickling: the copy samples the same numbers."""
+    import copy
+    import pickle
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(6, 9, 2)).astype(np.float32)
+    cl = rng.uniform(-0.5, 1.0, (6, 9)).astype(np.float32)
+    s = FieldSampler(d, -d, cl, 0.3, (-1.0, 2.0))
+    pts = rng.uniform([-1.2, 1.8], [1.9, 4.0], (50, 2))
+    for twin in (pickle.loads(pickle.dumps(s)), copy.deepcopy(s)):
+        for p in pts:
+            assert [np.asarray(v).tolist() for v in twin.sample(p)] == [np.asarray(v).tolist() for v in s.sample(p)]
+
+
 def test_sampler_refuses_bad_grids():
     z = np.zeros((3, 4, 2), np.float32)
     with pytest.raises(ValueError, match='dir_n'):

@@ -647,3 +647,21 @@ def test_numpy_inversion_equals_the_autograd_reference_to_the_last_bit(seed):
     for _ in range(200):
         pos, vel = random_state(rng)
         assert lrn.greedy(pos, vel) == lrn.greedy_autograd(pos, vel)
+
+
+@pytest.mark.parametrize('cfg', [LearnerConfig(), LearnerConfig(n_k=5, n_v=3), LearnerConfig(n_x=1, n_y=3, n_v=1, n_k=1)],
+                         ids=['default', 'K5', 'degenerate'])
+def test_one_state_features_equal_the_network_features_to_the_last_bit(cfg):
+    """phi() and the k features of one state take a cheaper route than RBFQNetwork's torch path: same bits."""
+    lrn = HarmonicLearner(cfg, (-3.3, 1.7, 10.1, 5.3), 2.7)
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        pos, vel = rng.uniform(-4.0, 8.0, 2), rng.normal(0.0, 3.0, 2)
+        lrn._phi_cache.clear()
+        with torch.no_grad():
+            ref = lrn.net.state_features(lrn.normalise(pos, vel))
+        assert torch.equal(lrn.phi(pos, vel), ref)
+        ks = rng.uniform(0.0, 1.0, 5)
+        assert torch.equal(lrn._k_psi(ks), lrn.net.k_features(torch.from_numpy(ks)))
+        k = float(rng.uniform())
+        assert torch.equal(lrn._k_psi(np.array(k)), lrn.net.k_features(torch.tensor(k, dtype=torch.float64)))
