@@ -311,6 +311,26 @@ class CollisionGrid:
         w = (float(q[1]) - self._oy) * self._inv_res
         return self._box_touch(u, u, w, w, EPS_CELLS) != 0
 
+    def in_contact(self, p):
+        """True if a step from ``p`` is a crash whatever its command: the contact test of :meth:`path_hits`.
+
+        :meth:`path_hits` (and so :meth:`PointMassSim.step`) tests against blocked squares grown by
+        ``PATH_TOL_CELLS + EPS_CELLS``; the first point of every step is ``p`` itself, so a point within
+        that tolerance of a blocked cell (or of the map's edge) crashes at the first step from it, at rest
+        or not. This is the test a start position must pass; :meth:`point_blocked` (what
+        :meth:`PointMassSim.reset` refuses) only grows the squares by ``EPS_CELLS``.
+
+        Examples
+        --------
+        >>> g = CollisionGrid([[False, True]], 1.0, (0.0, 0.0))
+        >>> g.in_contact([0.5, 0.5]), g.in_contact([1.0 - 1e-6, 0.5]), g.point_blocked([1.0 - 1e-6, 0.5])
+        (False, True, False)
+        """
+        q = _finite_vec2(p, 'p')
+        u = (float(q[0]) - self._ox) * self._inv_res
+        w = (float(q[1]) - self._oy) * self._inv_res
+        return self._box_touch(u, u, w, w, PATH_TOL_CELLS + EPS_CELLS) != 0
+
     def segment_hits(self, p0, p1):
         """True if the closed segment ``p0 -> p1`` touches any blocked cell or leaves the map.
 

@@ -228,6 +228,40 @@ def test_leaving_the_map_is_a_hit():
     assert g.point_blocked([-1.0, 2.0]) and g.point_blocked([2.0, 4.0])
 
 
+def test_in_contact_is_the_first_step_crash_test():
+    """A point within the path tolerance of a blocked cell crashes at its first step whatever the command
+    (even moving away, even at rest); reset() accepts it (point_blocked), so starts must be checked with
+    in_contact. Just outside the tolerance, a step at rest is not a crash."""
+    res = 0.05000000074505806                  # a Nav2 map's float32 resolution: x = 3.0 is a hair off the border
+    blocked = np.zeros((40, 100), bool)
+    blocked[16:24, 60:68] = True                # x in [3.0, 3.4), y in [0.8, 1.2)
+    sim = PointMassSim(blocked, res, (0.0, 0.0), (1.0, 1.5), SimParams(dt=0.1, goal_radius=0.1))
+    g = sim.grid
+    tol = PATH_TOL_CELLS * res
+    touching = [(3.0, 1.0), (3.0 - 0.5 * tol, 1.0), (3.1, 0.8 - 0.5 * tol), (3.0 - 0.5 * tol, 0.8 - 0.5 * tol),
+                (1e-6, 1.0), (2.0, 40 * res - 1e-6)]                  # the map's edges too
+    for p in touching:
+        assert g.in_contact(p), p
+        assert g.path_hits(p, [0.0, 0.0], [0.0, 0.0], 0.0), p
+        for acc in ([0.0, 0.0], [-1.0, 0.0], [0.0, -1.0], [1.0, 1.0], [-1.0, 1.0]):
+            if not g.point_blocked(p):
+                sim.reset(p)                    # accepted by reset ...
+                assert sim.step(acc).event == 'crash', (p, acc)      # ... and a crash at step 1
+    for p in ((3.0 - 2 * tol, 1.0), (3.1, 0.8 - 2 * tol), (0.5, 0.5), (3.0 - 0.5 * res, 1.0)):
+        assert not g.in_contact(p), p
+        sim.reset(p)
+        assert sim.step([0.0, 0.0]).event is None, p
+        sim.reset(p)
+        assert sim.step([-1.0, 0.0]).event is None, p       # away from the pillar
+    assert g.in_contact([3.1, 1.0]) and g.in_contact([-1.0, 1.0])   # inside, off the map
+    rng = np.random.default_rng(0)
+    for p in rng.uniform([2.9, 0.7], [3.5, 1.3], size=(300, 2)):
+        assert g.in_contact(p) == g.path_hits(p, [0.0, 0.0], [0.0, 0.0], 0.0)
+        if g.in_contact(p) and not g.point_blocked(p):
+            sim.reset(p)
+            assert sim.step(rng.uniform(-1, 1, 2)).event == 'crash', p
+
+
 def test_no_tunnelling_through_a_thin_wall_at_speed():
     res = 0.05
     blocked = np.zeros((20, 60), bool)
