@@ -243,6 +243,82 @@ def test_start_in_a_wall_off_the_map_or_cut_off_is_refused(two_room, bad_input, 
                 parse_starts(text)
 
 
+PILLAR_RADIUS = {'harmonic_field': {'robot_radius': 0.05}, 'robot_sim': {'robot_radius': 0.05}}
+"""The robot of the pillar map (issue 13): a 5 cm radius on 5 cm cells."""
+
+
+def pillar_map(folder: Path) -> Path:
+    """A 5 m x 3 m room at 5 cm with a 0.4 m pillar, x in [3.0, 3.4), y in [0.8, 1.2): a start at (3.0, 1.0)
+    lies in the free cell left of the pillar (the map's float32 resolution puts x = 3.0 a hair inside it)
+    but on the border of the inflated pillar."""
+    wall = np.zeros((60, 100), bool)                 # row 0 = bottom
+    wall[0, :] = wall[-1, :] = wall[:, 0] = wall[:, -1] = True
+    wall[16:24, 60:68] = True
+    return write_map(folder, np.where(wall, 0, 254).astype(np.uint8)[::-1])
+
+
+def test_start_touching_an_inflated_obstacle_is_refused(tmp_path, bad_input):
+    """A start whose cell is free but which touches the inflated pillar crashed at step 1 (issue 13): it is
+    refused by the simulator's own contact test, with a one-line error naming it."""
+    env = custom_environment(pillar_map(tmp_path), (1.0, 1.5), [(3.0, 1.0)], PILLAR_RADIUS)
+    world = build_world(env)
+    r, c = world.omap.cell_of(3.0, 1.0)
+    assert world.fields.free[r, c] and not world.blocked[r, c]          # its cell is free ...
+    sim = world.sim()
+    sim.reset((3.0, 1.0))
+    assert sim.step([0.0, 0.0]).event == 'crash'                        # ... yet it crashes at step 1
+    assert sim.grid.in_contact((3.0, 1.0))
+    with bad_input.case('start: touching an inflated obstacle (pillar, robot radius 0.05 m)'):
+        with pytest.raises(EnvError, match='touches an obstacle') as info:
+            check_starts(world, [(3.0, 1.0)])
+        assert one_line(info.value) and '(3.0, 1.0)' in str(info.value), str(info.value)
+    with bad_input.case('start: touching an inflated obstacle, evaluated'):
+        from harmonic_nav.headless import evaluate
+        with pytest.raises(EnvError, match='touches an obstacle'):
+            evaluate(world, 0.0, [(2.0, 1.0), (3.0, 1.0)])
+    for ok in ((2.975, 1.0), (2.9, 1.0), (3.2, 0.7)):                  # free and clear of it: accepted
+        check_starts(world, [ok])
+    assert [e.outcome for e in evaluate(world, 0.0, [(2.9, 1.0)])] == ['goal']
+
+
+def hnav_cli(*args, timeout=300):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=Path(__file__).resolve().parents[1])
+
+
+PILLAR_CLI = {
+    'eval --headless': ['eval', '--headless'],
+    'eval (ROS graph)': pytest.param(['eval'], marks=pytest.mark.ros),
+    'headroom': ['headroom'],
+    'run --headless': ['run', '--headless', '--trials', '1', '--no-figures', '--rerun', 'off', '--out', '{out}'],
+    'run (ROS graph)': pytest.param(['run', '--trials', '1', '--no-figures', '--rerun', 'off', '--out', '{out}'],
+                                    marks=pytest.mark.ros),
+    'experiment --headless': ['experiment', '--headless', '--trials', '1', '--seeds', '0', '--out', '{out}'],
+    'up (ROS graph)': pytest.param(['up', '--duration', '1'], marks=pytest.mark.ros),
+}
+
+
+@pytest.mark.parametrize('command', list(PILLAR_CLI), ids=list(PILLAR_CLI))
+def test_cli_refuses_a_start_touching_an_obstacle_before_anything_starts(command, tmp_path, bad_input):
+    """Through the command line, headless and through the ROS graph alike: one line on stderr, exit 2,
+    nothing written (no run directory) and no graph started."""
+    case = PILLAR_CLI[command]
+    argv = case.values[0] if hasattr(case, 'values') else case
+    path = pillar_map(tmp_path / 'map')
+    out = tmp_path / 'out'
+    radius = [a for node in PILLAR_RADIUS for a in ('-p', f'{node}:robot_radius:=0.05')]
+    with bad_input.case(f'hnav {command}: start touching an inflated obstacle'):
+        proc = hnav_cli(*[a.replace('{out}', str(out)) for a in argv], '--map', str(path), '--goal', '1,1.5',
+                        '--starts', '2.0,1.0;3.0,1.0', *radius)
+        lines = [ln for ln in proc.stderr.strip().splitlines() if ln and not ln.startswith('hnav: warning:')]
+        assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
+        assert len(lines) == 1 and lines[0].startswith('hnav: error: start (3.0, 1.0) touches an obstacle'), \
+            proc.stderr
+        assert 'Traceback' not in proc.stderr and not out.exists()
+
+
 def test_a_map_with_no_free_cell_is_refused(tmp_path, bad_input):
     with bad_input.case('fields: map without free space'):
         path = write_map(tmp_path, np.zeros((10, 10), np.uint8))

@@ -96,6 +96,16 @@ def _world(env):
     return world
 
 
+def _checked_world(env):
+    """:func:`_world`, with the environment's stars checked as the simulator will take them (a start off
+    the map, in or touching an obstacle, or cut off from the goal is refused before anything starts)."""
+    from .headless import check_starts
+    world = _world(env)
+    if env.starts:
+        check_starts(world, env.starts)
+    return world
+
+
 def _random_starts(world, n: int, seed: int) -> list[tuple[float, float]]:
     import numpy as np
     rng = np.random.default_rng(seed)
@@ -324,7 +334,7 @@ def cmd_experiment(args) -> int:
     _check_trials(args)
     seeds = _parse_seeds(args.seeds)
     env = _environment(args)
-    _world(env)                                   # validate map, goal and stars before spawning anything
+    _checked_world(env)                           # validate map, goal and stars before spawning anything
     out = Path(args.out or (Path('runs') / f'experiment-{env.name}-{time.strftime("%Y%m%d-%H%M%S")}'))
     try:
         out.mkdir(parents=True, exist_ok=False)
@@ -378,7 +388,7 @@ def cmd_compare(args) -> int:
         _die(f'--primitive-eval-every must be >= 1, got {args.primitive_eval_every}')
     seeds = _parse_seeds(args.seeds)
     env = _environment(args)
-    _world(env)
+    _checked_world(env)
     out = Path(args.out or (Path('runs') / f'compare-{env.name}-{time.strftime("%Y%m%d-%H%M%S")}'))
     try:
         out.mkdir(parents=True, exist_ok=False)
@@ -408,7 +418,7 @@ def cmd_up(args) -> int:
 
     from .runner import start_graph
     env = _environment(args)
-    _world(env)
+    _checked_world(env)
     extra = ['-p', f'mixing_policy:mode:={args.mode}']
     if args.realtime:
         extra += ['-p', 'robot_sim:clock_mode:=realtime']

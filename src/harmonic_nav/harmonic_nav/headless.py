@@ -16,7 +16,7 @@ from mixing_policy.agent import FixedMixAgent
 from mixing_policy.controller import ControllerParams, FieldSampler, MixedController
 from mixing_policy.learner import LearnerConfig
 from mixing_policy.session import GridInfo, LearningSession, SessionConfig
-from robot_sim.dynamics import PointMassSim, SimParams
+from robot_sim.dynamics import CollisionGrid, PointMassSim, SimParams
 
 from .envs import EnvError, Environment
 
@@ -60,14 +60,25 @@ def build_world(env: Environment) -> World:
 
 
 def check_starts(world: World, starts: list[tuple[float, float]]) -> None:
-    """Refuse starts off the map, in a (configuration-space) wall, or cut off from the goal."""
+    """Refuse starts off the map, in a (configuration-space) wall, touching one, or cut off from the goal.
+
+    "Touching" is the simulator's own contact test (:meth:`robot_sim.dynamics.CollisionGrid.in_contact`):
+    a start on (or within the path tolerance of) the border of an inflated obstacle cell lies in a free
+    cell, but its first step is a crash whatever the command.
+    """
     omap, f = world.omap, world.fields
+    grid = None
     for x, y in starts:
         if not omap.contains(x, y):
             raise EnvError(f'start ({x}, {y}) lies outside the map')
         r, c = omap.cell_of(x, y)
         if world.blocked[r, c]:
             raise EnvError(f'start ({x}, {y}) lies inside an obstacle (inflated by the robot radius)')
+        if grid is None:
+            grid = CollisionGrid(world.blocked, omap.resolution, omap.origin)
+        if grid.in_contact((x, y)):
+            raise EnvError(f'start ({x}, {y}) touches an obstacle inflated by the robot radius '
+                           f'({world.sim_params.robot_radius:g} m): the robot would crash at its first step')
         if not f.free[r, c]:
             raise EnvError(f'start ({x}, {y}) is not connected to the goal')
 
