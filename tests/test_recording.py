@@ -340,3 +340,84 @@ def test_learning_curve_framed_on_the_data_and_one_colour_per_policy():
     assert rec._y_range == curve_range([8.0, 9.0]) and len(stream.blueprints) == 2
     rec.learning_point(50, 8.5, 0)                    # inside the range: no new layout
     assert len(stream.blueprints) == 2
+
+
+def view_bounds(bp) -> dict[str, list | None]:
+    """name -> the VisualBounds2D range of every 2D view of a blueprint (None: rerun's own framing)."""
+    import rerun.blueprint as rrb
+    out, todo = {}, [bp.root_container]
+    while todo:
+        item = todo.pop()
+        if isinstance(item, rrb.Spatial2DView):
+            vb = (item.properties or {}).get('VisualBounds2D')
+            out[str(item.name)] = None if vb is None else vb.range.as_arrow_array().to_pylist()[0]
+        else:
+            todo.extend(getattr(item, 'contents', []) or [])
+    return out
+
+
+def test_map_views_open_on_the_known_part_of_a_mostly_unknown_map(tmp_path):
+    """Issue 13: a map that is mostly unknown (negative origin) is framed on its known cells with a margin,
+    in the map, k-map and field views, also after the learning curve re-sends the layout; a fully known map
+    leaves rerun's own framing (the whole map), as before."""
+    from harmonic_field.maps import known_bounds
+
+    class Stream:
+        def __init__(self):
+            self.blueprints = []
+
+        def log(self, *a, **kw):
+            pass
+
+        def send_blueprint(self, bp, **kw):
+            self.blueprints.append(bp)
+
+        def set_time(self, *a, **kw):
+            pass
+
+    d = np.full((384, 384), -1, np.int8)
+    d[147:252, 141:255] = 0
+    origin = (-10.0, -10.0)
+    stream = Stream()
+    rec = Recorder(stream)
+    rec.set_map(d, 0.05, origin)
+    (left, right), (top, bottom) = rec.geo.px_bounds(known_bounds(d, 0.05, origin))
+    expected = {'x_range': [left, right], 'y_range': [top, bottom]}
+    assert expected == {'x_range': pytest.approx([131.0, 265.0]), 'y_range': pytest.approx([122.0, 247.0])}
+    assert len(stream.blueprints) == 1
+    bounds = view_bounds(stream.blueprints[-1])
+    assert set(bounds) == {'map + trajectories', 'k map (darker = more Neumann)', 'Dirichlet', 'Neumann'}
+    assert all(b == expected for b in bounds.values()), bounds
+    rec.pure_line('dirichlet', 8.0)                      # the curve's framing re-sends the layout
+    assert len(stream.blueprints) == 2 and all(b == expected for b in view_bounds(stream.blueprints[-1]).values())
+    rec.set_map(np.zeros((64, 128), np.int8), 0.2, (0.0, 0.0))    # another map, fully known: no framing
+    assert len(stream.blueprints) == 3
+    assert all(b is None for b in view_bounds(stream.blueprints[-1]).values())
+    rec.set_map(np.zeros((64, 128), np.int8), 0.2, (0.0, 0.0))    # the same again: nothing re-sent
+    assert len(stream.blueprints) == 3
+
+    # the same framing in a recorded file, read back from its blueprint stores
+    from rerun.chunk import RrdReader
+    path = tmp_path / 'island.rrd'
+    rec = Recorder.open('rrd', path, warn=pytest.fail)
+    rec.set_map(d, 0.05, origin)
+    rec.close()
+    reader = RrdReader(path)
+    found = [rb.column('VisualBounds2D:range').to_pylist()[0][0]
+             for store in reader.blueprints() for ch in reader.stream(store=store).to_chunks()
+             for rb in [ch.to_record_batch()] if 'VisualBounds2D:range' in rb.schema.names]
+    assert len(found) == 4 and all(b == expected for b in found)
+
+
+def test_a_fully_known_map_records_no_view_bounds(headless_run):
+    """The shipped two-room map is fully known: its recording frames the map as rerun always did."""
+    from harmonic_nav.recording import blueprint
+    from rerun.chunk import RrdReader
+    run_dir, _ = headless_run
+    reader = RrdReader(run_dir / 'recording.rrd')
+    assert reader.blueprints()
+    for store in reader.blueprints():
+        for ch in reader.stream(store=store).to_chunks():
+            assert 'VisualBounds2D:range' not in ch.to_record_batch().schema.names, ch.entity_path
+    assert all(b is None for b in view_bounds(blueprint()).values())
+

@@ -38,6 +38,7 @@ __all__ = [
     'LETHAL_OCCUPANCY',
     'MapError',
     'OccupancyMap',
+    'known_bounds',
     'load_map',
     'obstacle_mask',
     'occupancy_from_image',
@@ -45,6 +46,10 @@ __all__ = [
 
 #: Occupancy value from which a cell is an obstacle (Nav2's default ``occupied_thresh`` 0.65).
 LETHAL_OCCUPANCY = 65
+#: Default margin around the known area of :func:`known_bounds`: this share of its larger side ...
+KNOWN_MARGIN_SHARE = 0.05
+#: ... and at least this many metres.
+KNOWN_MARGIN_MIN_M = 0.5
 
 _MODES = ('trinary', 'scale', 'raw')
 _REQUIRED_KEYS = ('image', 'resolution', 'origin', 'negate', 'occupied_thresh', 'free_thresh')
@@ -140,6 +145,63 @@ class OccupancyMap:
         """World (x, y) of the centre of cell (r, c)."""
         return (self.origin[0] + (c + 0.5) * self.resolution,
                 self.origin[1] + (r + 0.5) * self.resolution)
+
+    def known_bounds(self, margin: float | None = None) -> tuple[float, float, float, float]:
+        """World (x0, x1, y0, y1) of the known cells with a margin, never beyond the map: see :func:`known_bounds`."""
+        return known_bounds(self.data, self.resolution, self.origin, margin)
+
+
+def known_bounds(data, resolution: float, origin, margin: float | None = None) -> tuple[float, float, float, float]:
+    """The part of a map worth drawing: the known cells (not -1) with a margin, clipped to the map.
+
+    Parameters
+    ----------
+    data : array-like of int, shape (rows, cols)
+        Occupancy values, row 0 at the bottom (-1 = unknown).
+    resolution : float
+        Cell edge in metres.
+    origin : (float, float)
+        World (x, y) of the lower-left corner of cell (0, 0).
+    margin : float, optional
+        Metres added on every side of the known cells' bounding box; default
+        ``max(KNOWN_MARGIN_MIN_M, KNOWN_MARGIN_SHARE * larger side of the box)``.
+
+    Returns
+    -------
+    (x0, x1, y0, y1) : tuple of float
+        World-frame bounds, metres, with ``x0 < x1`` and ``y0 < y1``. The whole map
+        (exactly ``origin`` to ``origin + (cols, rows) * resolution``) when every cell is
+        known, when no cell is known, or when the margin reaches past the map's edges.
+
+    Examples
+    --------
+    >>> d = np.full((100, 100), -1, np.int8); d[40:60, 30:50] = 0  # 1 m x 1 m known at 5 cm
+    >>> known_bounds(d, 0.05, (-2.5, -2.5))  # 0.5 m around x -1.0..0.0, y -0.5..0.5
+    (-1.5, 0.5, -1.0, 1.0)
+    >>> known_bounds(np.zeros((4, 6), np.int8), 0.5, (1.0, 2.0))  # fully known: the whole map
+    (1.0, 4.0, 2.0, 4.0)
+    """
+    known = np.asarray(data) != -1
+    rows, cols = known.shape
+    res = float(resolution)
+    ox, oy = float(origin[0]), float(origin[1])
+    full = (ox, ox + cols * res, oy, oy + rows * res)
+    if not known.any():
+        return full
+    r = np.flatnonzero(known.any(axis=1))
+    c = np.flatnonzero(known.any(axis=0))
+    r0, r1, c0, c1 = int(r[0]), int(r[-1]) + 1, int(c[0]), int(c[-1]) + 1   # cell edges of the known box
+    if margin is None:
+        margin = max(KNOWN_MARGIN_MIN_M, KNOWN_MARGIN_SHARE * max(r1 - r0, c1 - c0) * res)
+    margin = float(margin)
+    if not math.isfinite(margin) or margin < 0.0:
+        raise ValueError(f'margin must be finite and >= 0, got {margin!r}')
+    # the same expressions as ``full`` at the edges, so that a box touching an edge gives it bit for bit
+    x0 = full[0] if c0 == 0 else max(full[0], ox + c0 * res - margin)
+    x1 = full[1] if c1 == cols else min(full[1], ox + c1 * res + margin)
+    y0 = full[2] if r0 == 0 else max(full[2], oy + r0 * res - margin)
+    y1 = full[3] if r1 == rows else min(full[3], oy + r1 * res + margin)
+    return (x0, x1, y0, y1)
 
 
 def obstacle_mask(omap: OccupancyMap, *, lethal: int = LETHAL_OCCUPANCY) -> np.ndarray:

@@ -84,6 +84,26 @@ class MapGeometry:
         out[:, 1] = self.origin[1] + (self.rows - a[:, 1]) * self.resolution
         return out
 
+    def px_bounds(self, bounds) -> tuple[tuple[float, float], tuple[float, float]]:
+        """World (x0, x1, y0, y1) metres -> ((left, right), (top, bottom)) image pixels, clipped to the map.
+
+        >>> MapGeometry(10, 20, 0.5, (-5.0, -2.0)).px_bounds((-4.0, 0.0, -2.0, 1.0))
+        ((2.0, 10.0), (4.0, 10.0))
+        """
+        def clip(v, hi):               # rounded: the map's right edge is its column count, not 1005.9999999
+            return float(min(max(round(float(v), 6), 0.0), hi))
+
+        x0, x1, y0, y1 = (float(v) for v in bounds)
+        (left, top), (right, bottom) = self.to_px([(x0, y1), (x1, y0)])
+        return (clip(left, self.cols), clip(right, self.cols)), (clip(top, self.rows), clip(bottom, self.rows))
+
+    def known_view(self, occupancy) -> tuple[tuple[float, float], tuple[float, float]] | None:
+        """The pixel box worth framing (the known area with a margin, see ``harmonic_field.maps.known_bounds``);
+        None when that is the whole map (a fully known map is framed as it always was)."""
+        from harmonic_field.maps import known_bounds
+        view = self.px_bounds(known_bounds(occupancy, self.resolution, self.origin))
+        return None if view == ((0.0, float(self.cols)), (0.0, float(self.rows))) else view
+
 
 def parse_sink(spec: str) -> tuple[str, str | None]:
     """``rrd`` | ``spawn`` | ``connect[=URL]`` | ``serve`` | ``off`` -> (kind, url)."""
@@ -217,25 +237,29 @@ def curve_range(values) -> tuple[float, float] | None:
     return round(lo - pad, 6), round(hi + pad, 6)
 
 
-def blueprint(y_range: tuple[float, float] | None = None):
+def blueprint(y_range: tuple[float, float] | None = None,
+              map_view: tuple[tuple[float, float], tuple[float, float]] | None = None):
     """The viewer layout: map and trajectories, the k map, the learning curve framed on ``y_range``; the
     time panel on the ``trial`` timeline, following the latest data (a finished recording opens on its
-    last evaluation and its final k map)."""
+    last evaluation and its final k map). ``map_view`` ((left, right), (top, bottom)) in map pixels
+    (:meth:`MapGeometry.known_view`) frames the map, k-map and field views on the known part of the map;
+    None leaves rerun's own framing (the whole map)."""
     import rerun.blueprint as rrb
+    bounds = None if map_view is None else rrb.VisualBounds2D(x_range=list(map_view[0]), y_range=list(map_view[1]))
     every_trial = rrb.VisibleTimeRange('trial', start=rrb.TimeRangeBoundary.infinite(),
                                        end=rrb.TimeRangeBoundary.infinite())
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial2DView(name='map + trajectories', origin='world'),
+            rrb.Spatial2DView(name='map + trajectories', origin='world', visual_bounds=bounds),
             rrb.Vertical(
-                rrb.Spatial2DView(name='k map (darker = more Neumann)', origin='k_map'),
+                rrb.Spatial2DView(name='k map (darker = more Neumann)', origin='k_map', visual_bounds=bounds),
                 rrb.TimeSeriesView(name='learning curve (s)', origin='learning', time_ranges=every_trial,
                                    contents=['+ $origin/**', '- /learning/crashes'],
                                    axis_y=rrb.ScalarAxis(range=y_range, zoom_lock=False) if y_range else None),
                 rrb.Tabs(rrb.TimeSeriesView(name='k', origin='policy'),
                          rrb.TimeSeriesView(name='crashes', origin='learning/crashes', time_ranges=every_trial),
-                         rrb.Spatial2DView(name='Dirichlet', origin='fields/dirichlet'),
-                         rrb.Spatial2DView(name='Neumann', origin='fields/neumann')),
+                         rrb.Spatial2DView(name='Dirichlet', origin='fields/dirichlet', visual_bounds=bounds),
+                         rrb.Spatial2DView(name='Neumann', origin='fields/neumann', visual_bounds=bounds)),
             ),
             column_shares=[3, 2]),
         rrb.TimePanel(timeline='trial', play_state='following'),
@@ -270,6 +294,7 @@ class Recorder:
         self.pure: dict[str, float] = {}
         self._curve: list[float] = []   # evaluation means so far (the learning curve's y range)
         self._y_range = None
+        self._map_view = None       # the map views' framing (MapGeometry.known_view); None: rerun's own
         self.eval_points = 0        # evaluation points recorded
         self.closed = False
         import rerun as rr
@@ -313,6 +338,10 @@ class Recorder:
         rows, cols = np.asarray(occupancy).shape
         self.geo = MapGeometry(int(rows), int(cols), float(resolution), (float(origin[0]), float(origin[1])))
         self.rr.log('world/map', rr.Image(map_image(occupancy), draw_order=-10.0), static=True)
+        view = self.geo.known_view(occupancy)
+        if view != self._map_view:      # a mostly unknown map: open on its known part, not a speck in grey
+            self._map_view = view
+            self.rr.send_blueprint(blueprint(self._y_range, view))
 
     def set_goal(self, goal_xy, radius: float) -> None:
         import rerun as rr
@@ -451,7 +480,7 @@ class Recorder:
         y = curve_range([min(self.pure.values(), default=None), *self._curve])
         if y is not None and y != self._y_range:
             self._y_range = y
-            self.rr.send_blueprint(blueprint(y))
+            self.rr.send_blueprint(blueprint(y, self._map_view))
 
     def learning_point(self, trials: int, mean_time_to_goal: float | None, crashes: int | None = None) -> None:
         """A greedy evaluation after ``trials`` learning trials (None: it did not reach the goal from every star)."""
