@@ -421,3 +421,24 @@ def test_a_fully_known_map_records_no_view_bounds(headless_run):
             assert 'VisualBounds2D:range' not in ch.to_record_batch().schema.names, ch.entity_path
     assert all(b is None for b in view_bounds(blueprint()).values())
 
+
+def test_figures_frame_the_known_part_of_the_map():
+    """The map and k-map figures of a mostly unknown map show its known cells with a margin; a fully known
+    map is drawn whole, as before."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from harmonic_field.maps import OccupancyMap
+    from harmonic_nav.figures import _map_axes
+
+    d = np.full((384, 384), -1, np.int8)
+    d[147:252, 141:255] = 0
+    for omap, xlim, ylim in ((OccupancyMap(d, 0.05, (-10.0, -10.0)), (131.0, 265.0), (247.0, 122.0)),
+                             (OccupancyMap(np.zeros((64, 128), np.int8), 0.2, (0.0, 0.0)), (0.0, 128.0), (64.0, 0.0))):
+        rows, cols = omap.shape
+        geo = MapGeometry(rows, cols, omap.resolution, omap.origin)
+        for image in (None, np.zeros((rows, cols, 3), np.uint8)):       # the map, or the k map on its grid
+            fig, ax = plt.subplots()
+            _map_axes(ax, omap, geo, image)
+            assert ax.get_xlim() == pytest.approx(xlim) and ax.get_ylim() == pytest.approx(ylim)
+            plt.close(fig)

@@ -14,6 +14,8 @@ learning_curve      greedy evaluation time vs learning trials, pure-policy lines
 The files are named after the paper's figures (:data:`NAMES`: fig2a_environment, fig2bc_trajectories,
 fig2d_k_map, fig2e_learning_curve; fig3a_environment, fig3ab_trajectories, fig3c_k_map,
 fig3d_learning_curve; fig_<what> for other maps). Every figure is a PNG of :data:`FIGSIZE` inches at :data:`DPI`.
+The map figures show the known part of the map with a margin (``harmonic_field.maps.known_bounds``): the whole
+of a fully known map, the explored island of a mostly unknown one.
 """
 from __future__ import annotations
 
@@ -124,8 +126,13 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def _map_axes(ax, omap, geo: MapGeometry) -> None:
-    ax.imshow(map_image(omap.data), extent=(0, geo.cols, geo.rows, 0), interpolation='nearest')
+def _map_axes(ax, omap, geo: MapGeometry, image=None) -> None:
+    """The map (or ``image`` on the map's grid, e.g. the k map) in map pixels, framed on its known part."""
+    ax.imshow(map_image(omap.data) if image is None else image, extent=(0, geo.cols, geo.rows, 0),
+              interpolation='nearest')
+    (left, right), (top, bottom) = geo.px_bounds(omap.known_bounds())
+    ax.set_xlim(left, right)
+    ax.set_ylim(bottom, top)           # image y grows downwards
     ax.set_xticks([])
     ax.set_yticks([])
 
@@ -213,9 +220,7 @@ def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[i
     # D: zero-velocity k map
     if results.get('k_map'):
         fig, ax = plt.subplots(figsize=FIGSIZE['k_map'])
-        ax.imshow(k_map_image(results['k_map']), extent=(0, geo.cols, geo.rows, 0), interpolation='nearest')
-        ax.set_xticks([])
-        ax.set_yticks([])
+        _map_axes(ax, omap, geo, k_map_image(results['k_map']))
         _goal_and_stars(ax, spec, results, geo, radius, numbers=False)
         from matplotlib.cm import ScalarMappable
         from matplotlib.colors import LinearSegmentedColormap, Normalize
