@@ -125,3 +125,96 @@ def test_start_not_connected_to_goal_is_an_error(tmp_path):
     path = write_map(tmp_path, wall)
     one_line_error(hnav('eval', '--map', str(path), '--goal', '1,1', '--starts', '6,3', '--headless'),
                    'not connected')
+
+
+# ------------------------------------------------------------------ negative coordinates (issue 13)
+TB3 = str(ROOT / 'config' / 'maps' / 'nav2' / 'turtlebot3_world.yaml')    # origin (-10, -10)
+TB3_GOAL = '-1.5,0.5'                                                     # free, inside the hexagon
+TB3_STARTS = '-1.52,-1.52;-0.52,-1.82'                                    # free cells, both coordinates < 0
+
+
+def no_usage_error(proc):
+    assert 'expected one argument' not in proc.stderr and 'usage:' not in proc.stderr, proc.stderr
+    assert 'Traceback' not in proc.stderr, proc.stderr
+
+
+def without_wall(doc):
+    return {k: v for k, v in doc.items() if k not in ('wall_s', 'solve_seconds')}
+
+
+def test_negative_goal_works_in_field_as_with_equals():
+    """``--goal -1.5,0.5`` (argparse took the value for an option) is ``--goal=-1.5,0.5``."""
+    spaced = hnav('field', '--map', TB3, '--goal', TB3_GOAL, '--json')
+    joined = hnav('field', '--map', TB3, f'--goal={TB3_GOAL}', '--json')
+    no_usage_error(spaced)
+    assert spaced.returncode == joined.returncode and spaced.returncode in (0, 1), spaced.stderr
+    assert without_wall(json.loads(spaced.stdout)) == without_wall(json.loads(joined.stdout))
+
+
+def test_negative_goal_and_starts_in_eval_headless():
+    spaced = hnav('eval', '--map', TB3, '--goal', TB3_GOAL, '--starts', TB3_STARTS, '--headless', '--json')
+    joined = hnav('eval', '--map', TB3, f'--goal={TB3_GOAL}', f'--starts={TB3_STARTS}', '--headless', '--json')
+    no_usage_error(spaced)
+    assert spaced.returncode == 0, spaced.stderr
+    out = json.loads(spaced.stdout)
+    assert [s['start'] for s in out['starts']] == [[-1.52, -1.52], [-0.52, -1.82]]
+    assert all(s['outcome'] == 'goal' for s in out['starts'])
+    assert without_wall(out) == without_wall(json.loads(joined.stdout))
+    abbreviated = hnav('eval', '--map', TB3, '--go', TB3_GOAL, '--star', TB3_STARTS, '--headless', '--json')
+    assert without_wall(json.loads(abbreviated.stdout)) == without_wall(out), abbreviated.stderr
+
+
+def test_negative_coordinates_in_headroom_run_and_experiment(tmp_path):
+    proc = hnav('headroom', '--map', TB3, '--goal', TB3_GOAL, '--starts', TB3_STARTS, '--json')
+    no_usage_error(proc)
+    assert proc.returncode == 0, proc.stderr
+    assert [s['start'] for s in json.loads(proc.stdout)['stars']] == [[-1.52, -1.52], [-0.52, -1.82]]
+    proc = hnav('run', '--headless', '--map', TB3, '--goal', TB3_GOAL, '--starts', TB3_STARTS, '--trials', '1',
+                '--out', str(tmp_path / 'run'), '--no-figures', '--rerun', 'off', '--json')
+    no_usage_error(proc)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)['stars'] == [[-1.52, -1.52], [-0.52, -1.82]]
+    # experiment passes the options on to its `hnav run` processes
+    proc = hnav('experiment', '--headless', '--map', TB3, '--goal', TB3_GOAL, '--starts', TB3_STARTS,
+                '--trials', '1', '--seeds', '0', '--out', str(tmp_path / 'exp'), '--json')
+    no_usage_error(proc)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)['seeds'] == [0]
+
+
+@pytest.mark.ros
+def test_negative_coordinates_in_eval_via_ros(domain_id):
+    proc = hnav('eval', '--map', TB3, '--goal', TB3_GOAL, '--starts', TB3_STARTS, '--json', domain_id=domain_id)
+    no_usage_error(proc)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out['via'] == 'ros' and [s['start'] for s in out['starts']] == [[-1.52, -1.52], [-0.52, -1.82]]
+
+
+def test_negative_coordinates_refused_for_the_right_reason():
+    """A bad negative value is refused by its own check, not as a missing argument."""
+    one_line_error(hnav('field', '--map', TB3, '--goal', '-50,0.5'), 'goal', 'outside')
+    one_line_error(hnav('eval', '--map', TB3, '--goal', TB3_GOAL, '--starts', '-1.52,-1.52;-9.9,-9.9',
+                        '--headless'), 'start (-9.9, -9.9)')
+    one_line_error(hnav('eval', '--map', TB3, '--goal', '-1.5,0.5,2', '--headless'), 'X,Y')
+
+
+def test_every_coordinate_option_takes_negative_values(capsys):
+    """Every option whose help speaks of X,Y is one of COORDINATE_OPTIONS (the ones joined before argparse)."""
+    import re
+    from harmonic_nav.cli import COORDINATE_OPTIONS, build_parser, join_negative_values
+    commands = ('eval', 'headroom', 'field', 'run', 'experiment', 'compare', 'up')
+    seen = set()
+    for cmd in commands:
+        with pytest.raises(SystemExit):
+            build_parser().parse_args([cmd, '--help'])
+        text = capsys.readouterr().out
+        for block in re.split(r'\n(?=  -)', text):
+            if 'X,Y' in block:
+                seen.update(o for o in re.findall(r'--[a-z-]+', block.split('  ', 2)[1]))
+    assert seen and seen <= set(COORDINATE_OPTIONS), seen
+    for cmd in commands:
+        argv = [cmd, '--env', 'two_room', '--goal', '-1,2'] + (['--starts', '-3,4;5,-6'] if cmd not in
+                                                               ('field', 'compare') else [])
+        args = build_parser().parse_args(join_negative_values(argv))
+        assert args.goal == '-1,2' and getattr(args, 'starts', '-3,4;5,-6') == '-3,4;5,-6'

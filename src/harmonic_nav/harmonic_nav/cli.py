@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -20,6 +21,41 @@ from pathlib import Path
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 DEFAULT_TRIALS = 300
+
+
+COORDINATE_OPTIONS = ('--goal', '--starts')
+"""The options whose value is a coordinate (list) and so may begin with '-': Nav2 maps have negative origins."""
+
+_NEGATIVE_VALUE = re.compile(r'-(\.?\d|inf|nan)', re.IGNORECASE)
+
+
+def join_negative_values(argv: list[str]) -> list[str]:
+    """``--goal -5.22,5.82`` -> ``--goal=-5.22,5.82`` (and so for every option of COORDINATE_OPTIONS, or
+    an abbreviation argparse would accept), before argparse sees it.
+
+    argparse takes a value that begins with '-' for an option unless it is a plain negative number, so
+    ``--goal -1.5,0.5`` would be "expected one argument". The joined form means the same to argparse;
+    values that do not look like numbers, and everything after ``--``, are left alone.
+
+    >>> join_negative_values(['field', '--goal', '-1.5,0.5', '--starts', '-1,2;3,-4', '--json'])
+    ['field', '--goal=-1.5,0.5', '--starts=-1,2;3,-4', '--json']
+    >>> join_negative_values(['eval', '--goal', '1,2', '--go', '-.5,1', '--', '--goal', '-1,1'])
+    ['eval', '--goal', '1,2', '--go=-.5,1', '--', '--goal', '-1,1']
+    """
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok == '--':
+            return out + list(argv[i:])
+        if i + 1 < len(argv) and len(tok) > 2 and '=' not in tok and \
+                any(opt.startswith(tok) for opt in COORDINATE_OPTIONS) and _NEGATIVE_VALUE.match(argv[i + 1]):
+            out.append(f'{tok}={argv[i + 1]}')
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
 
 
 def _die(msg: str, code: int = 2) -> None:
@@ -78,9 +114,9 @@ def _environment(args):
 
 def _env_cli_args(args, starts: bool = True) -> list[str]:
     """The environment options of ``args`` again, for the ``hnav run`` subprocesses of experiment/compare."""
-    out = ['--env', args.env] if args.env else ['--map', args.map, '--goal', args.goal]
+    out = ['--env', args.env] if args.env else ['--map', args.map, f'--goal={args.goal}']
     if starts and getattr(args, 'starts', None):
-        out += ['--starts', args.starts]
+        out += [f'--starts={args.starts}']
     for item in getattr(args, 'params_file', []):
         out += ['--params-file', item]
     for item in args.param:
@@ -654,7 +690,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     if args.command not in ('topic', 'node', 'param', 'params', 'figures', 'replay'):   # the graph tools start fast
         import torch
         torch.set_num_threads(1)      # tiny tensors: threads only add overhead (and noise to timings)
