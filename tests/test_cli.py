@@ -218,3 +218,62 @@ def test_every_coordinate_option_takes_negative_values(capsys):
                                                                ('field', 'compare') else [])
         args = build_parser().parse_args(join_negative_values(argv))
         assert args.goal == '-1,2' and getattr(args, 'starts', '-3,4;5,-6') == '-3,4;5,-6'
+
+
+# ------------------------------------------------------- a failed start is never averaged away (issue 13)
+SHORT = ['-p', 'robot_sim:max_steps:=60']     # 6 s: below two_room star 0's lower bound (6.58 s), a sure timeout
+
+
+def test_eval_mean_is_null_when_a_start_fails():
+    proc = hnav('eval', '--env', 'two_room', '--headless', '--json', *SHORT)
+    assert proc.returncode == 1, proc.stderr                       # not every start arrived
+    out = json.loads(proc.stdout)
+    outcomes = [s['outcome'] for s in out['starts']]
+    reached = outcomes.count('goal')
+    assert outcomes[0] == 'timeout' and 0 < reached < len(outcomes)
+    assert out['mean_time_to_goal'] is None
+    assert (out['reached'], out['timeouts'], out['crashes']) == (reached, outcomes.count('timeout'),
+                                                                 outcomes.count('crash'))
+    assert out['starts_total'] == len(outcomes) and out['arrived'] == f'{reached} of {len(outcomes)}'
+    text = hnav('eval', '--env', 'two_room', '--headless', *SHORT).stdout.strip().splitlines()
+    assert text[-1].startswith(f'mean time to goal -: {reached} of {len(outcomes)} arrived, '
+                               f'{out["timeouts"]} timeout'), text[-1]
+
+
+def test_eval_mean_over_a_full_set_says_so():
+    proc = hnav('eval', '--env', 'horseshoe', '--headless', '--json')
+    out = json.loads(proc.stdout)
+    times = [s['time_to_goal'] for s in out['starts']]
+    assert out['mean_time_to_goal'] == pytest.approx(sum(times) / len(times))
+    assert out['arrived'] == f'{len(times)} of {len(times)}' and out['reached'] == out['starts_total'] == len(times)
+    last = hnav('eval', '--env', 'horseshoe', '--headless').stdout.strip().splitlines()[-1]
+    assert last == f'mean time to goal {out["mean_time_to_goal"]:.2f} s ({len(times)} of {len(times)} arrived)'
+
+
+@pytest.mark.ros
+def test_eval_mean_is_null_when_a_start_fails_via_ros(domain_id):
+    proc = hnav('eval', '--env', 'two_room', '--json', *SHORT, domain_id=domain_id)
+    out = json.loads(proc.stdout)
+    assert out['via'] == 'ros' and out['starts'][0]['outcome'] == 'timeout'
+    assert out['mean_time_to_goal'] is None and out['arrived'] == f'{out["reached"]} of {len(out["starts"])}'
+
+
+def test_run_and_headroom_tables_say_how_many_arrived(tmp_path):
+    """The printed tables of `hnav run` and `hnav headroom` carry "n of m"; the run's means (the session's,
+    a failed star counted as the timeout) say so below the table."""
+    proc = hnav('run', '--env', 'two_room', '--headless', '--trials', '1', '--out', str(tmp_path / 'run'),
+                '--no-figures', '--rerun', 'off', '--quiet', *SHORT)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    res = json.loads((tmp_path / 'run' / 'results.json').read_text())
+    n = len(res['stars'])
+    counts = [sum(t is not None for t in ts) for ts in (res['pure']['dirichlet_times'], res['pure']['neumann_times'],
+                                                        res['learned']['times'])]
+    row = next(ln for ln in lines if ln.strip().startswith('arrived'))
+    assert row.split()[1:] == ' '.join(f'{c} of {n}' for c in counts).split(), row
+    assert any('counts as the timeout, 6 s' in ln for ln in lines), lines
+    proc = hnav('headroom', '--env', 'two_room', *SHORT)
+    doc = json.loads(hnav('headroom', '--env', 'two_room', '--json', *SHORT).stdout)
+    fails = doc['mean']['failures']
+    assert f'| arrived | - | {n - fails["dirichlet"]} of {n} | {n - fails["neumann"]} of {n} | ' in proc.stdout
+    assert doc['mean']['dirichlet'] is None

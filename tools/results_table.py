@@ -20,6 +20,25 @@ def hnav(*args):
     return json.loads(out.stdout)
 
 
+def arrived(r):
+    """'n of m' of an `hnav eval --json` result (older results have no "arrived": counted here)."""
+    return r.get('arrived') or f'{sum(s["outcome"] == "goal" for s in r["starts"])} of {len(r["starts"])}'
+
+
+def failed_note(point):
+    """', n of m star trials arrived' where some did not (a curve mean counts them as the timeout)."""
+    if point.get('arrived', point.get('star_trials')) == point.get('star_trials'):
+        return ''
+    return f', {point["arrived"]} of {point["star_trials"]} star trials arrived'
+
+
+def pure_cell(s, kind):
+    """A pure policy's mean of an experiment, with 'n of m arrived' where a star failed (counted as the timeout)."""
+    times = s['pure'].get(f'{kind}_times', [])
+    note = f' ({sum(t is not None for t in times)} of {len(times)} arrived)' if None in times else ''
+    return f'{s["pure"][kind]:.2f}{note}'
+
+
 def learning_tables(paths):
     print('| env | via | seeds | pure Dirichlet (s) | pure Neumann (s) | learned at 300 trials: mean [95% interval] (s) | '
           'gain vs better pure | best point | trials to beat both (upper 95% bound) | per seed | crashes |')
@@ -27,8 +46,9 @@ def learning_tables(paths):
     for path in paths:
         s = json.load(open(path))
         f, b = s['final'], s['best_point']
-        print(f'| {s["env"]} | {s["via"]} | {len(s["seeds"])} | {s["pure"]["dirichlet"]:.2f} | {s["pure"]["neumann"]:.2f} | '
-              f'{f["mean"]:.2f} [{f["ci95"][0]:.2f}, {f["ci95"][1]:.2f}] | {f["gain_vs_better_pure_pct"]:+.1f}% | '
+        print(f'| {s["env"]} | {s["via"]} | {len(s["seeds"])} | {pure_cell(s, "dirichlet")} | {pure_cell(s, "neumann")} | '
+              f'{f["mean"]:.2f} [{f["ci95"][0]:.2f}, {f["ci95"][1]:.2f}]{failed_note(s["curve"][-1])} | '
+              f'{f["gain_vs_better_pure_pct"]:+.1f}% | '
               f'{b["mean"]:.2f} at {b["trials"]} | {s["trials_to_beat_both_ci"]} | {s["trials_to_beat_both_per_seed"]} | '
               f'{s["crashes_during_learning"]} |')
     print()
@@ -38,7 +58,8 @@ def learning_tables(paths):
         print()
         print('| ' + ' | '.join(str(p['trials']) for p in s['curve']) + ' |')
         print('|' + '---|' * len(s['curve']))
-        print('| ' + ' | '.join(f'{p["mean"]:.2f} [{p["ci95"][0]:.2f}, {p["ci95"][1]:.2f}]' for p in s['curve']) + ' |')
+        print('| ' + ' | '.join(f'{p["mean"]:.2f} [{p["ci95"][0]:.2f}, {p["ci95"][1]:.2f}]{failed_note(p)}'
+                                for p in s['curve']) + ' |')
         print()
 
 
@@ -68,15 +89,17 @@ def main():
     if len(sys.argv) > 1:
         learning_tables(sys.argv[1:])
         return
-    print('| env | policy | via | time to goal per star (s) | mean (s) | crashes |')
-    print('|---|---|---|---|---|---|')
+    print('| env | policy | via | time to goal per star (s) | mean (s) | arrived | crashes |')
+    print('|---|---|---|---|---|---|---|')
     for env in ('two_room', 'horseshoe', 'office'):
         for policy in ('dirichlet', 'neumann'):
             for via in ('ros', 'headless'):
                 r = hnav('eval', '--env', env, '--policy', policy, *(['--headless'] if via == 'headless' else []))
                 times = ', '.join(f'{s["time_to_goal"]:.1f}' if s['outcome'] == 'goal' else s['outcome']
                                   for s in r['starts'])
-                print(f'| {env} | {policy} | {r["via"]} | {times} | {r["mean_time_to_goal"]:.2f} | {r["crashes"]} |')
+                mean = r['mean_time_to_goal']      # null unless every star arrived
+                print(f'| {env} | {policy} | {r["via"]} | {times} | {"-" if mean is None else f"{mean:.2f}"} | '
+                      f'{arrived(r)} | {r["crashes"]} |')
     print()
     print('| env | grid | free cells | Dirichlet solve (s) | Neumann solve (s) | min gradient D / N | '
           'descent reaches goal D / N |')

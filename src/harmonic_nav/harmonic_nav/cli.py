@@ -181,10 +181,13 @@ def cmd_eval(args) -> int:
         via = 'ros'
     wall = time.perf_counter() - t0
     times = [r['time_to_goal'] for r in results if r['outcome'] == 'goal']
+    n = len(results)
     out = {'env': env.name, 'policy': args.policy, 'via': via, 'starts': results,
-           'mean_time_to_goal': (sum(times) / len(times)) if times else None,
+           # over every start: a failed one (timeout, crash) makes it null, never averaged away
+           'mean_time_to_goal': (sum(times) / n) if n and len(times) == n else None,
            'crashes': sum(r['outcome'] == 'crash' for r in results),
            'k': k, 'reached': len(times), 'timeouts': sum(r['outcome'] == 'timeout' for r in results),
+           'starts_total': n, 'arrived': f'{len(times)} of {n}',
            'seed': args.seed, 'wall_s': round(wall, 3)}
     if args.json:
         print(json.dumps(out))
@@ -194,10 +197,29 @@ def cmd_eval(args) -> int:
         for r in results:
             t = f'{r["time_to_goal"]:.1f}' if r['time_to_goal'] is not None else '-'
             print(f'{"(%.2f, %.2f)" % tuple(r["start"]):>16}  {r["outcome"]:>8}  {t:>8}  {r["steps"]:>6}')
-        mean = out['mean_time_to_goal']
-        print(f'mean time to goal {mean:.2f} s, {out["crashes"]} crashes' if mean is not None
-              else f'no start reached the goal, {out["crashes"]} crashes')
+        print(arrival_summary(out['mean_time_to_goal'], out['reached'], n, out['timeouts'], out['crashes']))
     return 0 if out['reached'] == len(results) else 1
+
+
+def _count(n: int, word: str, plural: str) -> str:
+    return f'{n} {word if n == 1 else plural}'
+
+
+def arrival_summary(mean: float | None, reached: int, total: int, timeouts: int, crashes: int) -> str:
+    """The last line of a printed evaluation: the mean only when every start arrived, and always "n of m".
+
+    >>> arrival_summary(3.5, 4, 4, 0, 0)
+    'mean time to goal 3.50 s (4 of 4 arrived)'
+    >>> arrival_summary(None, 3, 4, 1, 0)
+    'mean time to goal -: 3 of 4 arrived, 1 timeout'
+    >>> arrival_summary(None, 0, 2, 1, 1)
+    'mean time to goal -: 0 of 2 arrived, 1 timeout, 1 crash'
+    """
+    if mean is not None:
+        return f'mean time to goal {mean:.2f} s ({reached} of {total} arrived)'
+    failures = [_count(timeouts, 'timeout', 'timeouts')] if timeouts else []
+    failures += [_count(crashes, 'crash', 'crashes')] if crashes else []
+    return f'mean time to goal -: {reached} of {total} arrived' + ''.join(f', {f}' for f in failures)
 
 
 def cmd_headroom(args) -> int:
@@ -335,6 +357,13 @@ def cmd_run(args) -> int:
         print(f'{"(%.2f, %.2f)" % st:>16}  ' + '  '.join(f'{c:>10.1f}' if c is not None else f'{"fail":>10}'
                                                          for c in cells))
     print(f'{"mean":>16}  {pure["dirichlet"]:>10.2f}  {pure["neumann"]:>10.2f}  {learned["mean_time_to_goal"]:>10.2f}')
+    n = len(env.starts)
+    arrived = [sum(t is not None for t in col) for col in (pure['dirichlet_times'], pure['neumann_times'],
+                                                           learned['times'])]
+    print(f'{"arrived":>16}  ' + '  '.join(f'{f"{a} of {n}":>10}' for a in arrived))
+    if min(arrived) < n:      # the session's means count a failed star as the timeout: say so
+        print(f'(a star that did not arrive counts as the timeout, '
+              f'{world.sim_params.max_steps * world.sim_params.dt:g} s, in its mean)')
     best = min(pure['dirichlet'], pure['neumann'])
     gain = 100 * (best - learned['mean_time_to_goal']) / best
     print(f'learned vs better pure policy: {gain:+.1f}%; first beat both after '
@@ -403,11 +432,20 @@ def cmd_experiment(args) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f'{env.name}: {len(seeds)} seeds, pure dirichlet {summary["pure"]["dirichlet"]:.2f} s, '
-              f'neumann {summary["pure"]["neumann"]:.2f} s')
-        print(f'{"trials":>7}  {"mean":>7}  {"95% interval":>17}')
+        pure = summary['pure']
+        n_stars = len(pure['dirichlet_times'])
+
+        def arrived(times):
+            return f'{sum(t is not None for t in times)} of {n_stars} arrived'
+        print(f'{env.name}: {len(seeds)} seeds, pure dirichlet {pure["dirichlet"]:.2f} s '
+              f'({arrived(pure["dirichlet_times"])}), neumann {pure["neumann"]:.2f} s ({arrived(pure["neumann_times"])})')
+        print(f'{"trials":>7}  {"mean":>7}  {"95% interval":>17}  {"star trials arrived":>19}')
         for p in summary['curve']:
-            print(f'{p["trials"]:>7}  {p["mean"]:>7.2f}  [{p["ci95"][0]:>6.2f}, {p["ci95"][1]:>6.2f}]')
+            got = f'{p["arrived"]} of {p["star_trials"]}'
+            print(f'{p["trials"]:>7}  {p["mean"]:>7.2f}  [{p["ci95"][0]:>6.2f}, {p["ci95"][1]:>6.2f}]  {got:>19}')
+        if any(p['arrived'] < p['star_trials'] for p in summary['curve']) or \
+                any(t is None for t in pure['dirichlet_times'] + pure['neumann_times']):
+            print('(a star trial that did not arrive counts as the timeout in the means)')
         print(f'trials to beat both (upper 95% bound below the better pure policy): '
               f'{summary["trials_to_beat_both_ci"]}; per seed: {summary["trials_to_beat_both_per_seed"]}; '
               f'crashes during learning: {summary["crashes_during_learning"]}')

@@ -33,13 +33,18 @@ def aggregate(env: str, runs: list[dict], via: str) -> dict:
     for i in range(n_points):
         vals = [r['curve'][i]['mean_time_to_goal'] for r in runs]
         m, ci = mean_ci95(vals)
-        curve.append({'trials': runs[0]['curve'][i]['trials'], 'mean': m, 'ci95': list(ci), 'per_seed': vals})
+        outcomes = [o for r in runs for o in r['curve'][i].get('outcomes', [])]
+        curve.append({'trials': runs[0]['curve'][i]['trials'], 'mean': m, 'ci95': list(ci), 'per_seed': vals,
+                      # the star trials of this point over all seeds (a failed one counts as the timeout in m)
+                      'arrived': sum(o == 'goal' for o in outcomes), 'star_trials': len(outcomes)})
     beat_ci = next((p['trials'] for p in curve if p['ci95'][1] < best), None)
     beat_mean = next((p['trials'] for p in curve if p['mean'] < best), None)
     final = curve[-1]
     return {'env': env, 'via': via, 'seeds': [r['seed'] for r in runs],
             'trials': runs[0]['trials'],
-            'pure': {'dirichlet': pure_d, 'neumann': pure_n, 'better': 'dirichlet' if pure_d <= pure_n else 'neumann'},
+            'pure': {'dirichlet': pure_d, 'neumann': pure_n, 'better': 'dirichlet' if pure_d <= pure_n else 'neumann',
+                     'dirichlet_times': runs[0]['pure'].get('dirichlet_times', []),
+                     'neumann_times': runs[0]['pure'].get('neumann_times', [])},
             'curve': curve,
             'final': {'mean': final['mean'], 'ci95': final['ci95'],
                       'gain_vs_better_pure_pct': 100 * (best - final['mean']) / best},

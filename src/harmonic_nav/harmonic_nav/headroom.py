@@ -111,4 +111,11 @@ def markdown(doc: dict) -> str:
     rows.append(f'| mean | {f(m["lower_bound"])} | {f(m["dirichlet"])} | {f(m["neumann"])} | per star '
                 f'({f(m["best_constant"]["time"])}); one k = {m["best_single_constant"]["k"]} '
                 f'({f(m["best_single_constant"]["time"])}) | {f(m["learned"])} |')
+    n = len(doc['stars'])
+    fails = m['failures']
+
+    def arrived(key):
+        return '-' if key not in fails else f'{n - fails[key]} of {n}'
+    rows.append(f'| arrived | - | {arrived("dirichlet")} | {arrived("neumann")} | per star {arrived("best_constant")} '
+                f'| {arrived("learned")} |')
     return '\n'.join(rows)
