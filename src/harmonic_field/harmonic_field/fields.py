@@ -37,8 +37,8 @@ import numpy as np
 from scipy import ndimage
 
 from .grid import connected_to, geodesic_distance, goal_region, inflate
-from .laplace import (PERMC_SPECS, default_neumann_source, grid_nested_dissection, solve_dirichlet,
-                      solve_neumann)
+from .laplace import (PERMC_SPECS, available_memory_bytes, default_neumann_source, grid_nested_dissection,
+                      solve_dirichlet, solve_memory_bytes, solve_neumann)
 from .maps import OccupancyMap, obstacle_mask
 
 __all__ = [
@@ -48,11 +48,18 @@ __all__ = [
     'descent_directions',
     'descent_outcome',
     'descent_reaches_goal',
+    'absorb_goal_pockets',
+    'head_on_cells',
+    'repair_stagnation',
     'streamline_outcome',
+    'trace_streamlines',
     'streamline_reaches_goal',
 ]
 
 _KINDS = ('dirichlet', 'neumann')
+
+#: The two fields are factorised side by side only when their estimated peaks together stay below this.
+PARALLEL_SOLVE_BYTES = 1_000_000_000
 
 
 class FieldError(ValueError):
@@ -238,7 +245,8 @@ def _clearance(free, resolution):
 def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
                    robot_radius: float = 0.2, neumann_source=None,
                    method: str = 'direct', wall_slip: bool = True,
-                   parallel: bool = True, permc_spec: str = 'MMD_AT_PLUS_A') -> HarmonicFields:
+                   parallel: bool = True, permc_spec: str = 'MMD_AT_PLUS_A',
+                   stagnation_repair: bool = True) -> HarmonicFields:
     """Solve both harmonic fields for a goal on a map.
 
     Parameters
@@ -266,6 +274,9 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         ``method='direct'`` only: the symmetric ordering (see
         :func:`harmonic_field.laplace.solve_dirichlet`; ``'GRID_ND'`` is the
         nested dissection of :func:`harmonic_field.laplace.grid_nested_dissection`).
+    stagnation_repair : bool
+        Give the Neumann directions a way round the front stagnation points of
+        free-standing obstacles (:func:`repair_stagnation`; default True).
 
     Returns
     -------
@@ -321,6 +332,7 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
     cut_off = int(cspace_free.sum() - free.sum())
     goal = goal_region(omap, (gx, gy), goal_radius, free=free)
     free, dead_ends = prune_dead_ends(free, goal)
+    goal, pockets = absorb_goal_pockets(free, goal)
 
     if neumann_source is None:
         source = default_neumann_source(free, goal) if (free & ~goal).any() else None
@@ -336,6 +348,21 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
 
     stats = {'dirichlet': {}, 'neumann': {}}
     seconds = {}
+    if method == 'direct':
+        # both factorisations side by side only when both fit; one that does not fit is refused
+        # before it is allocated (a raw MemoryError from splu, or the machine swapping, otherwise)
+        need = solve_memory_bytes(int(free.sum()))
+        avail = available_memory_bytes()
+        stats['memory'] = {'estimated_bytes_per_field': need, 'available_bytes': avail}
+        if need > avail:
+            raise FieldError(
+                f'the fields of this map need about {need / 1e9:.1f} GB to solve ({int(free.sum()):,} free '
+                f'cells of {free.size:,}) and {avail / 1e9:.1f} GB is available: use a coarser map (a larger '
+                f'resolution; doubling it needs a quarter), crop the map to the area the robot uses, or free memory')
+        # on a large map the second thread saves little (two cores share the memory bandwidth: the Nav2
+        # warehouse solves in 16 s in parallel, 19 s one after the other) and doubles the peak (2.9 GB)
+        parallel = parallel and 2 * need <= min(avail, PARALLEL_SOLVE_BYTES)
+        stats['memory']['parallel'] = bool(parallel)
 
     order = None
     if method == 'direct' and permc_spec == 'GRID_ND':
@@ -367,6 +394,12 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
                                info=dir_info['neumann'])
     for kind in _KINDS:
         stats[kind].update(dir_info[kind])
+    stats['goal_pocket_cells'] = pockets
+    if stagnation_repair:
+        start = time.perf_counter()
+        dir_n, repair = repair_stagnation(dir_n, dir_d, free, goal, phi)
+        stats['neumann'].update(repair)
+        seconds['stagnation_repair'] = time.perf_counter() - start
     clearance = _clearance(free, omap.resolution)
     for array in (free, goal, source, p, phi, dir_d, dir_n, clearance):
         array.flags.writeable = False  # the dataclass is frozen; so are its grids
@@ -375,6 +408,144 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         dir_dirichlet=dir_d, dir_neumann=dir_n, clearance=clearance,
         solve_seconds=seconds, goal_xy=(gx, gy),
         goal_radius=goal_radius, source=source, stats=stats, dead_end_cells=dead_ends)
+
+
+def absorb_goal_pockets(free: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, int]:
+    """Add to the goal the free cells whose every free 4-neighbour is a goal cell (repeatedly).
+
+    Such a cell (a notch between the goal disc and a wall) has the goal's own value in the Neumann
+    problem, 0 exactly (it is the mean of its free neighbours, the blocked ones mirrored), so no
+    descent leaves it; it touches the goal anyway. Returns the new goal and the number of cells added.
+
+    >>> f = np.ones((3, 3), bool); f[1, 2] = f[2, 1] = False
+    >>> g = np.zeros_like(f); g[:2, :2] = True
+    >>> new, n = absorb_goal_pockets(f, g)
+    >>> n, bool(new[2, 2]), bool(new[0, 2])
+    (2, False, True)
+    """
+    goal = goal.copy()
+    added = 0
+    while True:
+        pf = np.pad(free, 1, constant_values=False)
+        pg = np.pad(goal, 1, constant_values=False)
+        n_free = np.zeros(free.shape, np.int8)
+        n_goal = np.zeros(free.shape, np.int8)
+        for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+            n_free += pf[1 + dr:pf.shape[0] - 1 + dr, 1 + dc:pf.shape[1] - 1 + dc]
+            n_goal += pg[1 + dr:pg.shape[0] - 1 + dr, 1 + dc:pg.shape[1] - 1 + dc]
+        pocket = free & ~goal & (n_free > 0) & (n_goal == n_free)
+        n = int(pocket.sum())
+        if n == 0:
+            return goal, added
+        goal |= pocket
+        added += n
+
+
+def head_on_cells(phi: np.ndarray, free: np.ndarray, goal: np.ndarray, cos_min: float = 0.9) -> np.ndarray:
+    """Free cells next to an obstacle where the Neumann flow meets it head-on (front stagnation points).
+
+    The raw descent direction of ``phi`` (central differences, blocked neighbours mirrored, before
+    the wall slip) is compared with the outward normal of the obstacle (the sum of the offsets from
+    the cell's blocked 8-neighbours, normalised): a cell where the flow points into the obstacle
+    within ``acos(cos_min)`` of the normal is head-on. Along a wall the flow is parallel (cosine 0).
+    """
+    rows, cols = free.shape
+    pf = np.pad(free, 1, constant_values=False)
+    v = np.where(free, phi, 0.0)
+    pv = np.pad(v, 1)
+
+    def win(a, dr, dc):
+        return a[1 + dr:a.shape[0] - 1 + dr, 1 + dc:a.shape[1] - 1 + dc]
+
+    def nb(dr, dc):
+        return np.where(win(pf, dr, dc), win(pv, dr, dc), v)
+
+    ux = -0.5 * (nb(0, 1) - nb(0, -1))
+    uy = -0.5 * (nb(1, 0) - nb(-1, 0))
+    nx = np.zeros(free.shape)
+    ny = np.zeros(free.shape)
+    for dr, dc in _MOVES:
+        blocked = ~win(pf, dr, dc)
+        nx -= dc * blocked        # away from the blocked neighbour
+        ny -= dr * blocked
+    un = np.hypot(ux, uy)
+    nn = np.hypot(nx, ny)
+    ok = free & ~goal & (un > 0) & (nn > 0)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        into = -(ux * nx + uy * ny) / (un * nn)
+    return ok & (into >= cos_min)
+
+
+def repair_stagnation(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, goal: np.ndarray,
+                      phi_n: np.ndarray, *, radii=(4, 6, 8, 12, 16),
+                      exact_cells: int = 20000) -> tuple[np.ndarray, dict]:
+    """Neumann directions with a way round the front stagnation points of free-standing obstacles.
+
+    Potential flow round an obstacle has a stagnation point in front of it, where the streamline
+    that divides the flow meets the obstacle head-on and grad phi_N vanishes: the streamlines near
+    it, and a robot that follows them, run into the obstacle or stop there (TurtleBot3 world: 0.2%
+    of the free cells). This is physics, not noise, and every field that is tangent to the obstacle
+    has it. The Dirichlet field has no such point there: it points away from every obstacle and
+    round it towards the goal. So within ``radius`` cells of every cell where the flow meets an
+    obstacle head-on (:func:`head_on_cells`), and of the end of every failing streamline, the
+    direction becomes the normalised sum of the two unit directions (the Neumann flow's
+    wall-parallel part plus the Dirichlet field's way round; the Dirichlet direction alone where the
+    sum vanishes); the streamlines are traced again, with the next radius while some still fail.
+    Elsewhere the Neumann directions are untouched, and so is phi_N (the descent check and
+    Appendix B are unchanged). The streamlines are those of :func:`streamline_outcome` (linked); on
+    maps of at most ``exact_cells`` free cells the exact ones (``link_tol=0``) must reach the goal too.
+
+    Returns the directions and ``{'stagnation_repair_cells', 'stagnation_points', 'stagnation_radius',
+    'streamline_reaches_goal'}``: cells changed, distinct repaired places, the radius used (None
+    when nothing needed it) and the fraction of free cells whose (linked) streamline of the returned
+    directions reaches the goal. Cells that still fail at the widest radius are left as they are.
+    """
+    exact = int(free.sum()) <= exact_cells
+    n_free = int(free.sum())
+
+    def trace(dirs):
+        """Failing cells, where their streamlines ended, and the linked check's fraction: the linked
+        check, and on a small map the exact one as well (it also sees the rare corner that a linked
+        neighbour stepped past)."""
+        out, end = trace_streamlines(dirs, free, goal)
+        failed = free & (out != 1)
+        frac = 1.0 - float(failed.sum()) / n_free
+        if exact:
+            out0, end0 = trace_streamlines(dirs, free, goal, link_tol=0.0)
+            failed0 = free & (out0 != 1)
+            end = np.where(failed0 & ~failed, end0, end)
+            failed |= failed0
+        return failed, end, frac
+
+    info = {'stagnation_repair_cells': 0, 'stagnation_points': 0, 'stagnation_radius': None}
+    seeds = head_on_cells(phi_n, free, goal)
+    if not seeds.any():
+        failed, end, frac = trace(dir_n)
+        info['streamline_reaches_goal'] = frac
+        if not failed.any():
+            return dir_n, info
+    else:
+        failed = np.zeros(free.shape, bool)
+    blend = dir_n.astype(np.float64) + dir_d.astype(np.float64)
+    norm = np.hypot(blend[..., 0], blend[..., 1])
+    tiny = norm < 1e-3
+    blend = np.where(tiny[..., None], dir_d, blend / np.where(tiny, 1.0, norm)[..., None]).astype(np.float32)
+    cross = ndimage.generate_binary_structure(2, 1)
+    for radius in radii:
+        if failed.any():
+            e = end[failed]
+            seeds.ravel()[e[e >= 0]] = True
+        zone = ndimage.binary_dilation(seeds, cross, iterations=int(radius)) & free & ~goal
+        repaired = np.where(zone[..., None], blend, dir_n)
+        failed, end, frac = trace(repaired)
+        info['stagnation_radius'] = int(radius)
+        if not failed.any():
+            break
+    repaired.flags.writeable = False
+    info['stagnation_repair_cells'] = int(zone.sum())
+    info['stagnation_points'] = int(ndimage.label(seeds, np.ones((3, 3), bool))[1])
+    info['streamline_reaches_goal'] = frac
+    return repaired, info
 
 
 def prune_dead_ends(free: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, int]:
@@ -499,7 +670,7 @@ def _sample(dirs, valid, x, y):
 
 
 def streamline_outcome(fields: HarmonicFields, which: str, *, step: float = 0.5,
-                       max_steps=None) -> np.ndarray:
+                       max_steps=None, link_tol: float = 0.05) -> np.ndarray:
     """Integer grid of streamline outcomes from every free cell centre.
 
     The float32 unit directions are sampled bilinearly between cell centres
@@ -509,16 +680,41 @@ def streamline_outcome(fields: HarmonicFields, which: str, *, step: float = 0.5,
     the grid: it may cross into at most three cells, visited in order. Outcome
     codes: 1 reached a goal cell, -1 entered a blocked or off-map cell, -2 the
     sampled direction vanished, 0 still travelling after ``max_steps`` (default
-    ``4 * (largest geodesic distance to the goal) / step + 100``), ``-9`` outside
-    ``free`` (not started).
+    ``4 * (largest geodesic distance to the goal) / step + 100``) or caught in a
+    loop, ``-9`` outside ``free`` (not started).
+
+    ``link_tol`` (cells): a streamline whose segment passes within ``link_tol``
+    of another free cell's centre stops there and takes that cell's outcome (it
+    joins the streamline through that centre, offset by at most ``link_tol``
+    across it); the links are resolved at the end by pointer jumping. Every
+    streamline then travels a few dozen cells instead of all the way, which
+    makes the check linear in the map (1.4M cells in seconds, not hours). The
+    offset it adds is of the order of the Euler step's own error;
+    ``link_tol=0`` integrates every streamline to its end (exact, slow), and
+    ``tests/test_nav2_maps.py`` compares the two cell by cell.
     """
-    which = _kind(which)
+    outcome, _ = trace_streamlines(fields.directions(_kind(which)), fields.free, fields.goal, step=step,
+                                   max_steps=max_steps, link_tol=link_tol)
+    return outcome
+
+
+def trace_streamlines(dirs, free, goal, *, step: float = 0.5, max_steps=None,
+                      link_tol: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """The streamlines of :func:`streamline_outcome` on raw grids: ``(outcome, end)``.
+
+    ``end`` (int64, flat cell index) is, for every free cell, the cell where its streamline ended
+    (the free cell it was in when it hit, stalled or timed out; for a linked streamline, the end of
+    the streamline it joined; its own index for goal cells), -1 outside ``free``.
+    """
     step = float(step)
     if not (math.isfinite(step) and 0 < step <= 1.0):
         raise ValueError(f'step must lie in (0, 1] cell, got {step}')
-    free, goal = fields.free, fields.goal
+    link_tol = float(link_tol)
+    if not (math.isfinite(link_tol) and 0 <= link_tol < 0.5):
+        raise ValueError(f'link_tol must lie in [0, 0.5) cell, got {link_tol}')
+    free = np.asarray(free, bool)
+    goal = np.asarray(goal, bool)
     rows, cols = free.shape
-    dirs = fields.directions(which)
     if max_steps is None:
         dist = geodesic_distance(free, goal)
         max_steps = int(math.ceil(4.0 * dist[np.isfinite(dist)].max() / step)) + 100
@@ -530,23 +726,50 @@ def streamline_outcome(fields: HarmonicFields, which: str, *, step: float = 0.5,
     x = start_c + 0.5
     y = start_r + 0.5
     flat_out = outcome.ravel()
+    link = np.arange(rows * cols)              # link[i] = j: cell i takes the outcome of cell j
+    end_at = np.where(free.ravel(), np.arange(rows * cols), -1)
+    tol2 = link_tol * link_tol
+    # Grids padded by one cell and flattened: a point of a live streamline lies in a free cell, its
+    # step ends within one cell of it, so every lookup below is in range without a bounds test.
+    # Directions of non-free cells are zeroed (they get weight zero, as in _sample), the weight sum
+    # only counts free corners; the cell state is -1 blocked or off the map, 1 goal, 0 free.
+    wp = cols + 2
+    valid = np.pad(free, 1).astype(np.float64).ravel()
+    dpad = np.pad(np.where(free[..., None], dirs, 0).astype(np.float64), ((1, 1), (1, 1), (0, 0)))
+    dxp, dyp = dpad[..., 0].ravel(), dpad[..., 1].ravel()
+    state = np.pad(np.where(free, np.where(goal, 1, 0), -1).astype(np.int8), 1, constant_values=-1).ravel()
     passable = free.ravel()
-    target = goal.ravel()
 
-    def cell_state(r, c):
-        inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
-        k = np.clip(r, 0, rows - 1) * cols + np.clip(c, 0, cols - 1)
-        return np.where(~inside | ~passable[k], -1, np.where(target[k], 1, 0))
+    def near_centre(k, r, c, x0, y0, ux, uy):
+        """Flat (unpadded) index of cell (r, c) -- padded index ``k`` -- where the segment from (x0, y0)
+        along (ux, uy) * step passes within link_tol of its centre and the cell is free, else -1."""
+        cx, cy = c + 0.5 - x0, r + 0.5 - y0
+        t = np.clip(cx * ux + cy * uy, 0.0, step)
+        ex, ey = cx - t * ux, cy - t * uy
+        j = r * cols + c
+        hit = (ex * ex + ey * ey <= tol2) & (state[k] == 0)
+        return np.where(hit, j, -1)
 
     for _ in range(int(max_steps)):
         if ids.size == 0:
             break
-        d = _sample(dirs, free, x, y)
-        norm = np.hypot(d[:, 0], d[:, 1])
+        # bilinear sample over the four centres around (x, y) (the same sums, in the same order, as _sample)
+        u, v = x - 0.5, y - 0.5
+        cc, rr = np.floor(u), np.floor(v)
+        fx, fy = u - cc, v - rr
+        k00 = (rr.astype(np.int64) + 1) * wp + cc.astype(np.int64) + 1
+        k01, k10 = k00 + 1, k00 + wp
+        k11 = k10 + 1
+        w00, w01, w10, w11 = (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
+        wsum = w00 * valid[k00] + w01 * valid[k01] + w10 * valid[k10] + w11 * valid[k11]
+        ax = (w00 * dxp[k00] + w01 * dxp[k01] + w10 * dxp[k10] + w11 * dxp[k11]) / wsum
+        ay = (w00 * dyp[k00] + w01 * dyp[k01] + w10 * dyp[k10] + w11 * dyp[k11]) / wsum
+        norm = np.hypot(ax, ay)
         stuck = ~(norm > 1e-6)
         safe = np.where(stuck, 1.0, norm)
-        nx = x + step * d[:, 0] / safe
-        ny = y + step * d[:, 1] / safe
+        ux, uy = ax / safe, ay / safe
+        nx = x + step * ux
+        ny = y + step * uy
         c0, r0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
         c1, r1 = np.floor(nx).astype(np.int64), np.floor(ny).astype(np.int64)
         # the intermediate cell when the segment crosses a vertical and a horizontal grid line
@@ -556,20 +779,44 @@ def streamline_outcome(fields: HarmonicFields, which: str, *, step: float = 0.5,
             ty = (np.where(r1 > r0, r0 + 1, r0) - y) / (ny - y)
         mid_r = np.where(tx < ty, r0, r1)  # x-line first: column changes first
         mid_c = np.where(tx < ty, c1, c0)
-        result = np.zeros(ids.size, np.int8)
-        mid_state = np.where(both, cell_state(mid_r, mid_c), 0)
-        end_state = cell_state(r1, c1)
-        result = np.where(mid_state != 0, mid_state, end_state).astype(np.int8)
+        k_mid = (mid_r + 1) * wp + mid_c + 1
+        k_end = (r1 + 1) * wp + c1 + 1
+        mid_state = np.where(both, state[k_mid], 0)
+        result = np.where(mid_state != 0, mid_state, state[k_end]).astype(np.int8)
         result = np.where(stuck, -2, result).astype(np.int8)
         done = result != 0
         flat_out[ids[done]] = result[done]
+        end_at[ids[done]] = (r0 * cols + c0)[done]
         keep = ~done
+        if link_tol > 0:
+            # a free, non-goal cell passed (the segment stays in free cells here): join its streamline
+            j = near_centre(k_end, r1, c1, x, y, ux, uy)
+            j = np.where((j < 0) & both, near_centre(k_mid, mid_r, mid_c, x, y, ux, uy), j)
+            j = np.where(j == ids, -1, j)
+            joined = keep & (j >= 0)
+            link[ids[joined]] = j[joined]
+            keep &= ~joined
         ids, x, y = ids[keep], nx[keep], ny[keep]
-    return outcome
+    if ids.size:   # out of steps
+        end_at[ids] = np.floor(y).astype(np.int64) * cols + np.floor(x).astype(np.int64)
+    if link_tol > 0:
+        # resolve the links: every chain ends at a cell with its own outcome (or in a loop: 0)
+        chain = link.copy()
+        for _ in range(64):
+            jumped = chain[chain]
+            if np.array_equal(jumped, chain):
+                break
+            chain = jumped
+        linked = chain != np.arange(chain.size)
+        looped = chain[chain] != chain
+        res = flat_out[chain]
+        flat_out[linked] = np.where(looped[linked], 0, res[linked])
+        end_at[linked] = end_at[chain[linked]]
+    return outcome, end_at.reshape(rows, cols)
 
 
 def streamline_reaches_goal(fields: HarmonicFields, which: str, *, step: float = 0.5,
-                            max_steps=None) -> float:
+                            max_steps=None, link_tol: float = 0.05) -> float:
     """Fraction of free cells (goal cells included) whose streamline reaches the goal.
 
     See :func:`streamline_outcome`; a streamline fails if it enters a blocked
@@ -583,5 +830,5 @@ def streamline_reaches_goal(fields: HarmonicFields, which: str, *, step: float =
     >>> streamline_reaches_goal(f, 'dirichlet')
     1.0
     """
-    outcome = streamline_outcome(fields, which, step=step, max_steps=max_steps)
+    outcome = streamline_outcome(fields, which, step=step, max_steps=max_steps, link_tol=link_tol)
     return float(np.count_nonzero(outcome == 1) / fields.free.sum())

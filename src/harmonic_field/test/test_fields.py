@@ -70,7 +70,7 @@ def test_fields_structure(two_room):
     assert f.dir_dirichlet.dtype == f.dir_neumann.dtype == np.float32
     assert f.clearance.dtype == np.float32 and f.clearance.shape == (rows, cols)
     assert f.p_dirichlet.dtype == f.phi_neumann.dtype == np.float64
-    assert set(f.solve_seconds) == {'dirichlet', 'neumann', 'both_wall'}
+    assert set(f.solve_seconds) == {'dirichlet', 'neumann', 'both_wall', 'stagnation_repair'}
     assert all(s > 0 for s in f.solve_seconds.values())
     assert f.cut_off_cells == 0
     active = f.free & ~f.goal
@@ -324,3 +324,30 @@ def test_underflow_in_fields_is_reported():
     assert stats['zero_direction_cells'] == int(zero.sum())
     assert np.all(f.dir_dirichlet[zero] == 0)
     assert descent_reaches_goal(f, 'dirichlet') < 1.0
+
+
+def test_a_map_too_big_for_memory_is_refused_before_the_solve(monkeypatch):
+    """The solve's memory is estimated first; more than is available gives a one-line FieldError naming
+    the need, what is available and what to do, and below twice the need the fields solve one at a time."""
+    import harmonic_field.fields as fields_mod
+    from harmonic_field.laplace import solve_memory_bytes
+    data = np.zeros((40, 60), np.int8)
+    data[[0, -1], :] = data[:, [0, -1]] = 100
+    omap = OccupancyMap(data, 0.1, (-3.0, -2.0))
+    n = int((data == 0).sum())
+    monkeypatch.setattr(fields_mod, 'available_memory_bytes', lambda: solve_memory_bytes(n) // 2)
+    with pytest.raises(FieldError) as err:
+        compute_fields(omap, (0.0, 0.0), robot_radius=0.0)
+    msg = str(err.value)
+    assert '\n' not in msg and 'GB to solve' in msg and 'GB is available' in msg and 'coarser map' in msg
+    monkeypatch.setattr(fields_mod, 'available_memory_bytes', lambda: int(1.5 * solve_memory_bytes(n)))
+    f = compute_fields(omap, (0.0, 0.0), robot_radius=0.0)
+    assert f.stats['memory']['parallel'] is False
+    assert descent_reaches_goal(f, 'neumann') == 1.0
+
+
+def test_solve_memory_estimate_bounds_the_measured_warehouse_peak():
+    """The estimate is an upper one: the Nav2 warehouse (1,312,018 unknowns) peaked at 1.35 GB per field."""
+    from harmonic_field.laplace import solve_memory_bytes
+    assert 1.35e9 < solve_memory_bytes(1_312_018) < 2.5e9
+    assert solve_memory_bytes(4 * 10**6) > 3 * solve_memory_bytes(10**6)

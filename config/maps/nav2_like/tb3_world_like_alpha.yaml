@@ -1,7 +1,0 @@
-image: tb3_world_like_alpha.png
-mode: scale
-resolution: 0.05
-origin: [-10.0, -10.0, 0.0]
-negate: 0
-occupied_thresh: 0.65
-free_thresh: 0.196
