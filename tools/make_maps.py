@@ -14,6 +14,12 @@ Layouts (0.2 m cells, row 0 = bottom, 1-cell outer wall):
 - office (256 x 256 cells at 0.1 m, 25.6 m x 25.6 m): an office floor, a corridor across the middle,
   four offices on each side with 1 m doors, desks and a meeting table; the size at which live goal
   changes are measured (issue 6).
+- pillar_room (120 x 200 cells at 0.1 m, 20 m x 12 m, origin (-10, -6)): an open hall with a 3 x 5
+  grid of free-standing round pillars (radius 0.3 m, 3 m apart), as in a parking deck or a
+  TurtleBot3-world arena: potential flow round each pillar has stagnation points.
+- pillar_field (60 x 300 cells at 0.1 m, 30 m x 6 m, origin (-15, -3)): a corridor filled with a
+  dense staggered field of thin pillars (radius 0.15 m, rows 0.8 m apart, 1.2 m along a row), as
+  in a shelf-leg or column forest.
 """
 from __future__ import annotations
 
@@ -63,8 +69,39 @@ def office() -> np.ndarray:
     return wall
 
 
-#: name -> (layout, resolution in m)
-MAPS = {'two_room': (two_room, RESOLUTION), 'horseshoe': (horseshoe, RESOLUTION), 'office': (office, 0.1)}
+def _discs(shape, res, centres, radius) -> np.ndarray:
+    """Cells (row 0 = bottom) whose centres lie within ``radius`` m of any centre (x, y in m from the corner)."""
+    rows, cols = shape
+    y = (np.arange(rows)[:, None] + 0.5) * res
+    x = (np.arange(cols)[None, :] + 0.5) * res
+    out = np.zeros(shape, bool)
+    for cx, cy in centres:
+        out |= (x - cx) ** 2 + (y - cy) ** 2 <= radius ** 2
+    return out
+
+
+def pillar_room() -> np.ndarray:
+    """120 x 200 cells at 0.1 m: an open hall, 2-cell outer wall, 15 round pillars (r 0.3 m) 3 m apart."""
+    wall = np.zeros((120, 200), bool)
+    wall[:2, :] = wall[-2:, :] = wall[:, :2] = wall[:, -2:] = True
+    centres = [(4.0 + 3.0 * i, 3.0 + 3.0 * j) for i in range(5) for j in range(3)]
+    return wall | _discs(wall.shape, 0.1, centres, 0.3)
+
+
+def pillar_field() -> np.ndarray:
+    """60 x 300 cells at 0.1 m: a corridor 6 m wide with a dense staggered field of pillars (r 0.15 m)."""
+    wall = np.zeros((60, 300), bool)
+    wall[:2, :] = wall[-2:, :] = wall[:, :2] = wall[:, -2:] = True
+    centres = []
+    for j, y in enumerate(np.arange(0.9, 5.2, 0.8)):
+        for x in np.arange(4.0 + 0.6 * (j % 2), 26.0, 1.2):
+            centres.append((float(x), float(y)))
+    return wall | _discs(wall.shape, 0.1, centres, 0.15)
+
+
+#: name -> (layout, resolution in m[, origin (x, y) in m])
+MAPS = {'two_room': (two_room, RESOLUTION), 'horseshoe': (horseshoe, RESOLUTION), 'office': (office, 0.1),
+        'pillar_room': (pillar_room, 0.1, (-10.0, -6.0)), 'pillar_field': (pillar_field, 0.1, (-15.0, -3.0))}
 
 
 def pgm_bytes(wall: np.ndarray, name: str, resolution: float = RESOLUTION) -> bytes:
@@ -75,17 +112,18 @@ def pgm_bytes(wall: np.ndarray, name: str, resolution: float = RESOLUTION) -> by
     return header.encode('ascii') + img.tobytes()
 
 
-def yaml_text(name: str, resolution: float = RESOLUTION) -> str:
-    return (f'image: {name}.pgm\nmode: trinary\nresolution: {resolution}\norigin: [0.0, 0.0, 0.0]\n'
+def yaml_text(name: str, resolution: float = RESOLUTION, origin=(0.0, 0.0)) -> str:
+    return (f'image: {name}.pgm\nmode: trinary\nresolution: {resolution}\n'
+            f'origin: [{float(origin[0])}, {float(origin[1])}, 0.0]\n'
             'negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.25\n')
 
 
 def write_all(out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, (make, res) in MAPS.items():
+    for name, (make, res, *origin) in MAPS.items():
         (out / f'{name}.pgm').write_bytes(pgm_bytes(make(), name, res))
-        (out / f'{name}.yaml').write_text(yaml_text(name, res))
+        (out / f'{name}.yaml').write_text(yaml_text(name, res, *origin))
         written += [out / f'{name}.pgm', out / f'{name}.yaml']
     return written
 
