@@ -554,15 +554,16 @@ def solve_neumann(free, goal, source, *, method: str = 'direct', tol: float = 1e
 
 #: Peak bytes of one direct solve per ``n log2 n`` unknowns (n = free cells): SuperLU's L and U with
 #: their indices and its working storage, measured on open square floors (the worst case of fill;
-#: 1024 x 1024: 1.4 GB) and on the Nav2 warehouse (1.3M unknowns: 1.35 GB, 55 B). An upper estimate.
-SOLVE_BYTES_PER_NLOGN = 64.0
+#: 1024 x 1024: 1.51 GB for the whole process, 64 B) and on the Nav2 warehouse (1.3M unknowns:
+#: 1.35 GB, 51 B). An upper estimate, with a margin for the rest of the process.
+SOLVE_BYTES_PER_NLOGN = 72.0
 
 
 def solve_memory_bytes(unknowns: int) -> int:
     """Estimated peak memory (bytes) of one direct field solve with ``unknowns`` free cells.
 
     >>> round(solve_memory_bytes(1_312_018) / 1e9, 1)
-    1.7
+    1.9
     """
     n = max(int(unknowns), 2)
     return int(SOLVE_BYTES_PER_NLOGN * n * math.log2(n))

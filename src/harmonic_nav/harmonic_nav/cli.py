@@ -115,6 +115,8 @@ def _environment(args):
 def _env_cli_args(args, starts: bool = True) -> list[str]:
     """The environment options of ``args`` again, for the ``hnav run`` subprocesses of experiment/compare."""
     out = ['--env', args.env] if args.env else ['--map', args.map, f'--goal={args.goal}']
+    if args.env and getattr(args, 'goal', None):      # a new goal for a shipped environment travels too
+        out += [f'--goal={args.goal}']
     if starts and getattr(args, 'starts', None):
         out += [f'--starts={args.starts}']
     for item in getattr(args, 'params_file', []):
@@ -250,17 +252,21 @@ def cmd_field(args) -> int:
            'min_gradient_norm': norms,
            'min_dirichlet_p': float(f.p_dirichlet[f.free & ~f.goal].min()),
            'descent_reaches_goal': {w: descent_reaches_goal(f, w) for w in ('dirichlet', 'neumann')}}
-    try:
-        from harmonic_field.fields import streamline_reaches_goal
-        out['streamline_reaches_goal'] = {w: streamline_reaches_goal(f, w) for w in ('dirichlet', 'neumann')}
-    except ImportError:
-        pass
+    from harmonic_field.fields import streamline_reaches_goal
+    # the stagnation repair's last trace is this very check of the Neumann directions it returned
+    cached = f.stats['neumann'].get('streamline_reaches_goal')
+    out['streamline_reaches_goal'] = {
+        w: cached if (w == 'neumann' and cached is not None) else streamline_reaches_goal(f, w)
+        for w in ('dirichlet', 'neumann')}
+    out['stagnation_repair'] = {k: f.stats['neumann'].get(f'stagnation_{k}')
+                                for k in ('repair_cells', 'points', 'radius')}
+    out['goal_pocket_cells'] = int(f.stats.get('goal_pocket_cells', 0))
     if args.json:
         print(json.dumps(out))
     else:
         for key, value in out.items():
             print(f'{key}: {value}')
-    ok = all(v == 1.0 for v in out['descent_reaches_goal'].values())
+    ok = all(v == 1.0 for key in ('descent_reaches_goal', 'streamline_reaches_goal') for v in out[key].values())
     return 0 if ok else 1
 
 

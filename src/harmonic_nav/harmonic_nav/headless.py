@@ -7,6 +7,7 @@ parameter values (see :mod:`harmonic_nav.envs`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from harmonic_field.fields import HarmonicFields, compute_fields
@@ -14,8 +15,10 @@ from harmonic_field.grid import inflate
 from harmonic_field.maps import OccupancyMap, load_map, obstacle_mask
 from mixing_policy.agent import FixedMixAgent
 from mixing_policy.controller import ControllerParams, FieldSampler, MixedController
-from mixing_policy.learner import LearnerConfig
-from mixing_policy.session import GridInfo, LearningSession, SessionConfig
+
+if TYPE_CHECKING:   # the learning modules import torch (180 MB): an evaluation does without them
+    from mixing_policy.learner import LearnerConfig
+    from mixing_policy.session import GridInfo, LearningSession, SessionConfig
 from robot_sim.dynamics import CollisionGrid, PointMassSim, SimParams
 
 from .envs import EnvError, Environment
@@ -122,6 +125,7 @@ def evaluate(world: World, k: float, starts=None, *, record: bool = False) -> li
 
 
 def grid_info(world: World) -> GridInfo:
+    from mixing_policy.session import GridInfo
     f = world.fields
     return GridInfo(f.dir_dirichlet, f.dir_neumann, f.clearance, world.omap.resolution, world.omap.origin,
                     world.controller_params.v_max, world.controller_params.a_max)
@@ -131,6 +135,7 @@ def build_session(world: World, cfg: SessionConfig, learner_cfg: LearnerConfig |
                   learner: str = 'harmonic', robots: int = 1) -> LearningSession:
     """A learning session on ``world`` with the environment's stars (``learner``: harmonic or primitive;
     ``robots``: how many robots feed the one learner)."""
+    from mixing_policy.session import LearningSession
     check_starts(world, world.env.starts)
     return LearningSession(world.controller(), grid_info(world), world.env.starts, cfg, learner_cfg,
                            dt=world.sim_params.dt, max_steps=world.sim_params.max_steps, learner=learner,

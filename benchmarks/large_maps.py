@@ -1,0 +1,157 @@
+#!/usr/bin/env python3
+"""Large maps: the Nav2 warehouse through the CLI, the streamline check, the memory model.
+
+Usage: scripts/with_env.sh python benchmarks/large_maps.py [--skip-cli]
+
+1. `hnav field --json` on config/maps/nav2/warehouse.yaml (1674 x 1006 at 3 cm, 1.3M free cells), wall
+   time, streamline check included (target < 60 s), and `hnav eval --policy dirichlet --headless` there,
+   peak RSS of the process (target < 1.5 GB). Each runs in its own process.
+2. The streamline check on the Nav2 depot (156k free cells): linked (the default, link_tol 0.05 cell)
+   against exact (every streamline integrated to its end), time ratio and cells where they differ, and
+   beside them the cells where the exact check changes when its Euler step is halved.
+3. The memory model (harmonic_field.laplace.solve_memory_bytes) against one measured solve (an open
+   square of 1024 x 1024 cells, in a child process), and the largest square open map whose fields
+   solve within 24 GB by that model (one field at a time, the order compute_fields uses on large maps).
+The last line is a JSON summary.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+WAREHOUSE = ROOT / 'config' / 'maps' / 'nav2' / 'warehouse.yaml'
+DEPOT = ROOT / 'config' / 'maps' / 'nav2' / 'depot.yaml'
+GOAL = '-3.15,3.09'          # the warehouse cell farthest from any obstacle
+
+
+def child(cmd: list[str]) -> tuple[float, float, str]:
+    """Run a command; (wall s, peak RSS of it in GB, stdout)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    t = time.perf_counter()
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=True)
+    wall = time.perf_counter() - t
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    if peak <= before:
+        print('warning: peak RSS not above an earlier child; reported as the running maximum', file=sys.stderr)
+    return wall, peak * 1024 / 1e9, out.stdout
+
+
+def square_solve(n: int) -> None:
+    """Child mode: solve both fields of an open n x n room, one at a time; print the unknowns."""
+    from harmonic_field.fields import compute_fields
+    from harmonic_field.maps import OccupancyMap
+    data = np.zeros((n, n), np.int8)
+    data[[0, -1], :] = data[:, [0, -1]] = 100
+    f = compute_fields(OccupancyMap(data, 0.05, (0.0, 0.0)), (n * 0.025, n * 0.025), robot_radius=0.0,
+                       parallel=False, stagnation_repair=False)
+    print(json.dumps({'unknowns': f.stats['dirichlet']['unknowns'], 'nnz': f.stats['dirichlet']['factor_nnz']}))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--skip-cli', action='store_true', help='leave out part 1 (the warehouse CLI runs)')
+    parser.add_argument('--square', type=int, default=1024, help='side of the measured open square (cells)')
+    parser.add_argument('--child-square', type=int, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child_square:
+        square_solve(args.child_square)
+        return 0
+    from harmonic_field.fields import compute_fields, streamline_outcome
+    from harmonic_field.laplace import solve_memory_bytes
+    from harmonic_field.maps import load_map
+    out = {'benchmark': 'large_maps'}
+    hnav = [str(ROOT / 'hnav')]
+    if not args.skip_cli:
+        wall, _, text = child(hnav + ['field', '--map', str(WAREHOUSE), f'--goal={GOAL}', '--json'])
+        doc = json.loads(text.strip().splitlines()[-1])
+        out['field'] = {'wall_s': round(wall, 1), 'free_cells': doc['free_cells'],
+                        'solve_s': doc['solve_seconds'], 'descent': doc['descent_reaches_goal'],
+                        'streamline': doc['streamline_reaches_goal'], 'stagnation_repair': doc['stagnation_repair']}
+        print(f'hnav field --json, warehouse ({doc["free_cells"]:,} free cells): {wall:.1f} s wall (target < 60 s); '
+              f'descent {doc["descent_reaches_goal"]}, streamline {doc["streamline_reaches_goal"]}', flush=True)
+        with tempfile.TemporaryDirectory() as tmp:   # a fresh child, so its peak is its own
+            script = Path(tmp) / 'peak.py'
+            script.write_text('import resource, subprocess, sys\n'
+                              'subprocess.run(sys.argv[1:], check=True, capture_output=True)\n'
+                              'print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n')
+            t = time.perf_counter()
+            res = subprocess.run([sys.executable, str(script)] + hnav + ['eval', '--map', str(WAREHOUSE),
+                                 f'--goal={GOAL}', '--policy', 'dirichlet', '--headless', '--seed', '0', '--json'],
+                                 cwd=ROOT, capture_output=True, text=True, check=True)
+            wall = time.perf_counter() - t
+        peak = int(res.stdout.split()[-1]) * 1024 / 1e9
+        out['eval'] = {'wall_s': round(wall, 1), 'peak_rss_gb': round(peak, 3)}
+        print(f'hnav eval --headless, warehouse: {wall:.1f} s, peak RSS {peak:.2f} GB (target < 1.5 GB)', flush=True)
+    # 2. linked vs exact streamlines on the depot
+    m = load_map(DEPOT)
+    f = compute_fields(m, (4.625, 7.725), robot_radius=0.2, stagnation_repair=False)
+    rows = {}
+    for which in ('dirichlet', 'neumann'):
+        t = time.perf_counter()
+        linked = streamline_outcome(f, which)
+        t_linked = time.perf_counter() - t
+        t = time.perf_counter()
+        exact = streamline_outcome(f, which, link_tol=0.0)
+        t_exact = time.perf_counter() - t
+        fine = streamline_outcome(f, which, link_tol=0.0, step=0.25)
+        ok = lambda o: o[f.free] == 1  # noqa: E731
+        rows[which] = {'linked_s': round(t_linked, 2), 'exact_s': round(t_exact, 2),
+                       'speedup': round(t_exact / t_linked, 1),
+                       'failed_linked': int((~ok(linked)).sum()), 'failed_exact': int((~ok(exact)).sum()),
+                       'differ_linked_exact': int((ok(linked) != ok(exact)).sum()),
+                       'differ_exact_half_step': int((ok(fine) != ok(exact)).sum())}
+        r = rows[which]
+        print(f'streamline check, depot ({int(f.free.sum()):,} cells, no stagnation repair), {which}: linked '
+              f'{t_linked:.1f} s, exact {t_exact:.1f} s ({r["speedup"]}x); failing cells linked {r["failed_linked"]}, '
+              f'exact {r["failed_exact"]}; they differ in {r["differ_linked_exact"]} cells, exact vs exact at '
+              f'half the step in {r["differ_exact_half_step"]}', flush=True)
+    out['streamline_depot'] = rows
+    # 3. memory model: one measured square, and the largest square within 24 GB
+    n = args.square
+    with tempfile.TemporaryDirectory() as tmp:
+        script = Path(tmp) / 'peak.py'
+        script.write_text('import resource, subprocess, sys\n'
+                          'r = subprocess.run(sys.argv[1:], check=True, capture_output=True, text=True)\n'
+                          'print(r.stdout.strip()); print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n')
+        res = subprocess.run([sys.executable, str(script), sys.executable, __file__, '--child-square', str(n)],
+                             cwd=ROOT, capture_output=True, text=True, check=True, env=os.environ)
+    lines = res.stdout.strip().splitlines()
+    solved = json.loads(lines[0])
+    peak = int(lines[1]) * 1024
+    est = solve_memory_bytes(solved['unknowns'])
+    out['square'] = {'side': n, 'unknowns': solved['unknowns'], 'factor_nnz': solved['nnz'],
+                     'peak_rss_gb': round(peak / 1e9, 3), 'estimated_gb': round(est / 1e9, 3),
+                     'estimate_over_measured': round(est / peak, 2)}
+    print(f'open square {n} x {n}: peak RSS {peak / 1e9:.2f} GB (whole process), estimated solve {est / 1e9:.2f} GB '
+          f'(ratio {est / peak:.2f})', flush=True)
+    budget = 24e9
+    lo, hi = 256, 20000
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if solve_memory_bytes((mid - 2) ** 2) <= budget:
+            lo = mid
+        else:
+            hi = mid
+    out['largest_square_24gb'] = {'side': lo, 'cells': lo * lo,
+                                  'estimated_gb': round(solve_memory_bytes((lo - 2) ** 2) / 1e9, 1)}
+    print(f'largest open square whose fields solve within 24 GB (model, one field at a time): {lo} x {lo} '
+          f'({lo * lo / 1e6:.1f}M cells)', flush=True)
+    out['target_field_lt_60s'] = out.get('field', {}).get('wall_s', math.inf) < 60
+    out['target_eval_lt_1_5gb'] = out.get('eval', {}).get('peak_rss_gb', math.inf) < 1.5
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

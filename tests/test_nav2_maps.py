@@ -1,0 +1,189 @@
+"""The real Nav2 sample maps (config/maps/nav2/) and the maps with free-standing pillars (config/maps/).
+
+Each map is loaded with its exact map_server semantics, both fields are solved, the descent and the
+streamline checks run from every free cell, and pure Dirichlet and pure Neumann drive from sampled
+starts (headless). Free-standing obstacles give the Neumann field stagnation points
+(harmonic_field.fields.repair_stagnation); these maps are where that shows. The warehouse (1.4M free
+cells) is solved once, in the slow set.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from harmonic_field.fields import (compute_fields, descent_reaches_goal, head_on_cells, streamline_outcome,
+                                   streamline_reaches_goal)
+from harmonic_field.maps import load_map
+
+ROOT = Path(__file__).resolve().parents[1]
+NAV2 = ROOT / 'config' / 'maps' / 'nav2'
+MAPS = ROOT / 'config' / 'maps'
+
+#: map -> (yaml, shape, resolution, origin, goals in the map frame, robot radius)
+CASES = {
+    'turtlebot3_world': (NAV2 / 'turtlebot3_world.yaml', (384, 384), 0.05, (-10.0, -10.0),
+                         [(-1.5, 0.5), (0.88, 1.53), (0.73, -2.17)], 0.2),
+    'depot': (NAV2 / 'depot.yaml', (307, 604), 0.05, (0.0, 0.0), [(4.625, 7.725)], 0.2),
+    'pillar_room': (MAPS / 'pillar_room.yaml', (120, 200), 0.1, (-10.0, -6.0), [(8.5, 1.5), (-8.5, -4.5)], 0.2),
+    'pillar_field': (MAPS / 'pillar_field.yaml', (60, 300), 0.1, (-15.0, -3.0), [(13.5, 0.0)], 0.2),
+}
+SOLVED = [(name, i) for name, case in CASES.items() for i in range(len(case[4]))]
+
+
+@pytest.fixture(scope='module')
+def solved():
+    cache = {}
+
+    def get(name, i):
+        if (name, i) not in cache:
+            path, _, _, _, goals, radius = CASES[name]
+            cache[name, i] = compute_fields(load_map(path), goals[i], robot_radius=radius)
+        return cache[name, i]
+    return get
+
+
+@pytest.mark.parametrize('name', list(CASES))
+def test_map_loads_with_its_yaml_geometry(name):
+    path, shape, res, origin, _, _ = CASES[name]
+    m = load_map(path)
+    assert m.data.shape == shape
+    assert m.resolution == pytest.approx(res)
+    assert m.origin == pytest.approx(origin)
+    assert set(np.unique(m.data)) <= {-1, 0, 100}
+    assert (m.data == 0).sum() > 1000
+
+
+def test_the_nav2_files_are_the_upstream_ones_with_their_licence():
+    assert (NAV2 / 'LICENSE').read_text().startswith('\n                                 Apache License')
+    readme = (NAV2 / 'README.md').read_text()
+    assert 'ros-navigation/navigation2' in readme and 'Apache' in readme
+    for name in ('turtlebot3_world', 'depot', 'warehouse'):
+        head = (NAV2 / f'{name}.pgm').read_bytes()[:2]
+        assert head == b'P5'
+
+
+@pytest.mark.parametrize('name, i', SOLVED)
+def test_both_fields_reach_the_goal_from_every_free_cell(solved, name, i):
+    """Descent on the potentials and the (linked) streamline check of the direction grids: 1.0 on every map."""
+    f = solved(name, i)
+    for which in ('dirichlet', 'neumann'):
+        assert descent_reaches_goal(f, which) == 1.0, which
+        assert streamline_reaches_goal(f, which) == 1.0, which
+    assert f.stats['neumann']['streamline_reaches_goal'] == 1.0
+
+
+@pytest.mark.parametrize('i', range(3))
+def test_exact_streamlines_reach_the_goal_on_the_turtlebot3_world(solved, i):
+    """Every streamline integrated to its end (no linking) reaches the goal, for both fields."""
+    f = solved('turtlebot3_world', i)
+    for which in ('dirichlet', 'neumann'):
+        out = streamline_outcome(f, which, link_tol=0.0)
+        assert (out[f.free] == 1).all(), which
+
+
+def test_pillars_have_stagnation_points_that_fail_without_the_repair():
+    """Without the repair, Neumann streamlines on the TurtleBot3 world run into pillars; with it none does,
+    and the change is local: a few percent of the cells, all near a pillar's head-on point."""
+    path, _, _, _, goals, radius = CASES['turtlebot3_world']
+    m = load_map(path)
+    raw = compute_fields(m, goals[0], robot_radius=radius, stagnation_repair=False)
+    fixed = compute_fields(m, goals[0], robot_radius=radius)
+    assert streamline_reaches_goal(raw, 'neumann', link_tol=0.0) < 1.0
+    assert streamline_reaches_goal(fixed, 'neumann', link_tol=0.0) == 1.0
+    assert head_on_cells(raw.phi_neumann, raw.free, raw.goal).any()
+    changed = np.any(raw.dir_neumann != fixed.dir_neumann, axis=-1)
+    assert changed.sum() == fixed.stats['neumann']['stagnation_repair_cells']
+    assert 0 < changed.sum() < 0.1 * fixed.free.sum()
+    np.testing.assert_array_equal(raw.dir_dirichlet, fixed.dir_dirichlet)
+    np.testing.assert_array_equal(raw.phi_neumann, fixed.phi_neumann)
+
+
+def test_maps_without_free_standing_obstacles_are_not_touched():
+    """two_room and horseshoe have walls only: no head-on point, so the Neumann directions are unchanged."""
+    for name in ('two_room', 'horseshoe'):
+        m = load_map(MAPS / f'{name}.yaml')
+        goal = {'two_room': (19.0, 3.0), 'horseshoe': (20.0, 2.0)}[name]
+        a = compute_fields(m, goal, robot_radius=0.2)
+        b = compute_fields(m, goal, robot_radius=0.2, stagnation_repair=False)
+        assert a.stats['neumann']['stagnation_repair_cells'] == 0
+        np.testing.assert_array_equal(a.dir_neumann, b.dir_neumann)
+
+
+def test_linked_streamlines_agree_with_exact_ones_within_the_euler_steps_own_error():
+    """The linked check (each streamline joins the one through a cell centre it passes within 0.05 cell
+    of) against the exact one, before any repair: they differ in fewer cells than halving the exact
+    check's step changes it."""
+    path, _, _, _, goals, radius = CASES['turtlebot3_world']
+    f = compute_fields(load_map(path), goals[0], robot_radius=radius, stagnation_repair=False)
+    for which in ('dirichlet', 'neumann'):
+        exact = streamline_outcome(f, which, link_tol=0.0)[f.free] == 1
+        linked = streamline_outcome(f, which)[f.free] == 1
+        fine = streamline_outcome(f, which, link_tol=0.0, step=0.25)[f.free] == 1
+        assert (linked != exact).sum() <= max((fine != exact).sum(), 2), which
+
+
+def test_a_goal_notch_is_part_of_the_goal():
+    """A free cell whose free 4-neighbours are all goal cells holds phi_N = 0 exactly (no descent): it is
+    absorbed into the goal (TurtleBot3 world, goal (-1.5, 0.5): one cell)."""
+    path, _, _, _, goals, radius = CASES['turtlebot3_world']
+    f = compute_fields(load_map(path), goals[0], robot_radius=radius)
+    assert f.stats['goal_pocket_cells'] == 1
+    assert (f.phi_neumann[f.free & ~f.goal] > 0).all()
+
+
+@pytest.mark.parametrize('name', ['turtlebot3_world', 'pillar_room', 'pillar_field', 'depot'])
+def test_pure_controllers_arrive_from_sampled_starts(name):
+    """Pure Dirichlet and pure Neumann from five sampled free starts (seeded): every start arrives, 0 crashes."""
+    from harmonic_nav.envs import custom_environment
+    from harmonic_nav.headless import build_world, check_starts, evaluate
+    path, _, _, _, goals, _ = CASES[name]
+    world = build_world(custom_environment(path, goals[0], None))
+    rng = np.random.default_rng(0)
+    cells = np.argwhere(world.fields.free & ~world.fields.goal & ~world.blocked)
+    starts = [world.omap.center_of(int(r), int(c)) for r, c in cells[rng.choice(len(cells), 5, replace=False)]]
+    check_starts(world, starts)
+    for k in (0.0, 1.0):
+        results = evaluate(world, k, starts)
+        assert [r.outcome for r in results] == ['goal'] * 5, (k, [r.outcome for r in results])
+        assert all(math.isfinite(r.time_to_goal) for r in results)
+
+
+@pytest.mark.slow
+def test_the_nav2_warehouse_solves_and_reaches_the_goal_everywhere():
+    """1.4M free cells at 3 cm, origin (-15.1, -25): both fields, descent and streamline checks, 1.0."""
+    m = load_map(NAV2 / 'warehouse.yaml')
+    assert m.data.shape == (1674, 1006)
+    f = compute_fields(m, (-3.15, 3.09), robot_radius=0.2)
+    assert f.free.sum() > 1_000_000
+    for which in ('dirichlet', 'neumann'):
+        assert descent_reaches_goal(f, which) == 1.0
+    assert streamline_reaches_goal(f, 'dirichlet') == 1.0
+    assert f.stats['neumann']['streamline_reaches_goal'] == 1.0
+
+
+def test_an_rgba_png_with_transparent_unknown_loads_like_the_pgm(tmp_path):
+    """map_server's other format: the TurtleBot3 world as an RGBA PNG, unknown = alpha 0, `mode: scale`."""
+    from harmonic_field.maps import obstacle_mask, occupancy_from_image
+    from PIL import Image
+    pgm = load_map(NAV2 / 'turtlebot3_world.yaml')
+    with Image.open(NAV2 / 'turtlebot3_world.pgm') as img:
+        grey = np.asarray(img)
+    rgba = np.dstack([grey, grey, grey, np.where(grey == 205, 0, 255).astype(np.uint8)])
+    Image.fromarray(rgba, 'RGBA').save(tmp_path / 'tb3.png')
+    (tmp_path / 'tb3.yaml').write_text('image: tb3.png\nmode: scale\nresolution: 0.05\n'
+                                       'origin: [-10.0, -10.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\n'
+                                       'free_thresh: 0.196\n')
+    png = load_map(tmp_path / 'tb3.yaml')
+    np.testing.assert_array_equal(obstacle_mask(png), obstacle_mask(pgm))
+    np.testing.assert_array_equal(png.data == -1, pgm.data == -1)
+    with Image.open(tmp_path / 'tb3.png') as img:
+        trinary = occupancy_from_image(img, free_thresh=0.196, mode='trinary')
+    np.testing.assert_array_equal(trinary, pgm.data)            # alpha averaged in, as map_io does
+
+
+def test_slam_walls_leave_dead_end_spurs_that_are_pruned(solved):
+    """The TurtleBot3 world's jagged SLAM walls leave one-cell spurs after inflation, where the Neumann
+    solution ties exactly with the only neighbour; compute_fields prunes them (descent is 1.0 above)."""
+    assert solved('turtlebot3_world', 0).dead_end_cells > 0
