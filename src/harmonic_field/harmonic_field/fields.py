@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from .grid import connected_to, geodesic_distance, goal_region, inflate
+from .grid import FOUR_CONNECTED, connected_to, geodesic_distance, goal_region, inflate
 from .laplace import (PERMC_SPECS, available_memory_bytes, default_neumann_source, grid_nested_dissection,
                       solve_dirichlet, solve_memory_bytes, solve_neumann)
 from .maps import OccupancyMap, obstacle_mask
@@ -138,6 +138,32 @@ def _kind(which):
     return which
 
 
+def _shifted(padded: np.ndarray, dr: int, dc: int) -> np.ndarray:
+    """The (rows, cols) view of a grid padded by one cell, shifted so each cell sees its (dr, dc) neighbour."""
+    return padded[1 + dr:padded.shape[0] - 1 + dr, 1 + dc:padded.shape[1] - 1 + dc]
+
+
+def _four_neighbours(mask: np.ndarray) -> np.ndarray:
+    """int8 count of each cell's 4-neighbours that are set in ``mask`` (off the grid counts as unset)."""
+    padded = np.pad(mask, 1, constant_values=False)
+    return (_shifted(padded, -1, 0).astype(np.int8) + _shifted(padded, 1, 0) + _shifted(padded, 0, -1)
+            + _shifted(padded, 0, 1))
+
+
+def _central_differences(values, free, *, mirror: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``(d/dx, d/dy)`` of ``values`` by central differences over ``free`` (value per cell): a blocked or
+    off-map neighbour holds 0, or with ``mirror`` the cell's own value (zero normal derivative)."""
+    v = np.where(free, values, 0.0)
+    padded = np.pad(v, 1)
+    pfree = np.pad(free, 1)
+
+    def neighbour(dr, dc):
+        nb = _shifted(padded, dr, dc)
+        return np.where(_shifted(pfree, dr, dc), nb, v) if mirror else nb
+
+    return 0.5 * (neighbour(0, 1) - neighbour(0, -1)), 0.5 * (neighbour(1, 0) - neighbour(-1, 0))
+
+
 def descent_directions(values, free, goal, kind: str, *, wall_slip: bool = True,
                        info=None) -> np.ndarray:
     """Unit descent directions of a potential from central differences (float32).
@@ -186,20 +212,9 @@ def descent_directions(values, free, goal, kind: str, *, wall_slip: bool = True,
     if values.shape != free.shape or goal.shape != free.shape:
         raise ValueError('values, free and goal must have the same shape')
     active = free & ~goal
-    v = np.where(free, values, 0.0)
-    padded = np.pad(v, 1)
+    centre = np.where(free, values, 0.0)
     pfree = np.pad(free, 1)
-    centre = v
-
-    def neighbour(dr, dc):
-        nb = padded[1 + dr:padded.shape[0] - 1 + dr, 1 + dc:padded.shape[1] - 1 + dc]
-        if kind == 'neumann':
-            nf = pfree[1 + dr:pfree.shape[0] - 1 + dr, 1 + dc:pfree.shape[1] - 1 + dc]
-            nb = np.where(nf, nb, centre)
-        return nb
-
-    gx = 0.5 * (neighbour(0, 1) - neighbour(0, -1))
-    gy = 0.5 * (neighbour(1, 0) - neighbour(-1, 0))
+    gx, gy = _central_differences(values, free, mirror=kind == 'neumann')
     raw_norm = np.hypot(gx, gy)
     if kind == 'dirichlet':
         with np.errstate(divide='ignore', invalid='ignore'):
@@ -214,7 +229,7 @@ def descent_directions(values, free, goal, kind: str, *, wall_slip: bool = True,
         # no penetration: drop a component that points into a blocked 4-neighbour
         for comp, (dr, dc), sign in ((0, (0, 1), 1), (0, (0, -1), -1), (1, (1, 0), 1),
                                      (1, (-1, 0), -1)):
-            wall = ~pfree[1 + dr:pfree.shape[0] - 1 + dr, 1 + dc:pfree.shape[1] - 1 + dc]
+            wall = ~_shifted(pfree, dr, dc)
             if comp == 0:
                 into = ok & wall & (sign * sx > 0)
                 sx = np.where(into, 0.0, sx)
@@ -351,12 +366,13 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
     if method == 'direct':
         # both factorisations side by side only when both fit; one that does not fit is refused
         # before it is allocated (a raw MemoryError from splu, or the machine swapping, otherwise)
-        need = solve_memory_bytes(int(free.sum()))
+        n_free = int(free.sum())
+        need = solve_memory_bytes(n_free)
         avail = available_memory_bytes()
         stats['memory'] = {'estimated_bytes_per_field': need, 'available_bytes': avail}
         if need > avail:
             raise FieldError(
-                f'the fields of this map need about {need / 1e9:.1f} GB to solve ({int(free.sum()):,} free '
+                f'the fields of this map need about {need / 1e9:.1f} GB to solve ({n_free:,} free '
                 f'cells of {free.size:,}) and {avail / 1e9:.1f} GB is available: use a coarser map (a larger '
                 f'resolution; doubling it needs a quarter), crop the map to the area the robot uses, or free memory')
         # on a large map the second thread saves little (two cores share the memory bandwidth: the Nav2
@@ -425,15 +441,9 @@ def absorb_goal_pockets(free: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray,
     """
     goal = goal.copy()
     added = 0
+    n_free = _four_neighbours(free)
     while True:
-        pf = np.pad(free, 1, constant_values=False)
-        pg = np.pad(goal, 1, constant_values=False)
-        n_free = np.zeros(free.shape, np.int8)
-        n_goal = np.zeros(free.shape, np.int8)
-        for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-            n_free += pf[1 + dr:pf.shape[0] - 1 + dr, 1 + dc:pf.shape[1] - 1 + dc]
-            n_goal += pg[1 + dr:pg.shape[0] - 1 + dr, 1 + dc:pg.shape[1] - 1 + dc]
-        pocket = free & ~goal & (n_free > 0) & (n_goal == n_free)
+        pocket = free & ~goal & (n_free > 0) & (_four_neighbours(goal) == n_free)
         n = int(pocket.sum())
         if n == 0:
             return goal, added
@@ -449,23 +459,13 @@ def head_on_cells(phi: np.ndarray, free: np.ndarray, goal: np.ndarray, cos_min: 
     the cell's blocked 8-neighbours, normalised): a cell where the flow points into the obstacle
     within ``acos(cos_min)`` of the normal is head-on. Along a wall the flow is parallel (cosine 0).
     """
-    rows, cols = free.shape
+    gx, gy = _central_differences(phi, free, mirror=True)
+    ux, uy = -gx, -gy
     pf = np.pad(free, 1, constant_values=False)
-    v = np.where(free, phi, 0.0)
-    pv = np.pad(v, 1)
-
-    def win(a, dr, dc):
-        return a[1 + dr:a.shape[0] - 1 + dr, 1 + dc:a.shape[1] - 1 + dc]
-
-    def nb(dr, dc):
-        return np.where(win(pf, dr, dc), win(pv, dr, dc), v)
-
-    ux = -0.5 * (nb(0, 1) - nb(0, -1))
-    uy = -0.5 * (nb(1, 0) - nb(-1, 0))
     nx = np.zeros(free.shape)
     ny = np.zeros(free.shape)
     for dr, dc in _MOVES:
-        blocked = ~win(pf, dr, dc)
+        blocked = ~_shifted(pf, dr, dc)
         nx -= dc * blocked        # away from the blocked neighbour
         ny -= dr * blocked
     un = np.hypot(ux, uy)
@@ -500,8 +500,8 @@ def repair_stagnation(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, go
     when nothing needed it) and the fraction of free cells whose (linked) streamline of the returned
     directions reaches the goal. Cells that still fail at the widest radius are left as they are.
     """
-    exact = int(free.sum()) <= exact_cells
     n_free = int(free.sum())
+    exact = n_free <= exact_cells
 
     def trace(dirs):
         """Failing cells, where their streamlines ended, and the linked check's fraction: the linked
@@ -530,12 +530,11 @@ def repair_stagnation(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, go
     norm = np.hypot(blend[..., 0], blend[..., 1])
     tiny = norm < 1e-3
     blend = np.where(tiny[..., None], dir_d, blend / np.where(tiny, 1.0, norm)[..., None]).astype(np.float32)
-    cross = ndimage.generate_binary_structure(2, 1)
     for radius in radii:
         if failed.any():
             e = end[failed]
             seeds.ravel()[e[e >= 0]] = True
-        zone = ndimage.binary_dilation(seeds, cross, iterations=int(radius)) & free & ~goal
+        zone = ndimage.binary_dilation(seeds, FOUR_CONNECTED, iterations=int(radius)) & free & ~goal
         repaired = np.where(zone[..., None], blend, dir_n)
         failed, end, frac = trace(repaired)
         info['stagnation_radius'] = int(radius)
@@ -566,10 +565,7 @@ def prune_dead_ends(free: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, int
     free = free.copy()
     removed = 0
     while True:
-        padded = np.pad(free, 1, constant_values=False)
-        neighbours = (padded[:-2, 1:-1].astype(np.int8) + padded[2:, 1:-1] + padded[1:-1, :-2]
-                      + padded[1:-1, 2:])
-        leaves = free & ~goal & (neighbours <= 1)
+        leaves = free & ~goal & (_four_neighbours(free) <= 1)
         n = int(leaves.sum())
         if n == 0:
             return free, removed
@@ -606,13 +602,10 @@ def descent_outcome(fields: HarmonicFields, which: str) -> np.ndarray:
     best = score.copy()
     nxt = flat.copy()
 
-    def window(a, dr, dc):
-        return a[1 + dr:a.shape[0] - 1 + dr, 1 + dc:a.shape[1] - 1 + dc]
-
     for dr, dc in _MOVES:
-        cand = window(sp, dr, dc)
+        cand = _shifted(sp, dr, dc)
         if dr and dc:
-            cand = np.where(window(fp, dr, 0) & window(fp, 0, dc), cand, -np.inf)
+            cand = np.where(_shifted(fp, dr, 0) & _shifted(fp, 0, dc), cand, -np.inf)
         better = cand > best
         best = np.where(better, cand, best)
         nxt = np.where(better, flat + dr * cols + dc, nxt)
@@ -640,33 +633,6 @@ def descent_reaches_goal(fields: HarmonicFields, which: str) -> float:
     """
     reached = descent_outcome(fields, which)
     return float(reached.sum() / fields.free.sum())
-
-
-def _sample(dirs, valid, x, y):
-    """Bilinear sample of ``dirs`` at points (cell units), using only ``valid`` corners."""
-    rows, cols = valid.shape
-    u = x - 0.5
-    v = y - 0.5
-    c0 = np.floor(u).astype(np.int64)
-    r0 = np.floor(v).astype(np.int64)
-    fx = u - c0
-    fy = v - r0
-    acc = np.zeros((x.size, 2))
-    wsum = np.zeros(x.size)
-    for dr, dc, w in ((0, 0, (1 - fx) * (1 - fy)), (0, 1, fx * (1 - fy)),
-                      (1, 0, (1 - fx) * fy), (1, 1, fx * fy)):
-        r = r0 + dr
-        c = c0 + dc
-        inside = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
-        rc = np.clip(r, 0, rows - 1)
-        cc = np.clip(c, 0, cols - 1)
-        ok = inside & valid[rc, cc]
-        ww = np.where(ok, w, 0.0)
-        acc += ww[:, None] * dirs[rc, cc].astype(np.float64)
-        wsum += ww
-    with np.errstate(invalid='ignore', divide='ignore'):
-        acc /= np.where(wsum > 0, wsum, 1.0)[:, None]
-    return acc
 
 
 def streamline_outcome(fields: HarmonicFields, which: str, *, step: float = 0.5,
@@ -731,14 +697,13 @@ def trace_streamlines(dirs, free, goal, *, step: float = 0.5, max_steps=None,
     tol2 = link_tol * link_tol
     # Grids padded by one cell and flattened: a point of a live streamline lies in a free cell, its
     # step ends within one cell of it, so every lookup below is in range without a bounds test.
-    # Directions of non-free cells are zeroed (they get weight zero, as in _sample), the weight sum
+    # Directions of non-free cells are zeroed (they get weight zero), the weight sum
     # only counts free corners; the cell state is -1 blocked or off the map, 1 goal, 0 free.
     wp = cols + 2
     valid = np.pad(free, 1).astype(np.float64).ravel()
     dpad = np.pad(np.where(free[..., None], dirs, 0).astype(np.float64), ((1, 1), (1, 1), (0, 0)))
     dxp, dyp = dpad[..., 0].ravel(), dpad[..., 1].ravel()
     state = np.pad(np.where(free, np.where(goal, 1, 0), -1).astype(np.int8), 1, constant_values=-1).ravel()
-    passable = free.ravel()
 
     def near_centre(k, r, c, x0, y0, ux, uy):
         """Flat (unpadded) index of cell (r, c) -- padded index ``k`` -- where the segment from (x0, y0)
@@ -753,7 +718,7 @@ def trace_streamlines(dirs, free, goal, *, step: float = 0.5, max_steps=None,
     for _ in range(int(max_steps)):
         if ids.size == 0:
             break
-        # bilinear sample over the four centres around (x, y) (the same sums, in the same order, as _sample)
+        # bilinear sample over the four centres around (x, y), the free ones only, weights renormalised
         u, v = x - 0.5, y - 0.5
         cc, rr = np.floor(u), np.floor(v)
         fx, fy = u - cc, v - rr
