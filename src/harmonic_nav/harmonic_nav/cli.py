@@ -735,7 +735,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
-    if args.command not in ('topic', 'node', 'param', 'params', 'figures', 'replay'):   # the graph tools start fast
+    # torch (180 MB) only where something learns: not the graph tools (they start fast), not the field
+    # check, not a headless evaluation of a constant k
+    no_torch = args.command in ('topic', 'node', 'param', 'params', 'figures', 'replay', 'field') or \
+        (args.command == 'eval' and args.headless)
+    if not no_torch:
         import torch
         torch.set_num_threads(1)      # tiny tensors: threads only add overhead (and noise to timings)
     from harmonic_field.fields import FieldError

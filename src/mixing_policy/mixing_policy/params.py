@@ -3,7 +3,7 @@ from dataclasses import fields as dc_fields
 
 from harmonic_field.params import AUTOSTART, ParamSpec
 
-from .learner import LearnerConfig, config_docs
+from .learner_config import LearnerConfig, config_docs
 
 PARAMS = (
     ParamSpec('k', 0.0, 'Mixing coefficient of the fixed policy (eval, idle): 0 = Dirichlet, 1 = Neumann.',
