@@ -29,7 +29,7 @@ GOALS = {'two_room': [(4.0, 10.0), (20.0, 10.0), (9.0, 4.0), (24.0, 2.0), (2.5, 
 
 def measure(env_name: str, n_goals: int, domain_id: int) -> dict:
     from geometry_msgs.msg import PoseStamped
-    from harmonic_field import qos
+    from hnav_ros import qos
     from harmonic_nav.envs import load_environment
     from harmonic_nav.runner import start_graph
     from mixing_policy.policy_node import PolicyNode

@@ -97,7 +97,7 @@ def ping_pong_rate(seconds: float, domain_id: int, executor: str) -> float:
 def graph_rate(env_name: str, domain_id: int, executor: str, repeat_starts: int = 5,
                record_dir: str | None = None) -> tuple[float, int]:
     from diagnostic_msgs.msg import DiagnosticStatus
-    from harmonic_field import qos
+    from hnav_ros import qos
     from harmonic_nav.envs import load_environment
     from harmonic_nav.runner import start_graph
     env = load_environment(env_name)

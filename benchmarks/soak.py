@@ -69,7 +69,7 @@ def soak_headless(env, trials: int, every: int, seed: int) -> dict:
 
 def soak_ros(env, trials: int, every: int, seed: int, processes: bool) -> dict:
     from geometry_msgs.msg import AccelStamped
-    from harmonic_field import qos
+    from hnav_ros import qos
     from harmonic_nav.runner import start_graph
     from nav_msgs.msg import Odometry
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import rclpy
 from geometry_msgs.msg import AccelStamped, PoseStamped
-from harmonic_field.conversions import grid_to_msg, map_to_msg
+from hnav_ros.conversions import grid_to_msg, map_to_msg
 from harmonic_field.maps import OccupancyMap
 from harmonic_field.params import PARAMS as FIELD_PARAMS
 from harmonic_nav.envs import load_environment

@@ -104,7 +104,7 @@ def test_watchdog_brakes_within_two_control_periods_when_the_policy_dies(domain_
     """Realtime mode: SIGKILL the policy while the robot drives; the sim brakes and stops on its own."""
     import rclpy
     from geometry_msgs.msg import AccelStamped, PoseWithCovarianceStamped
-    from harmonic_field import qos
+    from hnav_ros import qos
     from nav_msgs.msg import Odometry
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor

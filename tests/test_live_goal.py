@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-from harmonic_field import qos
+from hnav_ros import qos
 
 from harmonic_nav.envs import load_environment
 from harmonic_nav.runner import start_graph

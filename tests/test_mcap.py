@@ -75,7 +75,7 @@ def test_replay_republishes_every_message(bag, domain_id):
     """Replay into a domain of its own; a listener counts the reliable, deep-queued topics."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticStatus
-    from harmonic_field import qos
+    from hnav_ros import qos
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     path, _ = bag

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 import rclpy
 from geometry_msgs.msg import AccelStamped, PoseStamped
-from harmonic_field import qos
-from harmonic_field.conversions import grid_to_msg, map_to_msg, msg_to_grid, msg_to_map
+from hnav_ros import qos
+from hnav_ros.conversions import grid_to_msg, map_to_msg, msg_to_grid, msg_to_occupancy
+from hnav_ros.ros_params import ParameterError
 from harmonic_field.field_node import FieldNode
 from harmonic_field.maps import OccupancyMap
-from harmonic_field.ros_params import ParameterError
 from harmonic_nav.envs import load_environment
 from harmonic_nav.runner import start_graph
 from mixing_policy.policy_node import PolicyNode
@@ -36,7 +36,7 @@ def test_grid_round_trip_is_exact():
 def test_map_round_trip():
     data = np.array([[0, 100, -1], [0, 0, 100]], np.int8)
     omap = OccupancyMap(data=data, resolution=0.05, origin=(-1.5, 2.0))
-    back = msg_to_map(map_to_msg(omap))
+    back = OccupancyMap(*msg_to_occupancy(map_to_msg(omap)))
     np.testing.assert_array_equal(back.data, data)
     assert back.resolution == pytest.approx(0.05) and back.origin == (-1.5, 2.0)
 

@@ -146,8 +146,8 @@ def test_recorder_survives_messages_before_the_map(tmp_path, domain_id):
     import rclpy
     import rerun as rr
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from harmonic_field import qos
-    from harmonic_field.conversions import grid_to_msg, map_to_msg
+    from hnav_ros import qos
+    from hnav_ros.conversions import grid_to_msg, map_to_msg
     from harmonic_field.maps import load_map
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor

@@ -1,7 +1,7 @@
 """Integration tests that spin the three nodes in one process over real DDS (own context and domain)."""
 import numpy as np
 import pytest
-from harmonic_field import qos
+from hnav_ros import qos
 from harmonic_nav.envs import load_environment
 from harmonic_nav.headless import build_world, evaluate, run_episode
 from harmonic_nav.runner import run_eval, start_graph

@@ -7,6 +7,7 @@
   <maintainer email="dev@harmonic-nav.invalid">harmonic_nav developers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>hnav_ros</exec_depend>
   <exec_depend>harmonic_field</exec_depend>
   <exec_depend>robot_sim</exec_depend>
   <exec_depend>mixing_policy</exec_depend>

@@ -16,17 +16,17 @@ from __future__ import annotations
 import time
 
 from geometry_msgs.msg import PoseStamped
+from hnav_ros import qos
+from hnav_ros.conversions import grid_to_msg, map_to_msg
+from hnav_ros.lifecycle import ManagedNode
+from hnav_ros.node_main import spin_node
+from hnav_ros.ros_params import declare_parameters
 from nav_msgs.msg import OccupancyGrid
 from std_msgs.msg import Float32MultiArray, Float64MultiArray
 
-from . import qos
-from .conversions import grid_to_msg, map_to_msg
 from .fields import FieldError, compute_fields
-from .lifecycle import ManagedNode
 from .maps import MapError, load_map
-from .node_main import spin_node
 from .params import PARAMS
-from .ros_params import declare_parameters
 
 
 

@@ -578,7 +578,7 @@ def cmd_replay(args) -> int:
 def cmd_params(args) -> int:
     """Every node parameter as Markdown tables (the README's parameter section is this output)."""
     from harmonic_field.params import PARAMS as FIELD
-    from harmonic_field.params import markdown_table
+    from hnav_ros.params import markdown_table
     from mixing_policy.params import PARAMS as POLICY
     from robot_sim.params import PARAMS as SIM
 

@@ -185,8 +185,8 @@ def bag_main(args=None) -> None:
     """``python -m harmonic_nav.mcap_bag --ros-args -p path:=FILE``: record every topic until SIGINT."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from harmonic_field import qos
-    from harmonic_field.ros_params import ParamSpec, declare_parameters
+    from hnav_ros import qos
+    from hnav_ros.ros_params import ParamSpec, declare_parameters
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.node import Node
 

@@ -17,10 +17,10 @@ from __future__ import annotations
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
-from harmonic_field import qos
-from harmonic_field.conversions import msg_to_grid
-from harmonic_field.node_main import spin_node
-from harmonic_field.ros_params import declare_parameters
+from hnav_ros import qos
+from hnav_ros.conversions import msg_to_grid
+from hnav_ros.node_main import spin_node
+from hnav_ros.ros_params import declare_parameters
 from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
 from std_msgs.msg import Float32MultiArray, Float64MultiArray

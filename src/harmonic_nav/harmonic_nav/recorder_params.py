@@ -1,5 +1,5 @@
-"""Parameters of the hnav_recorder node (ROS-free; see harmonic_field.params)."""
-from harmonic_field.params import ParamSpec
+"""Parameters of the hnav_recorder node (ROS-free; see hnav_ros.params)."""
+from hnav_ros.params import ParamSpec
 
 PARAMS = (
     ParamSpec('sink', 'rrd', 'rrd, spawn, connect[=URL], serve or off (hnav run --rerun; checked at start-up).'),

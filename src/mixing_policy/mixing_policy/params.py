@@ -1,7 +1,7 @@
-"""Parameters of the mixing_policy node (ROS-free; see harmonic_field.params)."""
+"""Parameters of the mixing_policy node (ROS-free; see hnav_ros.params)."""
 from dataclasses import fields as dc_fields
 
-from harmonic_field.params import AUTOSTART, ParamSpec
+from hnav_ros.params import AUTOSTART, ParamSpec
 
 from .learner_config import LearnerConfig, config_docs
 

@@ -28,11 +28,11 @@ import numpy as np
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped
-from harmonic_field import qos
-from harmonic_field.conversions import grid_to_msg, msg_to_grid
-from harmonic_field.ros_params import declare_parameters
-from harmonic_field.lifecycle import ManagedNode
-from harmonic_field.node_main import spin_node
+from hnav_ros import qos
+from hnav_ros.conversions import grid_to_msg, msg_to_grid
+from hnav_ros.lifecycle import ManagedNode
+from hnav_ros.node_main import spin_node
+from hnav_ros.ros_params import declare_parameters
 from nav_msgs.msg import OccupancyGrid, Odometry
 from std_msgs.msg import Float32, Float32MultiArray, Float64MultiArray
 

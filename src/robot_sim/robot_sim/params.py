@@ -1,5 +1,5 @@
-"""Parameters of the robot_sim node (ROS-free; see harmonic_field.params)."""
-from harmonic_field.params import AUTOSTART, ParamSpec
+"""Parameters of the robot_sim node (ROS-free; see hnav_ros.params)."""
+from hnav_ros.params import AUTOSTART, ParamSpec
 
 PARAMS = (
     ParamSpec('dt', 0.1, 'Integration step (s) of the exact constant-acceleration update.', range=(1e-4, 1.0)),

@@ -23,13 +23,13 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped, PoseStamped, PoseWithCovarianceStamped
-from harmonic_field import qos
-from harmonic_field.conversions import msg_to_map
+from hnav_ros import qos
+from hnav_ros.conversions import msg_to_occupancy
+from hnav_ros.lifecycle import ManagedNode
+from hnav_ros.node_main import spin_node
+from hnav_ros.ros_params import declare_parameters
 from harmonic_field.grid import inflate
-from harmonic_field.lifecycle import ManagedNode
-from harmonic_field.maps import obstacle_mask
-from harmonic_field.ros_params import declare_parameters
-from harmonic_field.node_main import spin_node
+from harmonic_field.maps import OccupancyMap, obstacle_mask
 from nav_msgs.msg import OccupancyGrid, Odometry
 from rosgraph_msgs.msg import Clock
 
@@ -122,7 +122,7 @@ class SimNode(ManagedNode):
     # -- inputs -------------------------------------------------------------------------------
     def map_callback(self, msg: OccupancyGrid) -> None:
         try:
-            omap = msg_to_map(msg)
+            omap = OccupancyMap(*msg_to_occupancy(msg))
         except ValueError as exc:
             self.get_logger().error(f'/map rejected: {exc}')
             return

@@ -3,7 +3,7 @@
 Each harmonic_nav node is a :class:`rclpy.lifecycle.LifecycleNode` (it offers ``~/change_state``,
 ``~/get_state``, ... like any managed ROS 2 node). With ``autostart`` true (the default, for a node
 started on its own) it configures and activates itself when built; the runner sets it false and
-drives the transitions itself (:func:`harmonic_nav.runner.LifecycleManager`), in order, as Nav2's
+drives the transitions itself (:meth:`harmonic_nav.runner.Graph.bring_up`), in order, as Nav2's
 lifecycle manager does. A configuration error found while configuring is raised from the
 constructor in autostart mode (one line, as before) and fails the transition otherwise.
 """

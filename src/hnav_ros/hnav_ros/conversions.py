@@ -13,7 +13,6 @@ from geometry_msgs.msg import Pose
 from nav_msgs.msg import OccupancyGrid
 from std_msgs.msg import Float32MultiArray, Float64MultiArray, MultiArrayDimension
 
-from .maps import OccupancyMap
 
 
 def grid_to_msg(grid: np.ndarray, double: bool = False) -> Float32MultiArray | Float64MultiArray:
@@ -45,7 +44,8 @@ def msg_to_grid(msg: Float32MultiArray | Float64MultiArray) -> np.ndarray:
     return data.reshape(shape)
 
 
-def map_to_msg(omap: OccupancyMap, frame_id: str = 'map', stamp=None) -> OccupancyGrid:
+def map_to_msg(omap, frame_id: str = 'map', stamp=None) -> OccupancyGrid:
+    """An ``nav_msgs/OccupancyGrid`` of any map with ``data`` (int8 rows x cols), ``resolution`` and ``origin``."""
     msg = OccupancyGrid()
     msg.header.frame_id = frame_id
     if stamp is not None:
@@ -64,7 +64,9 @@ def map_to_msg(omap: OccupancyMap, frame_id: str = 'map', stamp=None) -> Occupan
     return msg
 
 
-def msg_to_map(msg: OccupancyGrid) -> OccupancyMap:
+def msg_to_occupancy(msg: OccupancyGrid) -> tuple[np.ndarray, float, tuple[float, float]]:
+    """``(data, resolution, origin)`` of an unrotated ``nav_msgs/OccupancyGrid``: the arguments of
+    ``harmonic_field.maps.OccupancyMap``. ``data`` is a copy, rows x cols, row 0 at the bottom."""
     rows, cols = int(msg.info.height), int(msg.info.width)
     data = np.frombuffer(msg.data, dtype=np.int8) if len(msg.data) else np.zeros(0, np.int8)
     if data.size != rows * cols or rows == 0 or cols == 0:
@@ -72,6 +74,6 @@ def msg_to_map(msg: OccupancyGrid) -> OccupancyMap:
     q = msg.info.origin.orientation
     if abs(q.z) > 1e-9 or abs(q.x) > 1e-9 or abs(q.y) > 1e-9:
         raise ValueError('OccupancyGrid origin must not be rotated')
-    return OccupancyMap(data=data.reshape(rows, cols).copy(), resolution=float(msg.info.resolution),
-                        origin=(float(msg.info.origin.position.x), float(msg.info.origin.position.y)))
+    return (data.reshape(rows, cols).copy(), float(msg.info.resolution),
+            (float(msg.info.origin.position.x), float(msg.info.origin.position.y)))
 
