@@ -223,13 +223,14 @@ def _direct(matrix, rhs, permc_spec, stats, unknown, free, order):
         matrix = sparse.csc_matrix((coo.data, (inverse[coo.row], inverse[coo.col])),
                                    shape=matrix.shape)
         rhs = rhs[perm]
+    panel_size = LARGE_SOLVE_PANEL if solve_memory_bytes(matrix.shape[0]) > LARGE_SOLVE_BYTES else None
     lu = splinalg.splu(matrix, permc_spec='NATURAL' if perm is not None else permc_spec,
-                       diag_pivot_thresh=0.0, options={'SymmetricMode': True})
+                       diag_pivot_thresh=0.0, options={'SymmetricMode': True}, panel_size=panel_size)
     y = lu.solve(rhs)
     # lu.nnz counts the entries of L and U as SuperLU stores them; building lu.L and lu.U to
     # count them would copy both factors (a quarter of the solve time at 512 x 512)
     stats.update(symmetric_pivots=bool(np.array_equal(lu.perm_r, lu.perm_c)),
-                 factor_nnz=int(lu.nnz), permc_spec=permc_spec)
+                 factor_nnz=int(lu.nnz), permc_spec=permc_spec, panel_size=panel_size)
     del lu
     if perm is None:
         return y
@@ -557,6 +558,14 @@ def solve_neumann(free, goal, source, *, method: str = 'direct', tol: float = 1e
 #: 1024 x 1024: 1.51 GB for the whole process, 64 B) and on the Nav2 warehouse (1.3M unknowns:
 #: 1.35 GB, 51 B). An upper estimate, with a margin for the rest of the process.
 SOLVE_BYTES_PER_NLOGN = 72.0
+
+#: Solves estimated above this many bytes factor with SuperLU panels of ``LARGE_SOLVE_PANEL`` columns
+#: instead of its default: less working storage, the same factor. Nav2 warehouse, both fields one
+#: after the other: peak RSS 1.24 GB instead of 1.52, and no slower (benchmarks/large_maps.py). Smaller
+#: maps keep SuperLU's default, so their fields stay the same to the bit (a different panel changes the
+#: order of the sums, hence the last bits of the potentials).
+LARGE_SOLVE_BYTES = 500_000_000
+LARGE_SOLVE_PANEL = 6
 
 
 def solve_memory_bytes(unknowns: int) -> int:
