@@ -311,3 +311,24 @@ def test_underflow_is_reported_not_hidden():
     assert 'float64 exponent limit' in stats['warning']
     above = p[0] >= 1e-290
     assert_allclose(p[0][above], corridor_exact(1, 699)[0][above], rtol=1e-11)
+
+
+def test_large_solves_use_the_small_panel_and_keep_the_solution(monkeypatch):
+    """Above LARGE_SOLVE_BYTES SuperLU factors with LARGE_SOLVE_PANEL columns a panel: the same
+    solution to rounding; below it, SuperLU's default (so small maps stay the same to the bit)."""
+    from harmonic_field import laplace
+    rng = np.random.default_rng(3)
+    free = rng.random((60, 80)) > 0.2
+    goal = np.zeros_like(free)
+    goal[30, 40] = True
+    free[30, 40] = True
+    small_stats, large_stats = {}, {}
+    p_default = solve_dirichlet(free, goal, stats=small_stats)
+    assert small_stats['panel_size'] is None
+    monkeypatch.setattr(laplace, 'LARGE_SOLVE_BYTES', 0)
+    p_panel = solve_dirichlet(free, goal, stats=large_stats)
+    assert large_stats['panel_size'] == laplace.LARGE_SOLVE_PANEL
+    assert large_stats['symmetric_pivots'] is True
+    reach = p_default > 0
+    assert_allclose(p_panel[reach], p_default[reach], rtol=1e-12, atol=0)
+    assert_array_equal(p_panel[~reach], p_default[~reach])
