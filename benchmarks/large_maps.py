@@ -67,7 +67,8 @@ def main() -> int:
     if args.child_square:
         square_solve(args.child_square)
         return 0
-    from harmonic_field.fields import compute_fields, streamline_outcome
+    from harmonic_field.checks import streamline_outcome
+    from harmonic_field.fields import compute_fields
     from harmonic_field.laplace import solve_memory_bytes
     from harmonic_field.maps import load_map
     out = {'benchmark': 'large_maps'}

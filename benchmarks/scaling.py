@@ -56,8 +56,8 @@ for sub in ('src/harmonic_field', 'src/harmonic_nav'):
     except ImportError:
         sys.path.insert(0, str(ROOT / sub))
 
-from harmonic_field.fields import (HarmonicFields, compute_fields, descent_directions,  # noqa: E402
-                                   descent_outcome)
+from harmonic_field.checks import descent_outcome  # noqa: E402
+from harmonic_field.fields import HarmonicFields, compute_fields, descent_directions  # noqa: E402
 from harmonic_field.laplace import UNDERFLOW_LEVEL  # noqa: E402
 from harmonic_field.maps import OccupancyMap, load_map  # noqa: E402
 

@@ -38,7 +38,8 @@ try:
 except ImportError:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'src' / 'harmonic_field'))
 
-from harmonic_field.fields import compute_fields, descent_directions, descent_reaches_goal
+from harmonic_field.checks import descent_reaches_goal
+from harmonic_field.fields import compute_fields, descent_directions
 from harmonic_field.laplace import optimal_omega, solve_dirichlet
 from harmonic_field.maps import OccupancyMap
 

@@ -13,7 +13,8 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 from scipy import ndimage
 
-from harmonic_field.fields import FieldError, compute_fields, descent_outcome
+from harmonic_field.checks import descent_outcome
+from harmonic_field.fields import FieldError, compute_fields
 from harmonic_field.grid import inflate
 from harmonic_field.laplace import (grid_nested_dissection, solve_dirichlet, solve_neumann,
                                     default_neumann_source)

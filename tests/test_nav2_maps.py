@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from harmonic_field.fields import (compute_fields, descent_reaches_goal, head_on_cells, streamline_outcome,
-                                   streamline_reaches_goal)
+from harmonic_field.checks import descent_reaches_goal, head_on_cells, streamline_outcome, streamline_reaches_goal
+from harmonic_field.fields import compute_fields
 from harmonic_field.maps import load_map
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -21,9 +21,8 @@ Directions come from central differences:
   crashed 7% of the streamlines of the two-room test map (2% on the horseshoe),
   and 0% with the projection. Dirichlet directions never needed it.
 
-Two acceptance measures are provided: :func:`descent_reaches_goal` (discrete
-steepest descent over 8-neighbours, on the float64 potentials) and
-:func:`streamline_reaches_goal` (integration of the float32 direction grids).
+The acceptance checks of the fields (discrete descent on the potentials, streamlines of the
+direction grids, head-on cells) are in :mod:`harmonic_field.checks`.
 """
 from __future__ import annotations
 
@@ -36,7 +35,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from .grid import FOUR_CONNECTED, connected_to, geodesic_distance, goal_region, inflate
+from .checks import head_on_cells, trace_streamlines
+# harmonic_nav.cli imports these two from here
+from .checks import descent_reaches_goal, streamline_reaches_goal  # noqa: F401
+from .grid import (FOUR_CONNECTED, central_differences, connected_to, four_neighbours, goal_region, inflate,
+                   shifted)
 from .laplace import (PERMC_SPECS, available_memory_bytes, default_neumann_source, grid_nested_dissection,
                       solve_dirichlet, solve_memory_bytes, solve_neumann)
 from .maps import OccupancyMap, obstacle_mask
@@ -46,14 +49,8 @@ __all__ = [
     'HarmonicFields',
     'compute_fields',
     'descent_directions',
-    'descent_outcome',
-    'descent_reaches_goal',
     'absorb_goal_pockets',
-    'head_on_cells',
     'repair_stagnation',
-    'streamline_outcome',
-    'trace_streamlines',
-    'streamline_reaches_goal',
 ]
 
 _KINDS = ('dirichlet', 'neumann')
@@ -138,31 +135,6 @@ def _kind(which):
     return which
 
 
-def _shifted(padded: np.ndarray, dr: int, dc: int) -> np.ndarray:
-    """The (rows, cols) view of a grid padded by one cell, shifted so each cell sees its (dr, dc) neighbour."""
-    return padded[1 + dr:padded.shape[0] - 1 + dr, 1 + dc:padded.shape[1] - 1 + dc]
-
-
-def _four_neighbours(mask: np.ndarray) -> np.ndarray:
-    """int8 count of each cell's 4-neighbours that are set in ``mask`` (off the grid counts as unset)."""
-    padded = np.pad(mask, 1, constant_values=False)
-    return (_shifted(padded, -1, 0).astype(np.int8) + _shifted(padded, 1, 0) + _shifted(padded, 0, -1)
-            + _shifted(padded, 0, 1))
-
-
-def _central_differences(values, free, *, mirror: bool) -> tuple[np.ndarray, np.ndarray]:
-    """``(d/dx, d/dy)`` of ``values`` by central differences over ``free`` (value per cell): a blocked or
-    off-map neighbour holds 0, or with ``mirror`` the cell's own value (zero normal derivative)."""
-    v = np.where(free, values, 0.0)
-    padded = np.pad(v, 1)
-    pfree = np.pad(free, 1)
-
-    def neighbour(dr, dc):
-        nb = _shifted(padded, dr, dc)
-        return np.where(_shifted(pfree, dr, dc), nb, v) if mirror else nb
-
-    return 0.5 * (neighbour(0, 1) - neighbour(0, -1)), 0.5 * (neighbour(1, 0) - neighbour(-1, 0))
-
 
 def descent_directions(values, free, goal, kind: str, *, wall_slip: bool = True,
                        info=None) -> np.ndarray:
@@ -181,7 +153,7 @@ def descent_directions(values, free, goal, kind: str, *, wall_slip: bool = True,
         4-neighbour (then renormalise): the no-penetration condition at the wall
         face. The mirrored central difference of a wall-adjacent Neumann cell can
         point into the wall (its sign follows the curvature along the wall), and
-        a streamline that follows it crashes; see :func:`streamline_outcome`.
+        a streamline that follows it crashes; see :func:`harmonic_field.checks.streamline_outcome`.
         Dirichlet directions never point into a wall (p = 0 there), so for them
         this changes nothing in practice. ``info['wall_slip_cells']`` counts the
         cells changed.
@@ -214,7 +186,7 @@ def descent_directions(values, free, goal, kind: str, *, wall_slip: bool = True,
     active = free & ~goal
     centre = np.where(free, values, 0.0)
     pfree = np.pad(free, 1)
-    gx, gy = _central_differences(values, free, mirror=kind == 'neumann')
+    gx, gy = central_differences(values, free, mirror=kind == 'neumann')
     raw_norm = np.hypot(gx, gy)
     if kind == 'dirichlet':
         with np.errstate(divide='ignore', invalid='ignore'):
@@ -229,7 +201,7 @@ def descent_directions(values, free, goal, kind: str, *, wall_slip: bool = True,
         # no penetration: drop a component that points into a blocked 4-neighbour
         for comp, (dr, dc), sign in ((0, (0, 1), 1), (0, (0, -1), -1), (1, (1, 0), 1),
                                      (1, (-1, 0), -1)):
-            wall = ~_shifted(pfree, dr, dc)
+            wall = ~shifted(pfree, dr, dc)
             if comp == 0:
                 into = ok & wall & (sign * sx > 0)
                 sx = np.where(into, 0.0, sx)
@@ -310,6 +282,7 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
     >>> f = compute_fields(m, (1.55, 0.55), goal_radius=0.1, robot_radius=0.0)
     >>> f.cut_off_cells, int(f.goal.sum()), f.dir_dirichlet.dtype
     (0, 5, dtype('float32'))
+    >>> from harmonic_field.checks import descent_reaches_goal
     >>> descent_reaches_goal(f, 'dirichlet'), descent_reaches_goal(f, 'neumann')
     (1.0, 1.0)
     >>> compute_fields(m, (1.05, 0.05))
@@ -441,39 +414,15 @@ def absorb_goal_pockets(free: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray,
     """
     goal = goal.copy()
     added = 0
-    n_free = _four_neighbours(free)
+    n_free = four_neighbours(free)
     while True:
-        pocket = free & ~goal & (n_free > 0) & (_four_neighbours(goal) == n_free)
+        pocket = free & ~goal & (n_free > 0) & (four_neighbours(goal) == n_free)
         n = int(pocket.sum())
         if n == 0:
             return goal, added
         goal |= pocket
         added += n
 
-
-def head_on_cells(phi: np.ndarray, free: np.ndarray, goal: np.ndarray, cos_min: float = 0.9) -> np.ndarray:
-    """Free cells next to an obstacle where the Neumann flow meets it head-on (front stagnation points).
-
-    The raw descent direction of ``phi`` (central differences, blocked neighbours mirrored, before
-    the wall slip) is compared with the outward normal of the obstacle (the sum of the offsets from
-    the cell's blocked 8-neighbours, normalised): a cell where the flow points into the obstacle
-    within ``acos(cos_min)`` of the normal is head-on. Along a wall the flow is parallel (cosine 0).
-    """
-    gx, gy = _central_differences(phi, free, mirror=True)
-    ux, uy = -gx, -gy
-    pf = np.pad(free, 1, constant_values=False)
-    nx = np.zeros(free.shape)
-    ny = np.zeros(free.shape)
-    for dr, dc in _MOVES:
-        blocked = ~_shifted(pf, dr, dc)
-        nx -= dc * blocked        # away from the blocked neighbour
-        ny -= dr * blocked
-    un = np.hypot(ux, uy)
-    nn = np.hypot(nx, ny)
-    ok = free & ~goal & (un > 0) & (nn > 0)
-    with np.errstate(invalid='ignore', divide='ignore'):
-        into = -(ux * nx + uy * ny) / (un * nn)
-    return ok & (into >= cos_min)
 
 
 def repair_stagnation(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, goal: np.ndarray,
@@ -487,12 +436,13 @@ def repair_stagnation(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, go
     of the free cells). This is physics, not noise, and every field that is tangent to the obstacle
     has it. The Dirichlet field has no such point there: it points away from every obstacle and
     round it towards the goal. So within ``radius`` cells of every cell where the flow meets an
-    obstacle head-on (:func:`head_on_cells`), and of the end of every failing streamline, the
+    obstacle head-on (:func:`harmonic_field.checks.head_on_cells`), and of the end of every failing streamline, the
     direction becomes the normalised sum of the two unit directions (the Neumann flow's
     wall-parallel part plus the Dirichlet field's way round; the Dirichlet direction alone where the
     sum vanishes); the streamlines are traced again, with the next radius while some still fail.
     Elsewhere the Neumann directions are untouched, and so is phi_N (the descent check and
-    Appendix B are unchanged). The streamlines are those of :func:`streamline_outcome` (linked); on
+    Appendix B are unchanged). The streamlines are those of :func:`harmonic_field.checks.streamline_outcome`
+    (linked); on
     maps of at most ``exact_cells`` free cells the exact ones (``link_tol=0``) must reach the goal too.
 
     Returns the directions and ``{'stagnation_repair_cells', 'stagnation_points', 'stagnation_radius',
@@ -565,235 +515,9 @@ def prune_dead_ends(free: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, int
     free = free.copy()
     removed = 0
     while True:
-        leaves = free & ~goal & (_four_neighbours(free) <= 1)
+        leaves = free & ~goal & (four_neighbours(free) <= 1)
         n = int(leaves.sum())
         if n == 0:
             return free, removed
         free &= ~leaves
         removed += n
-
-
-# ----------------------------------------------------------------------------- acceptance
-
-# 8-neighbour offsets (dr, dc); diagonals need both orthogonal cells free (no corner cutting)
-_MOVES = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
-
-
-def descent_outcome(fields: HarmonicFields, which: str) -> np.ndarray:
-    """Boolean grid: free cells from which the discrete steepest descent reaches the goal.
-
-    From each free cell the descent moves to the free 8-neighbour with the best
-    potential (highest ``p`` for Dirichlet, lowest ``phi`` for Neumann), provided
-    that strictly improves it; a diagonal move needs both orthogonal cells it
-    passes to be free. It succeeds on entering a goal cell and fails where no
-    neighbour is strictly better. Since every move strictly improves the
-    potential there are no cycles; all chains are resolved at once by pointer
-    jumping (``next = next[next]``, about log2(cells) rounds).
-    """
-    which = _kind(which)
-    free, goal = fields.free, fields.goal
-    rows, cols = free.shape
-    values = fields.potential(which)
-    score = np.where(free, values if which == 'dirichlet' else -values, -np.inf)
-    sp = np.pad(score, 1, constant_values=-np.inf)
-    fp = np.pad(free, 1)
-    n = rows * cols
-    flat = np.arange(n).reshape(rows, cols)
-    best = score.copy()
-    nxt = flat.copy()
-
-    for dr, dc in _MOVES:
-        cand = _shifted(sp, dr, dc)
-        if dr and dc:
-            cand = np.where(_shifted(fp, dr, 0) & _shifted(fp, 0, dc), cand, -np.inf)
-        better = cand > best
-        best = np.where(better, cand, best)
-        nxt = np.where(better, flat + dr * cols + dc, nxt)
-    nxt = np.where(free & ~goal, nxt, flat).ravel()
-    while True:
-        jumped = nxt[nxt]
-        if np.array_equal(jumped, nxt):
-            break
-        nxt = jumped
-    return free & goal.ravel()[nxt].reshape(rows, cols)
-
-
-def descent_reaches_goal(fields: HarmonicFields, which: str) -> float:
-    """Fraction of free cells (goal cells included) whose discrete descent reaches the goal.
-
-    See :func:`descent_outcome`. Runs on the float64 potentials.
-
-    Examples
-    --------
-    >>> data = np.zeros((6, 12), np.int8); data[2:4, 3:9] = 100  # a pillar
-    >>> f = compute_fields(OccupancyMap(data, 0.1, (0, 0)), (1.05, 0.35), robot_radius=0.0,
-    ...                    goal_radius=0.1)
-    >>> descent_reaches_goal(f, 'dirichlet'), descent_reaches_goal(f, 'neumann')
-    (1.0, 1.0)
-    """
-    reached = descent_outcome(fields, which)
-    return float(reached.sum() / fields.free.sum())
-
-
-def streamline_outcome(fields: HarmonicFields, which: str, *, step: float = 0.5,
-                       max_steps=None, link_tol: float = 0.05) -> np.ndarray:
-    """Integer grid of streamline outcomes from every free cell centre.
-
-    The float32 unit directions are sampled bilinearly between cell centres
-    (corners that are not free are left out and the weights renormalised), the
-    sample is normalised, and the point moves ``step`` cells along it (explicit
-    Euler, all start points at once). Each segment is checked exactly against
-    the grid: it may cross into at most three cells, visited in order. Outcome
-    codes: 1 reached a goal cell, -1 entered a blocked or off-map cell, -2 the
-    sampled direction vanished, 0 still travelling after ``max_steps`` (default
-    ``4 * (largest geodesic distance to the goal) / step + 100``) or caught in a
-    loop, ``-9`` outside ``free`` (not started).
-
-    ``link_tol`` (cells): a streamline whose segment passes within ``link_tol``
-    of another free cell's centre stops there and takes that cell's outcome (it
-    joins the streamline through that centre, offset by at most ``link_tol``
-    across it); the links are resolved at the end by pointer jumping. Every
-    streamline then travels a few dozen cells instead of all the way, which
-    makes the check linear in the map (1.4M cells in seconds, not hours). The
-    offset it adds is of the order of the Euler step's own error;
-    ``link_tol=0`` integrates every streamline to its end (exact, slow), and
-    ``tests/test_nav2_maps.py`` compares the two cell by cell.
-    """
-    outcome, _ = trace_streamlines(fields.directions(_kind(which)), fields.free, fields.goal, step=step,
-                                   max_steps=max_steps, link_tol=link_tol)
-    return outcome
-
-
-def trace_streamlines(dirs, free, goal, *, step: float = 0.5, max_steps=None,
-                      link_tol: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
-    """The streamlines of :func:`streamline_outcome` on raw grids: ``(outcome, end)``.
-
-    ``end`` (int64, flat cell index) is, for every free cell, the cell where its streamline ended
-    (the free cell it was in when it hit, stalled or timed out; for a linked streamline, the end of
-    the streamline it joined; its own index for goal cells), -1 outside ``free``.
-    """
-    step = float(step)
-    if not (math.isfinite(step) and 0 < step <= 1.0):
-        raise ValueError(f'step must lie in (0, 1] cell, got {step}')
-    link_tol = float(link_tol)
-    if not (math.isfinite(link_tol) and 0 <= link_tol < 0.5):
-        raise ValueError(f'link_tol must lie in [0, 0.5) cell, got {link_tol}')
-    free = np.asarray(free, bool)
-    goal = np.asarray(goal, bool)
-    rows, cols = free.shape
-    if max_steps is None:
-        dist = geodesic_distance(free, goal)
-        max_steps = int(math.ceil(4.0 * dist[np.isfinite(dist)].max() / step)) + 100
-    outcome = np.full(free.shape, -9, np.int8)
-    outcome[free] = 0
-    outcome[goal] = 1
-    start_r, start_c = np.nonzero(free & ~goal)
-    ids = start_r * cols + start_c
-    x = start_c + 0.5
-    y = start_r + 0.5
-    flat_out = outcome.ravel()
-    link = np.arange(rows * cols)              # link[i] = j: cell i takes the outcome of cell j
-    end_at = np.where(free.ravel(), np.arange(rows * cols), -1)
-    tol2 = link_tol * link_tol
-    # Grids padded by one cell and flattened: a point of a live streamline lies in a free cell, its
-    # step ends within one cell of it, so every lookup below is in range without a bounds test.
-    # Directions of non-free cells are zeroed (they get weight zero), the weight sum
-    # only counts free corners; the cell state is -1 blocked or off the map, 1 goal, 0 free.
-    wp = cols + 2
-    valid = np.pad(free, 1).astype(np.float64).ravel()
-    dpad = np.pad(np.where(free[..., None], dirs, 0).astype(np.float64), ((1, 1), (1, 1), (0, 0)))
-    dxp, dyp = dpad[..., 0].ravel(), dpad[..., 1].ravel()
-    state = np.pad(np.where(free, np.where(goal, 1, 0), -1).astype(np.int8), 1, constant_values=-1).ravel()
-
-    def near_centre(k, r, c, x0, y0, ux, uy):
-        """Flat (unpadded) index of cell (r, c) -- padded index ``k`` -- where the segment from (x0, y0)
-        along (ux, uy) * step passes within link_tol of its centre and the cell is free, else -1."""
-        cx, cy = c + 0.5 - x0, r + 0.5 - y0
-        t = np.clip(cx * ux + cy * uy, 0.0, step)
-        ex, ey = cx - t * ux, cy - t * uy
-        j = r * cols + c
-        hit = (ex * ex + ey * ey <= tol2) & (state[k] == 0)
-        return np.where(hit, j, -1)
-
-    for _ in range(int(max_steps)):
-        if ids.size == 0:
-            break
-        # bilinear sample over the four centres around (x, y), the free ones only, weights renormalised
-        u, v = x - 0.5, y - 0.5
-        cc, rr = np.floor(u), np.floor(v)
-        fx, fy = u - cc, v - rr
-        k00 = (rr.astype(np.int64) + 1) * wp + cc.astype(np.int64) + 1
-        k01, k10 = k00 + 1, k00 + wp
-        k11 = k10 + 1
-        w00, w01, w10, w11 = (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
-        wsum = w00 * valid[k00] + w01 * valid[k01] + w10 * valid[k10] + w11 * valid[k11]
-        ax = (w00 * dxp[k00] + w01 * dxp[k01] + w10 * dxp[k10] + w11 * dxp[k11]) / wsum
-        ay = (w00 * dyp[k00] + w01 * dyp[k01] + w10 * dyp[k10] + w11 * dyp[k11]) / wsum
-        norm = np.hypot(ax, ay)
-        stuck = ~(norm > 1e-6)
-        safe = np.where(stuck, 1.0, norm)
-        ux, uy = ax / safe, ay / safe
-        nx = x + step * ux
-        ny = y + step * uy
-        c0, r0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
-        c1, r1 = np.floor(nx).astype(np.int64), np.floor(ny).astype(np.int64)
-        # the intermediate cell when the segment crosses a vertical and a horizontal grid line
-        both = (c1 != c0) & (r1 != r0)
-        with np.errstate(divide='ignore', invalid='ignore'):
-            tx = (np.where(c1 > c0, c0 + 1, c0) - x) / (nx - x)
-            ty = (np.where(r1 > r0, r0 + 1, r0) - y) / (ny - y)
-        mid_r = np.where(tx < ty, r0, r1)  # x-line first: column changes first
-        mid_c = np.where(tx < ty, c1, c0)
-        k_mid = (mid_r + 1) * wp + mid_c + 1
-        k_end = (r1 + 1) * wp + c1 + 1
-        mid_state = np.where(both, state[k_mid], 0)
-        result = np.where(mid_state != 0, mid_state, state[k_end]).astype(np.int8)
-        result = np.where(stuck, -2, result).astype(np.int8)
-        done = result != 0
-        flat_out[ids[done]] = result[done]
-        end_at[ids[done]] = (r0 * cols + c0)[done]
-        keep = ~done
-        if link_tol > 0:
-            # a free, non-goal cell passed (the segment stays in free cells here): join its streamline
-            j = near_centre(k_end, r1, c1, x, y, ux, uy)
-            j = np.where((j < 0) & both, near_centre(k_mid, mid_r, mid_c, x, y, ux, uy), j)
-            j = np.where(j == ids, -1, j)
-            joined = keep & (j >= 0)
-            link[ids[joined]] = j[joined]
-            keep &= ~joined
-        ids, x, y = ids[keep], nx[keep], ny[keep]
-    if ids.size:   # out of steps
-        end_at[ids] = np.floor(y).astype(np.int64) * cols + np.floor(x).astype(np.int64)
-    if link_tol > 0:
-        # resolve the links: every chain ends at a cell with its own outcome (or in a loop: 0)
-        chain = link.copy()
-        for _ in range(64):
-            jumped = chain[chain]
-            if np.array_equal(jumped, chain):
-                break
-            chain = jumped
-        linked = chain != np.arange(chain.size)
-        looped = chain[chain] != chain
-        res = flat_out[chain]
-        flat_out[linked] = np.where(looped[linked], 0, res[linked])
-        end_at[linked] = end_at[chain[linked]]
-    return outcome, end_at.reshape(rows, cols)
-
-
-def streamline_reaches_goal(fields: HarmonicFields, which: str, *, step: float = 0.5,
-                            max_steps=None, link_tol: float = 0.05) -> float:
-    """Fraction of free cells (goal cells included) whose streamline reaches the goal.
-
-    See :func:`streamline_outcome`; a streamline fails if it enters a blocked
-    cell, leaves the map, stalls, or runs out of steps.
-
-    Examples
-    --------
-    >>> data = np.zeros((6, 12), np.int8); data[2:4, 3:9] = 100
-    >>> f = compute_fields(OccupancyMap(data, 0.1, (0, 0)), (1.05, 0.35), robot_radius=0.0,
-    ...                    goal_radius=0.1)
-    >>> streamline_reaches_goal(f, 'dirichlet')
-    1.0
-    """
-    outcome = streamline_outcome(fields, which, step=step, max_steps=max_steps, link_tol=link_tol)
-    return float(np.count_nonzero(outcome == 1) / fields.free.sum())

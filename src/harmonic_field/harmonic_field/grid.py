@@ -1,4 +1,5 @@
-"""Grid operations: configuration space, connectivity, goal regions, geodesic distance.
+"""Grid operations: configuration space, connectivity, goal regions, geodesic distance, and the
+neighbour stencils (shifted views, 4-neighbour counts, central differences) of the fields and their checks.
 
 All masks are boolean arrays indexed ``[row, col]`` with row 0 at the bottom
 (see docs/CORES.md). Nothing here mutates its inputs.
@@ -11,7 +12,8 @@ import numpy as np
 from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
-__all__ = ['inflate', 'connected_to', 'goal_region', 'geodesic_distance', 'grid_graph']
+__all__ = ['inflate', 'connected_to', 'goal_region', 'geodesic_distance', 'grid_graph', 'shifted',
+           'four_neighbours', 'central_differences']
 
 #: 4-connectivity structuring element for :func:`scipy.ndimage.label`.
 FOUR_CONNECTED = ndimage.generate_binary_structure(2, 1)
@@ -222,3 +224,32 @@ def geodesic_distance(free, seed_mask, *, connectivity: int = 4) -> np.ndarray:
     out = dist.reshape(free.shape)
     out[~free] = np.inf
     return out
+
+
+# ----------------------------------------------------------------------------- stencils
+
+
+def shifted(padded: np.ndarray, dr: int, dc: int) -> np.ndarray:
+    """The (rows, cols) view of a grid padded by one cell, shifted so each cell sees its (dr, dc) neighbour."""
+    return padded[1 + dr:padded.shape[0] - 1 + dr, 1 + dc:padded.shape[1] - 1 + dc]
+
+
+def four_neighbours(mask: np.ndarray) -> np.ndarray:
+    """int8 count of each cell's 4-neighbours that are set in ``mask`` (off the grid counts as unset)."""
+    padded = np.pad(mask, 1, constant_values=False)
+    return (shifted(padded, -1, 0).astype(np.int8) + shifted(padded, 1, 0) + shifted(padded, 0, -1)
+            + shifted(padded, 0, 1))
+
+
+def central_differences(values, free, *, mirror: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``(d/dx, d/dy)`` of ``values`` by central differences over ``free`` (value per cell): a blocked or
+    off-map neighbour holds 0, or with ``mirror`` the cell's own value (zero normal derivative)."""
+    v = np.where(free, values, 0.0)
+    padded = np.pad(v, 1)
+    pfree = np.pad(free, 1)
+
+    def neighbour(dr, dc):
+        nb = shifted(padded, dr, dc)
+        return np.where(shifted(pfree, dr, dc), nb, v) if mirror else nb
+
+    return 0.5 * (neighbour(0, 1) - neighbour(0, -1)), 0.5 * (neighbour(1, 0) - neighbour(-1, 0))

@@ -12,9 +12,9 @@ try:
 except ImportError:  # running from a source checkout without colcon
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from harmonic_field.fields import (FieldError, compute_fields, descent_directions, descent_outcome,
-                                   descent_reaches_goal, streamline_outcome,
+from harmonic_field.checks import (descent_outcome, descent_reaches_goal, streamline_outcome,
                                    streamline_reaches_goal)
+from harmonic_field.fields import FieldError, compute_fields, descent_directions
 from harmonic_field.laplace import laplacian_residual
 from harmonic_field.maps import OccupancyMap
 
