@@ -4,7 +4,7 @@
 The maps are data; this script is how they were made, and `tests/test_maps_shipped.py` checks that
 the committed files are exactly what it writes (so the two never drift apart).
 
-Usage: python tools/make_maps.py [--out config/maps]
+Usage: scripts/with_env.sh python tools/make_maps.py [--out config/maps]
 
 Layouts (0.2 m cells, row 0 = bottom, 1-cell outer wall):
 - two_room (64 x 128 cells, 25.6 m x 12.8 m): two rooms joined by a short corridor near the top of
@@ -24,12 +24,19 @@ Layouts (0.2 m cells, row 0 = bottom, 1-cell outer wall):
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 
+try:
+    import harmonic_field  # noqa: F401
+except ImportError:  # a source checkout without colcon
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'src' / 'harmonic_field'))
+
+from harmonic_field.maps import FREE_PIXEL, OCCUPIED_PIXEL, save_map  # noqa: E402
+
 RESOLUTION = 0.2
-FREE, OCCUPIED = 254, 0
 
 
 def two_room() -> np.ndarray:
@@ -104,27 +111,14 @@ MAPS = {'two_room': (two_room, RESOLUTION), 'horseshoe': (horseshoe, RESOLUTION)
         'pillar_room': (pillar_room, 0.1, (-10.0, -6.0)), 'pillar_field': (pillar_field, 0.1, (-15.0, -3.0))}
 
 
-def pgm_bytes(wall: np.ndarray, name: str, resolution: float = RESOLUTION) -> bytes:
-    """P5 bytes with a comment line in the header, like maps saved by nav2 map_saver."""
-    img = np.where(wall, OCCUPIED, FREE).astype(np.uint8)[::-1]   # image row 0 = top
-    rows, cols = img.shape
-    header = f'P5\n# CREATOR: harmonic_nav tools/make_maps.py ({name}) {resolution:.3f} m/pix\n{cols} {rows}\n255\n'
-    return header.encode('ascii') + img.tobytes()
-
-
-def yaml_text(name: str, resolution: float = RESOLUTION, origin=(0.0, 0.0)) -> str:
-    return (f'image: {name}.pgm\nmode: trinary\nresolution: {resolution}\n'
-            f'origin: [{float(origin[0])}, {float(origin[1])}, 0.0]\n'
-            'negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.25\n')
-
-
 def write_all(out: Path) -> list[Path]:
-    out.mkdir(parents=True, exist_ok=True)
+    """Write every map of MAPS into ``out`` (as map_saver would: P5 with a CREATOR line); returns the files."""
     written = []
     for name, (make, res, *origin) in MAPS.items():
-        (out / f'{name}.pgm').write_bytes(pgm_bytes(make(), name, res))
-        (out / f'{name}.yaml').write_text(yaml_text(name, res, *origin))
-        written += [out / f'{name}.pgm', out / f'{name}.yaml']
+        pixels = np.where(make(), OCCUPIED_PIXEL, FREE_PIXEL).astype(np.uint8)
+        yaml_path = save_map(Path(out) / f'{name}.yaml', pixels, res, *origin,
+                             creator=f'harmonic_nav tools/make_maps.py ({name})')
+        written += [yaml_path.with_suffix('.pgm'), yaml_path]
     return written
 
 

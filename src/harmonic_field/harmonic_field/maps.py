@@ -1,4 +1,4 @@
-"""Occupancy maps in the Nav2 map_server format (YAML + image), without ROS.
+"""Occupancy maps in the Nav2 map_server format (YAML + image), without ROS: the loader and the writer.
 
 The loader reproduces ``nav2_map_server/src/map_io.cpp`` (``loadMapYaml`` and
 ``loadMapFromFile``) value for value:
@@ -25,12 +25,16 @@ Deliberate differences from map_io.cpp, all of them refusals of input Nav2
 accepts silently: a non-zero origin yaw (see docs/CORES.md), thresholds outside
 [0, 1] or ``free_thresh >= occupied_thresh``, a non-positive or non-finite
 resolution, and ``negate`` values other than 0/1/true/false.
+
+:func:`save_map` writes a map as map_saver does (a trinary P5 PGM with a ``# CREATOR`` comment line,
+and its YAML), from map_saver's pixel values; :func:`load_map` reads it back.
 """
 from __future__ import annotations
 
 import math
 import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -42,6 +46,8 @@ __all__ = [
     'load_map',
     'obstacle_mask',
     'occupancy_from_image',
+    'pgm_bytes',
+    'save_map',
 ]
 
 #: Occupancy value from which a cell is an obstacle (Nav2's default ``occupied_thresh`` 0.65).
@@ -50,6 +56,9 @@ LETHAL_OCCUPANCY = 65
 KNOWN_MARGIN_SHARE = 0.05
 #: ... and at least this many metres.
 KNOWN_MARGIN_MIN_M = 0.5
+
+#: map_saver's trinary pixel values (what :func:`save_map` writes): occupied, unknown, free.
+OCCUPIED_PIXEL, UNKNOWN_PIXEL, FREE_PIXEL = 0, 205, 254
 
 _MODES = ('trinary', 'scale', 'raw')
 _REQUIRED_KEYS = ('image', 'resolution', 'origin', 'negate', 'occupied_thresh', 'free_thresh')
@@ -427,3 +436,80 @@ def load_map(yaml_path) -> OccupancyMap:
     # every consumer (the field node, the sim behind /map, the headless trainer) sees the same grid.
     resolution = float(np.float32(resolution))
     return OccupancyMap(data, resolution, (float(origin[0]), float(origin[1])))
+
+
+def pgm_bytes(pixels, *, comment: str | None = None) -> bytes:
+    """A binary greyscale PGM (P5, maxval 255) of 8-bit pixels given with row 0 at the bottom.
+
+    The image's first row is the top of the map (grid row ``rows - 1``), as map_server reads it;
+    ``comment`` (one line) goes into the header after the magic number, as map_saver writes its
+    ``# CREATOR`` line.
+
+    >>> pgm_bytes(np.array([[254, 254], [0, 205]], np.uint8), comment='two rows')
+    b'P5\\n# two rows\\n2 2\\n255\\n\\x00\\xcd\\xfe\\xfe'
+    """
+    img = np.asarray(pixels)
+    if img.ndim != 2 or img.size == 0:
+        raise ValueError(f'pixels must be a non-empty 2-D array, got shape {img.shape}')
+    if img.dtype != np.uint8:
+        raise ValueError(f'pixels must be 8-bit (uint8), got dtype {img.dtype}')
+    if comment is not None and ('\n' in comment or '\r' in comment):
+        raise ValueError('the PGM comment must be one line')
+    rows, cols = img.shape
+    header = 'P5\n' + (f'# {comment}\n' if comment is not None else '') + f'{cols} {rows}\n255\n'
+    return header.encode('ascii') + np.ascontiguousarray(img[::-1]).tobytes()
+
+
+def save_map(yaml_path, pixels, resolution: float, origin=(0.0, 0.0), *, creator: str = 'harmonic_field.maps',
+             occupied_thresh: float = 0.65, free_thresh: float = 0.25) -> Path:
+    """Write a Nav2 map_server map: the YAML at ``yaml_path`` and its image ``<stem>.pgm`` beside it.
+
+    Parameters
+    ----------
+    yaml_path : str or os.PathLike
+        The YAML file to write (its folder is created); the image gets the same name with ``.pgm``.
+    pixels : numpy.ndarray of uint8, shape (rows, cols)
+        map_saver's pixel values, row 0 at the bottom (grid convention): ``OCCUPIED_PIXEL`` (0),
+        ``UNKNOWN_PIXEL`` (205), ``FREE_PIXEL`` (254); any other grey level is written as given.
+    resolution : float
+        Cell edge in metres.
+    origin : (float, float)
+        Map-frame (x, y) of the lower-left corner of cell (0, 0), metres (yaw 0).
+    creator : str
+        Named in the image header: ``# CREATOR: <creator> <resolution> m/pix``, as map_saver writes it.
+    occupied_thresh, free_thresh : float
+        Written to the YAML (``mode: trinary``, ``negate: 0``). An unknown pixel (occupancy 0.196)
+        reads back as unknown only with ``free_thresh <= 0.196``; with the default 0.25 it reads as free.
+
+    Returns
+    -------
+    pathlib.Path
+        The YAML path.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> px = np.full((2, 3), FREE_PIXEL, np.uint8); px[0, 0] = OCCUPIED_PIXEL; px[1, 2] = UNKNOWN_PIXEL
+    >>> path = save_map(Path(tempfile.mkdtemp()) / 'm.yaml', px, 0.05, (-1.0, 2.0), free_thresh=0.196)
+    >>> print(path.read_text(), end='')
+    image: m.pgm
+    mode: trinary
+    resolution: 0.05
+    origin: [-1.0, 2.0, 0.0]
+    negate: 0
+    occupied_thresh: 0.65
+    free_thresh: 0.196
+    >>> load_map(path).data
+    array([[100,   0,   0],
+           [  0,   0,  -1]], dtype=int8)
+    """
+    yaml_path = Path(yaml_path)
+    resolution = float(resolution)
+    ox, oy = (float(v) for v in origin)
+    yaml_path.parent.mkdir(parents=True, exist_ok=True)
+    image_path = yaml_path.with_suffix('.pgm')
+    image_path.write_bytes(pgm_bytes(pixels, comment=f'CREATOR: {creator} {resolution:.3f} m/pix'))
+    yaml_path.write_text(f'image: {image_path.name}\nmode: trinary\nresolution: {resolution!r}\n'
+                         f'origin: [{ox!r}, {oy!r}, 0.0]\nnegate: 0\noccupied_thresh: {float(occupied_thresh)!r}\n'
+                         f'free_thresh: {float(free_thresh)!r}\n')
+    return yaml_path

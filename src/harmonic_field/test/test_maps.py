@@ -1,4 +1,4 @@
-"""Map loader: Nav2 map_server semantics on small images made here with Pillow."""
+"""Map loader: Nav2 map_server semantics on small images made here with Pillow; the writer, read back."""
 import math
 import os
 import sys
@@ -14,7 +14,8 @@ try:
 except ImportError:  # running from a source checkout without colcon
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from harmonic_field.maps import MapError, OccupancyMap, load_map, obstacle_mask, occupancy_from_image
+from harmonic_field.maps import (FREE_PIXEL, OCCUPIED_PIXEL, UNKNOWN_PIXEL, MapError, OccupancyMap, load_map,
+                                 obstacle_mask, occupancy_from_image, pgm_bytes, save_map)
 
 GOOD = {
     'resolution': 0.05,
@@ -310,3 +311,44 @@ def test_loader_does_not_depend_on_cwd(tmp_path, monkeypatch):
     elsewhere.mkdir()
     monkeypatch.chdir(elsewhere)
     assert load_map(os.path.join('..', 'map.yaml')).data.tolist() == [[100, 0]]
+
+
+# ----------------------------------------------------------------------------- the writer
+
+
+@pytest.mark.parametrize('free_thresh, unknown_reads', [(0.196, -1), (0.25, 0)])
+def test_save_map_round_trips_through_load_map(tmp_path, free_thresh, unknown_reads):
+    rng = np.random.default_rng(3)
+    pixels = rng.choice(np.array([OCCUPIED_PIXEL, UNKNOWN_PIXEL, FREE_PIXEL], np.uint8), size=(37, 53))
+    pixels[-1, 0] = OCCUPIED_PIXEL                     # the top-left of the image
+    path = save_map(tmp_path / 'sub' / 'saved.yaml', pixels, 0.05, (-2.5, 1.25), free_thresh=free_thresh)
+    assert path == tmp_path / 'sub' / 'saved.yaml' and (tmp_path / 'sub' / 'saved.pgm').is_file()
+    m = load_map(path)
+    expected = np.where(pixels == OCCUPIED_PIXEL, 100, np.where(pixels == FREE_PIXEL, 0, unknown_reads))
+    assert_array_equal(m.data, expected)
+    assert m.resolution == float(np.float32(0.05)) and m.origin == (-2.5, 1.25)
+    with Image.open(tmp_path / 'sub' / 'saved.pgm') as image:      # image row 0 is the top of the map
+        assert image.mode == 'L' and image.size == (53, 37)
+        assert_array_equal(np.asarray(image), pixels[::-1])
+
+
+def test_save_map_writes_what_map_saver_writes(tmp_path):
+    pixels = np.full((2, 3), FREE_PIXEL, np.uint8)
+    pixels[0, 0] = OCCUPIED_PIXEL
+    path = save_map(tmp_path / 'm.yaml', pixels, 0.2, creator='test')
+    assert (tmp_path / 'm.pgm').read_bytes() == b'P5\n# CREATOR: test 0.200 m/pix\n3 2\n255\n' + bytes(
+        [254, 254, 254, 0, 254, 254])
+    assert path.read_text() == ('image: m.pgm\nmode: trinary\nresolution: 0.2\norigin: [0.0, 0.0, 0.0]\n'
+                                'negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.25\n')
+    assert load_map(path).data.tolist() == [[100, 0, 0], [0, 0, 0]]
+
+
+@pytest.mark.parametrize('pixels, comment, fragment', [
+    (np.zeros((2, 2), np.int16), None, 'uint8'),
+    (np.zeros(4, np.uint8), None, '2-D'),
+    (np.zeros((0, 3), np.uint8), None, 'non-empty'),
+    (np.zeros((2, 2), np.uint8), 'two\nlines', 'one line'),
+])
+def test_pgm_bytes_refuses_what_it_cannot_write(pixels, comment, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        pgm_bytes(pixels, comment=comment)

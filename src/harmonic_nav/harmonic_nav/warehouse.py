@@ -36,11 +36,12 @@ import math
 from pathlib import Path
 
 import numpy as np
+from harmonic_field.maps import FREE_PIXEL, OCCUPIED_PIXEL, UNKNOWN_PIXEL, OccupancyMap, save_map
 
 __all__ = ['FULL_SHAPE', 'FULL_RESOLUTION', 'GOAL_XY', 'ISLANDS_MIN', 'warehouse_grid',
            'warehouse_map', 'write_warehouse']
 
-OCC, UNKNOWN, FREE = 0, 205, 254        # map_saver's trinary pixel values
+OCC, UNKNOWN, FREE = OCCUPIED_PIXEL, UNKNOWN_PIXEL, FREE_PIXEL   # map_saver's trinary pixel values
 FULL_SHAPE = (1000, 1700)               # rows (y), cols (x)
 FULL_RESOLUTION = 0.03                  # m per cell at scale 1
 WIDTH_M = FULL_SHAPE[1] * FULL_RESOLUTION   # 51 m
@@ -194,32 +195,16 @@ def warehouse_map(scale: float = 1.0):
 
     Values as Nav2's trinary loader gives them (100 occupied, 0 free, -1 unknown).
     """
-    from harmonic_field.maps import OccupancyMap
-
     img = warehouse_grid(scale)
     data = np.where(img == OCC, 100, np.where(img == FREE, 0, -1)).astype(np.int8)
     return OccupancyMap(data, float(np.float32(FULL_RESOLUTION / float(scale))), (0.0, 0.0))
 
 
-def pgm_bytes(img: np.ndarray, res: float) -> bytes:
-    """P5 image as map_saver writes it (image row 0 = top of the map)."""
-    rows, cols = img.shape
-    header = f'P5\n# CREATOR: harmonic_nav warehouse.py {res:.3f} m/pix\n{cols} {rows}\n255\n'
-    return header.encode('ascii') + np.ascontiguousarray(img[::-1]).tobytes()
-
-
 def write_warehouse(out, scale: float = 1.0, name: str = 'warehouse') -> Path:
     """Write ``<out>/<name>.pgm`` and ``<out>/<name>.yaml`` (Nav2 map_server format); returns the YAML."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    img = warehouse_grid(scale)
-    res = FULL_RESOLUTION / float(scale)
-    (out / f'{name}.pgm').write_bytes(pgm_bytes(img, res))
-    yaml_path = out / f'{name}.yaml'
-    yaml_path.write_text(f'image: {name}.pgm\nmode: trinary\nresolution: {res!r}\n'
-                         'origin: [0.0, 0.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\n'
-                         'free_thresh: 0.196\n')
-    return yaml_path
+    # free_thresh 0.196: the unknown pixels (occupancy 0.196) read back as unknown, not free
+    return save_map(Path(out) / f'{name}.yaml', warehouse_grid(scale), FULL_RESOLUTION / float(scale),
+                    creator='harmonic_nav warehouse.py', free_thresh=0.196)
 
 
 def main(argv=None) -> int:
