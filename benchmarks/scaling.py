@@ -7,7 +7,7 @@ Usage::
         [--sor-max 1024] [--sor-budget 150] [--no-warehouse] [--no-amg] [--warehouse-scale 1.0]
         [--methods direct,grid_nd,sor,amg] [--out runs/scaling]
 
-Maps: the two-room layout of ``benchmarks/solver.py`` (outer wall, a dividing wall with a
+Maps: the two-room layout of :mod:`harmonic_field.layouts` (outer wall, a dividing wall with a
 doorway of rows/8 cells, goal in the right room; robot_radius 0) scaled to N x N for each
 size, and the warehouse floor plan of :mod:`harmonic_nav.warehouse` (1000 x 1700 cells at
 0.03 m, 257 cut-off islands; robot_radius 0.2 m, goal in front of the middle dock door),
@@ -59,10 +59,8 @@ for sub in ('src/harmonic_field', 'src/harmonic_nav'):
 from harmonic_field.checks import descent_outcome  # noqa: E402
 from harmonic_field.fields import HarmonicFields, compute_fields, descent_directions  # noqa: E402
 from harmonic_field.laplace import UNDERFLOW_LEVEL  # noqa: E402
+from harmonic_field.layouts import two_room_occupancy  # noqa: E402  (the layout benchmarks/solver.py times)
 from harmonic_field.maps import OccupancyMap, load_map  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from solver import two_room_occupancy  # noqa: E402  (the layout benchmarks/solver.py times, scaled)
 
 METHODS = ('direct', 'grid_nd', 'sor', 'amg')
 TWO_ROOM_RES = 0.05

@@ -41,6 +41,7 @@ except ImportError:
 from harmonic_field.checks import descent_reaches_goal
 from harmonic_field.fields import compute_fields, descent_directions
 from harmonic_field.laplace import optimal_omega, solve_dirichlet
+from harmonic_field.layouts import horseshoe_occupancy, two_room_occupancy
 from harmonic_field.maps import OccupancyMap
 
 try:
@@ -60,20 +61,6 @@ def parse_size(text):
     return rows, cols
 
 
-def two_room_occupancy(rows, cols):
-    """OccupancyGrid values of the scaled two-room layout (row 0 at the bottom)."""
-    data = np.zeros((rows, cols), np.int8)
-    data[[0, -1], :] = 100
-    data[:, [0, -1]] = 100
-    thick = max(2, cols // 64)
-    mid = cols // 2
-    data[:, mid - thick // 2:mid - thick // 2 + thick] = 100
-    door = max(4, rows // 8)
-    lo = rows // 2 - door // 2
-    data[lo:lo + door, mid - thick // 2:mid - thick // 2 + thick] = 0
-    return data
-
-
 def two_room_masks(rows, cols):
     free = two_room_occupancy(rows, cols) == 0
     goal = np.zeros_like(free)
@@ -83,11 +70,7 @@ def two_room_masks(rows, cols):
 
 def horseshoe_masks(rows=64, cols=128, width=14):
     """The U-shaped corridor of the tests (c-space: walls already one cell thicker)."""
-    data = np.full((rows, cols), 100, np.int8)
-    data[2:2 + width, 2:cols - 2] = 0
-    data[rows - 2 - width:rows - 2, 2:cols - 2] = 0
-    data[2:rows - 2, cols - 2 - width:cols - 2] = 0
-    free = data == 0
+    free = horseshoe_occupancy(rows, cols, width) == 0
     goal = np.zeros_like(free)
     goal[rows - 9, 8] = True
     return free, goal

@@ -16,30 +16,20 @@ from harmonic_field.checks import (descent_outcome, descent_reaches_goal, stream
                                    streamline_reaches_goal)
 from harmonic_field.fields import FieldError, compute_fields, descent_directions
 from harmonic_field.laplace import laplacian_residual
+from harmonic_field.layouts import horseshoe_occupancy, two_room_occupancy
 from harmonic_field.maps import OccupancyMap
 
 RES = 0.2  # m per cell; robot_radius 0.2 m inflates by exactly one cell
 
 
-def two_room_map(rows=64, cols=128, door=8):
-    """Two rooms of 64 x 64 cells side by side, a 2-cell wall with a doorway in the middle."""
-    data = np.zeros((rows, cols), np.int8)
-    data[[0, -1], :] = 100
-    data[:, [0, -1]] = 100
-    mid = cols // 2
-    data[:, mid - 1:mid + 1] = 100
-    lo = rows // 2 - door // 2
-    data[lo:lo + door, mid - 1:mid + 1] = 0
-    return OccupancyMap(data, RES, (-1.0, -2.0))
+def two_room_map():
+    """Two rooms of 64 x 64 cells side by side, a 2-cell wall with an 8-cell doorway in the middle."""
+    return OccupancyMap(two_room_occupancy(64, 128), RES, (-1.0, -2.0))
 
 
-def horseshoe_map(rows=64, cols=128, width=14):
-    """A U-shaped corridor: two arms along x joined at the right end."""
-    data = np.full((rows, cols), 100, np.int8)
-    data[2:2 + width, 2:cols - 2] = 0
-    data[rows - 2 - width:rows - 2, 2:cols - 2] = 0
-    data[2:rows - 2, cols - 2 - width:cols - 2] = 0
-    return OccupancyMap(data, RES, (0.0, 0.0))
+def horseshoe_map():
+    """A U-shaped corridor 14 cells wide: two arms along x joined at the right end."""
+    return OccupancyMap(horseshoe_occupancy(64, 128, 14), RES, (0.0, 0.0))
 
 
 TWO_ROOM_GOAL = (-1.0 + 100.5 * RES, -2.0 + 32.5 * RES)   # right room
