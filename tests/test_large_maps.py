@@ -5,7 +5,6 @@ fields are solved on the same layout at scale 0.25 (250 x 425 cells at 0.12 m). 
 of the large maps are measured by benchmarks/scaling.py, not asserted here.
 """
 import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,8 +22,6 @@ from harmonic_nav.warehouse import (FULL_RESOLUTION, FULL_SHAPE, GOAL_XY, ISLAND
                                     warehouse_grid, warehouse_map, write_warehouse)
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'src' / 'harmonic_field' / 'test'))
-from test_laplace import corridor_exact  # noqa: E402
 
 SCALE = 0.25
 ROBOT_RADIUS = 0.2
@@ -131,20 +128,7 @@ def test_grid_nd_fields_equal_the_default_on_the_warehouse(small_fields, small_y
 
 
 # ----------------------------------------------------------------------------- GRID_ND solver
-
-
-@pytest.mark.parametrize('width, length', [(1, 400), (3, 300), (8, 720)])
-def test_grid_nd_keeps_relative_accuracy_in_long_corridors(width, length):
-    free = np.ones((width, length + 1), bool)
-    goal = np.zeros_like(free)
-    goal[:, 0] = True
-    stats = {}
-    p = solve_dirichlet(free, goal, stats=stats, permc_spec='GRID_ND')
-    exact = corridor_exact(width, length)
-    assert exact.min() < 1e-96
-    assert (np.abs(p - exact) / exact).max() < 1e-11
-    assert stats['symmetric_pivots'] and stats['underflow_cells'] == 0
-    assert_allclose(p, solve_dirichlet(free, goal), rtol=1e-11, atol=0)
+# (its relative accuracy in long corridors, against the closed form: src/harmonic_field/test/test_laplace.py)
 
 
 @pytest.mark.parametrize('seed', [0, 1, 2])

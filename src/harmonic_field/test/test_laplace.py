@@ -284,19 +284,24 @@ def corridor_exact(width, length):
     return p
 
 
+@pytest.mark.parametrize('permc_spec', ['MMD_AT_PLUS_A', 'GRID_ND'])
 @pytest.mark.parametrize('width, length', [(1, 400), (3, 300), (8, 720)])
-def test_dirichlet_keeps_relative_accuracy_in_long_corridors(width, length):
+def test_dirichlet_keeps_relative_accuracy_in_long_corridors(width, length, permc_spec):
+    """The default ordering and the grid nested dissection both keep p relatively exact."""
     free = np.ones((width, length + 1), bool)
     goal = np.zeros_like(free)
     goal[:, 0] = True
     stats = {}
-    p = solve_dirichlet(free, goal, stats=stats)
+    p = solve_dirichlet(free, goal, stats=stats, permc_spec=permc_spec)
     exact = corridor_exact(width, length)
     assert exact.min() < 1e-96  # the decay spans ~100 orders of magnitude or more
     rel = np.abs(p - exact) / exact
     assert rel.max() < 1e-11, rel.max()
     assert stats['underflow_cells'] == 0
     assert stats['min_positive'] == pytest.approx(exact.min(), rel=1e-11)
+    if permc_spec == 'GRID_ND':
+        assert stats['symmetric_pivots']
+        assert_allclose(p, solve_dirichlet(free, goal), rtol=1e-11, atol=0)
 
 
 def test_underflow_is_reported_not_hidden():
