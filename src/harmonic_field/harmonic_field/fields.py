@@ -59,10 +59,6 @@ _KINDS = ('dirichlet', 'neumann')
 PARALLEL_SOLVE_BYTES = 1_000_000_000
 
 
-class FieldError(ValueError):
-    """The fields cannot be computed for this goal (off the map, inside an obstacle, ...)."""
-
-
 @dataclass(frozen=True, eq=False)
 class HarmonicFields:
     """Both harmonic fields of one map and goal (see docs/CORES.md).
@@ -227,6 +223,10 @@ def _clearance(free, resolution):
     padded = np.pad(free, 1, constant_values=False)
     dist = ndimage.distance_transform_edt(padded)[1:-1, 1:-1]
     return np.where(free, dist * resolution, 0.0).astype(np.float32)
+
+
+class FieldError(ValueError):
+    """The fields cannot be computed for this goal (off the map, inside an obstacle, ...)."""
 
 
 def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
