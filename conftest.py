@@ -1,4 +1,5 @@
-"""Shared pytest setup: --runslow, a private ROS domain id per test, and platforms without ROS 2.
+"""Shared pytest setup: --runslow, a private ROS domain id per test, platforms without ROS 2, and the
+helpers the test files share (``from conftest import hnav``).
 
 The ros-* wheels (rclpy, the rmw, the messages) are published on PyPI for x86_64 only. Where they
 are missing (aarch64), the ROS-free core is still tested in full; every test marked ``ros`` is
@@ -13,6 +14,8 @@ import importlib.util
 import itertools
 import os
 import platform
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -139,3 +142,23 @@ def pytest_collection_modifyitems(config, items):
 def domain_id():
     """A ROS domain id of this test's own (1..100), so parallel runs never hear each other."""
     return 1 + (next(_domains) % 100)
+
+
+# ----------------------------------------------------------------------------- helpers for the test files
+
+#: ``hnav`` as this interpreter runs it: the argv prefix for a ``subprocess.Popen`` of the CLI.
+HNAV = (sys.executable, '-m', 'harmonic_nav.cli')
+
+
+def hnav(*args: str, domain_id: int | None = None, env: dict | None = None, timeout: float | None = 300,
+         cwd=_ROOT) -> subprocess.CompletedProcess:
+    """Run ``hnav ARGS`` to its end in a subprocess, from the repository root, stdout and stderr captured as text.
+
+    ``domain_id`` sets its ROS_DOMAIN_ID (default: the one this process has); ``env`` holds variables set on
+    top of this process's environment; past ``timeout`` seconds (None: no limit) ``subprocess.TimeoutExpired``
+    is raised.
+    """
+    environ = dict(os.environ, **(env or {}))
+    if domain_id is not None:
+        environ['ROS_DOMAIN_ID'] = str(domain_id)
+    return subprocess.run([*HNAV, *args], capture_output=True, text=True, cwd=cwd, env=environ, timeout=timeout)

@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
+from conftest import hnav
 from harmonic_field.fields import FieldError, compute_fields
 from harmonic_field.maps import MapError, OccupancyMap, load_map
 from harmonic_field.params import PARAMS as FIELD_PARAMS
@@ -281,13 +282,6 @@ def test_start_touching_an_inflated_obstacle_is_refused(tmp_path, bad_input):
     assert [e.outcome for e in evaluate(world, 0.0, [(2.9, 1.0)])] == ['goal']
 
 
-def hnav_cli(*args, timeout=300):
-    import subprocess
-    import sys
-    return subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args], capture_output=True, text=True,
-                          timeout=timeout, cwd=Path(__file__).resolve().parents[1])
-
-
 PILLAR_CLI = {
     'eval --headless': ['eval', '--headless'],
     'eval (ROS graph)': pytest.param(['eval'], marks=pytest.mark.ros),
@@ -310,7 +304,7 @@ def test_cli_refuses_a_start_touching_an_obstacle_before_anything_starts(command
     out = tmp_path / 'out'
     radius = [a for node in PILLAR_RADIUS for a in ('-p', f'{node}:robot_radius:=0.05')]
     with bad_input.case(f'hnav {command}: start touching an inflated obstacle'):
-        proc = hnav_cli(*[a.replace('{out}', str(out)) for a in argv], '--map', str(path), '--goal', '1,1.5',
+        proc = hnav(*[a.replace('{out}', str(out)) for a in argv], '--map', str(path), '--goal', '1,1.5',
                         '--starts', '2.0,1.0;3.0,1.0', *radius)
         lines = [ln for ln in proc.stderr.strip().splitlines() if ln and not ln.startswith('hnav: warning:')]
         assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)

@@ -1,23 +1,15 @@
 """The hnav command line: its JSON shapes and its one-line errors on bad input."""
 import json
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
 
+from conftest import hnav
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def hnav(*args, domain_id=None, timeout=300):
-    env = dict(os.environ)
-    if domain_id is not None:
-        env['ROS_DOMAIN_ID'] = str(domain_id)
-    return subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args], capture_output=True, text=True,
-                          cwd=ROOT, env=env, timeout=timeout)
 
 
 def write_map(tmp_path, wall, name='m'):

@@ -1,23 +1,17 @@
 """hnav topic / node / param against a graph started in another process (issue 6)."""
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import yaml
 
+from conftest import HNAV, hnav
 from harmonic_nav.graph_tools import ToolError, message_class, to_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.ros
-
-
-def hnav(*args, domain, timeout=60):
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    return subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args], capture_output=True, text=True,
-                          cwd=ROOT, env=env, timeout=timeout)
 
 
 @pytest.fixture(scope='module')
@@ -25,7 +19,7 @@ def graph():
     """`hnav up` in its own process: the sim on its wall clock, the policy driving the stars."""
     domain = 150 + os.getpid() % 40
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', 'up', '--env', 'two_room', '--realtime',
+    proc = subprocess.Popen([*HNAV, 'up', '--env', 'two_room', '--realtime',
                              '--mode', 'eval', '--duration', '240'], cwd=ROOT, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
@@ -37,7 +31,7 @@ def graph():
 
 
 def test_topic_list_shows_every_topic_with_its_type(graph):
-    out = hnav('topic', 'list', '-t', domain=graph)
+    out = hnav('topic', 'list', '-t', domain_id=graph, timeout=60)
     assert out.returncode == 0, out.stderr
     lines = set(out.stdout.splitlines())
     for want in ('/odom [nav_msgs/msg/Odometry]', '/map [nav_msgs/msg/OccupancyGrid]',
@@ -47,45 +41,45 @@ def test_topic_list_shows_every_topic_with_its_type(graph):
 
 
 def test_node_list(graph):
-    out = hnav('node', 'list', domain=graph)
+    out = hnav('node', 'list', domain_id=graph, timeout=60)
     assert out.returncode == 0, out.stderr
     assert {'/harmonic_field', '/robot_sim', '/mixing_policy'} <= set(out.stdout.split())
 
 
 def test_topic_info_verbose_names_endpoints_and_qos(graph):
-    out = hnav('topic', 'info', '/map', '-v', domain=graph)
+    out = hnav('topic', 'info', '/map', '-v', domain_id=graph, timeout=60)
     assert out.returncode == 0, out.stderr
     assert 'Type: nav_msgs/msg/OccupancyGrid' in out.stdout and 'Publisher count: 1' in out.stdout
     assert 'Node name: harmonic_field' in out.stdout and 'Durability: TRANSIENT_LOCAL' in out.stdout
 
 
 def test_topic_echo_once_is_yaml_with_abbreviated_arrays(graph):
-    out = hnav('topic', 'echo', '/odom', '--once', '--timeout', '20', domain=graph)
+    out = hnav('topic', 'echo', '/odom', '--once', '--timeout', '20', domain_id=graph, timeout=60)
     assert out.returncode == 0, out.stderr
     doc = yaml.safe_load(out.stdout.split('---')[0])
     assert doc['header']['frame_id'] == 'map' and isinstance(doc['pose']['pose']['position']['x'], float)
     assert '# 36 values' in out.stdout                     # the covariance, abbreviated
-    latched = hnav('topic', 'echo', '/map', '--once', '--field', 'info', '--timeout', '20', domain=graph)
+    latched = hnav('topic', 'echo', '/map', '--once', '--field', 'info', '--timeout', '20', domain_id=graph, timeout=60)
     info = yaml.safe_load(latched.stdout.split('---')[0])
     assert (info['width'], info['height']) == (128, 64)
 
 
 def test_topic_hz_of_the_realtime_odometry(graph):
-    out = hnav('topic', 'hz', '/odom', '--duration', '3', domain=graph)
+    out = hnav('topic', 'hz', '/odom', '--duration', '3', domain_id=graph, timeout=60)
     assert out.returncode == 0, out.stderr
     rates = [float(line.split(':')[1]) for line in out.stdout.splitlines() if line.startswith('average rate')]
     assert rates and rates[-1] == pytest.approx(10.0, rel=0.15)   # dt = 0.1 s, real-time factor 1
 
 
 def test_param_get_set_and_a_refused_value(graph):
-    out = hnav('param', 'get', '/mixing_policy', 'v_max', domain=graph)
+    out = hnav('param', 'get', '/mixing_policy', 'v_max', domain_id=graph, timeout=60)
     assert out.returncode == 0 and out.stdout.strip() == 'Double value is: 0.0', out.stderr
-    out = hnav('param', 'set', 'mixing_policy', 'k', '0.25', domain=graph)
+    out = hnav('param', 'set', 'mixing_policy', 'k', '0.25', domain_id=graph, timeout=60)
     assert out.returncode == 0 and 'successful' in out.stdout, out.stderr
-    assert hnav('param', 'get', 'mixing_policy', 'k', domain=graph).stdout.strip() == 'Double value is: 0.25'
-    out = hnav('param', 'set', 'mixing_policy', 'k', '7', domain=graph)
+    assert hnav('param', 'get', 'mixing_policy', 'k', domain_id=graph, timeout=60).stdout.strip() == 'Double value is: 0.25'
+    out = hnav('param', 'set', 'mixing_policy', 'k', '7', domain_id=graph, timeout=60)
     assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1 and 'refused' in out.stderr
-    assert hnav('param', 'get', 'mixing_policy', 'k', domain=graph).stdout.strip() == 'Double value is: 0.25'
+    assert hnav('param', 'get', 'mixing_policy', 'k', domain_id=graph, timeout=60).stdout.strip() == 'Double value is: 0.25'
 
 
 @pytest.mark.parametrize('args, words', [
@@ -96,7 +90,7 @@ def test_param_get_set_and_a_refused_value(graph):
     (('param', 'get', '/mixing_policy', 'no_such_param'), 'no parameter'),
 ])
 def test_bad_questions_are_one_line_errors(graph, args, words):
-    out = hnav(*args, domain=graph)
+    out = hnav(*args, domain_id=graph, timeout=60)
     assert out.returncode == 2 and words in out.stderr and len(out.stderr.strip().splitlines()) == 1
 
 

@@ -1,10 +1,10 @@
 """Isolation: DDS stays on localhost unless told otherwise; a normal exit leaves no shared memory behind."""
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import HNAV, hnav
 from harmonic_nav.envs import load_environment
 
 pytestmark = pytest.mark.ros
@@ -32,10 +32,8 @@ def test_runner_defaults_discovery_to_localhost_and_keeps_a_users_choice(monkeyp
 @pytest.mark.parametrize('processes', [False, True], ids=['in-process', 'processes'])
 def test_a_normal_exit_leaves_no_shared_memory_segments(processes, domain_id):
     before = shm()
-    envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
-    args = [sys.executable, '-m', 'harmonic_nav.cli', 'eval', '--env', 'two_room', '--policy', 'dirichlet', '--json']
-    out = subprocess.run(args + (['--processes'] if processes else []), capture_output=True, text=True, cwd=ROOT,
-                         env=envvars, timeout=600)
+    out = hnav('eval', '--env', 'two_room', '--policy', 'dirichlet', '--json', *(['--processes'] if processes else []),
+               domain_id=domain_id, timeout=600)
     assert out.returncode == 0, out.stderr
     left = shm() - before
     assert not left, f'shared memory left behind: {sorted(left)[:5]}'
@@ -53,7 +51,7 @@ def test_no_child_outlives_a_killed_runner(tmp_path, domain_id):
     import signal
     import time
     envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
-    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', 'run', '--env', 'two_room', '--trials', '200',
+    proc = subprocess.Popen([*HNAV, 'run', '--env', 'two_room', '--trials', '200',
                              '--processes', '--quiet', '--no-figures', '--out', str(tmp_path / 'run')], cwd=ROOT,
                             env=envvars, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:

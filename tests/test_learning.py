@@ -3,12 +3,12 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import torch
+from conftest import HNAV, hnav
 from harmonic_nav.envs import load_environment
 from harmonic_nav.headless import build_session, build_world
 from harmonic_nav.training import train
@@ -44,16 +44,11 @@ def test_short_learning_session_through_ros_equals_headless(tmp_path, domain_id)
     assert session.learn_done == 12 and session.done
 
 
-def hnav(*args, **kw):
-    return subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args], capture_output=True, text=True,
-                          cwd=ROOT, **kw)
-
-
 def test_killed_run_resumes_without_losing_or_repeating_a_trial(tmp_path, domain_id):
     run_dir = tmp_path / 'run'
     envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
     args = ['run', '--env', 'two_room', '--trials', '16', '--eval-every', '8', '--seed', '1', '--quiet', '--no-k-map']
-    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', *args, '--out', str(run_dir)], cwd=ROOT,
+    proc = subprocess.Popen([*HNAV, *args, '--out', str(run_dir)], cwd=ROOT,
                             env=envvars, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ckpt = run_dir / 'checkpoint.pt'
     deadline = time.monotonic() + 120
@@ -70,7 +65,7 @@ def test_killed_run_resumes_without_losing_or_repeating_a_trial(tmp_path, domain
     finally:
         proc.send_signal(signal.SIGKILL)     # the policy node dies mid-trial, with the whole process
         proc.wait()
-    resumed = hnav('run', '--resume', str(run_dir), '--quiet', '--json', '--no-k-map', env=envvars, timeout=300)
+    resumed = hnav('run', '--resume', str(run_dir), '--quiet', '--json', '--no-k-map', domain_id=domain_id, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
     res = json.loads(resumed.stdout)
     assert res['resumed'] and res['trials'] == 16

@@ -9,17 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import hnav
 from harmonic_nav.mcap_bag import BagError, message_definition, read_bag, replay
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def hnav(*args, domain=None, timeout=300):
-    env = dict(os.environ)
-    if domain is not None:
-        env['ROS_DOMAIN_ID'] = str(domain)
-    return subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args], capture_output=True, text=True,
-                          cwd=ROOT, env=env, timeout=timeout)
 
 
 @pytest.fixture(scope='module')
@@ -27,7 +18,7 @@ def bag(tmp_path_factory):
     d = tmp_path_factory.mktemp('mcap')
     domain = 200 + os.getpid() % 20
     out = hnav('run', '--env', 'two_room', '--trials', '4', '--eval-every', '2', '--out', str(d / 'run'), '--quiet',
-               '--rerun', 'off', '--no-figures', '--record', str(d / 'run.mcap'), '--json', domain=domain)
+               '--rerun', 'off', '--no-figures', '--record', str(d / 'run.mcap'), '--json', domain_id=domain)
     assert out.returncode == 0, out.stderr
     return d / 'run.mcap', json.loads(out.stdout)
 

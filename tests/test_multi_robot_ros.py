@@ -1,17 +1,14 @@
 """Several robots in their own namespaces feeding one learner through the ROS graph (hnav run --robots N)."""
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+from conftest import hnav
 from harmonic_nav.envs import load_environment
 from harmonic_nav.runner import RunnerError, start_graph
 from harmonic_nav.training import train
 from mixing_policy.session import SessionConfig
 
-ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.ros
 
 
@@ -59,19 +56,13 @@ def test_robots_live_in_their_namespaces(domain_id):
         graph.shutdown()
 
 
-def hnav(*args, env=None):
-    return subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args], capture_output=True, text=True,
-                          cwd=ROOT, env=env, timeout=300)
-
-
 def test_bad_robot_counts_are_one_line_errors(tmp_path, bad_input, domain_id):
-    envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
     for what, extra in (('--robots 0', ['--robots', '0']), ('--robots -3', ['--robots', '-3']),
                         ('more robots than start cells', ['--robots', '1000000']),
                         ('--robots with a rerun sink', ['--robots', '2', '--rerun', 'rrd'])):
         with bad_input.case(f'hnav run {what}'):
             out = tmp_path / what.replace(' ', '_')
-            r = hnav('run', '--env', 'two_room', '--trials', '2', '--quiet', '--out', str(out), *extra, env=envvars)
+            r = hnav('run', '--env', 'two_room', '--trials', '2', '--quiet', '--out', str(out), *extra, domain_id=domain_id)
             assert r.returncode != 0
             lines = r.stderr.strip().splitlines()
             assert len(lines) == 1 and lines[0].startswith('hnav: error:'), r.stderr
@@ -84,7 +75,7 @@ def test_namespace_collision_is_a_one_line_error(tmp_path, bad_input, domain_id)
     try:
         with bad_input.case('hnav run --robots 2 beside a graph that has /robot_0 and /robot_1'):
             r = hnav('run', '--env', 'two_room', '--trials', '2', '--quiet', '--robots', '2', '--out',
-                     str(tmp_path / 'run'), env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)))
+                     str(tmp_path / 'run'), domain_id=domain_id)
             assert r.returncode != 0
             lines = [ln for ln in r.stderr.strip().splitlines() if ln.startswith('hnav:')]
             assert len(lines) == 1 and 'already in use' in lines[0], r.stderr

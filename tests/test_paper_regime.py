@@ -5,25 +5,16 @@ here: the properties that must hold on every shipped paper environment.
 """
 import json
 import math
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import hnav
 from harmonic_nav.envs import load_environment
 from harmonic_nav.headless import build_world, evaluate
 from harmonic_nav.headroom import lower_bounds
 from mixing_policy.profile import field_streamline, optimal_profile_time, path_curvature
 
-ROOT = Path(__file__).resolve().parents[1]
 CAPS = (2.0, 4.0, 0.0)          # 0 = no cap
-
-
-def hnav(*args, timeout=300):
-    return subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args], capture_output=True, text=True,
-                          cwd=ROOT, env=dict(os.environ), timeout=timeout)
 
 
 @pytest.fixture(scope='module', params=['two_room', 'horseshoe'])

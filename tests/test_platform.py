@@ -4,7 +4,7 @@ import platform
 
 import pytest
 
-from conftest import HAVE_ROS, NO_ROS_REASON, imports_ros, _ROOT
+from conftest import HAVE_ROS, NO_ROS_REASON, _ROOT, hnav, imports_ros
 
 
 def test_ros_wheels_present_where_published():
@@ -30,13 +30,10 @@ def test_import_scan_finds_ros_modules():
                                   ['up', '--env', 'two_room'], ['topic', 'list'], ['node', 'list']],
                          ids=lambda a: a[0])
 def test_graph_commands_without_ros_say_why_in_one_line_and_write_nothing(args, tmp_path):
-    import subprocess
-    import sys
     if HAVE_ROS:
         pytest.skip('ROS 2 is installed: the graph commands run (tested elsewhere)')
     extra = ['--out', str(tmp_path / 'run')] if args[0] == 'run' else []
-    out = subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args, *extra], capture_output=True, text=True,
-                         cwd=_ROOT, timeout=120)
+    out = hnav(*args, *extra, timeout=120)
     assert out.returncode == 2
     assert out.stderr.strip().count('\n') == 0 and 'needs ROS 2' in out.stderr and platform.machine() in out.stderr
     assert not (tmp_path / 'run').exists()

@@ -1,8 +1,6 @@
 """Rerun recording (issue 5): what a short run writes, read back with rerun.chunk.RrdReader; the figures; bad input."""
 import json
 import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -10,13 +8,13 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from conftest import hnav
 from harmonic_nav.envs import load_environment
 from harmonic_nav.figures import FigureError, expected_size, load_trials, make_figures
 from harmonic_nav.recording import (MapGeometry, Recorder, RecordingError, parse_sink, resolve_sink)
 from harmonic_nav.training import train
 from mixing_policy.session import SessionConfig
 
-ROOT = Path(__file__).resolve().parents[1]
 CFG = SessionConfig(trials=4, eval_every=2, seed=3)
 
 
@@ -232,15 +230,6 @@ def test_unwritable_recording_is_refused(tmp_path):
     blocker.write_text('not a directory')
     with pytest.raises(RecordingError, match='cannot write the recording'):
         resolve_sink('rrd', blocker / 'run' / 'recording.rrd')
-
-
-def hnav(*args, timeout=300, domain_id=None):
-    import os
-    env = dict(os.environ)
-    if domain_id is not None:
-        env['ROS_DOMAIN_ID'] = str(domain_id)
-    return subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args], capture_output=True, text=True,
-                          cwd=ROOT, timeout=timeout, env=env)
 
 
 def test_cli_unwritable_output_directory_is_one_line(tmp_path):
