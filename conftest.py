@@ -1,5 +1,5 @@
 """Shared pytest setup: --runslow, a private ROS domain id per test, platforms without ROS 2, and the
-helpers the test files share (``from conftest import hnav``).
+helpers the test files share (``from conftest import hnav, clearance_of``).
 
 The ros-* wheels (rclpy, the rmw, the messages) are published on PyPI for x86_64 only. Where they
 are missing (aarch64), the ROS-free core is still tested in full; every test marked ``ros`` is
@@ -18,6 +18,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 HAVE_ROS = importlib.util.find_spec('rclpy') is not None
@@ -162,3 +163,24 @@ def hnav(*args: str, domain_id: int | None = None, env: dict | None = None, time
     if domain_id is not None:
         environ['ROS_DOMAIN_ID'] = str(domain_id)
     return subprocess.run([*HNAV, *args], capture_output=True, text=True, cwd=cwd, env=environ, timeout=timeout)
+
+
+def clearance_of(free, res) -> np.ndarray:
+    """Metres from each free cell centre to the nearest non-free cell (a ``res`` square) or the map edge (float32).
+
+    The exact clearance the controller tests hand to ``FieldSampler``; 0 outside ``free``.
+
+    >>> clearance_of(np.array([[True, True, False]]), 0.5)
+    array([[0.25, 0.25, 0.  ]], dtype=float32)
+    """
+    rows, cols = free.shape
+    yc = (np.arange(rows) + 0.5) * res
+    xc = (np.arange(cols) + 0.5) * res
+    X, Y = np.meshgrid(xc, yc)
+    d = np.minimum.reduce([X, cols * res - X, Y, rows * res - Y])
+    rr, cc = np.nonzero(~free)
+    if rr.size:
+        ddx = np.maximum(np.abs(X[..., None] - (cc + 0.5) * res) - res / 2, 0.0)
+        ddy = np.maximum(np.abs(Y[..., None] - (rr + 0.5) * res) - res / 2, 0.0)
+        d = np.minimum(d, np.hypot(ddx, ddy).min(axis=-1))
+    return np.where(free, d, 0.0).astype(np.float32)

@@ -22,24 +22,10 @@ from mixing_policy.controller import (  # noqa: E402
 )
 from robot_sim.dynamics import PointMassSim, SimParams, max_start_speed  # noqa: E402
 
+from conftest import clearance_of  # noqa: E402
+
 
 # --------------------------------------------------------------------------- helpers
-def clearance_of(free, res):
-    """Metres from each free cell centre to the nearest non-free closed cell or the map edge (float32)."""
-    rows, cols = free.shape
-    yc = (np.arange(rows) + 0.5) * res
-    xc = (np.arange(cols) + 0.5) * res
-    X, Y = np.meshgrid(xc, yc)
-    edge = np.minimum.reduce([X, cols * res - X, Y, rows * res - Y])
-    rr, cc = np.nonzero(~free)
-    d = edge.copy()
-    if rr.size:
-        ddx = np.maximum(np.abs(X[..., None] - (cc + 0.5) * res) - res / 2, 0.0)
-        ddy = np.maximum(np.abs(Y[..., None] - (rr + 0.5) * res) - res / 2, 0.0)
-        d = np.minimum(d, np.hypot(ddx, ddy).min(axis=-1))
-    return np.where(free, d, 0.0).astype(np.float32)
-
-
 def distance_to_nonfree(p, free, res):
     rows, cols = free.shape
     d = min(p[0], cols * res - p[0], p[1], rows * res - p[1])

@@ -29,6 +29,8 @@ from mixing_policy.learner import (  # noqa: E402
 from mixing_policy.session import GridInfo, LearningSession, SessionConfig  # noqa: E402
 from robot_sim.dynamics import PointMassSim, SimParams  # noqa: E402
 
+from conftest import clearance_of  # noqa: E402
+
 
 @pytest.fixture(autouse=True, scope='module')
 def _one_torch_thread():
@@ -330,21 +332,6 @@ ROWS, COLS = 12, 20                                   # 2.4 m x 4 m open room
 GOAL = (3.5, 1.2)
 STARTS = [(0.5, 0.6), (0.5, 1.8)]
 MAX_STEPS = 150
-
-
-def clearance_of(free, res):
-    """Metres from each free cell centre to the nearest non-free cell or the map edge (float32)."""
-    rows, cols = free.shape
-    yc = (np.arange(rows) + 0.5) * res
-    xc = (np.arange(cols) + 0.5) * res
-    X, Y = np.meshgrid(xc, yc)
-    d = np.minimum.reduce([X, cols * res - X, Y, rows * res - Y])
-    rr, cc = np.nonzero(~free)
-    if rr.size:
-        ddx = np.maximum(np.abs(X[..., None] - (cc + 0.5) * res) - res / 2, 0.0)
-        ddy = np.maximum(np.abs(Y[..., None] - (rr + 0.5) * res) - res / 2, 0.0)
-        d = np.minimum(d, np.hypot(ddx, ddy).min(axis=-1))
-    return np.where(free, d, 0.0).astype(np.float32)
 
 
 class World:
