@@ -6,6 +6,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from hnav_ros import qos
+from nav_msgs.msg import Odometry
 
 from harmonic_nav.envs import load_environment
 from harmonic_nav.runner import start_graph
@@ -22,6 +23,8 @@ def test_robot_heads_to_a_goal_given_while_it_drives(domain_id):
     node.create_subscription(DiagnosticStatus, qos.EPISODE_EVENT, events.append, qos.EVENTS)
     goals = []
     node.create_subscription(PoseStamped, qos.ACTIVE_GOAL, goals.append, qos.LATCHED)
+    odom = []                                    # the sim publishes /odom only in a trial, from its reset on
+    node.create_subscription(Odometry, qos.ODOM, odom.append, qos.RELIABLE)
     start_pub = node.create_publisher(PoseWithCovarianceStamped, qos.INITIAL_POSE, qos.RELIABLE)
     goal_pub = node.create_publisher(PoseStamped, qos.GOAL_POSE, qos.RELIABLE)
     try:
@@ -33,7 +36,11 @@ def test_robot_heads_to_a_goal_given_while_it_drives(domain_id):
         start.pose.pose.orientation.w = 1.0
         start_pub.publish(start)
         assert graph.spin_until(lambda: any(e.message == 'reset' for e in events), 10)
-        graph.spin_until(lambda: False, 1.0)      # a second of wall time = 4 s of driving towards (21, 3)
+
+        def driving():                           # 2 m on its way towards (21, 3), the first goal
+            return bool(odom) and np.hypot(odom[-1].pose.pose.position.x - 2.0, odom[-1].pose.pose.position.y - 2.0) >= 2.0
+
+        assert graph.spin_until(driving, 30), 'the robot never drove 2 m from its start'
         assert not any(e.message in ('goal', 'crash', 'timeout') for e in events)
         new = PoseStamped()
         new.header.frame_id = 'map'

@@ -82,13 +82,24 @@ def test_replay_republishes_every_message(bag, domain_id):
     t = threading.Thread(target=lambda: result.update(replay(path, rate=0, domain_id=domain_id,
                                                              topics=[qos.EPISODE_EVENT, qos.MAP])))
     try:
-        end = time.monotonic() + 3
-        while time.monotonic() < end:         # the listener is up before replay starts
-            ex.spin_once(timeout_sec=0.05)
+        # the listener is up before replay starts: a participant of its own, as replay's is, sees its subscription
+        probe_ctx = Context()
+        rclpy.init(context=probe_ctx, domain_id=domain_id)
+        probe = rclpy.create_node('probe', context=probe_ctx)
+        try:
+            end = time.monotonic() + 30
+            while probe.count_subscribers(qos.EPISODE_EVENT) == 0:
+                ex.spin_once(timeout_sec=0.05)
+                assert time.monotonic() < end, 'the listener never showed up in the ROS graph'
+        finally:
+            probe.destroy_node()
+            rclpy.try_shutdown(context=probe_ctx)
         t.start()
         end = time.monotonic() + 60
-        while (t.is_alive() or len(got) < summary['counts'][qos.EPISODE_EVENT]) and time.monotonic() < end:
+        while t.is_alive() or len(got) < summary['counts'][qos.EPISODE_EVENT]:
             ex.spin_once(timeout_sec=0.05)
+            assert time.monotonic() < end, (f'replay still running or {len(got)} of '
+                                            f"{summary['counts'][qos.EPISODE_EVENT]} episode events heard after 60 s")
         t.join(timeout=10)
     finally:
         ex.shutdown()

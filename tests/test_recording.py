@@ -178,8 +178,10 @@ def test_recorder_survives_messages_before_the_map(tmp_path, domain_id):
                                                       time_to_goal='0.5', end_x='2.5', end_y='11.0',
                                                       end_time='0.5').items()])
         diag.publish(DiagnosticArray(status=[st]))
-        for _ in range(20):
+        deadline = time.monotonic() + 10
+        while node.steps_recorded < len(rows_) or not node.results:  # both arrived, before any map
             ex.spin_once(timeout_sec=0.05)
+            assert time.monotonic() < deadline, 'the early steps or the early trial result never arrived'
         assert rec.n_trials == 0 and len(node.results) == 1       # kept, not lost, not crashed
         mp.publish(map_to_msg(load_map(env.map_yaml)))
         deadline = time.monotonic() + 10
