@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The test command of the README (`make test` calls it after `make setup`).
 # Isolation: a private ROS log dir and rerun config; DDS on localhost; each test picks its own
-# ROS domain id (tests/conftest.py). Slow experiments run only with --runslow.
+# ROS domain id (conftest.py at the root). Slow experiments run only with --runslow.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 TMP="$(mktemp -d)"
