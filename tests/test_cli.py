@@ -5,20 +5,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
 
 from conftest import hnav
+from harmonic_field.maps import FREE_PIXEL, OCCUPIED_PIXEL, save_map
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def write_map(tmp_path, wall, name='m'):
     """A Nav2 map (PGM + YAML) from a bool wall array with row 0 = bottom, 0.2 m cells."""
-    img = np.where(wall, 0, 254).astype(np.uint8)[::-1]
-    Image.fromarray(img).save(tmp_path / f'{name}.pgm')
-    (tmp_path / f'{name}.yaml').write_text(f'image: {name}.pgm\nresolution: 0.2\norigin: [0.0, 0.0, 0.0]\n'
-                                          'negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.25\n')
-    return tmp_path / f'{name}.yaml'
+    return save_map(tmp_path / f'{name}.yaml', np.where(wall, OCCUPIED_PIXEL, FREE_PIXEL).astype(np.uint8), 0.2)
 
 
 def box(rows=30, cols=40):
