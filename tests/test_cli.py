@@ -1,32 +1,20 @@
 """The hnav command line: its JSON shapes and its one-line errors on bad input."""
 import json
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
+
+from conftest import hnav
+from harmonic_field.maps import FREE_PIXEL, OCCUPIED_PIXEL, save_map
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def hnav(*args, domain_id=None, timeout=300):
-    env = dict(os.environ)
-    if domain_id is not None:
-        env['ROS_DOMAIN_ID'] = str(domain_id)
-    return subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *args], capture_output=True, text=True,
-                          cwd=ROOT, env=env, timeout=timeout)
-
-
 def write_map(tmp_path, wall, name='m'):
     """A Nav2 map (PGM + YAML) from a bool wall array with row 0 = bottom, 0.2 m cells."""
-    img = np.where(wall, 0, 254).astype(np.uint8)[::-1]
-    Image.fromarray(img).save(tmp_path / f'{name}.pgm')
-    (tmp_path / f'{name}.yaml').write_text(f'image: {name}.pgm\nresolution: 0.2\norigin: [0.0, 0.0, 0.0]\n'
-                                          'negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.25\n')
-    return tmp_path / f'{name}.yaml'
+    return save_map(tmp_path / f'{name}.yaml', np.where(wall, OCCUPIED_PIXEL, FREE_PIXEL).astype(np.uint8), 0.2)
 
 
 def box(rows=30, cols=40):
