@@ -39,7 +39,7 @@ braking. Two independent pieces:
    first non-free cell, with margin"*: ``|v|^2 / (2 bf a_max) + a_max dt^2 / 8 + margin + tol < D_v``,
    ``D_v`` the free distance along ``v`` (``a_max dt^2 / 8`` bounds the extra distance of the last,
    partial braking step; ``tol`` covers the simulator's 1e-3-cell swept test). A command is accepted only
-   if its swept step is free (:meth:`robot_sim.dynamics.CollisionGrid.path_hits` on the non-free mask)
+   if its swept step is free (:meth:`robot_sim.collision.CollisionGrid.path_hits` on the non-free mask)
    and the invariant holds at the predicted next state. Candidates, first accepted wins: ``'track'`` (the
    PD command), ``'turn_brake'`` (keep the PD's turning component, brake with the rest of ``a_max``),
    ``'brake'`` (``-min(a_max, |v|/dt) v/|v|``, not checked: straight braking at ``a_max >= bf a_max``
@@ -70,8 +70,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from robot_sim.dynamics import _check_real as _check_real_of
-from robot_sim.dynamics import EPS_CELLS, PATH_TOL_CELLS, CollisionGrid
+from robot_sim.collision import _check_real as _check_real_of
+from robot_sim.collision import EPS_CELLS, PATH_TOL_CELLS, CollisionGrid
 from robot_sim.dynamics import _clip_xy as _clip  # the sim's own clip: both sides agree to the bit
 
 __all__ = [
@@ -317,7 +317,7 @@ class FieldSampler:
 
     @property
     def collision_grid(self):
-        """:class:`robot_sim.dynamics.CollisionGrid` of the non-free cells (used by the safety filter)."""
+        """:class:`robot_sim.collision.CollisionGrid` of the non-free cells (used by the safety filter)."""
         return self._grid
 
     @property
@@ -425,7 +425,7 @@ class FieldSampler:
     def ray_clearance(self, pos, direction, max_dist):
         """Free distance (m) from ``pos`` along ``direction`` to the first non-free cell, ``<= max_dist``.
 
-        Exact grid traversal (closed cells, see ``robot_sim.dynamics``); 0 if ``pos`` is not free; cells
+        Exact grid traversal (closed cells, see ``robot_sim.collision``); 0 if ``pos`` is not free; cells
         off the map count as non-free. ``direction`` must be non-zero (it is normalised).
 
         Examples

@@ -1,4 +1,5 @@
-"""Unit tests of robot_sim.dynamics: clipping, exact integration, swept collision, episode events."""
+"""Unit tests of robot_sim.dynamics and robot_sim.collision: clipping, exact integration, swept collision,
+episode events."""
 
 import math
 import sys
@@ -10,9 +11,8 @@ from numpy.testing import assert_allclose
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # test the sources beside this file
 
+from robot_sim.collision import PATH_TOL_CELLS, CollisionGrid  # noqa: E402
 from robot_sim.dynamics import (  # noqa: E402
-    PATH_TOL_CELLS,
-    CollisionGrid,
     PointMassSim,
     SimParams,
     StepResult,
