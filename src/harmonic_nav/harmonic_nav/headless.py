@@ -19,7 +19,8 @@ from mixing_policy.controller import ControllerParams, FieldSampler, MixedContro
 if TYPE_CHECKING:   # the learning modules import torch (180 MB): an evaluation does without them
     from mixing_policy.learner import LearnerConfig
     from mixing_policy.session import GridInfo, LearningSession, SessionConfig
-from robot_sim.dynamics import CollisionGrid, PointMassSim, SimParams
+from robot_sim.collision import CollisionGrid
+from robot_sim.dynamics import PointMassSim, SimParams
 
 from .envs import EnvError, Environment
 
@@ -65,7 +66,7 @@ def build_world(env: Environment) -> World:
 def check_starts(world: World, starts: list[tuple[float, float]]) -> None:
     """Refuse starts off the map, in a (configuration-space) wall, touching one, or cut off from the goal.
 
-    "Touching" is the simulator's own contact test (:meth:`robot_sim.dynamics.CollisionGrid.in_contact`):
+    "Touching" is the simulator's own contact test (:meth:`robot_sim.collision.CollisionGrid.in_contact`):
     a start on (or within the path tolerance of) the border of an inflated obstacle cell lies in a free
     cell, but its first step is a crash whatever the command.
     """
