@@ -66,13 +66,14 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass
+from operator import attrgetter
 from typing import NamedTuple
 
 import numpy as np
 
 from robot_sim.collision import _check_real as _check_real_of
-from robot_sim.collision import EPS_CELLS, PATH_TOL_CELLS, CollisionGrid
-from robot_sim.dynamics import _clip_xy as _clip  # the sim's own clip: both sides agree to the bit
+from robot_sim.collision import FACE_X, NO_HIT, PATH_GROWTH_CELLS, PATH_TOL_CELLS, CollisionGrid, finite_xy
+from robot_sim.dynamics import clip_xy, integrate_xy  # the sim's own clip and step: both agree to the bit
 
 __all__ = [
     'GOVERNOR_MODES',
@@ -89,8 +90,6 @@ GOVERNOR_MODES = ('streamline', 'directional', 'isotropic', 'off')
 
 MIN_MIX_NORM = 1e-2
 """Appendix B threshold: the mixed vector ``(1-k) d_D + k d_N`` is kept at least this long."""
-
-_SIM_GROWTH = PATH_TOL_CELLS + EPS_CELLS  # growth of blocked cells in robot_sim's swept-path test
 
 ZERO_DIR = 1e-6
 """An interpolated direction shorter than this is noise (float32 unit vectors carry ~1e-7 error): zero."""
@@ -221,17 +220,6 @@ class ControlInfo(NamedTuple):
     """``'track'`` (PD command), ``'turn_brake'`` or ``'brake'`` (the safety filter overrode it)."""
 
 
-def _vec2(x, name):
-    a = np.asarray(x, dtype=np.float64)
-    if a.shape != (2,):
-        raise ValueError(f'{name} must have shape (2,), got shape {a.shape}')
-    ax = float(a[0])
-    ay = float(a[1])
-    if not (math.isfinite(ax) and math.isfinite(ay)):
-        raise ValueError(f'{name} = {[ax, ay]} is not finite')
-    return ax, ay
-
-
 def _check_k(k):
     if isinstance(k, bool) or not isinstance(k, numbers.Real) or not (0.0 <= k <= 1.0):
         raise ValueError(f'mixing coefficient k = {k!r} is out of range; allowed: 0 <= k <= 1')
@@ -280,7 +268,7 @@ class FieldSampler:
         if isinstance(resolution, bool) or not isinstance(resolution, numbers.Real) \
                 or not math.isfinite(resolution) or resolution <= 0:
             raise ValueError(f'resolution = {resolution!r} is out of range; allowed: resolution > 0')
-        ox, oy = _vec2(origin, 'origin')
+        ox, oy = finite_xy(origin, 'origin')
         for arr in (dd, dn, cl):
             arr.setflags(write=False)
         self._dd, self._dn, self._cl = dd, dn, cl
@@ -310,23 +298,12 @@ class FieldSampler:
         self.__dict__.update(state)
         self._make_views()
 
-    @property
-    def free(self):
-        """Read-only bool (rows, cols): ``clearance > 0``."""
-        return self._free
-
-    @property
-    def collision_grid(self):
-        """:class:`robot_sim.collision.CollisionGrid` of the non-free cells (used by the safety filter)."""
-        return self._grid
-
-    @property
-    def resolution(self):
-        return self._res
-
-    @property
-    def origin(self):
-        return (self._ox, self._oy)
+    # read-only views; the map frame is the collision grid's
+    free = property(attrgetter('_free'), doc='Read-only bool (rows, cols): ``clearance > 0``.')
+    collision_grid = property(attrgetter('_grid'), doc=':class:`robot_sim.collision.CollisionGrid` of the '
+                              'non-free cells: the geometry of the governor and the safety filter.')
+    resolution = property(lambda self: self._grid.resolution, doc='Cell side (m).')
+    origin = property(lambda self: self._grid.origin, doc='Map-frame (x, y) (m) of the corner of cell (0, 0).')
 
     def sample(self, pos):
         """Directions and clearance at ``pos``.
@@ -341,7 +318,7 @@ class FieldSampler:
         (d_d, d_n, clearance) : (ndarray (2,), ndarray (2,), float)
             Zeros and 0.0 if none of the four cells is free (or ``pos`` is far off the map).
         """
-        x, y = _vec2(pos, 'pos')
+        x, y = finite_xy(pos, 'pos')
         ddx, ddy, dnx, dny, clr = self._sample_xy(x, y)
         return np.array([ddx, ddy]), np.array([dnx, dny]), clr
 
@@ -499,8 +476,8 @@ def mixed_direction(d_d, d_n, k, min_norm=MIN_MIX_NORM):
     >>> mixed_direction([1.0, 0.0], [0.0, 1.0], 1.0)[0].tolist()
     [0.0, 1.0]
     """
-    ddx, ddy = _vec2(d_d, 'd_d')
-    dnx, dny = _vec2(d_n, 'd_n')
+    ddx, ddy = finite_xy(d_d, 'd_d')
+    dnx, dny = finite_xy(d_n, 'd_n')
     k = _check_k(k)
     if isinstance(min_norm, bool) or not isinstance(min_norm, numbers.Real) or not (0 < min_norm < 1):
         raise ValueError(f'min_norm = {min_norm!r} is out of range; allowed: 0 < min_norm < 1')
@@ -547,13 +524,8 @@ class MixedController:
         # the streamline envelope need not look further ahead than the braking distance of |v| + probe
         self._probe = p.a_max * (1.0 / p.kp + 2.0 * p.dt)
 
-    @property
-    def params(self):
-        return self._params
-
-    @property
-    def sampler(self):
-        return self._sampler
+    params = property(attrgetter('_params'), doc='The :class:`ControllerParams`.')
+    sampler = property(attrgetter('_sampler'), doc='The :class:`FieldSampler`.')
 
     def command(self, pos, vel, k):
         """Acceleration for the state (``pos``, ``vel``) under mixing coefficient ``k``.
@@ -570,8 +542,8 @@ class MixedController:
         (acc, info) : (ndarray (2,), ControlInfo)
             ``|acc| <= a_max`` always.
         """
-        px, py = _vec2(pos, 'pos')
-        vx, vy = _vec2(vel, 'vel')
+        px, py = finite_xy(pos, 'pos')
+        vx, vy = finite_xy(vel, 'vel')
         k = _check_k(k)
         p = self._params
         smp = self._sampler
@@ -595,7 +567,7 @@ class MixedController:
                 s = p.v_max
             rx = s * ux
             ry = s * uy
-        ax, ay = _clip(p.kp * (rx - vx), p.kp * (ry - vy), p.a_max)
+        ax, ay = clip_xy(p.kp * (rx - vx), p.kp * (ry - vy), p.a_max)
         action = 'track'
         if p.safety_filter and not self._safe(px, py, vx, vy, ax, ay):
             ax, ay, action = self._override(px, py, vx, vy, ax, ay)
@@ -661,13 +633,13 @@ class MixedController:
         grid = self._sampler._grid
         margin = p.margin + slack
         reach = min(cap * cap / self._bfa2 + margin, self._diag)   # no ray on the map is longer
-        dist, face = grid._ray_hit(px, py, ux, uy, reach)
-        if face < 0:                       # nothing within braking range along u
+        dist, face = grid.ray_hit_xy(px, py, ux, uy, reach)
+        if face == NO_HIT:                 # nothing within braking range along u
             return cap * ux, cap * uy, cap
         s_u = min(cap, math.sqrt(self._bfa2 * max(dist - margin, 0.0)))
         # Slide candidate: split u at the (axis-aligned) face it hits first into the approach part
         # (normal to the face) and the part along the face; brake only the approach.
-        if face == 0:
+        if face == FACE_X:
             un, tx, ty = ux, 0.0, uy
         else:
             un, tx, ty = uy, ux, 0.0
@@ -676,11 +648,11 @@ class MixedController:
         if lt < 1e-9 or s_u >= cap:
             return s_u * ux, s_u * uy, s_u
         vn = min(cap * c, math.sqrt(self._bfa2 * max(dist * c - margin, 0.0)))
-        dist_t = grid._ray_xy(px, py, tx / lt, ty / lt, reach)
+        dist_t = grid.ray_distance_xy(px, py, tx / lt, ty / lt, reach)
         vt = min(cap * lt, math.sqrt(self._bfa2 * max(dist_t - margin, 0.0)))
         if vt * lt + vn * c <= s_u:        # progress along u: sliding does not help
             return s_u * ux, s_u * uy, s_u
-        if face == 0:
+        if face == FACE_X:
             rx, ry = math.copysign(vn, un), math.copysign(vt, ty)
         else:
             rx, ry = math.copysign(vt, tx), math.copysign(vn, un)
@@ -692,20 +664,16 @@ class MixedController:
         p = self._params
         dt = p.dt
         grid = self._sampler._grid
-        h = 0.5 * dt * dt
-        qx = px + vx * dt + ax * h
-        qy = py + vy * dt + ay * h
-        if grid._path_hits_xy(px, py, vx, vy, ax, ay, dt, qx, qy):
+        qx, qy, wx, wy = integrate_xy(px, py, vx, vy, ax, ay, dt)
+        if grid.path_hits_xy(px, py, vx, vy, ax, ay, dt, qx, qy):
             return False
-        wx = vx + ax * dt
-        wy = vy + ay * dt
         sp = math.hypot(wx, wy)
         if sp == 0.0:
             return True
         need = sp * sp / self._bfa2 + p.margin + self._reserve
         # cells grown exactly as the simulator's swept test grows them: a lateral near-miss of a corner
         # by less than its tolerance counts as contact there, so it must here too
-        dist = grid._ray_xy(qx, qy, wx / sp, wy / sp, need + 0.5 * grid.resolution, _SIM_GROWTH)
+        dist = grid.ray_distance_xy(qx, qy, wx / sp, wy / sp, need + 0.5 * grid.resolution, PATH_GROWTH_CELLS)
         return dist > need
 
     def _override(self, px, py, vx, vy, ax, ay):
@@ -722,10 +690,10 @@ class MixedController:
         lat = math.hypot(lx, ly)
         if lat > 0.0:
             brake = min(math.sqrt(max(p.a_max * p.a_max - lat * lat, 0.0)), stop)
-            tx, ty = _clip(lx - brake * ex, ly - brake * ey, p.a_max)
+            tx, ty = clip_xy(lx - brake * ex, ly - brake * ey, p.a_max)
             if self._safe(px, py, vx, vy, tx, ty):
                 return tx, ty, 'turn_brake'
-        bx, by = _clip(-stop * ex, -stop * ey, p.a_max)
+        bx, by = clip_xy(-stop * ex, -stop * ey, p.a_max)
         return bx, by, 'brake'
 
 

@@ -1,11 +1,16 @@
 """Exact swept collision on a grid of blocked cells (ROS-free core of robot_sim).
 
-Geometry conventions (docs/CORES.md): grids are indexed ``[row, col]`` with row 0 at the bottom; cell
-``(r, c)`` covers ``x in [ox + c*res, ox + (c+1)*res)``, ``y in [oy + r*res, oy + (r+1)*res)``. Everything
-outside the map counts as blocked (the map border is a wall).
+Frames and units
+----------------
+Every method takes positions in the **map frame**, in metres, velocities in m/s, accelerations in m/s^2
+and durations in seconds; the grid's own unit, the cell, appears only in the tolerances
+(``EPS_CELLS``, ``PATH_TOL_CELLS``, the ``growth`` arguments). Grids are indexed ``[row, col]`` with row
+0 at the bottom (docs/CORES.md); cell ``(r, c)`` covers ``x in [ox + c*res, ox + (c+1)*res)``,
+``y in [oy + r*res, oy + (r+1)*res)``, ``(ox, oy)`` the origin. Everything outside the map counts as
+blocked (the map border is a wall).
 
-Collision semantics
--------------------
+What a hit means
+----------------
 Blocked cells are treated as **closed** squares: a segment that runs exactly along the border of a blocked
 cell, or only touches one of its corners, hits it. Touching a wall is a crash. To be robust to rounding,
 every test grows the squares by ``EPS_CELLS`` of a cell (1e-9), so results near a border are conservative
@@ -22,25 +27,43 @@ operations.
 
 ``path_hits`` splits the parabola of one step into ``n`` chords of equal duration ``h`` with
 ``|a| h^2 / 8 <= PATH_TOL_CELLS * res`` (the sagitta: the largest distance between the curve and the
-chord at the same time). Each chord is then traversed exactly against squares grown by that tolerance,
-so a curve that touches a blocked cell is always reported (never a missed crash); a reported crash can be
-at most ``PATH_TOL_CELLS`` (1e-3) of a cell away from the true parabola.
+chord at the same time). Each chord is then traversed exactly against squares grown by that tolerance
+(``PATH_GROWTH_CELLS`` in all), so a curve that touches a blocked cell is always reported (never a missed
+crash); a reported crash can be at most ``PATH_TOL_CELLS`` (1e-3) of a cell away from the true parabola.
 
-``CollisionGrid.ray_distance`` (free distance along a ray, the same column sweep visited in travel order)
-is what ``mixing_policy.controller`` uses for its braking governor, so both packages share one geometry.
+``ray_distance`` (free distance along a ray: the same column sweep, visited in travel order) is what
+``mixing_policy.controller`` uses for its braking governor and safety filter, so the simulator and the
+controller share one geometry.
+
+Checked and fast forms
+----------------------
+``point_blocked``, ``in_contact``, ``segment_hits``, ``path_hits`` and ``ray_distance`` take array-likes
+and refuse bad input with a ValueError. ``path_hits_xy``, ``ray_hit_xy`` and ``ray_distance_xy`` are the
+same tests on plain, finite Python floats with no checks, for the per-step loops of the simulator and the
+controller; on the same numbers both forms give the same answer.
 """
 
 from __future__ import annotations
 
 import math
 import numbers
+from operator import attrgetter
 
 import numpy as np
 
 __all__ = [
     'EPS_CELLS',
     'PATH_TOL_CELLS',
+    'PATH_GROWTH_CELLS',
+    'NO_HIT',
+    'FACE_X',
+    'FACE_Y',
     'CollisionGrid',
+    'as_vec2',
+    'finite_vec2',
+    'finite_xy',
+    'parabola_bbox',
+    'parabola_chords',
 ]
 
 EPS_CELLS = 1e-9
@@ -48,6 +71,16 @@ EPS_CELLS = 1e-9
 
 PATH_TOL_CELLS = 1e-3
 """Largest allowed distance (in cells) between one step's parabola and the chords that replace it."""
+
+PATH_GROWTH_CELLS = PATH_TOL_CELLS + EPS_CELLS
+"""Growth of blocked squares (in cells) in the swept-path test :meth:`CollisionGrid.path_hits`."""
+
+NO_HIT = -1
+"""Face code of :meth:`CollisionGrid.ray_hit_xy`: no blocked cell within the distance asked."""
+FACE_X = 0
+"""Face code: the ray meets a face normal to x (the left or right side of a cell, or the map's)."""
+FACE_Y = 1
+"""Face code: the ray meets a face normal to y (the bottom or top side of a cell, or the map's)."""
 
 
 def _check_real(owner, name, value, ok, allowed):
@@ -57,8 +90,8 @@ def _check_real(owner, name, value, ok, allowed):
         raise ValueError(f'{owner}.{name} = {value!r} is out of range; allowed: {allowed}')
 
 
-def _as_vec2(x, name):
-    """``x`` as a new float64 array of shape (2,), or a ValueError naming ``name``."""
+def as_vec2(x, name):
+    """``x`` as a new float64 array of shape (2,), or a one-line ValueError naming ``name``."""
     try:
         a = np.array(x, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -68,15 +101,93 @@ def _as_vec2(x, name):
     return a
 
 
-def _finite_vec2(x, name):
-    a = _as_vec2(x, name)
+def finite_vec2(x, name):
+    """:func:`as_vec2`, refusing NaN and infinity too."""
+    a = as_vec2(x, name)
     if not (math.isfinite(a[0]) and math.isfinite(a[1])):
         raise ValueError(f'{name} = {a.tolist()} is not finite')
     return a
 
 
+def finite_xy(x, name):
+    """:func:`finite_vec2` as two Python floats ``(x, y)``: the arguments of the fast ``_xy`` forms.
+
+    >>> finite_xy([1, 2.5], 'pos')
+    (1.0, 2.5)
+    """
+    a = finite_vec2(x, name)
+    return float(a[0]), float(a[1])
+
+
+def parabola_bbox(px, py, vx, vy, ax, ay, dt, qx, qy):
+    """Exact bounding box ``(xmin, xmax, ymin, ymax)`` (m) of one constant-acceleration step.
+
+    The curve is ``p + v t + a t^2 / 2`` for ``t in [0, dt]``, from ``(px, py)`` to its end ``(qx, qy)``
+    (as the caller's integrator computed it); the turning points inside the step are included.
+
+    >>> parabola_bbox(0.0, 0.0, 1.0, 0.0, -2.0, 0.0, 1.0, 0.0, 0.0)
+    (0.0, 0.25, 0.0, 0.0)
+    """
+    return _axis_range(px, vx, ax, dt, qx) + _axis_range(py, vy, ay, dt, qy)
+
+
+def _axis_range(p, v, a, dt, q):
+    """``(min, max)`` of one coordinate ``p + v t + a t^2 / 2`` over ``t in [0, dt]``, ending at ``q``."""
+    lo, hi = (p, q) if p <= q else (q, p)
+    if a != 0.0:
+        t = -v / a
+        if 0.0 < t < dt:       # the turning point lies inside the step
+            x = p + v * t + 0.5 * a * t * t
+            lo = min(lo, x)
+            hi = max(hi, x)
+    return lo, hi
+
+
+def parabola_chords(px, py, vx, vy, ax, ay, dt, qx, qy, n):
+    """The ends (m) of the ``n`` chords of equal duration that replace one step's parabola.
+
+    Yields ``p + v t + a t^2 / 2`` at ``t = i dt / n`` for ``i = 1 .. n - 1``, then ``(qx, qy)`` itself,
+    so the last chord ends exactly where the step does. The first chord starts at ``(px, py)``.
+
+    >>> list(parabola_chords(0.0, 0.0, 1.0, 0.0, 0.0, 2.0, 1.0, 1.0, 1.0, 2))
+    [(0.5, 0.25), (1.0, 1.0)]
+    """
+    h = dt / n
+    for i in range(1, n):
+        t = i * h
+        yield px + vx * t + 0.5 * ax * t * t, py + vy * t + 0.5 * ay * t * t
+    yield qx, qy
+
+
+def _column_span(c, u0, dx, g, smax):
+    """Arc lengths ``(sa, sb)`` (cells) where the line ``u0 + s dx`` (``dx != 0``) lies in column ``c``
+    grown by ``g``, clipped to ``[0, smax]``; the column is missed where ``sa > sb``."""
+    sa = (c - g - u0) / dx
+    sb = (c + 1.0 + g - u0) / dx
+    if sa > sb:
+        sa, sb = sb, sa
+    if sa < 0.0:
+        sa = 0.0
+    if sb > smax:
+        sb = smax
+    return sa, sb
+
+
+def _row_span(w0, dy, sa, sb, wmin, wmax, pad, g):
+    """Rows ``(ra, rb)`` whose squares grown by ``g`` the line ``w0 + s dy`` meets for ``s in [sa, sb]``:
+    its y range clamped to ``[wmin, wmax]`` (the segment's own) and padded by ``pad`` (the rounding of
+    ``s dy``)."""
+    wa = w0 + sa * dy
+    wb = w0 + sb * dy
+    if wa > wb:
+        wa, wb = wb, wa
+    wa = max(wa, wmin) - pad
+    wb = min(wb, wmax) + pad
+    return math.ceil(wa - 1.0 - g), math.floor(wb + g)
+
+
 class CollisionGrid:
-    """Blocked cells of a configuration-space grid, with exact swept-path tests.
+    """Blocked cells of a configuration-space grid, with exact swept-path tests (see the module notes).
 
     Parameters
     ----------
@@ -85,13 +196,16 @@ class CollisionGrid:
     resolution : float
         Cell side in metres, ``> 0``.
     origin : (float, float)
-        World (x, y) of the lower-left corner of cell (0, 0).
+        Map-frame (x, y) in metres of the lower-left corner of cell (0, 0).
 
     Examples
     --------
     >>> g = CollisionGrid([[False, False, True]], 1.0, (0.0, 0.0))
     >>> g.segment_hits([0.5, 0.5], [1.5, 0.5]), g.segment_hits([0.5, 0.5], [2.0, 0.5])
     (False, True)
+    >>> dist, face = g.ray_hit_xy(0.5, 0.5, 1.0, 0.0, 10.0)   # the blocked cell's left side, at x = 2
+    >>> round(dist, 6), face == FACE_X
+    (1.5, True)
     """
 
     def __init__(self, blocked, resolution, origin):
@@ -101,13 +215,13 @@ class CollisionGrid:
         if b.dtype != np.bool_:
             raise ValueError(f'blocked must be a bool array, got dtype {b.dtype}')
         _check_real('CollisionGrid', 'resolution', resolution, lambda v: v > 0, 'resolution > 0')
-        o = _finite_vec2(origin, 'origin')
+        ox, oy = finite_xy(origin, 'origin')
         self._blocked = np.array(b, dtype=np.bool_, copy=True)
         self._blocked.setflags(write=False)
         self._rows, self._cols = self._blocked.shape
         self._res = float(resolution)
         self._inv_res = 1.0 / self._res
-        self._ox, self._oy = float(o[0]), float(o[1])
+        self._ox, self._oy = ox, oy
         counts = self._blocked.astype(np.int64)
         # colcum[r, c]: blocked cells among rows [0, r) of column c.
         self._colcum = np.zeros((self._rows + 1, self._cols), dtype=np.int64)
@@ -116,39 +230,27 @@ class CollisionGrid:
         self._sat = np.zeros((self._rows + 1, self._cols + 1), dtype=np.int64)
         np.cumsum(self._colcum[1:], axis=1, out=self._sat[1:, 1:])
 
-    # ----------------------------------------------------------------- properties
-    @property
-    def blocked(self):
-        """Read-only bool array (rows, cols)."""
-        return self._blocked
+    # ----------------------------------------------------------------- read-only views
+    blocked = property(attrgetter('_blocked'), doc='Read-only bool array (rows, cols).')
+    resolution = property(attrgetter('_res'), doc='Cell side (m).')
+    origin = property(lambda self: (self._ox, self._oy), doc='Map-frame (x, y) (m) of the corner of cell (0, 0).')
+    shape = property(lambda self: (self._rows, self._cols), doc='(rows, cols).')
 
-    @property
-    def resolution(self):
-        return self._res
-
-    @property
-    def origin(self):
-        return (self._ox, self._oy)
-
-    @property
-    def shape(self):
-        return (self._rows, self._cols)
-
-    # ----------------------------------------------------------------- public tests
+    # ----------------------------------------------------------------- checked tests
     def point_blocked(self, p):
         """True if ``p`` lies in (or on the border of) a blocked cell, or off the map."""
-        q = _finite_vec2(p, 'p')
-        u = (float(q[0]) - self._ox) * self._inv_res
-        w = (float(q[1]) - self._oy) * self._inv_res
+        x, y = finite_xy(p, 'p')
+        u = (x - self._ox) * self._inv_res
+        w = (y - self._oy) * self._inv_res
         return self._box_touch(u, u, w, w, EPS_CELLS) != 0
 
     def in_contact(self, p):
         """True if a step from ``p`` is a crash whatever its command: the contact test of :meth:`path_hits`.
 
         :meth:`path_hits` (and so :meth:`PointMassSim.step`) tests against blocked squares grown by
-        ``PATH_TOL_CELLS + EPS_CELLS``; the first point of every step is ``p`` itself, so a point within
-        that tolerance of a blocked cell (or of the map's edge) crashes at the first step from it, at rest
-        or not. This is the test a start position must pass; :meth:`point_blocked` (what
+        ``PATH_GROWTH_CELLS``; the first point of every step is ``p`` itself, so a point within that
+        tolerance of a blocked cell (or of the map's edge) crashes at the first step from it, at rest or
+        not. This is the test a start position must pass; :meth:`point_blocked` (what
         :meth:`PointMassSim.reset` refuses) only grows the squares by ``EPS_CELLS``.
 
         Examples
@@ -157,56 +259,163 @@ class CollisionGrid:
         >>> g.in_contact([0.5, 0.5]), g.in_contact([1.0 - 1e-6, 0.5]), g.point_blocked([1.0 - 1e-6, 0.5])
         (False, True, False)
         """
-        q = _finite_vec2(p, 'p')
-        u = (float(q[0]) - self._ox) * self._inv_res
-        w = (float(q[1]) - self._oy) * self._inv_res
-        return self._box_touch(u, u, w, w, PATH_TOL_CELLS + EPS_CELLS) != 0
+        x, y = finite_xy(p, 'p')
+        u = (x - self._ox) * self._inv_res
+        w = (y - self._oy) * self._inv_res
+        return self._box_touch(u, u, w, w, PATH_GROWTH_CELLS) != 0
 
     def segment_hits(self, p0, p1):
-        """True if the closed segment ``p0 -> p1`` touches any blocked cell or leaves the map.
+        """True if the closed segment ``p0 -> p1`` (m) touches any blocked cell or leaves the map.
 
         Exact supercover traversal (see the module notes): borders and corners count as contact.
         """
-        a = _finite_vec2(p0, 'p0')
-        b = _finite_vec2(p1, 'p1')
+        x0, y0 = finite_xy(p0, 'p0')
+        x1, y1 = finite_xy(p1, 'p1')
         r = self._inv_res
-        return self._seg_hits(
-            (float(a[0]) - self._ox) * r, (float(a[1]) - self._oy) * r,
-            (float(b[0]) - self._ox) * r, (float(b[1]) - self._oy) * r, EPS_CELLS)
+        return self._seg_hits((x0 - self._ox) * r, (y0 - self._oy) * r,
+                              (x1 - self._ox) * r, (y1 - self._oy) * r, EPS_CELLS)
 
     def path_hits(self, pos, vel, acc, dt):
         """True if the parabola of one constant-acceleration step touches a blocked cell.
 
-        The curve ``p + v t + a t^2 / 2``, ``t in [0, dt]``, is replaced by chords that stay within
-        ``PATH_TOL_CELLS`` of a cell of it, each tested exactly against cells grown by that tolerance:
-        never misses a contact, and reports one at most 1e-3 cell early.
+        The curve ``p + v t + a t^2 / 2``, ``t in [0, dt]`` (``pos`` in m, ``vel`` in m/s, ``acc`` in m/s^2,
+        ``dt >= 0`` in s), is replaced by chords that stay within ``PATH_TOL_CELLS`` of a cell of it, each
+        tested exactly against cells grown by ``PATH_GROWTH_CELLS``: never misses a contact, and reports
+        one at most 1e-3 cell early. The checked form of :meth:`path_hits_xy`.
         """
-        p = _finite_vec2(pos, 'pos')
-        v = _finite_vec2(vel, 'vel')
-        a = _finite_vec2(acc, 'acc')
+        px, py = finite_xy(pos, 'pos')
+        vx, vy = finite_xy(vel, 'vel')
+        ax, ay = finite_xy(acc, 'acc')
         _check_real('path_hits', 'dt', dt, lambda x: x >= 0, 'dt >= 0')
-        return self._path_hits_xy(float(p[0]), float(p[1]), float(v[0]), float(v[1]),
-                                  float(a[0]), float(a[1]), float(dt))
+        return self.path_hits_xy(px, py, vx, vy, ax, ay, float(dt))
 
     def ray_distance(self, p, direction, max_dist):
-        """Distance from ``p`` along ``direction`` to the first blocked (closed) cell, capped at ``max_dist``.
+        """Distance (m) from ``p`` along ``direction`` to the first blocked (closed) cell, capped at ``max_dist``.
 
         Parameters
         ----------
         p : array_like, shape (2,)
-            Start point; 0 is returned if it is blocked or off the map.
+            Start point (m); 0 is returned if it is blocked or off the map.
         direction : array_like, shape (2,)
             Non-zero direction (normalised here).
         max_dist : float
             Cap in metres, ``>= 0``.
         """
-        q = _finite_vec2(p, 'p')
-        d = _finite_vec2(direction, 'direction')
-        n = math.hypot(d[0], d[1])
+        px, py = finite_xy(p, 'p')
+        dx, dy = finite_xy(direction, 'direction')
+        n = math.hypot(dx, dy)
         if n == 0.0:
             raise ValueError('direction must be non-zero')
         _check_real('ray_distance', 'max_dist', max_dist, lambda x: x >= 0, 'max_dist >= 0')
-        return self._ray_xy(float(q[0]), float(q[1]), float(d[0]) / n, float(d[1]) / n, float(max_dist))
+        return self.ray_distance_xy(px, py, dx / n, dy / n, float(max_dist))
+
+    # ----------------------------------------------------------------- fast forms (floats, no checks)
+    def ray_distance_xy(self, px, py, dx, dy, max_dist, growth=EPS_CELLS):
+        """Distance (m) along the unit ``(dx, dy)`` from ``(px, py)`` (m) to the first blocked cell grown by
+        ``growth`` cells (or the map's edge), capped at ``max_dist`` (m, returned when nothing is nearer).
+
+        ``growth=PATH_GROWTH_CELLS`` gives the geometry :meth:`path_hits` tests against, so that a
+        straight path shorter than the returned distance is certain to pass that test.
+        """
+        return self.ray_hit_xy(px, py, dx, dy, max_dist, growth)[0]
+
+    def ray_hit_xy(self, px, py, dx, dy, max_dist, growth=EPS_CELLS):
+        """:meth:`ray_distance_xy` and the face the ray meets there: ``(distance, face)``.
+
+        ``face`` is ``FACE_X`` (a face normal to x), ``FACE_Y`` (normal to y) or ``NO_HIT`` (nothing
+        within ``max_dist``; the distance is then ``max_dist``). Where the ray meets a corner, ``FACE_X``.
+        """
+        g = growth
+        inv = self._inv_res
+        u0 = (px - self._ox) * inv
+        w0 = (py - self._oy) * inv
+        smax = max_dist * inv
+        u1 = u0 + smax * dx
+        w1 = w0 + smax * dy
+        umin, umax = (u0, u1) if u0 <= u1 else (u1, u0)
+        wmin, wmax = (w0, w1) if w0 <= w1 else (w1, w0)
+        if self._box_touch(umin, umax, wmin, wmax, g) == 0:
+            return max_dist, NO_HIT
+        c0 = math.ceil(umin - 1.0 - g)
+        c1 = math.floor(umax + g)
+        cols_iter = range(c0, c1 + 1) if dx >= 0.0 else range(c1, c0 - 1, -1)
+        rows, cols = self._rows, self._cols
+        cc = self._colcum
+        blk = self._blocked
+        pad = 4e-16 * (abs(w0) + smax + 1.0)
+        best = math.inf
+        face = NO_HIT
+        for c in cols_iter:
+            if dx != 0.0:
+                sa, sb = _column_span(c, u0, dx, g, smax)
+                if sa > sb:
+                    continue
+            else:
+                sa, sb = 0.0, smax
+            if sa >= best:
+                break  # columns are visited in travel order: nothing later can come first
+            if c < 0 or c >= cols:
+                best = sa
+                face = FACE_X
+                break
+            ra, rb = _row_span(w0, dy, sa, sb, wmin, wmax, pad, g)
+            if ra >= 0 and rb < rows and cc.item(rb + 1, c) - cc.item(ra, c) == 0:
+                continue
+            rows_iter = range(ra, rb + 1) if dy >= 0.0 else range(rb, ra - 1, -1)
+            for r in rows_iter:
+                if r < 0 or r >= rows or blk.item(r, c):
+                    if dy > 0.0:
+                        sr = (r - g - w0) / dy
+                    elif dy < 0.0:
+                        sr = (r + 1.0 + g - w0) / dy
+                    else:
+                        sr = 0.0
+                    s_hit = max(sa, sr, 0.0)
+                    if s_hit < best:
+                        best = s_hit
+                        face = FACE_X if sa >= sr else FACE_Y
+                    break
+        if best == math.inf or best * self._res >= max_dist:
+            return max_dist, NO_HIT
+        return best * self._res, face
+
+    def chord_count(self, a_norm, dt):
+        """Chords of equal duration that keep one step within ``PATH_TOL_CELLS`` of its parabola
+        (sagitta ``a_norm h^2 / 8``): ``a_norm`` the acceleration's norm (m/s^2), ``dt`` the step (s)."""
+        if a_norm == 0.0 or dt == 0.0:
+            return 1
+        tol = PATH_TOL_CELLS * self._res
+        return max(1, math.ceil(dt * math.sqrt(a_norm / (8.0 * tol))))
+
+    def path_hits_xy(self, px, py, vx, vy, ax, ay, dt, qx=None, qy=None):
+        """:meth:`path_hits` on floats: the step from ``(px, py)`` (m) with velocity ``(vx, vy)`` (m/s) and
+        acceleration ``(ax, ay)`` (m/s^2) held for ``dt`` (s) to ``(qx, qy)`` (m).
+
+        Pass the end point the caller's integrator computed (:func:`robot_sim.dynamics.integrate_xy`), so
+        that the swept path ends exactly where the state goes; left out, it is the chords' own formula at
+        ``t = dt``.
+        """
+        if qx is None:
+            qx = px + vx * dt + 0.5 * ax * dt * dt
+            qy = py + vy * dt + 0.5 * ay * dt * dt
+        inv = self._inv_res
+        ox, oy = self._ox, self._oy
+        xmin, xmax, ymin, ymax = parabola_bbox(px, py, vx, vy, ax, ay, dt, qx, qy)
+        g = PATH_GROWTH_CELLS
+        n_box = self._box_touch((xmin - ox) * inv, (xmax - ox) * inv, (ymin - oy) * inv,
+                                (ymax - oy) * inv, g)
+        if n_box == 0:
+            return False
+        u_prev = (px - ox) * inv
+        w_prev = (py - oy) * inv
+        n = self.chord_count(math.hypot(ax, ay), dt)
+        for x, y in parabola_chords(px, py, vx, vy, ax, ay, dt, qx, qy, n):
+            u = (x - ox) * inv
+            w = (y - oy) * inv
+            if self._seg_hits(u_prev, w_prev, u, w, g):
+                return True
+            u_prev, w_prev = u, w
+        return False
 
     # ----------------------------------------------------------------- kernels (grid units)
     def _box_touch(self, umin, umax, wmin, wmax, g):
@@ -248,168 +457,20 @@ class CollisionGrid:
         dy = dw / length
         rows, cols = self._rows, self._cols
         cc = self._colcum
+        pad = 4e-16 * (abs(w0) + length + 1.0)   # the rounding of s * dy
         for c in range(c0, c1 + 1):
             if c < 0 or c >= cols:
                 return True  # the segment spans this column's x range, which lies off the map
-            # Parameter interval (arc length in cells) inside the grown column, clipped to the segment.
             if dx != 0.0:
-                sa = (c - g - u0) / dx
-                sb = (c + 1.0 + g - u0) / dx
-                if sa > sb:
-                    sa, sb = sb, sa
-                if sa < 0.0:
-                    sa = 0.0
-                if sb > length:
-                    sb = length
+                # parameter interval (arc length in cells) inside the grown column, clipped to the segment
+                sa, sb = _column_span(c, u0, dx, g, length)
                 if sa > sb:
                     continue
-                wa = w0 + sa * dy
-                wb = w0 + sb * dy
-                if wa > wb:
-                    wa, wb = wb, wa
-                # clamp to the segment's own range, then pad by the rounding of s * dy
-                pad = 4e-16 * (abs(w0) + length + 1.0)
-                wa = max(wa, wmin) - pad
-                wb = min(wb, wmax) + pad
+                ra, rb = _row_span(w0, dy, sa, sb, wmin, wmax, pad, g)
             else:
-                wa, wb = wmin, wmax
-            ra = math.ceil(wa - 1.0 - g)
-            rb = math.floor(wb + g)
+                ra, rb = r0, r1   # a vertical segment spans its own rows
             if ra < 0 or rb >= rows:
                 return True
             if cc.item(rb + 1, c) - cc.item(ra, c) > 0:
                 return True
-        return False
-
-    def _ray_xy(self, px, py, dx, dy, max_dist, g=EPS_CELLS):
-        """Distance (m) along the unit (dx, dy) from (px, py) to the first blocked cell grown by g cells.
-
-        ``g = PATH_TOL_CELLS + EPS_CELLS`` gives the geometry :meth:`path_hits` tests against, so that a
-        straight path shorter than the returned distance is certain to pass that test.
-        """
-        return self._ray_hit(px, py, dx, dy, max_dist, g)[0]
-
-    def _ray_hit(self, px, py, dx, dy, max_dist, g=EPS_CELLS):
-        """Like :meth:`_ray_xy`, and which face the ray hits: 0 = a vertical face (normal along x),
-        1 = a horizontal face (normal along y), -1 = nothing within ``max_dist``."""
-        inv = self._inv_res
-        u0 = (px - self._ox) * inv
-        w0 = (py - self._oy) * inv
-        smax = max_dist * inv
-        u1 = u0 + smax * dx
-        w1 = w0 + smax * dy
-        umin, umax = (u0, u1) if u0 <= u1 else (u1, u0)
-        wmin, wmax = (w0, w1) if w0 <= w1 else (w1, w0)
-        if self._box_touch(umin, umax, wmin, wmax, g) == 0:
-            return max_dist, -1
-        c0 = math.ceil(umin - 1.0 - g)
-        c1 = math.floor(umax + g)
-        cols_iter = range(c0, c1 + 1) if dx >= 0.0 else range(c1, c0 - 1, -1)
-        rows, cols = self._rows, self._cols
-        cc = self._colcum
-        blk = self._blocked
-        best = math.inf
-        face = -1
-        for c in cols_iter:
-            if dx != 0.0:
-                sa = (c - g - u0) / dx
-                sb = (c + 1.0 + g - u0) / dx
-                if sa > sb:
-                    sa, sb = sb, sa
-                if sa < 0.0:
-                    sa = 0.0
-                if sb > smax:
-                    sb = smax
-                if sa > sb:
-                    continue
-            else:
-                sa, sb = 0.0, smax
-            if sa >= best:
-                break  # columns are visited in travel order: nothing later can come first
-            if c < 0 or c >= cols:
-                best = sa
-                face = 0
-                break
-            wa = w0 + sa * dy
-            wb = w0 + sb * dy
-            pad = 4e-16 * (abs(w0) + smax + 1.0)
-            if wa > wb:
-                wa, wb = wb, wa
-            wa -= pad
-            wb += pad
-            ra = math.ceil(wa - 1.0 - g)
-            rb = math.floor(wb + g)
-            if ra >= 0 and rb < rows and cc.item(rb + 1, c) - cc.item(ra, c) == 0:
-                continue
-            rows_iter = range(ra, rb + 1) if dy >= 0.0 else range(rb, ra - 1, -1)
-            for r in rows_iter:
-                if r < 0 or r >= rows or blk.item(r, c):
-                    if dy > 0.0:
-                        sr = (r - g - w0) / dy
-                    elif dy < 0.0:
-                        sr = (r + 1.0 + g - w0) / dy
-                    else:
-                        sr = 0.0
-                    s_hit = max(sa, sr, 0.0)
-                    if s_hit < best:
-                        best = s_hit
-                        face = 0 if sa >= sr else 1
-                    break
-        if best == math.inf or best * self._res >= max_dist:
-            return max_dist, -1
-        return best * self._res, face
-
-    def _chord_count(self, a_norm, dt):
-        """Chords needed so that each stays within PATH_TOL_CELLS of the parabola (sagitta a h^2 / 8)."""
-        if a_norm == 0.0 or dt == 0.0:
-            return 1
-        tol = PATH_TOL_CELLS * self._res
-        return max(1, math.ceil(dt * math.sqrt(a_norm / (8.0 * tol))))
-
-    def _path_bbox(self, px, py, vx, vy, ax, ay, dt, qx, qy):
-        """Exact bounding box of the parabola from (px, py) to (qx, qy)."""
-        xmin, xmax = (px, qx) if px <= qx else (qx, px)
-        ymin, ymax = (py, qy) if py <= qy else (qy, py)
-        if ax != 0.0:
-            t = -vx / ax
-            if 0.0 < t < dt:
-                x = px + vx * t + 0.5 * ax * t * t
-                xmin = min(xmin, x)
-                xmax = max(xmax, x)
-        if ay != 0.0:
-            t = -vy / ay
-            if 0.0 < t < dt:
-                y = py + vy * t + 0.5 * ay * t * t
-                ymin = min(ymin, y)
-                ymax = max(ymax, y)
-        return xmin, xmax, ymin, ymax
-
-    def _path_hits_xy(self, px, py, vx, vy, ax, ay, dt, qx=None, qy=None):
-        if qx is None:
-            qx = px + vx * dt + 0.5 * ax * dt * dt
-            qy = py + vy * dt + 0.5 * ay * dt * dt
-        inv = self._inv_res
-        ox, oy = self._ox, self._oy
-        xmin, xmax, ymin, ymax = self._path_bbox(px, py, vx, vy, ax, ay, dt, qx, qy)
-        g = PATH_TOL_CELLS + EPS_CELLS
-        n_box = self._box_touch((xmin - ox) * inv, (xmax - ox) * inv, (ymin - oy) * inv,
-                                (ymax - oy) * inv, g)
-        if n_box == 0:
-            return False
-        n = self._chord_count(math.hypot(ax, ay), dt)
-        h = dt / n
-        u_prev = (px - ox) * inv
-        w_prev = (py - oy) * inv
-        for i in range(1, n + 1):
-            if i == n:
-                x, y = qx, qy
-            else:
-                t = i * h
-                x = px + vx * t + 0.5 * ax * t * t
-                y = py + vy * t + 0.5 * ay * t * t
-            u = (x - ox) * inv
-            w = (y - oy) * inv
-            if self._seg_hits(u_prev, w_prev, u, w, g):
-                return True
-            u_prev, w_prev = u, w
         return False

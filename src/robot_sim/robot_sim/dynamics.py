@@ -14,17 +14,20 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass
+from operator import attrgetter
 
 import numpy as np
 
-from .collision import CollisionGrid, _as_vec2, _check_real, _finite_vec2
+from .collision import CollisionGrid, _check_real, as_vec2, finite_xy, parabola_bbox, parabola_chords
 
 __all__ = [
     'SimParams',
     'StepResult',
     'PointMassSim',
     'clip_accel',
+    'clip_xy',
     'integrate',
+    'integrate_xy',
     'max_start_speed',
 ]
 
@@ -83,12 +86,15 @@ class SimParams:
                              'allowed: integer >= 1')
 
 
-
 _CLIP_SHRINK = 1.0 - 2.0 ** -50
 
 
-def _clip_xy(ax, ay, a_max):
-    """Norm-clip (ax, ay) to a_max; the result's norm never exceeds a_max, not even by one ulp."""
+def clip_xy(ax, ay, a_max):
+    """:func:`clip_accel` on floats, with no checks: ``(ax, ay)`` (m/s^2) norm-clipped to ``a_max`` > 0.
+
+    The simulator clips every command with it and the controller clips its own with it too, so both
+    sides agree to the bit; the result's norm never exceeds ``a_max``, not even by one ulp.
+    """
     n = math.hypot(ax, ay)
     cap = a_max * _CLIP_SHRINK
     if n <= cap:
@@ -129,11 +135,18 @@ def clip_accel(a, a_max):
     array([0.3, 0. ])
     """
     _check_real('clip_accel', 'a_max', a_max, lambda v: v > 0, 'a_max > 0')
-    v = _as_vec2(a, 'acceleration')
-    if not (math.isfinite(v[0]) and math.isfinite(v[1])):
-        raise ValueError(f'acceleration {v.tolist()} is not finite (NaN/inf commands are refused)')
-    ax, ay = _clip_xy(float(v[0]), float(v[1]), float(a_max))
+    ax, ay = clip_xy(*_command_xy(a), float(a_max))
     return np.array([ax, ay], dtype=np.float64)
+
+
+def _command_xy(acc):
+    """A commanded acceleration as two finite floats; NaN or infinity is a bug upstream and refused."""
+    a = as_vec2(acc, 'acceleration')
+    ax = float(a[0])
+    ay = float(a[1])
+    if not (math.isfinite(ax) and math.isfinite(ay)):
+        raise ValueError(f'acceleration {[ax, ay]} is not finite (NaN/inf commands are refused)')
+    return ax, ay
 
 
 def integrate(pos, vel, acc, dt):
@@ -159,11 +172,22 @@ def integrate(pos, vel, acc, dt):
     >>> p.tolist(), v.tolist()
     ([0.5, 0.25], [1.0, 1.0])
     """
-    p = _as_vec2(pos, 'pos')
-    v = _as_vec2(vel, 'vel')
-    a = _as_vec2(acc, 'acc')
-    dt = float(dt)
-    return p + v * dt + a * (0.5 * dt * dt), v + a * dt
+    px, py = as_vec2(pos, 'pos')
+    vx, vy = as_vec2(vel, 'vel')
+    ax, ay = as_vec2(acc, 'acc')
+    qx, qy, wx, wy = integrate_xy(float(px), float(py), float(vx), float(vy), float(ax), float(ay), float(dt))
+    return np.array([qx, qy]), np.array([wx, wy])
+
+
+def integrate_xy(px, py, vx, vy, ax, ay, dt):
+    """:func:`integrate` on floats: the position (m) and velocity (m/s) ``(qx, qy, wx, wy)`` after ``dt``
+    seconds of the acceleration ``(ax, ay)`` from ``(px, py)`` at ``(vx, vy)``.
+
+    The one formula of a step: the simulator advances its state with it and the controller's safety
+    filter predicts the next state with it, so the prediction is the state the sim will be in.
+    """
+    h = 0.5 * dt * dt
+    return px + vx * dt + ax * h, py + vy * dt + ay * h, vx + ax * dt, vy + ay * dt
 
 
 def max_start_speed(clearance_m, a_max, brake_fraction):
@@ -185,7 +209,6 @@ def max_start_speed(clearance_m, a_max, brake_fraction):
                 '0 < brake_fraction <= 1')
     _check_real('max_start_speed', 'clearance_m', clearance_m, lambda v: True, 'a finite number')
     return math.sqrt(2.0 * brake_fraction * a_max * max(float(clearance_m), 0.0))
-
 
 
 def _seg_point_dist2(ax, ay, bx, by, gx, gy):
@@ -269,55 +292,26 @@ class PointMassSim:
         if not isinstance(self._params, SimParams):
             raise ValueError(f'params must be a SimParams, got {type(self._params).__name__}')
         self._grid = CollisionGrid(blocked, resolution, origin)
-        g = _finite_vec2(goal_xy, 'goal_xy')
-        self._gx, self._gy = float(g[0]), float(g[1])
+        self._gx, self._gy = finite_xy(goal_xy, 'goal_xy')
         self._state = None  # (px, py, vx, vy) as Python floats
         self._steps = 0
         self._event = None
 
-    @property
-    def params(self):
-        return self._params
+    # read-only views
+    params = property(attrgetter('_params'), doc='The :class:`SimParams`.')
+    grid = property(attrgetter('_grid'), doc='The :class:`robot_sim.collision.CollisionGrid` the sim tests against.')
+    steps = property(attrgetter('_steps'), doc='Steps taken since the last reset.')
+    event = property(attrgetter('_event'), doc='The terminal event of the episode so far (None while it runs).')
+    done = property(lambda self: self._event is not None, doc='True once the episode has ended.')
+    t = property(lambda self: self._steps * self._params.dt, doc='Sim time since the last reset (s).')
+    goal_xy = property(lambda self: np.array([self._gx, self._gy]), doc='Centre of the goal disc (m), a new array.')
+    pos = property(lambda self: self._state_vec(0), doc='Position (m), a new array.')
+    vel = property(lambda self: self._state_vec(2), doc='Velocity (m/s), a new array.')
 
-    @property
-    def grid(self):
-        """The :class:`CollisionGrid` the sim tests against."""
-        return self._grid
-
-    @property
-    def goal_xy(self):
-        return np.array([self._gx, self._gy])
-
-    @property
-    def pos(self):
-        self._require_reset()
-        return np.array(self._state[:2], dtype=np.float64)
-
-    @property
-    def vel(self):
-        self._require_reset()
-        return np.array(self._state[2:], dtype=np.float64)
-
-    @property
-    def t(self):
-        return self._steps * self._params.dt
-
-    @property
-    def steps(self):
-        return self._steps
-
-    @property
-    def event(self):
-        """The terminal event of the episode so far (None while it runs)."""
-        return self._event
-
-    @property
-    def done(self):
-        return self._event is not None
-
-    def _require_reset(self):
+    def _state_vec(self, i):
         if self._state is None:
             raise RuntimeError('PointMassSim: call reset(pos, vel) before using the state')
+        return np.array(self._state[i:i + 2], dtype=np.float64)
 
     def reset(self, pos, vel=(0.0, 0.0)):
         """Start a new episode at ``pos`` with velocity ``vel`` (t = 0, steps = 0).
@@ -328,11 +322,11 @@ class PointMassSim:
             If ``pos`` or ``vel`` is not a finite 2-vector, or ``pos`` is in (or on the border of) a blocked
             cell or off the map.
         """
-        p = _finite_vec2(pos, 'pos')
-        v = _finite_vec2(vel, 'vel')
-        if self._grid.point_blocked(p):
-            raise ValueError(f'start position {p.tolist()} is blocked or off the map')
-        self._state = (float(p[0]), float(p[1]), float(v[0]), float(v[1]))
+        px, py = finite_xy(pos, 'pos')
+        vx, vy = finite_xy(vel, 'vel')
+        if self._grid.point_blocked((px, py)):
+            raise ValueError(f'start position {[px, py]} is blocked or off the map')
+        self._state = (px, py, vx, vy)
         self._steps = 0
         self._event = None
 
@@ -351,22 +345,12 @@ class PointMassSim:
         if self._event is not None:
             raise RuntimeError(f'PointMassSim: the episode ended with {self._event!r}; call reset()')
         prm = self._params
-        a = _as_vec2(acc, 'acceleration')
-        ax = float(a[0])
-        ay = float(a[1])
-        if not (math.isfinite(ax) and math.isfinite(ay)):
-            raise ValueError(f'acceleration {[ax, ay]} is not finite (NaN/inf commands are refused)')
-        ax, ay = _clip_xy(ax, ay, prm.a_max)
+        ax, ay = clip_xy(*_command_xy(acc), prm.a_max)
         dt = prm.dt
         px, py, vx, vy = self._state
-        h = 0.5 * dt * dt
-        qx = px + vx * dt + ax * h
-        qy = py + vy * dt + ay * h
-        wx = vx + ax * dt
-        wy = vy + ay * dt
-        grid = self._grid
+        qx, qy, wx, wy = integrate_xy(px, py, vx, vy, ax, ay, dt)
         event = None
-        if grid._path_hits_xy(px, py, vx, vy, ax, ay, dt, qx, qy):
+        if self._grid.path_hits_xy(px, py, vx, vy, ax, ay, dt, qx, qy):
             event = 'crash'
         elif self._path_enters_goal(px, py, vx, vy, ax, ay, dt, qx, qy):
             event = 'goal'
@@ -380,22 +364,15 @@ class PointMassSim:
     def _path_enters_goal(self, px, py, vx, vy, ax, ay, dt, qx, qy):
         gx, gy = self._gx, self._gy
         rad = self._params.goal_radius
-        xmin, xmax, ymin, ymax = self._grid._path_bbox(px, py, vx, vy, ax, ay, dt, qx, qy)
+        xmin, xmax, ymin, ymax = parabola_bbox(px, py, vx, vy, ax, ay, dt, qx, qy)
         ddx = max(xmin - gx, 0.0, gx - xmax)
         ddy = max(ymin - gy, 0.0, gy - ymax)
         r2 = rad * rad
         if ddx * ddx + ddy * ddy > r2:
             return False
-        n = self._grid._chord_count(math.hypot(ax, ay), dt)
-        step = dt / n
+        n = self._grid.chord_count(math.hypot(ax, ay), dt)
         x0, y0 = px, py
-        for i in range(1, n + 1):
-            if i == n:
-                x, y = qx, qy
-            else:
-                t = i * step
-                x = px + vx * t + 0.5 * ax * t * t
-                y = py + vy * t + 0.5 * ay * t * t
+        for x, y in parabola_chords(px, py, vx, vy, ax, ay, dt, qx, qy, n):   # the chords path_hits tests
             if _seg_point_dist2(x0, y0, x, y, gx, gy) <= r2:
                 return True
             x0, y0 = x, y
