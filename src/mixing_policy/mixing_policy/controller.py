@@ -71,9 +71,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from robot_sim.collision import _check_real as _check_real_of
+from hnav_ros.params import check_real, check_settings, setting, setting_of
 from robot_sim.collision import FACE_X, NO_HIT, PATH_GROWTH_CELLS, PATH_TOL_CELLS, CollisionGrid, finite_xy
-from robot_sim.dynamics import clip_xy, integrate_xy  # the sim's own clip and step: both agree to the bit
+from robot_sim.dynamics import SimParams, clip_xy, integrate_xy  # the sim's own clip and step: both agree
 
 __all__ = [
     'GOVERNOR_MODES',
@@ -95,28 +95,27 @@ ZERO_DIR = 1e-6
 """An interpolated direction shorter than this is noise (float32 unit vectors carry ~1e-7 error): zero."""
 
 
-def _check_real(name, value, ok, allowed):
-    _check_real_of('ControllerParams', name, value, ok, allowed)
-
-
 @dataclass(frozen=True)
 class ControllerParams:
     """Settings of :class:`MixedController` (SI units).
+
+    Each field's default and allowed values are written once, on the field (:func:`hnav_ros.params.setting`;
+    ``a_max`` and ``dt`` are the simulator's own, :class:`robot_sim.dynamics.SimParams`): the mixing_policy
+    node's parameter table takes them from there, so the node and this class refuse the same values.
 
     Parameters
     ----------
     v_max : float
         Speed cap in m/s; ``0`` (the default) means **no cap**, the paper's dynamics, where ``|a| <= a_max``
-        is the only constraint. ``v_max >= 0``, finite.
+        is the only constraint.
     a_max : float
-        Acceleration bound in m/s^2; must equal the simulator's. ``a_max > 0``.
+        Acceleration bound in m/s^2; must equal the simulator's.
     kp : float
-        PD gain on the velocity error in 1/s: ``a = kp (v_ref - v)`` before clipping. ``kp > 0``.
+        PD gain on the velocity error in 1/s: ``a = kp (v_ref - v)`` before clipping.
     brake_fraction : float
         Fraction of ``a_max`` the governor plans to brake with (the rest is steering authority).
-        ``0 < brake_fraction <= 1``.
     margin : float
-        Distance in metres the governor keeps from the first non-free cell. ``margin >= 0``.
+        Distance in metres the governor keeps from the first non-free cell.
     governor : str
         Speed envelope of the reference: ``'streamline'`` (the default: braking and cornering along the
         streamline the mixed field will take, then the directional slide at walls), ``'directional'``
@@ -124,16 +123,16 @@ class ControllerParams:
         calibration prototype) or ``'off'`` (``v_max``; needs a cap).
     lat_fraction : float
         Streamline envelope: the lateral acceleration ``|v|^2 kappa`` it plans for in a turn of curvature
-        ``kappa``, as a fraction of ``a_max``. ``0 < lat_fraction <= 1``.
+        ``kappa``, as a fraction of ``a_max``.
     lookahead_points : int
         Streamline envelope: most samples of the streamline integrated ahead (the step grows with the
-        braking distance, never below half a cell). ``4 <= lookahead_points <= 1000``.
+        braking distance, never below half a cell).
     safety_filter : bool
         One-step look-ahead that overrides the PD command with braking whenever straight-line braking from
         the next state could no longer stop before a non-free cell (see the module notes).
     dt : float
         Control period in seconds, over which a command is held (the look-ahead of the safety filter);
-        must equal the simulator's ``dt``. ``0 < dt <= 1``.
+        must equal the simulator's ``dt``.
 
     Examples
     --------
@@ -145,38 +144,21 @@ class ControllerParams:
     ValueError: ControllerParams.governor = 'fast' is out of range; allowed: one of ('streamline', ...)
     """
 
-    v_max: float = 0.0
-    a_max: float = 1.0
-    kp: float = 8.0
-    brake_fraction: float = 0.8
-    margin: float = 0.1
-    governor: str = 'streamline'
-    safety_filter: bool = True
-    dt: float = 0.1
-    lat_fraction: float = 0.6
-    lookahead_points: int = 40
+    v_max: float = setting(0.0, range=(0.0, 1000.0), hint=' (0 = no cap)')
+    a_max: float = setting_of(SimParams, 'a_max')
+    kp: float = setting(8.0, range=(1e-3, 1000.0))
+    brake_fraction: float = setting(0.8, range=(0.01, 1.0))
+    margin: float = setting(0.1, range=(0.0, 10.0))
+    governor: str = setting('streamline', choices=GOVERNOR_MODES)
+    safety_filter: bool = setting(True)
+    dt: float = setting_of(SimParams, 'dt')
+    lat_fraction: float = setting(0.6, range=(0.01, 1.0))
+    lookahead_points: int = setting(40, range=(4, 1000))
 
     def __post_init__(self):
-        _check_real('v_max', self.v_max, lambda v: v >= 0, 'v_max >= 0 (0 = no cap)')
-        _check_real('a_max', self.a_max, lambda v: v > 0, 'a_max > 0')
-        _check_real('kp', self.kp, lambda v: v > 0, 'kp > 0')
-        _check_real('brake_fraction', self.brake_fraction, lambda v: 0 < v <= 1,
-                    '0 < brake_fraction <= 1')
-        _check_real('margin', self.margin, lambda v: v >= 0, 'margin >= 0')
-        _check_real('dt', self.dt, lambda v: 0 < v <= 1, '0 < dt <= 1')
-        if not isinstance(self.safety_filter, (bool, np.bool_)):
-            raise ValueError(f'ControllerParams.safety_filter = {self.safety_filter!r} is out of range; '
-                             'allowed: True or False')
-        if self.governor not in GOVERNOR_MODES:
-            raise ValueError(f'ControllerParams.governor = {self.governor!r} is out of range; '
-                             f'allowed: one of {GOVERNOR_MODES}')
+        check_settings(self)
         if self.governor == 'off' and self.v_max == 0:
             raise ValueError("ControllerParams.governor = 'off' needs a speed cap; allowed: v_max > 0 with it")
-        _check_real('lat_fraction', self.lat_fraction, lambda v: 0 < v <= 1, '0 < lat_fraction <= 1')
-        if isinstance(self.lookahead_points, bool) or not isinstance(self.lookahead_points, numbers.Integral) \
-                or not 4 <= self.lookahead_points <= 1000:
-            raise ValueError(f'ControllerParams.lookahead_points = {self.lookahead_points!r} is out of range; '
-                             'allowed: integer 4 <= lookahead_points <= 1000')
 
     @classmethod
     def from_mapping(cls, values) -> 'ControllerParams':
@@ -265,9 +247,7 @@ class FieldSampler:
                 raise ValueError(f'{name} contains NaN or infinity')
         if not np.all(np.isfinite(cl)):
             raise ValueError('clearance contains NaN or infinity')
-        if isinstance(resolution, bool) or not isinstance(resolution, numbers.Real) \
-                or not math.isfinite(resolution) or resolution <= 0:
-            raise ValueError(f'resolution = {resolution!r} is out of range; allowed: resolution > 0')
+        check_real('FieldSampler', 'resolution', resolution, lambda v: v > 0, 'resolution > 0')
         ox, oy = finite_xy(origin, 'origin')
         for arr in (dd, dn, cl):
             arr.setflags(write=False)

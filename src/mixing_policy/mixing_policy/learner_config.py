@@ -4,60 +4,54 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+from hnav_ros.params import check_settings, setting
+
+_COUNT = (1, 10_000_000)
+"""The range of every count (centres, steps, trials, iterations, points), as the node's other counts."""
+
 
 @dataclass(frozen=True)
 class LearnerConfig:
-    """Every hyperparameter of the harmonic learner, in one place."""
+    """Every hyperparameter of the harmonic learner, in one place: default and allowed values on each
+    field (:func:`hnav_ros.params.setting`), which the mixing_policy node's ``learner.*`` parameters take."""
 
-    n_x: int = 12
+    n_x: int = setting(12, range=_COUNT)
     """RBF centres along x (spread over the map's width)."""
-    n_y: int = 6
+    n_y: int = setting(6, range=_COUNT)
     """RBF centres along y (over the map's height)."""
-    n_v: int = 5
+    n_v: int = setting(5, range=_COUNT)
     """RBF centres per velocity axis (over [-v_scale, v_scale], the reachable speed, see GridInfo)."""
-    n_k: int = 9
+    n_k: int = setting(9, range=_COUNT)
     """RBF centres along k (over [0, 1])."""
-    width: float = 0.75
+    width: float = setting(0.75, range=(0.01, 10.0))
     """Gaussian width in units of the centre spacing (same along every axis)."""
-    decision_steps: int = 5
+    decision_steps: int = setting(5, range=_COUNT)
     """Control steps per decision: k is held for decision_steps * dt seconds."""
-    alpha: float = 0.5
+    alpha: float = setting(0.5, range=(0.001, 1.0))
     """Step size, divided by the squared norm of the hidden activation (normalised LMS)."""
-    lam: float = 0.7
+    lam: float = setting(0.7, range=(0.0, 1.0))
     """Eligibility-trace decay (lambda); traces are cut after an exploratory decision (Watkins)."""
-    gamma: float = 1.0
+    gamma: float = setting(1.0, range=(0.0, 1.0))
     """Discount per second of decision time (1: minimum time to the goal)."""
-    epsilon_start: float = 0.3
+    epsilon_start: float = setting(0.3, range=(0.0, 1.0))
     """Exploration probability at the first trial (a uniformly random k for one decision)."""
-    epsilon_end: float = 0.05
+    epsilon_end: float = setting(0.05, range=(0.0, 1.0))
     """Exploration probability after epsilon_decay_trials."""
-    epsilon_decay_trials: int = 200
+    epsilon_decay_trials: int = setting(200, range=_COUNT)
     """Trials over which epsilon decays linearly."""
-    crash_penalty: float = 20.0
+    crash_penalty: float = setting(20.0, range=(0.0, 1e6))
     """Extra cost (seconds) of a crash; the trial ends."""
-    inversion_starts: int = 5
+    inversion_starts: int = setting(5, range=_COUNT)
     """Starting points of the gradient ascent on k (spread over [0, 1])."""
-    inversion_iters: int = 12
+    inversion_iters: int = setting(12, range=_COUNT)
     """Gradient-ascent iterations per inversion."""
-    inversion_lr: float = 0.1
+    inversion_lr: float = setting(0.1, range=(0.0, 1.0))
     """First gradient-ascent step on k (sign of the gradient; the step shrinks by 0.6 per iteration)."""
-    dense_k: int = 41
+    dense_k: int = setting(41, range=_COUNT)
     """Points of the dense k grid that cross-checks the inversion."""
 
     def __post_init__(self):
-        for name in ('n_x', 'n_y', 'n_v', 'n_k', 'decision_steps', 'epsilon_decay_trials', 'inversion_starts',
-                     'inversion_iters', 'dense_k'):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f'LearnerConfig.{name} must be an integer >= 1, got {v!r}')
-        checks = {'width': (0.0, 10.0), 'alpha': (0.0, 1.0), 'lam': (0.0, 1.0), 'gamma': (0.0, 1.0),
-                  'epsilon_start': (0.0, 1.0), 'epsilon_end': (0.0, 1.0), 'crash_penalty': (0.0, 1e6),
-                  'inversion_lr': (0.0, 1.0)}
-        for name, (lo, hi) in checks.items():
-            v = float(getattr(self, name))
-            strict = name in ('width', 'alpha')
-            if not (lo <= v <= hi) or (strict and v == 0.0):
-                raise ValueError(f'LearnerConfig.{name} = {v!r} is outside {"(" if strict else "["}{lo}, {hi}]')
+        check_settings(self)
 
     def as_dict(self) -> dict:
         return asdict(self)

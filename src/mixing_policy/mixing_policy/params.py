@@ -1,31 +1,38 @@
-"""Parameters of the mixing_policy node (ROS-free; see hnav_ros.params)."""
+"""Parameters of the mixing_policy node (ROS-free; see hnav_ros.params).
+
+The ones that are fields of :class:`mixing_policy.controller.ControllerParams`,
+:class:`robot_sim.dynamics.SimParams` (``max_steps``) or :class:`mixing_policy.learner_config.LearnerConfig`
+(``learner.*``) take their default, range and choices from the field (``ParamSpec.of``): one source for
+the node and the dataclass.
+"""
 from dataclasses import fields as dc_fields
 
 from hnav_ros.params import AUTOSTART, ParamSpec
+from robot_sim.dynamics import SimParams
 
+from .controller import ControllerParams
 from .learner_config import LearnerConfig, config_docs
 
 PARAMS = (
     ParamSpec('k', 0.0, 'Mixing coefficient of the fixed policy (eval, idle): 0 = Dirichlet, 1 = Neumann.',
               range=(0.0, 1.0)),
-    ParamSpec('v_max', 0.0, 'Speed cap (m/s); 0 = no cap (the paper\'s dynamics: |a| <= a_max is the only '
-              'constraint). config/cruise/ holds the capped setup.', range=(0.0, 1000.0)),
-    ParamSpec('a_max', 1.0, 'Largest acceleration norm the controller commands (m/s^2).', range=(1e-3, 100.0)),
-    ParamSpec('dt', 0.1, 'Control period (s): must equal the sim\'s dt (the safety filter looks one step '
-              'ahead).', range=(1e-4, 1.0)),
-    ParamSpec('max_steps', 1500, 'The sim\'s timeout in steps (a failed evaluation counts as that long).',
-              range=(1, 10_000_000)),
-    ParamSpec('kp', 8.0, 'PD gain on the velocity error (1/s).', range=(1e-3, 1000.0)),
-    ParamSpec('brake_fraction', 0.8, 'Fraction of a_max the braking governor plans with.', range=(0.01, 1.0)),
-    ParamSpec('margin', 0.1, 'Distance (m) the governor keeps from configuration-space walls.',
-              range=(0.0, 10.0)),
-    ParamSpec('governor', 'streamline', 'Speed envelope: streamline (braking and cornering along the mixed '
-              'field\'s streamline ahead), directional (braking along the straight ray), isotropic or off '
-              '(needs v_max > 0).', choices=('streamline', 'directional', 'isotropic', 'off')),
-    ParamSpec('lat_fraction', 0.6, 'streamline envelope: lateral acceleration planned in turns, as a fraction '
-              'of a_max.', range=(0.01, 1.0)),
-    ParamSpec('lookahead_points', 40, 'streamline envelope: most streamline samples integrated ahead.',
-              range=(4, 1000)),
+    ParamSpec.of(ControllerParams, 'v_max', 'Speed cap (m/s); 0 = no cap (the paper\'s dynamics: |a| <= a_max '
+                 'is the only constraint). config/cruise/ holds the capped setup.'),
+    ParamSpec.of(ControllerParams, 'a_max', 'Largest acceleration norm the controller commands (m/s^2).'),
+    ParamSpec.of(ControllerParams, 'dt', 'Control period (s): must equal the sim\'s dt (the safety filter '
+                 'looks one step ahead).'),
+    ParamSpec.of(SimParams, 'max_steps', 'The sim\'s timeout in steps (a failed evaluation counts as that '
+                 'long).'),
+    ParamSpec.of(ControllerParams, 'kp', 'PD gain on the velocity error (1/s).'),
+    ParamSpec.of(ControllerParams, 'brake_fraction', 'Fraction of a_max the braking governor plans with.'),
+    ParamSpec.of(ControllerParams, 'margin', 'Distance (m) the governor keeps from configuration-space walls.'),
+    ParamSpec.of(ControllerParams, 'governor', 'Speed envelope: streamline (braking and cornering along the '
+                 'mixed field\'s streamline ahead), directional (braking along the straight ray), isotropic or '
+                 'off (needs v_max > 0).'),
+    ParamSpec.of(ControllerParams, 'lat_fraction', 'streamline envelope: lateral acceleration planned in '
+                 'turns, as a fraction of a_max.'),
+    ParamSpec.of(ControllerParams, 'lookahead_points', 'streamline envelope: most streamline samples '
+                 'integrated ahead.'),
     ParamSpec('mode', 'eval', 'eval: fixed k from each start, then stop; learn: learn k(s) online; '
               'idle: control only.', choices=('eval', 'learn', 'idle')),
     ParamSpec('starts', [], 'Star starts, flat [x0, y0, x1, y1, ...] (m).'),
@@ -49,5 +56,6 @@ PARAMS = (
     ParamSpec('frame_id', 'map', 'Frame of the start states.'),
     ParamSpec('trace_every', 20, 'Steps per /mixing/trace message (while subscribed).', range=(1, 100000)),
     AUTOSTART,
-) + tuple(ParamSpec(f'learner.{f.name}', f.default, 'learn: ' + config_docs()[f.name])
+) + tuple(ParamSpec.of(LearnerConfig, f.name, 'learn: ' + config_docs()[f.name],
+                                name=f'learner.{f.name}')
           for f in dc_fields(LearnerConfig))

@@ -87,18 +87,7 @@ def corridor(rows, cols, res, mode, end_wall=None, **kw):
 
 
 # --------------------------------------------------------------------------- params
-@pytest.mark.parametrize('field, bad', [
-    ('v_max', -0.5), ('v_max', float('inf')), ('lat_fraction', 0.0), ('lat_fraction', 1.5),
-    ('lookahead_points', 3), ('lookahead_points', 2.5), ('a_max', -1.0), ('kp', 0.0), ('brake_fraction', 0.0), ('brake_fraction', 1.2),
-    ('margin', -0.1), ('governor', 'on'), ('dt', 0.0), ('kp', float('inf')), ('v_max', True),
-    ('safety_filter', 1),
-])
-def test_controller_params_refuse_bad_values(field, bad):
-    with pytest.raises(ValueError, match=rf'^ControllerParams\.{field} = .* allowed: ') as err:
-        ControllerParams(**{field: bad})
-    assert '\n' not in str(err.value)
-
-
+# (bad values, and agreement with the node's table: tests/test_settings.py)
 def test_controller_params_defaults():
     p = ControllerParams()
     assert (p.v_max, p.a_max, p.kp, p.brake_fraction, p.margin, p.governor, p.safety_filter,

@@ -61,15 +61,7 @@ def random_state(rng):
 
 
 # --------------------------------------------------------------------------- config
-@pytest.mark.parametrize('field, bad', [
-    ('n_x', 0), ('n_k', 0), ('decision_steps', 0), ('dense_k', 0), ('alpha', 0.0), ('alpha', 1.5),
-    ('lam', 1.5), ('lam', -0.1), ('gamma', 1.1), ('width', 0.0), ('epsilon_start', 2.0),
-])
-def test_learner_config_refuses_bad_values(field, bad):
-    with pytest.raises(ValueError, match=field):
-        LearnerConfig(**{field: bad})
-
-
+# (bad values, and agreement with the node's learner.* parameters: tests/test_settings.py)
 def test_learner_config_defaults_and_schedule():
     cfg = LearnerConfig()
     assert cfg.as_dict()['n_k'] == 9 and cfg.as_dict() == LearnerConfig().as_dict()

@@ -46,10 +46,11 @@ controller; on the same numbers both forms give the same answer.
 from __future__ import annotations
 
 import math
-import numbers
 from operator import attrgetter
 
 import numpy as np
+
+from hnav_ros.params import check_real
 
 __all__ = [
     'EPS_CELLS',
@@ -81,13 +82,6 @@ FACE_X = 0
 """Face code: the ray meets a face normal to x (the left or right side of a cell, or the map's)."""
 FACE_Y = 1
 """Face code: the ray meets a face normal to y (the bottom or top side of a cell, or the map's)."""
-
-
-def _check_real(owner, name, value, ok, allowed):
-    """Raise a one-line ValueError unless ``value`` is a finite real number with ``ok(value)``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) \
-            or not ok(value):
-        raise ValueError(f'{owner}.{name} = {value!r} is out of range; allowed: {allowed}')
 
 
 def as_vec2(x, name):
@@ -214,7 +208,7 @@ class CollisionGrid:
             raise ValueError(f'blocked must be a non-empty 2-D array, got shape {b.shape}')
         if b.dtype != np.bool_:
             raise ValueError(f'blocked must be a bool array, got dtype {b.dtype}')
-        _check_real('CollisionGrid', 'resolution', resolution, lambda v: v > 0, 'resolution > 0')
+        check_real('CollisionGrid', 'resolution', resolution, lambda v: v > 0, 'resolution > 0')
         ox, oy = finite_xy(origin, 'origin')
         self._blocked = np.array(b, dtype=np.bool_, copy=True)
         self._blocked.setflags(write=False)
@@ -286,7 +280,7 @@ class CollisionGrid:
         px, py = finite_xy(pos, 'pos')
         vx, vy = finite_xy(vel, 'vel')
         ax, ay = finite_xy(acc, 'acc')
-        _check_real('path_hits', 'dt', dt, lambda x: x >= 0, 'dt >= 0')
+        check_real('path_hits', 'dt', dt, lambda x: x >= 0, 'dt >= 0')
         return self.path_hits_xy(px, py, vx, vy, ax, ay, float(dt))
 
     def ray_distance(self, p, direction, max_dist):
@@ -306,7 +300,7 @@ class CollisionGrid:
         n = math.hypot(dx, dy)
         if n == 0.0:
             raise ValueError('direction must be non-zero')
-        _check_real('ray_distance', 'max_dist', max_dist, lambda x: x >= 0, 'max_dist >= 0')
+        check_real('ray_distance', 'max_dist', max_dist, lambda x: x >= 0, 'max_dist >= 0')
         return self.ray_distance_xy(px, py, dx / n, dy / n, float(max_dist))
 
     # ----------------------------------------------------------------- fast forms (floats, no checks)

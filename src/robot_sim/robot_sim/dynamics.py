@@ -12,13 +12,14 @@ grid conventions and the tolerances are in :mod:`robot_sim.collision`).
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 from operator import attrgetter
 
 import numpy as np
 
-from .collision import CollisionGrid, _check_real, as_vec2, finite_xy, parabola_bbox, parabola_chords
+from hnav_ros.params import check_real, check_settings, setting
+
+from .collision import CollisionGrid, as_vec2, finite_xy, parabola_bbox, parabola_chords
 
 __all__ = [
     'SimParams',
@@ -39,23 +40,27 @@ EVENTS = (None, 'goal', 'crash', 'timeout')
 class SimParams:
     """Simulator settings (all SI units).
 
+    Each field's default and allowed values are written once, on the field (:func:`hnav_ros.params.setting`):
+    the robot_sim node's parameter table takes them from there (``ParamSpec.of``), so a value the node
+    refuses is refused here too, with the same bounds.
+
     Parameters
     ----------
     dt : float
-        Integration step in seconds; the command is held constant over it. ``0 < dt <= 1``.
+        Integration step in seconds; the command is held constant over it.
     a_max : float
-        Largest acceleration norm in m/s^2; commands are norm-clipped to it. ``a_max > 0``.
+        Largest acceleration norm in m/s^2; commands are norm-clipped to it.
     v_max_start : float
         Upper bound on the speed of random start states in m/s (the trainer also keeps starts inside the
-        braking envelope, see :func:`max_start_speed`); not used by the integrator. ``v_max_start >= 0``.
+        braking envelope, see :func:`max_start_speed`); not used by the integrator, not a node parameter.
     robot_radius : float
         Robot radius in metres. The sim itself works on the already inflated grid; this is the radius the
-        caller inflated with, kept here so one parameter set describes the robot. ``robot_radius >= 0``.
+        caller inflated with, kept here so one parameter set describes the robot.
     goal_radius : float
         Radius in metres of the goal disc around ``goal_xy``; the episode ends when the swept path enters
-        it. ``goal_radius > 0``.
+        it.
     max_steps : int
-        Steps after which the episode ends with ``'timeout'``. ``max_steps >= 1``.
+        Steps after which the episode ends with ``'timeout'``.
 
     Examples
     --------
@@ -64,26 +69,18 @@ class SimParams:
     >>> SimParams(dt=0.0)
     Traceback (most recent call last):
         ...
-    ValueError: SimParams.dt = 0.0 is out of range; allowed: 0 < dt <= 1
+    ValueError: SimParams.dt = 0.0 is out of range; allowed: 0.0001 <= dt <= 1.0
     """
 
-    dt: float = 0.1
-    a_max: float = 1.0
-    v_max_start: float = 1.0
-    robot_radius: float = 0.2
-    goal_radius: float = 0.4
-    max_steps: int = 1500
+    dt: float = setting(0.1, range=(1e-4, 1.0))
+    a_max: float = setting(1.0, range=(1e-3, 100.0))
+    v_max_start: float = setting(1.0, range=(0.0, math.inf))
+    robot_radius: float = setting(0.2, range=(0.0, 10.0))
+    goal_radius: float = setting(0.4, range=(0.01, 100.0))
+    max_steps: int = setting(1500, range=(1, 10_000_000))
 
     def __post_init__(self):
-        _check_real('SimParams', 'dt', self.dt, lambda v: 0 < v <= 1, '0 < dt <= 1')
-        _check_real('SimParams', 'a_max', self.a_max, lambda v: v > 0, 'a_max > 0')
-        _check_real('SimParams', 'v_max_start', self.v_max_start, lambda v: v >= 0, 'v_max_start >= 0')
-        _check_real('SimParams', 'robot_radius', self.robot_radius, lambda v: v >= 0, 'robot_radius >= 0')
-        _check_real('SimParams', 'goal_radius', self.goal_radius, lambda v: v > 0, 'goal_radius > 0')
-        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, numbers.Integral) \
-                or self.max_steps < 1:
-            raise ValueError(f'SimParams.max_steps = {self.max_steps!r} is out of range; '
-                             'allowed: integer >= 1')
+        check_settings(self)
 
 
 _CLIP_SHRINK = 1.0 - 2.0 ** -50
@@ -134,7 +131,7 @@ def clip_accel(a, a_max):
     >>> clip_accel([0.3, 0.0], 1.0)
     array([0.3, 0. ])
     """
-    _check_real('clip_accel', 'a_max', a_max, lambda v: v > 0, 'a_max > 0')
+    check_real('clip_accel', 'a_max', a_max, lambda v: v > 0, 'a_max > 0')
     ax, ay = clip_xy(*_command_xy(a), float(a_max))
     return np.array([ax, ay], dtype=np.float64)
 
@@ -204,10 +201,10 @@ def max_start_speed(clearance_m, a_max, brake_fraction):
     >>> max_start_speed(-0.1, 1.0, 0.8)
     0.0
     """
-    _check_real('max_start_speed', 'a_max', a_max, lambda v: v > 0, 'a_max > 0')
-    _check_real('max_start_speed', 'brake_fraction', brake_fraction, lambda v: 0 < v <= 1,
+    check_real('max_start_speed', 'a_max', a_max, lambda v: v > 0, 'a_max > 0')
+    check_real('max_start_speed', 'brake_fraction', brake_fraction, lambda v: 0 < v <= 1,
                 '0 < brake_fraction <= 1')
-    _check_real('max_start_speed', 'clearance_m', clearance_m, lambda v: True, 'a finite number')
+    check_real('max_start_speed', 'clearance_m', clearance_m, lambda v: True, 'a finite number')
     return math.sqrt(2.0 * brake_fraction * a_max * max(float(clearance_m), 0.0))
 
 

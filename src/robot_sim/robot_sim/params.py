@@ -1,15 +1,18 @@
-"""Parameters of the robot_sim node (ROS-free; see hnav_ros.params)."""
+"""Parameters of the robot_sim node (ROS-free; see hnav_ros.params).
+
+The ones that are :class:`robot_sim.dynamics.SimParams` fields take their default and range from the
+field (``ParamSpec.of``): one source for the node and the dataclass.
+"""
 from hnav_ros.params import AUTOSTART, ParamSpec
 
+from .dynamics import SimParams
+
 PARAMS = (
-    ParamSpec('dt', 0.1, 'Integration step (s) of the exact constant-acceleration update.', range=(1e-4, 1.0)),
-    ParamSpec('a_max', 1.0, 'Largest acceleration norm (m/s^2); commands are clipped to it.',
-              range=(1e-3, 100.0)),
-    ParamSpec('robot_radius', 0.2, 'Robot radius (m): obstacles are inflated by it for collisions.',
-              range=(0.0, 10.0)),
-    ParamSpec('goal_radius', 0.4, 'A trial ends at the goal when the swept path enters this disc (m).',
-              range=(0.01, 100.0)),
-    ParamSpec('max_steps', 1500, 'Steps before a trial ends with a timeout.', range=(1, 10_000_000)),
+    ParamSpec.of(SimParams, 'dt', 'Integration step (s) of the exact constant-acceleration update.'),
+    ParamSpec.of(SimParams, 'a_max', 'Largest acceleration norm (m/s^2); commands are clipped to it.'),
+    ParamSpec.of(SimParams, 'robot_radius', 'Robot radius (m): obstacles are inflated by it for collisions.'),
+    ParamSpec.of(SimParams, 'goal_radius', 'A trial ends at the goal when the swept path enters this disc (m).'),
+    ParamSpec.of(SimParams, 'max_steps', 'Steps before a trial ends with a timeout.'),
     ParamSpec('clock_mode', 'lockstep', 'lockstep: advance one dt per answered /odom; realtime: wall '
               'timer at real_time_factor/dt with zero-order hold and a braking watchdog.',
               choices=('lockstep', 'realtime')),

@@ -77,17 +77,7 @@ def free_sim(rows=20, cols=60, res=0.1, goal=(5.5, 1.0), **kw):
 
 
 # --------------------------------------------------------------------------- params
-@pytest.mark.parametrize('field, bad', [
-    ('dt', 0.0), ('dt', 1.5), ('dt', float('nan')), ('a_max', 0.0), ('a_max', -1.0),
-    ('v_max_start', -0.1), ('robot_radius', -0.01), ('goal_radius', 0.0), ('max_steps', 0),
-    ('max_steps', 2.5), ('max_steps', True), ('dt', 'fast'),
-])
-def test_sim_params_refuses_bad_values(field, bad):
-    with pytest.raises(ValueError, match=rf'^SimParams\.{field} = .* allowed: ') as err:
-        SimParams(**{field: bad})
-    assert '\n' not in str(err.value)
-
-
+# (bad values, and agreement with the node's table: tests/test_settings.py)
 def test_sim_params_defaults():
     p = SimParams()
     assert (p.dt, p.a_max, p.robot_radius, p.goal_radius, p.max_steps) == (0.1, 1.0, 0.2, 0.4, 1500)
