@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-_SRC = Path(__file__).resolve().parents[2]
-for _pkg in ('mixing_policy', 'robot_sim'):  # test the sources beside this file
-    sys.path.insert(0, str(_SRC / _pkg))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from policy_test_grids import clearance_of  # noqa: E402  (first: it puts the sources here on sys.path)
 
 from mixing_policy.controller import (  # noqa: E402
     MIN_MIX_NORM,
@@ -24,22 +23,6 @@ from robot_sim.dynamics import PointMassSim, SimParams, max_start_speed  # noqa:
 
 
 # --------------------------------------------------------------------------- helpers
-def clearance_of(free, res):
-    """Metres from each free cell centre to the nearest non-free closed cell or the map edge (float32)."""
-    rows, cols = free.shape
-    yc = (np.arange(rows) + 0.5) * res
-    xc = (np.arange(cols) + 0.5) * res
-    X, Y = np.meshgrid(xc, yc)
-    edge = np.minimum.reduce([X, cols * res - X, Y, rows * res - Y])
-    rr, cc = np.nonzero(~free)
-    d = edge.copy()
-    if rr.size:
-        ddx = np.maximum(np.abs(X[..., None] - (cc + 0.5) * res) - res / 2, 0.0)
-        ddy = np.maximum(np.abs(Y[..., None] - (rr + 0.5) * res) - res / 2, 0.0)
-        d = np.minimum(d, np.hypot(ddx, ddy).min(axis=-1))
-    return np.where(free, d, 0.0).astype(np.float32)
-
-
 def distance_to_nonfree(p, free, res):
     rows, cols = free.shape
     d = min(p[0], cols * res - p[0], p[1], rows * res - p[1])

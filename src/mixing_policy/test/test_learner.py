@@ -14,9 +14,8 @@ import torch
 from mixing_policy.profile import min_time_lower_bound
 from numpy.testing import assert_allclose
 
-_SRC = Path(__file__).resolve().parents[2]
-for _pkg in ('harmonic_field', 'robot_sim', 'mixing_policy'):  # test the sources beside this file
-    sys.path.insert(0, str(_SRC / _pkg))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from policy_test_grids import clearance_of  # noqa: E402  (first: it puts the sources here on sys.path)
 
 from mixing_policy.controller import ControllerParams, FieldSampler, MixedController  # noqa: E402
 from mixing_policy.learner import (  # noqa: E402
@@ -322,21 +321,6 @@ ROWS, COLS = 12, 20                                   # 2.4 m x 4 m open room
 GOAL = (3.5, 1.2)
 STARTS = [(0.5, 0.6), (0.5, 1.8)]
 MAX_STEPS = 150
-
-
-def clearance_of(free, res):
-    """Metres from each free cell centre to the nearest non-free cell or the map edge (float32)."""
-    rows, cols = free.shape
-    yc = (np.arange(rows) + 0.5) * res
-    xc = (np.arange(cols) + 0.5) * res
-    X, Y = np.meshgrid(xc, yc)
-    d = np.minimum.reduce([X, cols * res - X, Y, rows * res - Y])
-    rr, cc = np.nonzero(~free)
-    if rr.size:
-        ddx = np.maximum(np.abs(X[..., None] - (cc + 0.5) * res) - res / 2, 0.0)
-        ddy = np.maximum(np.abs(Y[..., None] - (rr + 0.5) * res) - res / 2, 0.0)
-        d = np.minimum(d, np.hypot(ddx, ddy).min(axis=-1))
-    return np.where(free, d, 0.0).astype(np.float32)
 
 
 class World:
