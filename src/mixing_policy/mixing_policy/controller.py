@@ -39,7 +39,7 @@ braking. Two independent pieces:
    first non-free cell, with margin"*: ``|v|^2 / (2 bf a_max) + a_max dt^2 / 8 + margin + tol < D_v``,
    ``D_v`` the free distance along ``v`` (``a_max dt^2 / 8`` bounds the extra distance of the last,
    partial braking step; ``tol`` covers the simulator's 1e-3-cell swept test). A command is accepted only
-   if its swept step is free (:meth:`robot_sim.dynamics.CollisionGrid.path_hits` on the non-free mask)
+   if its swept step is free (:meth:`robot_sim.collision.CollisionGrid.path_hits` on the non-free mask)
    and the invariant holds at the predicted next state. Candidates, first accepted wins: ``'track'`` (the
    PD command), ``'turn_brake'`` (keep the PD's turning component, brake with the rest of ``a_max``),
    ``'brake'`` (``-min(a_max, |v|/dt) v/|v|``, not checked: straight braking at ``a_max >= bf a_max``
@@ -66,13 +66,14 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass
+from operator import attrgetter
 from typing import NamedTuple
 
 import numpy as np
 
-from robot_sim.dynamics import _check_real as _check_real_of
-from robot_sim.dynamics import EPS_CELLS, PATH_TOL_CELLS, CollisionGrid
-from robot_sim.dynamics import _clip_xy as _clip  # the sim's own clip: both sides agree to the bit
+from hnav_ros.params import check_real, check_settings, setting, setting_of
+from robot_sim.collision import FACE_X, NO_HIT, PATH_GROWTH_CELLS, PATH_TOL_CELLS, CollisionGrid, finite_xy
+from robot_sim.dynamics import SimParams, clip_xy, integrate_xy  # the sim's own clip and step: both agree
 
 __all__ = [
     'GOVERNOR_MODES',
@@ -90,34 +91,31 @@ GOVERNOR_MODES = ('streamline', 'directional', 'isotropic', 'off')
 MIN_MIX_NORM = 1e-2
 """Appendix B threshold: the mixed vector ``(1-k) d_D + k d_N`` is kept at least this long."""
 
-_SIM_GROWTH = PATH_TOL_CELLS + EPS_CELLS  # growth of blocked cells in robot_sim's swept-path test
-
 ZERO_DIR = 1e-6
 """An interpolated direction shorter than this is noise (float32 unit vectors carry ~1e-7 error): zero."""
-
-
-def _check_real(name, value, ok, allowed):
-    _check_real_of('ControllerParams', name, value, ok, allowed)
 
 
 @dataclass(frozen=True)
 class ControllerParams:
     """Settings of :class:`MixedController` (SI units).
 
+    Each field's default and allowed values are written once, on the field (:func:`hnav_ros.params.setting`;
+    ``a_max`` and ``dt`` are the simulator's own, :class:`robot_sim.dynamics.SimParams`): the mixing_policy
+    node's parameter table takes them from there, so the node and this class refuse the same values.
+
     Parameters
     ----------
     v_max : float
         Speed cap in m/s; ``0`` (the default) means **no cap**, the paper's dynamics, where ``|a| <= a_max``
-        is the only constraint. ``v_max >= 0``, finite.
+        is the only constraint.
     a_max : float
-        Acceleration bound in m/s^2; must equal the simulator's. ``a_max > 0``.
+        Acceleration bound in m/s^2; must equal the simulator's.
     kp : float
-        PD gain on the velocity error in 1/s: ``a = kp (v_ref - v)`` before clipping. ``kp > 0``.
+        PD gain on the velocity error in 1/s: ``a = kp (v_ref - v)`` before clipping.
     brake_fraction : float
         Fraction of ``a_max`` the governor plans to brake with (the rest is steering authority).
-        ``0 < brake_fraction <= 1``.
     margin : float
-        Distance in metres the governor keeps from the first non-free cell. ``margin >= 0``.
+        Distance in metres the governor keeps from the first non-free cell.
     governor : str
         Speed envelope of the reference: ``'streamline'`` (the default: braking and cornering along the
         streamline the mixed field will take, then the directional slide at walls), ``'directional'``
@@ -125,16 +123,16 @@ class ControllerParams:
         calibration prototype) or ``'off'`` (``v_max``; needs a cap).
     lat_fraction : float
         Streamline envelope: the lateral acceleration ``|v|^2 kappa`` it plans for in a turn of curvature
-        ``kappa``, as a fraction of ``a_max``. ``0 < lat_fraction <= 1``.
+        ``kappa``, as a fraction of ``a_max``.
     lookahead_points : int
         Streamline envelope: most samples of the streamline integrated ahead (the step grows with the
-        braking distance, never below half a cell). ``4 <= lookahead_points <= 1000``.
+        braking distance, never below half a cell).
     safety_filter : bool
         One-step look-ahead that overrides the PD command with braking whenever straight-line braking from
         the next state could no longer stop before a non-free cell (see the module notes).
     dt : float
         Control period in seconds, over which a command is held (the look-ahead of the safety filter);
-        must equal the simulator's ``dt``. ``0 < dt <= 1``.
+        must equal the simulator's ``dt``.
 
     Examples
     --------
@@ -146,38 +144,21 @@ class ControllerParams:
     ValueError: ControllerParams.governor = 'fast' is out of range; allowed: one of ('streamline', ...)
     """
 
-    v_max: float = 0.0
-    a_max: float = 1.0
-    kp: float = 8.0
-    brake_fraction: float = 0.8
-    margin: float = 0.1
-    governor: str = 'streamline'
-    safety_filter: bool = True
-    dt: float = 0.1
-    lat_fraction: float = 0.6
-    lookahead_points: int = 40
+    v_max: float = setting(0.0, range=(0.0, 1000.0), hint=' (0 = no cap)')
+    a_max: float = setting_of(SimParams, 'a_max')
+    kp: float = setting(8.0, range=(1e-3, 1000.0))
+    brake_fraction: float = setting(0.8, range=(0.01, 1.0))
+    margin: float = setting(0.1, range=(0.0, 10.0))
+    governor: str = setting('streamline', choices=GOVERNOR_MODES)
+    safety_filter: bool = setting(True)
+    dt: float = setting_of(SimParams, 'dt')
+    lat_fraction: float = setting(0.6, range=(0.01, 1.0))
+    lookahead_points: int = setting(40, range=(4, 1000))
 
     def __post_init__(self):
-        _check_real('v_max', self.v_max, lambda v: v >= 0, 'v_max >= 0 (0 = no cap)')
-        _check_real('a_max', self.a_max, lambda v: v > 0, 'a_max > 0')
-        _check_real('kp', self.kp, lambda v: v > 0, 'kp > 0')
-        _check_real('brake_fraction', self.brake_fraction, lambda v: 0 < v <= 1,
-                    '0 < brake_fraction <= 1')
-        _check_real('margin', self.margin, lambda v: v >= 0, 'margin >= 0')
-        _check_real('dt', self.dt, lambda v: 0 < v <= 1, '0 < dt <= 1')
-        if not isinstance(self.safety_filter, (bool, np.bool_)):
-            raise ValueError(f'ControllerParams.safety_filter = {self.safety_filter!r} is out of range; '
-                             'allowed: True or False')
-        if self.governor not in GOVERNOR_MODES:
-            raise ValueError(f'ControllerParams.governor = {self.governor!r} is out of range; '
-                             f'allowed: one of {GOVERNOR_MODES}')
+        check_settings(self)
         if self.governor == 'off' and self.v_max == 0:
             raise ValueError("ControllerParams.governor = 'off' needs a speed cap; allowed: v_max > 0 with it")
-        _check_real('lat_fraction', self.lat_fraction, lambda v: 0 < v <= 1, '0 < lat_fraction <= 1')
-        if isinstance(self.lookahead_points, bool) or not isinstance(self.lookahead_points, numbers.Integral) \
-                or not 4 <= self.lookahead_points <= 1000:
-            raise ValueError(f'ControllerParams.lookahead_points = {self.lookahead_points!r} is out of range; '
-                             'allowed: integer 4 <= lookahead_points <= 1000')
 
     @classmethod
     def from_mapping(cls, values) -> 'ControllerParams':
@@ -219,17 +200,6 @@ class ControlInfo(NamedTuple):
     """Reference speed ``|v_ref|`` (m/s): ``v_max`` cut by the governor; 0 where the direction is zero."""
     mode: str
     """``'track'`` (PD command), ``'turn_brake'`` or ``'brake'`` (the safety filter overrode it)."""
-
-
-def _vec2(x, name):
-    a = np.asarray(x, dtype=np.float64)
-    if a.shape != (2,):
-        raise ValueError(f'{name} must have shape (2,), got shape {a.shape}')
-    ax = float(a[0])
-    ay = float(a[1])
-    if not (math.isfinite(ax) and math.isfinite(ay)):
-        raise ValueError(f'{name} = {[ax, ay]} is not finite')
-    return ax, ay
 
 
 def _check_k(k):
@@ -277,10 +247,8 @@ class FieldSampler:
                 raise ValueError(f'{name} contains NaN or infinity')
         if not np.all(np.isfinite(cl)):
             raise ValueError('clearance contains NaN or infinity')
-        if isinstance(resolution, bool) or not isinstance(resolution, numbers.Real) \
-                or not math.isfinite(resolution) or resolution <= 0:
-            raise ValueError(f'resolution = {resolution!r} is out of range; allowed: resolution > 0')
-        ox, oy = _vec2(origin, 'origin')
+        check_real('FieldSampler', 'resolution', resolution, lambda v: v > 0, 'resolution > 0')
+        ox, oy = finite_xy(origin, 'origin')
         for arr in (dd, dn, cl):
             arr.setflags(write=False)
         self._dd, self._dn, self._cl = dd, dn, cl
@@ -310,23 +278,12 @@ class FieldSampler:
         self.__dict__.update(state)
         self._make_views()
 
-    @property
-    def free(self):
-        """Read-only bool (rows, cols): ``clearance > 0``."""
-        return self._free
-
-    @property
-    def collision_grid(self):
-        """:class:`robot_sim.dynamics.CollisionGrid` of the non-free cells (used by the safety filter)."""
-        return self._grid
-
-    @property
-    def resolution(self):
-        return self._res
-
-    @property
-    def origin(self):
-        return (self._ox, self._oy)
+    # read-only views; the map frame is the collision grid's
+    free = property(attrgetter('_free'), doc='Read-only bool (rows, cols): ``clearance > 0``.')
+    collision_grid = property(attrgetter('_grid'), doc=':class:`robot_sim.collision.CollisionGrid` of the '
+                              'non-free cells: the geometry of the governor and the safety filter.')
+    resolution = property(lambda self: self._grid.resolution, doc='Cell side (m).')
+    origin = property(lambda self: self._grid.origin, doc='Map-frame (x, y) (m) of the corner of cell (0, 0).')
 
     def sample(self, pos):
         """Directions and clearance at ``pos``.
@@ -341,7 +298,7 @@ class FieldSampler:
         (d_d, d_n, clearance) : (ndarray (2,), ndarray (2,), float)
             Zeros and 0.0 if none of the four cells is free (or ``pos`` is far off the map).
         """
-        x, y = _vec2(pos, 'pos')
+        x, y = finite_xy(pos, 'pos')
         ddx, ddy, dnx, dny, clr = self._sample_xy(x, y)
         return np.array([ddx, ddy]), np.array([dnx, dny]), clr
 
@@ -425,7 +382,7 @@ class FieldSampler:
     def ray_clearance(self, pos, direction, max_dist):
         """Free distance (m) from ``pos`` along ``direction`` to the first non-free cell, ``<= max_dist``.
 
-        Exact grid traversal (closed cells, see ``robot_sim.dynamics``); 0 if ``pos`` is not free; cells
+        Exact grid traversal (closed cells, see ``robot_sim.collision``); 0 if ``pos`` is not free; cells
         off the map count as non-free. ``direction`` must be non-zero (it is normalised).
 
         Examples
@@ -499,8 +456,8 @@ def mixed_direction(d_d, d_n, k, min_norm=MIN_MIX_NORM):
     >>> mixed_direction([1.0, 0.0], [0.0, 1.0], 1.0)[0].tolist()
     [0.0, 1.0]
     """
-    ddx, ddy = _vec2(d_d, 'd_d')
-    dnx, dny = _vec2(d_n, 'd_n')
+    ddx, ddy = finite_xy(d_d, 'd_d')
+    dnx, dny = finite_xy(d_n, 'd_n')
     k = _check_k(k)
     if isinstance(min_norm, bool) or not isinstance(min_norm, numbers.Real) or not (0 < min_norm < 1):
         raise ValueError(f'min_norm = {min_norm!r} is out of range; allowed: 0 < min_norm < 1')
@@ -547,13 +504,8 @@ class MixedController:
         # the streamline envelope need not look further ahead than the braking distance of |v| + probe
         self._probe = p.a_max * (1.0 / p.kp + 2.0 * p.dt)
 
-    @property
-    def params(self):
-        return self._params
-
-    @property
-    def sampler(self):
-        return self._sampler
+    params = property(attrgetter('_params'), doc='The :class:`ControllerParams`.')
+    sampler = property(attrgetter('_sampler'), doc='The :class:`FieldSampler`.')
 
     def command(self, pos, vel, k):
         """Acceleration for the state (``pos``, ``vel``) under mixing coefficient ``k``.
@@ -570,8 +522,8 @@ class MixedController:
         (acc, info) : (ndarray (2,), ControlInfo)
             ``|acc| <= a_max`` always.
         """
-        px, py = _vec2(pos, 'pos')
-        vx, vy = _vec2(vel, 'vel')
+        px, py = finite_xy(pos, 'pos')
+        vx, vy = finite_xy(vel, 'vel')
         k = _check_k(k)
         p = self._params
         smp = self._sampler
@@ -595,7 +547,7 @@ class MixedController:
                 s = p.v_max
             rx = s * ux
             ry = s * uy
-        ax, ay = _clip(p.kp * (rx - vx), p.kp * (ry - vy), p.a_max)
+        ax, ay = clip_xy(p.kp * (rx - vx), p.kp * (ry - vy), p.a_max)
         action = 'track'
         if p.safety_filter and not self._safe(px, py, vx, vy, ax, ay):
             ax, ay, action = self._override(px, py, vx, vy, ax, ay)
@@ -661,13 +613,13 @@ class MixedController:
         grid = self._sampler._grid
         margin = p.margin + slack
         reach = min(cap * cap / self._bfa2 + margin, self._diag)   # no ray on the map is longer
-        dist, face = grid._ray_hit(px, py, ux, uy, reach)
-        if face < 0:                       # nothing within braking range along u
+        dist, face = grid.ray_hit_xy(px, py, ux, uy, reach)
+        if face == NO_HIT:                 # nothing within braking range along u
             return cap * ux, cap * uy, cap
         s_u = min(cap, math.sqrt(self._bfa2 * max(dist - margin, 0.0)))
         # Slide candidate: split u at the (axis-aligned) face it hits first into the approach part
         # (normal to the face) and the part along the face; brake only the approach.
-        if face == 0:
+        if face == FACE_X:
             un, tx, ty = ux, 0.0, uy
         else:
             un, tx, ty = uy, ux, 0.0
@@ -676,11 +628,11 @@ class MixedController:
         if lt < 1e-9 or s_u >= cap:
             return s_u * ux, s_u * uy, s_u
         vn = min(cap * c, math.sqrt(self._bfa2 * max(dist * c - margin, 0.0)))
-        dist_t = grid._ray_xy(px, py, tx / lt, ty / lt, reach)
+        dist_t = grid.ray_distance_xy(px, py, tx / lt, ty / lt, reach)
         vt = min(cap * lt, math.sqrt(self._bfa2 * max(dist_t - margin, 0.0)))
         if vt * lt + vn * c <= s_u:        # progress along u: sliding does not help
             return s_u * ux, s_u * uy, s_u
-        if face == 0:
+        if face == FACE_X:
             rx, ry = math.copysign(vn, un), math.copysign(vt, ty)
         else:
             rx, ry = math.copysign(vt, tx), math.copysign(vn, un)
@@ -692,20 +644,16 @@ class MixedController:
         p = self._params
         dt = p.dt
         grid = self._sampler._grid
-        h = 0.5 * dt * dt
-        qx = px + vx * dt + ax * h
-        qy = py + vy * dt + ay * h
-        if grid._path_hits_xy(px, py, vx, vy, ax, ay, dt, qx, qy):
+        qx, qy, wx, wy = integrate_xy(px, py, vx, vy, ax, ay, dt)
+        if grid.path_hits_xy(px, py, vx, vy, ax, ay, dt, qx, qy):
             return False
-        wx = vx + ax * dt
-        wy = vy + ay * dt
         sp = math.hypot(wx, wy)
         if sp == 0.0:
             return True
         need = sp * sp / self._bfa2 + p.margin + self._reserve
         # cells grown exactly as the simulator's swept test grows them: a lateral near-miss of a corner
         # by less than its tolerance counts as contact there, so it must here too
-        dist = grid._ray_xy(qx, qy, wx / sp, wy / sp, need + 0.5 * grid.resolution, _SIM_GROWTH)
+        dist = grid.ray_distance_xy(qx, qy, wx / sp, wy / sp, need + 0.5 * grid.resolution, PATH_GROWTH_CELLS)
         return dist > need
 
     def _override(self, px, py, vx, vy, ax, ay):
@@ -722,10 +670,10 @@ class MixedController:
         lat = math.hypot(lx, ly)
         if lat > 0.0:
             brake = min(math.sqrt(max(p.a_max * p.a_max - lat * lat, 0.0)), stop)
-            tx, ty = _clip(lx - brake * ex, ly - brake * ey, p.a_max)
+            tx, ty = clip_xy(lx - brake * ex, ly - brake * ey, p.a_max)
             if self._safe(px, py, vx, vy, tx, ty):
                 return tx, ty, 'turn_brake'
-        bx, by = _clip(-stop * ex, -stop * ey, p.a_max)
+        bx, by = clip_xy(-stop * ex, -stop * ey, p.a_max)
         return bx, by, 'brake'
 
 

@@ -14,9 +14,8 @@ import torch
 from mixing_policy.profile import min_time_lower_bound
 from numpy.testing import assert_allclose
 
-_SRC = Path(__file__).resolve().parents[2]
-for _pkg in ('harmonic_field', 'robot_sim', 'mixing_policy'):  # test the sources beside this file
-    sys.path.insert(0, str(_SRC / _pkg))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from policy_test_grids import clearance_of  # noqa: E402  (first: it puts the sources here on sys.path)
 
 from mixing_policy.controller import ControllerParams, FieldSampler, MixedController  # noqa: E402
 from mixing_policy.learner import (  # noqa: E402
@@ -63,15 +62,7 @@ def random_state(rng):
 
 
 # --------------------------------------------------------------------------- config
-@pytest.mark.parametrize('field, bad', [
-    ('n_x', 0), ('n_k', 0), ('decision_steps', 0), ('dense_k', 0), ('alpha', 0.0), ('alpha', 1.5),
-    ('lam', 1.5), ('lam', -0.1), ('gamma', 1.1), ('width', 0.0), ('epsilon_start', 2.0),
-])
-def test_learner_config_refuses_bad_values(field, bad):
-    with pytest.raises(ValueError, match=field):
-        LearnerConfig(**{field: bad})
-
-
+# (bad values, and agreement with the node's learner.* parameters: tests/test_settings.py)
 def test_learner_config_defaults_and_schedule():
     cfg = LearnerConfig()
     assert cfg.as_dict()['n_k'] == 9 and cfg.as_dict() == LearnerConfig().as_dict()
