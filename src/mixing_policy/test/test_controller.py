@@ -9,7 +9,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from policy_test_grids import clearance_of  # noqa: E402  (first: it puts the sources here on sys.path)
+import policy_test_paths  # noqa: E402,F401  (first: it puts the sources here on sys.path)
 
 from mixing_policy.controller import (  # noqa: E402
     MIN_MIX_NORM,

@@ -15,7 +15,7 @@ from mixing_policy.profile import min_time_lower_bound
 from numpy.testing import assert_allclose
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from policy_test_grids import clearance_of  # noqa: E402  (first: it puts the sources here on sys.path)
+import policy_test_paths  # noqa: E402,F401  (first: it puts the sources here on sys.path)
 
 from mixing_policy.controller import ControllerParams, FieldSampler, MixedController  # noqa: E402
 from mixing_policy.learner import (  # noqa: E402
