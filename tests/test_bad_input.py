@@ -266,9 +266,11 @@ def test_start_touching_an_inflated_obstacle_is_refused(tmp_path, bad_input):
     r, c = world.omap.cell_of(3.0, 1.0)
     assert world.fields.free[r, c] and not world.blocked[r, c]          # its cell is free ...
     sim = world.sim()
-    sim.reset((3.0, 1.0))
-    assert sim.step([0.0, 0.0]).event == 'crash'                        # ... yet it crashes at step 1
+    assert sim.grid.path_hits((3.0, 1.0), (0.0, 0.0), (0.0, 0.0), sim.params.dt)   # ... yet step 1 crashes
     assert sim.grid.in_contact((3.0, 1.0))
+    with bad_input.case('start: touching an inflated obstacle, sim reset (as /initialpose does)'):
+        with pytest.raises(ValueError, match='first step would be a crash'):
+            sim.reset((3.0, 1.0))
     with bad_input.case('start: touching an inflated obstacle (pillar, robot radius 0.05 m)'):
         with pytest.raises(EnvError, match='touches an obstacle') as info:
             check_starts(world, [(3.0, 1.0)])

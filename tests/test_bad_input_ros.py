@@ -69,6 +69,32 @@ def test_sim_command_handler(graph, bad_input):
     assert alive(g, nodes)
 
 
+def test_initialpose_in_contact_is_rejected(graph, bad_input):
+    """/initialpose at a point whose cell is free but which touches the inflated wall: the sim refuses it
+    (its first step would be a crash), stays inactive, and the graph stays up."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    g, nodes = graph
+    sim = nodes['robot_sim']
+    start = load_environment('two_room').starts[0]
+    grid = sim.sim.grid
+    clear, x = float(start[0]), float(start[0])
+    while not grid.in_contact((x, start[1])):       # walk left into the inflated wall ...
+        x -= 0.05
+    for _ in range(60):                             # ... and bisect to its contact boundary
+        mid = 0.5 * (clear + x)
+        clear, x = (mid, x) if not grid.in_contact((mid, start[1])) else (clear, mid)
+    assert grid.in_contact((x, start[1])) and not grid.point_blocked((x, start[1]))
+    sim.reset(start, (0.0, 0.0))
+    assert sim.active
+    with bad_input.case('/initialpose touching an inflated wall'):
+        msg = PoseWithCovarianceStamped()
+        msg.pose.pose.position.x, msg.pose.pose.position.y = x, float(start[1])
+        sim.initialpose_callback(msg)
+        assert not sim.active
+        assert tuple(sim.sim.pos) == (float(start[0]), float(start[1]))      # the old state is kept
+    assert alive(g, nodes)
+
+
 def test_sim_and_policy_map_handlers(graph, bad_input):
     g, nodes = graph
     sim, policy = nodes['robot_sim'], nodes['mixing_policy']

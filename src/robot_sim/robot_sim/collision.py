@@ -244,8 +244,8 @@ class CollisionGrid:
         :meth:`path_hits` (and so :meth:`PointMassSim.step`) tests against blocked squares grown by
         ``PATH_GROWTH_CELLS``; the first point of every step is ``p`` itself, so a point within that
         tolerance of a blocked cell (or of the map's edge) crashes at the first step from it, at rest or
-        not. This is the test a start position must pass; :meth:`point_blocked` (what
-        :meth:`PointMassSim.reset` refuses) only grows the squares by ``EPS_CELLS``.
+        not. This is the test a start position must pass (:meth:`PointMassSim.reset` refuses such a
+        start); :meth:`point_blocked` only grows the squares by ``EPS_CELLS``.
 
         Examples
         --------

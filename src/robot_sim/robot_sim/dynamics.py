@@ -317,12 +317,15 @@ class PointMassSim:
         ------
         ValueError
             If ``pos`` or ``vel`` is not a finite 2-vector, or ``pos`` is in (or on the border of) a blocked
-            cell or off the map.
+            cell, off the map, or in contact (:meth:`CollisionGrid.in_contact`: a step from it crashes).
         """
         px, py = finite_xy(pos, 'pos')
         vx, vy = finite_xy(vel, 'vel')
         if self._grid.point_blocked((px, py)):
             raise ValueError(f'start position {[px, py]} is blocked or off the map')
+        if self._grid.in_contact((px, py)):
+            raise ValueError(f'start position {[px, py]} touches an (inflated) obstacle or the map edge: '
+                             f'its first step would be a crash')
         self._state = (px, py, vx, vy)
         self._steps = 0
         self._event = None

@@ -220,8 +220,8 @@ def test_leaving_the_map_is_a_hit():
 
 def test_in_contact_is_the_first_step_crash_test():
     """A point within the path tolerance of a blocked cell crashes at its first step whatever the command
-    (even moving away, even at rest); reset() accepts it (point_blocked), so starts must be checked with
-    in_contact. Just outside the tolerance, a step at rest is not a crash."""
+    (even moving away, even at rest), and reset() refuses it. Just outside the tolerance, a step at rest
+    is not a crash."""
     res = 0.05000000074505806                  # a Nav2 map's float32 resolution: x = 3.0 is a hair off the border
     blocked = np.zeros((40, 100), bool)
     blocked[16:24, 60:68] = True                # x in [3.0, 3.4), y in [0.8, 1.2)
@@ -234,9 +234,9 @@ def test_in_contact_is_the_first_step_crash_test():
         assert g.in_contact(p), p
         assert g.path_hits(p, [0.0, 0.0], [0.0, 0.0], 0.0), p
         for acc in ([0.0, 0.0], [-1.0, 0.0], [0.0, -1.0], [1.0, 1.0], [-1.0, 1.0]):
-            if not g.point_blocked(p):
-                sim.reset(p)                    # accepted by reset ...
-                assert sim.step(acc).event == 'crash', (p, acc)      # ... and a crash at step 1
+            assert g.path_hits(p, [0.0, 0.0], acc, 0.1), (p, acc)    # every first step from it is a crash ...
+        with pytest.raises(ValueError):
+            sim.reset(p)                        # ... so reset refuses it
     for p in ((3.0 - 2 * tol, 1.0), (3.1, 0.8 - 2 * tol), (0.5, 0.5), (3.0 - 0.5 * res, 1.0)):
         assert not g.in_contact(p), p
         sim.reset(p)
@@ -391,6 +391,19 @@ def test_reset_validation():
         _ = sim.pos  # no successful reset yet
     sim.reset([0.2, 0.5], [0.3, 0.0])
     assert_allclose(sim.pos, [0.2, 0.5]) and sim.t == 0.0
+
+
+def test_reset_refuses_a_start_in_contact():
+    """A start the first step would crash from (CollisionGrid.in_contact) is refused, like a blocked one."""
+    blocked = np.zeros((10, 10), bool)
+    blocked[5, 5] = True                              # the square [0.5, 0.6] x [0.5, 0.6]
+    sim = PointMassSim(blocked, 0.1, (0.0, 0.0), (0.2, 0.2))
+    touching = [0.5 - 1e-6, 0.55]                    # outside the square, inside the contact tolerance
+    assert not sim.grid.point_blocked(touching) and sim.grid.in_contact(touching)
+    with pytest.raises(ValueError, match='first step would be a crash'):
+        sim.reset(touching)
+    sim.reset([0.45, 0.55])                           # half a cell away: accepted, and steps safely
+    assert sim.step([0.0, 0.0]).event is None
 
 
 def test_sim_is_deterministic():
