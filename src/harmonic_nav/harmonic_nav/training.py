@@ -14,7 +14,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from dataclasses import fields as dc_fields
 from pathlib import Path
 
@@ -66,6 +66,43 @@ def run_spec(env: Environment, cfg: SessionConfig, lcfg: LearnerConfig, via: str
             'controller': {f.name: env.params['mixing_policy'][f.name] for f in dc_fields(ControllerParams)
                            if f.name in env.params['mixing_policy']},
             'via': via}
+
+
+@dataclass(frozen=True)
+class ResumeSettings:
+    """What a resumed run takes from its run.json when it is not given an environment."""
+
+    env: str | None
+    learner: str
+    trials: int
+    seed: int
+    eval_every: int
+    robots: int
+
+
+def resume_settings(run_dir: Path, *, trials: int | None = None, robots: int = 1) -> ResumeSettings | None:
+    """The settings to resume the run in ``run_dir`` with, from its run.json: its environment, learner,
+    seed, evaluation schedule and robots, and its trials unless ``trials`` (not None) asks for another
+    number. ``robots`` stands in for a run.json without ``robots``; one without ``learner`` is a harmonic
+    run (older run.json files have neither).
+
+    None when there is no run.json: :func:`check_resume` then says what the directory lacks. An
+    unreadable run.json (not JSON, no ``session``, ...) is a RunDirError. Whether the run matches what
+    is resumed is :func:`check_resume`'s part (``train(resume=True)`` calls it).
+    """
+    path = run_dir / 'run.json'
+    if not path.is_file():
+        return None
+    try:
+        saved = json.loads(path.read_text())
+        env, learner = saved.get('env'), saved.get('learner', 'harmonic')
+        if trials is None:
+            trials = saved['session']['trials']
+        return ResumeSettings(env=env, learner=learner, trials=trials, seed=saved['session']['seed'],
+                              eval_every=saved['session']['eval_every'],
+                              robots=int(saved.get('robots', robots)))
+    except (OSError, ValueError, KeyError) as exc:
+        raise RunDirError(f'{path} is unreadable: {exc}') from None
 
 
 def check_resume(run_dir: Path, spec: dict) -> None:

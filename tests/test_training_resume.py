@@ -1,0 +1,85 @@
+"""Resuming a run: what ``hnav run --resume RUN_DIR`` takes from RUN_DIR/run.json
+(:func:`harmonic_nav.training.resume_settings`) and what it refuses (:func:`check_resume`)."""
+import json
+
+import pytest
+from harmonic_nav.envs import load_environment
+from harmonic_nav.training import (ResumeSettings, RunDirError, check_resume, learner_config, resume_settings,
+                                   run_spec)
+from mixing_policy.session import SessionConfig
+
+
+def write_run(run_dir, cfg=SessionConfig(trials=40, eval_every=10, seed=3), learner='harmonic', robots=2,
+              checkpoint=True):
+    env = load_environment('two_room')
+    spec = run_spec(env, cfg, learner_config(env, learner), 'headless', learner, robots)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / 'run.json').write_text(json.dumps(spec, indent=1))
+    if checkpoint:
+        (run_dir / 'checkpoint.pt').write_bytes(b'')
+    return spec
+
+
+def test_a_run_json_gives_the_settings_of_its_run(tmp_path):
+    write_run(tmp_path / 'run', learner='primitive')
+    got = resume_settings(tmp_path / 'run')
+    assert got == ResumeSettings(env='two_room', learner='primitive', trials=40, seed=3, eval_every=10, robots=2)
+
+
+def test_trials_asked_for_win_over_the_runs_own(tmp_path):
+    write_run(tmp_path / 'run')
+    assert resume_settings(tmp_path / 'run', trials=100).trials == 100
+    assert resume_settings(tmp_path / 'run', trials=None).trials == 40
+
+
+def test_an_older_run_json_without_learner_or_robots(tmp_path):
+    (tmp_path / 'run.json').write_text(json.dumps({'env': 'horseshoe',
+                                                   'session': {'trials': 5, 'seed': 1, 'eval_every': 2}}))
+    got = resume_settings(tmp_path, robots=3)
+    assert (got.env, got.learner, got.robots) == ('horseshoe', 'harmonic', 3)
+
+
+def test_no_run_json_is_none_and_check_resume_says_why(tmp_path):
+    assert resume_settings(tmp_path / 'nowhere') is None
+    assert resume_settings(tmp_path) is None
+    spec = write_run(tmp_path / 'other', checkpoint=False)
+    with pytest.raises(RunDirError, match='does not exist'):
+        check_resume(tmp_path / 'nowhere', spec)
+    with pytest.raises(RunDirError, match='holds no run.json and checkpoint.pt'):
+        check_resume(tmp_path / 'other', spec)
+
+
+@pytest.mark.parametrize('text, why', [('{not json', 'Expecting property name'),
+                                       ('{"env": "two_room"}', "'session'"),
+                                       ('{"session": {"trials": 1, "seed": 0}}', "'eval_every'"),
+                                       ('{"session": {"trials": 1, "seed": 0, "eval_every": 1}, "robots": "x"}',
+                                        'invalid literal')])
+def test_an_unreadable_run_json_is_a_one_line_run_dir_error(tmp_path, text, why):
+    (tmp_path / 'run.json').write_text(text)
+    with pytest.raises(RunDirError) as info:
+        resume_settings(tmp_path)
+    msg = str(info.value)
+    assert msg.startswith(f'{tmp_path / "run.json"} is unreadable: ') and why in msg and '\n' not in msg
+
+
+def test_trials_are_not_read_when_asked_for(tmp_path):
+    (tmp_path / 'run.json').write_text(json.dumps({'session': {'seed': 0, 'eval_every': 1}}))
+    assert resume_settings(tmp_path, trials=9).trials == 9
+    with pytest.raises(RunDirError, match="'trials'"):
+        resume_settings(tmp_path)
+
+
+@pytest.mark.parametrize('change, why', [
+    ({'env': 'horseshoe'}, "environment 'two_room', not 'horseshoe'"),
+    ({'robots': 1}, 'a run of 2 robots, not 1'),
+    ({'learner': 'primitive'}, 'the harmonic learner, not primitive'),
+    ({'hyperparameters': {}}, 'other hyperparameters'),
+    ({'session': {'trials': 40, 'eval_every': 10, 'seed': 4}}, 'seed 3 and eval_every 10'),
+    ({'session': {'trials': 40, 'eval_every': 5, 'seed': 3}}, 'seed 3 and eval_every 10'),
+])
+def test_check_resume_refuses_a_run_that_does_not_match(tmp_path, change, why):
+    spec = write_run(tmp_path / 'run')
+    check_resume(tmp_path / 'run', spec)
+    check_resume(tmp_path / 'run', dict(spec, session=dict(spec['session'], trials=400)))   # more trials: fine
+    with pytest.raises(RunDirError, match=why):
+        check_resume(tmp_path / 'run', dict(spec, **change))
