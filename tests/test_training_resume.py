@@ -1,5 +1,6 @@
 """Resuming a run: what ``hnav run --resume RUN_DIR`` takes from RUN_DIR/run.json
 (:func:`harmonic_nav.training.resume_settings`) and what it refuses (:func:`check_resume`)."""
+import argparse
 import json
 
 import pytest
@@ -83,3 +84,23 @@ def test_check_resume_refuses_a_run_that_does_not_match(tmp_path, change, why):
     check_resume(tmp_path / 'run', dict(spec, session=dict(spec['session'], trials=400)))   # more trials: fine
     with pytest.raises(RunDirError, match=why):
         check_resume(tmp_path / 'run', dict(spec, **change))
+
+
+def test_the_cli_takes_the_runs_settings_unless_given(tmp_path):
+    from harmonic_nav.cli_common import DEFAULT_TRIALS
+    from harmonic_nav.cli_learn import _take_resumed_settings
+    write_run(tmp_path / 'run')
+
+    def args(**kw):
+        base = dict(resume=str(tmp_path / 'run'), env=None, map=None, learner='harmonic', trials=DEFAULT_TRIALS,
+                    seed=0, eval_every=25, robots=1)
+        return argparse.Namespace(**dict(base, **kw))
+    a = args()
+    _take_resumed_settings(a)
+    assert (a.env, a.trials, a.seed, a.eval_every, a.robots) == ('two_room', 40, 3, 10, 2)
+    a = args(trials=7)
+    _take_resumed_settings(a)
+    assert a.trials == 7
+    a = args(env='two_room')                      # an environment given: nothing is read
+    _take_resumed_settings(a)
+    assert (a.trials, a.seed, a.robots) == (DEFAULT_TRIALS, 0, 1)

@@ -1,0 +1,141 @@
+"""What the ``hnav`` commands share: one-line errors, the environment of a command (--env/--map, --goal,
+--starts, -p, --params-file) and its stars.
+
+No rclpy and no torch here: every command imports this module.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+DEFAULT_TRIALS = 300
+
+STARS = 5
+"""Star starts drawn at random free cells on a --map without --starts."""
+
+
+def die(msg: str, code: int = 2) -> None:
+    print(f'hnav: error: {msg}', file=sys.stderr)
+    raise SystemExit(code)
+
+
+def warn(msg: str) -> None:
+    print(f'hnav: warning: {msg}', file=sys.stderr)
+
+
+def _parse_overrides(items: list[str]) -> dict[str, dict]:
+    """``-p node:name:=value`` (as in --ros-args) into {node: {name: value}}."""
+    import yaml
+    out: dict[str, dict] = {}
+    for item in items or []:
+        if ':=' not in item or ':' not in item.split(':=')[0]:
+            die(f'parameter override must be node:name:=value, got {item!r}')
+        key, value = item.split(':=', 1)
+        node, name = key.split(':', 1)
+        out.setdefault(node, {})[name] = yaml.safe_load(value)
+    return out
+
+
+def _file_overrides(paths: list[str]) -> dict[str, dict]:
+    """``--params-file`` files as {node: {name: value}} (a ``/**`` section applies to every node)."""
+    from .envs import NODES, read_params_file
+    out: dict[str, dict] = {}
+    for path in paths or []:
+        doc = read_params_file(Path(path))
+        for section, values in doc.items():
+            for node in (NODES if section == '/**' else (section.lstrip('/'),)):
+                out.setdefault(node, {}).update(values)
+    return out
+
+
+def environment(args):
+    """The environment of a command: a shipped one (--env, default two_room) or a Nav2 map (--map, --goal),
+    with --params-file, -p, --starts and --goal laid over it in that order."""
+    from .envs import custom_environment, load_environment, parse_starts, parse_xy
+    overrides = _file_overrides(getattr(args, 'params_file', []))
+    for node, values in _parse_overrides(getattr(args, 'param', [])).items():
+        overrides.setdefault(node, {}).update(values)
+    starts = parse_starts(args.starts) if getattr(args, 'starts', None) else None
+    goal = parse_xy(args.goal, 'goal') if getattr(args, 'goal', None) else None
+    if args.map:
+        if args.env:
+            die('give either --env or --map, not both')
+        if goal is None:
+            die('--map needs --goal X,Y')
+        return custom_environment(args.map, goal, starts, overrides)
+    if starts:                   # --starts and --goal win over -p, as the last word on the command line
+        overrides.setdefault('mixing_policy', {})['starts'] = [float(c) for xy in starts for c in xy]
+    if goal:
+        overrides.setdefault('harmonic_field', {})['goal'] = list(goal)
+    return load_environment(args.env or 'two_room', overrides)
+
+
+def env_cli_args(args, starts: bool = True) -> list[str]:
+    """The environment options of ``args`` again, for the ``hnav run`` subprocesses of experiment/compare."""
+    out = ['--env', args.env] if args.env else ['--map', args.map, f'--goal={args.goal}']
+    if args.env and getattr(args, 'goal', None):      # a new goal for a shipped environment travels too
+        out += [f'--goal={args.goal}']
+    if starts and getattr(args, 'starts', None):
+        out += [f'--starts={args.starts}']
+    for item in getattr(args, 'params_file', []):
+        out += ['--params-file', item]
+    for item in args.param:
+        out += ['-p', item]
+    return out
+
+
+def world_of(env):
+    """The solved world of ``env``; free cells cut off from the goal are a warning."""
+    from .headless import build_world
+    world = build_world(env)
+    if world.fields.cut_off_cells:
+        warn(f'{world.fields.cut_off_cells} free cells are not connected to the goal; treated as obstacles')
+    return world
+
+
+def checked_world(env):
+    """:func:`world_of`, with the environment's stars checked as the simulator will take them (a start off
+    the map, in or touching an obstacle, or cut off from the goal is refused before anything starts)."""
+    from .headless import check_starts
+    world = world_of(env)
+    if env.starts:
+        check_starts(world, env.starts)
+    return world
+
+
+def random_starts(world, n: int, seed: int) -> list[tuple[float, float]]:
+    import numpy as np
+    rng = np.random.default_rng(seed)
+    free = np.argwhere(world.fields.free & ~world.fields.goal & ~world.blocked)
+    picks = free[rng.choice(len(free), size=min(n, len(free)), replace=False)]
+    return [world.omap.center_of(int(r), int(c)) for r, c in picks]
+
+
+def stars(args, world):
+    """The star starts of a command: the environment's, or STARS random free cells on a --map without
+    --starts (seeded by --seed; ``world.env`` then carries them); refused if one is not a valid start."""
+    from .headless import check_starts
+    env = world.env
+    starts = env.starts
+    if not starts or (args.map and not args.starts):
+        starts = random_starts(world, STARS, args.seed)
+        world.env = env.with_overrides('mixing_policy', starts=[float(c) for xy in starts for c in xy])
+    check_starts(world, starts)
+    return starts
+
+
+def parse_seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(x) for x in text.split(',') if x.strip()]
+    except ValueError:
+        die(f'--seeds must be comma-separated integers like 0,1,2, got {text!r}')
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        die(f'--seeds must be distinct non-negative integers like 0,1,2, got {text!r}')
+    return seeds
+
+
+def check_trials(args) -> None:
+    if args.trials < 1:
+        die(f'--trials must be a positive number of trials, got {args.trials}')
+    if args.eval_every < 1:
+        die(f'--eval-every must be >= 1, got {args.eval_every}')

@@ -1,0 +1,124 @@
+"""The ``hnav`` commands that evaluate a fixed policy or the fields: ``eval``, ``headroom``, ``field``."""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from .cli_common import die, environment, stars, world_of
+
+
+def cmd_eval(args) -> int:
+    from mixing_policy.agent import policy_k
+
+    from .headless import evaluate
+    k = policy_k(args.policy, args.k if args.policy == 'mix' else None)
+    world = world_of(environment(args))
+    starts = stars(args, world)
+    env = world.env
+    t0 = time.perf_counter()
+    if args.headless:
+        results = [r.as_dict() for r in evaluate(world, k, starts)]
+        via = 'headless'
+    else:
+        from .runner import run_eval
+        results = run_eval(env, k, processes=args.processes)
+        via = 'ros'
+    wall = time.perf_counter() - t0
+    out = eval_summary(env.name, args.policy, via, k, results, args.seed, wall)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print_eval(out)
+    return 0 if out['reached'] == len(results) else 1
+
+
+def eval_summary(env_name: str, policy: str, via: str, k: float, results: list[dict], seed: int,
+                 wall: float) -> dict:
+    """The ``hnav eval --json`` object of ``results`` (one dict per start)."""
+    times = [r['time_to_goal'] for r in results if r['outcome'] == 'goal']
+    n = len(results)
+    return {'env': env_name, 'policy': policy, 'via': via, 'starts': results,
+            # over every start: a failed one (timeout, crash) makes it null, never averaged away
+            'mean_time_to_goal': (sum(times) / n) if n and len(times) == n else None,
+            'crashes': sum(r['outcome'] == 'crash' for r in results),
+            'k': k, 'reached': len(times), 'timeouts': sum(r['outcome'] == 'timeout' for r in results),
+            'starts_total': n, 'arrived': f'{len(times)} of {n}',
+            'seed': seed, 'wall_s': round(wall, 3)}
+
+
+def print_eval(out: dict) -> None:
+    """The printed table of ``hnav eval``: one row per start, then :func:`arrival_summary`."""
+    print(f'{out["env"]}: policy {out["policy"]} (k = {out["k"]:g}) via {out["via"]}')
+    print(f'{"start":>16}  {"outcome":>8}  {"time (s)":>8}  {"steps":>6}')
+    for r in out['starts']:
+        t = f'{r["time_to_goal"]:.1f}' if r['time_to_goal'] is not None else '-'
+        print(f'{"(%.2f, %.2f)" % tuple(r["start"]):>16}  {r["outcome"]:>8}  {t:>8}  {r["steps"]:>6}')
+    print(arrival_summary(out['mean_time_to_goal'], out['reached'], out['starts_total'], out['timeouts'],
+                          out['crashes']))
+
+
+def _count(n: int, word: str, plural: str) -> str:
+    return f'{n} {word if n == 1 else plural}'
+
+
+def arrival_summary(mean: float | None, reached: int, total: int, timeouts: int, crashes: int) -> str:
+    """The last line of a printed evaluation: the mean only when every start arrived, and always "n of m".
+
+    >>> arrival_summary(3.5, 4, 4, 0, 0)
+    'mean time to goal 3.50 s (4 of 4 arrived)'
+    >>> arrival_summary(None, 3, 4, 1, 0)
+    'mean time to goal -: 3 of 4 arrived, 1 timeout'
+    >>> arrival_summary(None, 0, 2, 1, 1)
+    'mean time to goal -: 0 of 2 arrived, 1 timeout, 1 crash'
+    """
+    if mean is not None:
+        return f'mean time to goal {mean:.2f} s ({reached} of {total} arrived)'
+    failures = [_count(timeouts, 'timeout', 'timeouts')] if timeouts else []
+    failures += [_count(crashes, 'crash', 'crashes')] if crashes else []
+    return f'mean time to goal -: {reached} of {total} arrived' + ''.join(f', {f}' for f in failures)
+
+
+def cmd_headroom(args) -> int:
+    """Per star: a physical lower bound, both pure controllers, the best constant k, the learned policy."""
+    from .headroom import headroom, markdown
+    world = world_of(environment(args))
+    starts = stars(args, world)
+    if args.run and not Path(args.run).is_dir():
+        die(f'run directory {args.run} does not exist')
+    try:
+        doc = headroom(world, starts, Path(args.run) if args.run else None)
+    except ValueError as exc:
+        die(str(exc))
+    print(json.dumps(doc) if args.json else markdown(doc))
+    return 0
+
+
+def cmd_field(args) -> int:
+    from harmonic_field.fields import descent_reaches_goal, streamline_reaches_goal
+    env = environment(args)
+    world = world_of(env)
+    f = world.fields
+    norms = {k: float(f.stats[k]['min_gradient_norm']) for k in ('dirichlet', 'neumann')}
+    out = {'env': env.name, 'grid': list(f.free.shape), 'resolution': world.omap.resolution,
+           'free_cells': int(f.free.sum()), 'cut_off_cells': int(f.cut_off_cells),
+           'dead_end_cells': int(f.dead_end_cells),
+           'solve_seconds': {k: round(v, 6) for k, v in f.solve_seconds.items()},
+           'min_gradient_norm': norms,
+           'min_dirichlet_p': float(f.p_dirichlet[f.free & ~f.goal].min()),
+           'descent_reaches_goal': {w: descent_reaches_goal(f, w) for w in ('dirichlet', 'neumann')}}
+    # the stagnation repair's last trace is this very check of the Neumann directions it returned
+    cached = f.stats['neumann'].get('streamline_reaches_goal')
+    out['streamline_reaches_goal'] = {
+        w: cached if (w == 'neumann' and cached is not None) else streamline_reaches_goal(f, w)
+        for w in ('dirichlet', 'neumann')}
+    out['stagnation_repair'] = {k: f.stats['neumann'].get(f'stagnation_{k}')
+                                for k in ('repair_cells', 'points', 'radius')}
+    out['goal_pocket_cells'] = int(f.stats.get('goal_pocket_cells', 0))
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for key, value in out.items():
+            print(f'{key}: {value}')
+    ok = all(v == 1.0 for key in ('descent_reaches_goal', 'streamline_reaches_goal') for v in out[key].values())
+    return 0 if ok else 1

@@ -1,0 +1,106 @@
+"""The ``hnav`` commands for a live graph: ``up`` (start one), ``topic``, ``node`` and ``param`` (inspect
+one, like ros2cli), ``replay`` (re-publish a recording), and ``params`` (every node parameter)."""
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+from .cli_common import checked_world, die, environment
+
+
+def cmd_up(args) -> int:
+    """Start the graph (policy idle unless told otherwise) and keep it up until Ctrl-C: for inspection."""
+    import signal
+
+    from .runner import start_graph
+    env = environment(args)
+    checked_world(env)
+    extra = ['-p', f'mixing_policy:mode:={args.mode}']
+    if args.realtime:
+        extra += ['-p', 'robot_sim:clock_mode:=realtime']
+    graph = start_graph(env, extra, processes=args.processes)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    print(f'hnav: graph up on ROS domain {os.environ.get("ROS_DOMAIN_ID", "0")} ({env.name}, policy {args.mode}'
+          f'{", realtime clock" if args.realtime else ""}); Ctrl-C stops it', file=sys.stderr, flush=True)
+    try:
+        graph.spin_until(lambda: bool(stop), args.duration or 1e12)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        graph.shutdown()
+    return 0
+
+
+def _tool():
+    from .graph_tools import GraphTool
+    return GraphTool()
+
+
+def cmd_topic(args) -> int:
+    with _tool() as t:
+        if args.topic_cmd == 'list':
+            for name, types in t.settled_topics().items():
+                print(f'{name} [{", ".join(types)}]' if args.show_types else name)
+        elif args.topic_cmd == 'info':
+            print(t.info(args.topic, args.verbose))
+        elif args.topic_cmd == 'echo':
+            n = t.echo(args.topic, once=args.once, field=args.field, count=args.count, timeout=args.timeout,
+                       full_arrays=args.full)
+            if n == 0 and args.timeout is not None:
+                die(f'no message on {args.topic} within {args.timeout:g} s', code=1)
+        elif args.topic_cmd == 'hz':
+            stats = t.hz(args.topic, window=args.window, duration=args.duration)
+            if not stats and args.duration is not None:
+                die(f'fewer than two messages on {args.topic} within {args.duration:g} s', code=1)
+    return 0
+
+
+def cmd_node(args) -> int:
+    with _tool() as t:
+        for n in t.settled_nodes():
+            print(n)
+    return 0
+
+
+def cmd_param(args) -> int:
+    with _tool() as t:
+        if args.param_cmd == 'get':
+            v = t.param_get(args.node, args.name)
+            kind = {bool: 'Boolean', int: 'Integer', float: 'Double', str: 'String'}.get(type(v), 'Array')
+            print(f'{kind} value is: {v}')            # as ros2 param get prints it
+        else:
+            print(t.param_set(args.node, args.name, args.value))
+    return 0
+
+
+def cmd_replay(args) -> int:
+    """Re-publish an MCAP recording (hnav run --record) with its QoS and timing."""
+    from .mcap_bag import read_bag, replay
+    summary, _ = read_bag(args.file)
+    if args.info:
+        print(json.dumps(summary, indent=1))
+        return 0
+    if args.rate < 0:
+        die(f'--rate must be >= 0 (0: as fast as possible), got {args.rate}')
+    topics = [t for t in args.topics.split(',') if t] if args.topics else None
+    print(f'hnav: replaying {summary["messages"]} messages on {len(summary["channels"])} topics from {args.file}',
+          file=sys.stderr)
+    sent = replay(args.file, rate=args.rate, topics=topics, loop=args.loop, delay=max(args.delay, 0.0))
+    print(json.dumps({'sent': sent}))
+    return 0
+
+
+def cmd_params(args) -> int:
+    """Every node parameter as Markdown tables (the README's parameter section is this output)."""
+    from harmonic_field.params import PARAMS as FIELD
+    from hnav_ros.params import markdown_table
+    from mixing_policy.params import PARAMS as POLICY
+    from robot_sim.params import PARAMS as SIM
+
+    from .recorder_params import PARAMS as RECORDER
+    for node, specs in (('harmonic_field', FIELD), ('robot_sim', SIM), ('mixing_policy', POLICY),
+                        ('hnav_recorder', RECORDER)):
+        print(f'#### {node}\n\n{markdown_table(specs)}\n')
+    return 0
