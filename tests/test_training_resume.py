@@ -1,5 +1,6 @@
 """Resuming a run: what ``hnav run --resume RUN_DIR`` takes from RUN_DIR/run.json
-(:func:`harmonic_nav.training.resume_settings`) and what it refuses (:func:`check_resume`)."""
+(:func:`harmonic_nav.training.resume_settings`), what it refuses (:func:`check_resume`), and the CLI's
+defaults, which come from the node parameter tables."""
 import argparse
 import json
 
@@ -7,7 +8,10 @@ import pytest
 from harmonic_nav.envs import load_environment
 from harmonic_nav.training import (ResumeSettings, RunDirError, check_resume, learner_config, resume_settings,
                                    run_spec)
+from mixing_policy.params import PARAMS as POLICY
 from mixing_policy.session import SessionConfig
+
+SPEC = {s.name: s for s in POLICY}
 
 
 def write_run(run_dir, cfg=SessionConfig(trials=40, eval_every=10, seed=3), learner='harmonic', robots=2,
@@ -104,3 +108,19 @@ def test_the_cli_takes_the_runs_settings_unless_given(tmp_path):
     a = args(env='two_room')                      # an environment given: nothing is read
     _take_resumed_settings(a)
     assert (a.trials, a.seed, a.robots) == (DEFAULT_TRIALS, 0, 1)
+
+
+def test_cli_defaults_are_the_parameter_tables_and_the_session_config():
+    from harmonic_nav.cli import build_parser
+    parser = build_parser()
+    run = parser.parse_args(['run'])
+    assert (run.trials, run.eval_every, run.seed, run.learner, run.robots) == \
+        tuple(SPEC[n].default for n in ('trials', 'eval_every', 'seed', 'learner', 'robots'))
+    cfg = SessionConfig()
+    assert (run.trials, run.eval_every, run.seed) == (cfg.trials, cfg.eval_every, cfg.seed)
+    assert parser.parse_args(['experiment']).trials == SPEC['trials'].default
+    up = next(a for a in parser._subparsers._group_actions[0].choices['up']._actions if a.dest == 'mode')
+    assert set(up.choices) == set(SPEC['mode'].choices)
+    helps = {a.dest: a.help for a in parser._subparsers._group_actions[0].choices['run']._actions}
+    assert f'{SPEC["learner"].default} (default)' in helps['learner']
+    assert f'(default {SPEC["trials"].default})' in helps['trials']

@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 import sys
 
-from .cli_common import die
+from .cli_common import K, die
 from .cli_common import env_cli_args as _env_cli_args  # noqa: F401  (the name tests/test_cli.py imports)
 from .cli_parser import COORDINATE_OPTIONS, build_parser, join_negative_values  # noqa: F401  (re-exported)
 
@@ -48,10 +48,11 @@ def main(argv=None) -> int:
         import importlib.util
         if importlib.util.find_spec('rclpy') is None:
             die(no_ros_message(f'hnav {args.command}'))
+    lo, hi = K.range
     if getattr(args, 'policy', None) == 'mix' and args.k is None:
-        die('--policy mix needs --k K with K in [0, 1]')
-    if getattr(args, 'k', None) is not None and not (0.0 <= args.k <= 1.0):
-        die(f'--k must lie in [0, 1], got {args.k}')
+        die(f'--policy mix needs --k K with K in [{lo:g}, {hi:g}]')
+    if getattr(args, 'k', None) is not None and not (lo <= args.k <= hi):
+        die(f'--k must lie in [{lo:g}, {hi:g}], got {args.k}')
     try:
         return args.func(args)
     except (EnvError, MapError, FieldError, ToolError) as exc:

@@ -1,5 +1,5 @@
-"""What the ``hnav`` commands share: one-line errors, the environment of a command (--env/--map, --goal,
---starts, -p, --params-file) and its stars.
+"""What the ``hnav`` commands share: one-line errors, the CLI's defaults (read from the node parameter
+tables), the environment of a command (--env/--map, --goal, --starts, -p, --params-file) and its stars.
 
 No rclpy and no torch here: every command imports this module.
 """
@@ -8,7 +8,33 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-DEFAULT_TRIALS = 300
+from hnav_ros.params import ParamSpec
+from mixing_policy.params import PARAMS as POLICY_PARAMS
+
+from .recorder_params import PARAMS as RECORDER_PARAMS
+
+
+def policy_param(name: str) -> ParamSpec:
+    """The mixing_policy node's parameter ``name``: the CLI's defaults, choices and ranges come from it."""
+    return next(s for s in POLICY_PARAMS if s.name == name)
+
+
+def recorder_param(name: str) -> ParamSpec:
+    """The hnav_recorder node's parameter ``name``."""
+    return next(s for s in RECORDER_PARAMS if s.name == name)
+
+
+DEFAULT_TRIALS: int = policy_param('trials').default
+"""``--trials`` when not given (the policy node's ``trials``); ``hnav run --resume`` then takes the run's own."""
+DEFAULT_EVAL_EVERY: int = policy_param('eval_every').default
+DEFAULT_SEED: int = policy_param('seed').default
+DEFAULT_ROBOTS: int = policy_param('robots').default
+LEARNER: ParamSpec = policy_param('learner')
+"""``--learner``: its default and the learners there are."""
+K: ParamSpec = policy_param('k')
+"""``--k``: the range it must lie in."""
+DEFAULT_SINK: str = recorder_param('sink').default
+"""``--rerun`` when not given (and not turned off for a primitive or multi-robot run)."""
 
 STARS = 5
 """Star starts drawn at random free cells on a --map without --starts."""

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from .cli_common import (DEFAULT_TRIALS, STARS, check_trials, checked_world, die,
+from .cli_common import (DEFAULT_SINK, DEFAULT_TRIALS, LEARNER, STARS, check_trials, checked_world, die,
                          env_cli_args, environment, parse_seeds, random_starts, warn, world_of)
 
 
@@ -50,8 +50,8 @@ def cmd_run(args) -> int:
 def _check_run_args(args) -> None:
     """The checks of ``hnav run``'s own options, before anything is read or solved."""
     check_trials(args)
-    if args.learner not in ('harmonic', 'primitive'):
-        die(f'unknown learner {args.learner!r} (harmonic or primitive)')
+    if args.learner not in LEARNER.choices:
+        die(f'unknown learner {args.learner!r} ({" or ".join(LEARNER.choices)})')
     if args.robots < 1:
         die(f'--robots must be at least 1, got {args.robots}')
     if args.robots > 1 and args.rerun not in (None, 'off'):
@@ -99,7 +99,7 @@ def _check_recording_args(args) -> None:
         from .mcap_bag import BagWriter
         BagWriter(args.record).close()          # refuse an unwritable file now, not after the run
     if args.rerun is None:   # a primitive run is tens of thousands of trials: gigabytes of recording
-        args.rerun = 'off' if args.learner == 'primitive' or args.robots > 1 else 'rrd'
+        args.rerun = 'off' if args.learner == 'primitive' or args.robots > 1 else DEFAULT_SINK
     parse_sink(args.rerun)
 
 

@@ -1,11 +1,12 @@
 """The ``hnav`` argument parser: one small function per command, in three groups (evaluation, learning,
-the live graph), over the argument groups they share."""
+the live graph), over the argument groups they share; defaults come from the node parameter tables
+(:mod:`harmonic_nav.cli_common`)."""
 from __future__ import annotations
 
 import argparse
 import re
 
-from .cli_common import DEFAULT_TRIALS
+from .cli_common import DEFAULT_EVAL_EVERY, DEFAULT_ROBOTS, DEFAULT_SEED, DEFAULT_TRIALS, LEARNER
 from .cli_eval import cmd_eval, cmd_field, cmd_headroom
 from .cli_graph import cmd_node, cmd_param, cmd_params, cmd_replay, cmd_topic, cmd_up
 from .cli_learn import cmd_compare, cmd_experiment, cmd_figures, cmd_run
@@ -68,14 +69,15 @@ def _env_args(p, starts: bool = True) -> None:
                         'config/cruise/cruise.yaml for the cruise-capped setup')
     p.add_argument('-p', '--param', action='append', default=[], metavar='NODE:NAME:=VALUE',
                    help='override a node parameter, as in --ros-args -p (repeatable)')
-    p.add_argument('--seed', type=int, default=0, help='seed (random starts on a --map without --starts)')
+    p.add_argument('--seed', type=int, default=DEFAULT_SEED, help='seed (random starts on a --map without --starts)')
     p.add_argument('--json', action='store_true', help='print exactly one JSON object on stdout')
 
 
 def _learn_args(p) -> None:
     """The schedule of a learning run (run, experiment)."""
     p.add_argument('--trials', type=int, default=DEFAULT_TRIALS, help=f'learning trials (default {DEFAULT_TRIALS})')
-    p.add_argument('--eval-every', type=int, default=25, help='greedy evaluation every N trials (default 25)')
+    p.add_argument('--eval-every', type=int, default=DEFAULT_EVAL_EVERY,
+                   help=f'greedy evaluation every N trials (default {DEFAULT_EVAL_EVERY})')
     p.add_argument('--headless', action='store_true', help='the ROS-free cores in one loop (same numbers)')
 
 
@@ -122,15 +124,17 @@ def _run(sub) -> None:
     _processes_arg(p)
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     p.add_argument('--no-k-map', action='store_true', help='skip the zero-velocity k map in results.json')
-    p.add_argument('--learner', default='harmonic', help='harmonic (default) or primitive (the paper\'s baseline)')
+    p.add_argument('--learner', default=LEARNER.default,
+                   help='harmonic (default) or primitive (the paper\'s baseline)')
     p.add_argument('--rerun', default=None, metavar='SINK',
                    help='rerun recording: rrd (default: runs/<name>/recording.rrd; off for --learner primitive), '
                         'spawn (open a viewer), connect[=URL] (a running viewer), serve (web viewer), off; '
                         'all but off also write the file')
     p.add_argument('--no-figures', action='store_true', help='do not write figures/ at the end')
     p.add_argument('--record', metavar='FILE.mcap', help='record every topic of the run into an MCAP file')
-    p.add_argument('--robots', type=int, default=1, metavar='N',
-                   help='N robots (namespaces robot_0 .. robot_N-1) feeding one learner (default 1: /odom, ...)')
+    p.add_argument('--robots', type=int, default=DEFAULT_ROBOTS, metavar='N',
+                   help=f'N robots (namespaces robot_0 .. robot_N-1) feeding one learner (default {DEFAULT_ROBOTS}: '
+                        '/odom, ...)')
     p.set_defaults(func=cmd_run)
 
 
