@@ -17,15 +17,26 @@ def shm() -> set[str]:
 
 
 def test_runner_defaults_discovery_to_localhost_and_keeps_a_users_choice(monkeypatch, domain_id):
-    from harmonic_nav.runner import start_graph
+    """The graph's own context (its rclpy.init) and its child processes' environment get LOCALHOST unless
+    the user chose otherwise; this process's environment is left as it was."""
+    from harmonic_nav import runner
     env = load_environment('two_room')
+    seen = []
+    real_init = runner.rclpy.init
+
+    def init(**kwargs):
+        seen.append(os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE'))
+        return real_init(**kwargs)
+    monkeypatch.setattr(runner.rclpy, 'init', init)
     monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE', raising=False)
-    graph = start_graph(env, nodes=('field',), domain_id=domain_id)
+    graph = runner.start_graph(env, nodes=('field',), domain_id=domain_id)
     graph.shutdown()
-    assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert seen == ['LOCALHOST'] and graph.envvars['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert 'ROS_AUTOMATIC_DISCOVERY_RANGE' not in os.environ
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET')
-    graph = start_graph(env, nodes=('field',), domain_id=domain_id)
+    graph = runner.start_graph(env, nodes=('field',), domain_id=domain_id)
     graph.shutdown()
+    assert seen[-1] == 'SUBNET' and graph.envvars['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
     assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
 
 

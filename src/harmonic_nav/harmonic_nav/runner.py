@@ -13,6 +13,7 @@ does: configure all (field, sim, policy), then activate all; on shutdown deactiv
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -20,6 +21,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import rclpy
@@ -314,6 +316,169 @@ def namespace_in_use(collector: Node, namespaces: list[str], wait: float = 3.0, 
             time.sleep(0.05)
 
 
+#: DDS settings a graph gets unless the environment sets them: discovery stays on this machine (README:
+#: running across machines); Fast DDS publishes from the caller's thread (with asynchronous publication a
+#: flow-controller thread sends, and the lockstep loop between node processes ran 340 steps/s instead of
+#: 448, one robot)
+DDS_DEFAULTS = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'RMW_FASTRTPS_PUBLICATION_MODE': 'SYNCHRONOUS'}
+
+
+def graph_environment(domain_id: int | None = None, base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """The environment of a graph's processes: ``base`` (default: this process's) with DDS_DEFAULTS where
+    it does not set them, and ``ROS_DOMAIN_ID`` when ``domain_id`` is given. A new dict; ``base`` is not changed.
+
+    >>> env = graph_environment(7, {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'ROS_DOMAIN_ID': '3'})
+    >>> env['ROS_AUTOMATIC_DISCOVERY_RANGE'], env['RMW_FASTRTPS_PUBLICATION_MODE'], env['ROS_DOMAIN_ID']
+    ('SUBNET', 'SYNCHRONOUS', '7')
+    """
+    env = dict(os.environ if base is None else base)
+    for name, value in DDS_DEFAULTS.items():
+        env.setdefault(name, value)
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    return env
+
+
+@contextlib.contextmanager
+def _dds_settings_of(envvars: Mapping[str, str]):
+    """While the runner's own context is made: the DDS_DEFAULTS of ``envvars`` that this process's
+    environment lacks are in it, and are taken out again afterwards (os.environ is left as it was).
+
+    rcl reads the discovery range in ``rclpy.init`` and Fast DDS the publication mode when a context's
+    first node makes its participant; rclpy takes neither as an option (only the domain id), so for the
+    in-process nodes and the collector this is the one way in. Child processes get ``envvars`` itself.
+    """
+    added = {name: envvars[name] for name in DDS_DEFAULTS if name not in os.environ and name in envvars}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for name in added:
+            os.environ.pop(name, None)
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """What :func:`start_graph` starts: every node's ``--ros-args``, the managed nodes and the robots."""
+
+    ros_args: list[str]
+    managed: list[str]            # lifecycle-managed node names, in start-up order
+    namespaces: list[str]         # [''] for one robot, robot_0 .. robot_{N-1} for more
+    sim_names: list[str]          # the sims' full names, one per namespace
+    rec_args: list[str]           # the recorder's own -p arguments
+
+
+def _plan(env: Environment, extra_args: list[str] | None, nodes: tuple[str, ...], robots: int,
+          recorder: dict | None) -> _Plan:
+    """The arguments of every node: the environment's parameters, autostart off (the runner manages the
+    nodes' lifecycle), ``extra_args``, and the number of robots the policy drives."""
+    namespaces = robot_namespaces(robots)
+    sim_names = [f'{ns}/{NODE_NAMES["sim"]}' if ns else NODE_NAMES['sim'] for ns in namespaces]
+    managed = [NODE_NAMES[k] for k in ('field', 'sim', 'policy') if k in nodes]
+    ros_args = env.ros_args() + [a for name in managed for a in ('-p', f'{name}:autostart:=false')] + \
+        list(extra_args or [])
+    if robots > 1:
+        ros_args += ['-p', f'mixing_policy:robots:={robots}']
+        if 'sim' in nodes:
+            managed = [n for name in managed for n in (sim_names if name == NODE_NAMES['sim'] else [name])]
+    return _Plan(ros_args, managed, namespaces, sim_names, _recorder_args(env, recorder))
+
+
+def _recorder_args(env: Environment, recorder: dict | None) -> list[str]:
+    """The recorder node's ``-p`` arguments: its sink, path and recording id, and the stars to mark."""
+    if recorder is None:
+        return []
+    rec_args = [f'hnav_recorder:{k}:={v}' for k, v in recorder.items()]
+    if env.starts:
+        rec_args.append('hnav_recorder:stars:=[' + ', '.join(repr(float(c)) for xy in env.starts for c in xy) + ']')
+    return [a for r in rec_args for a in ('-p', r)]
+
+
+def _open_graph(plan: _Plan, domain_id: int | None, executor: str, envvars: dict[str, str]) -> Graph:
+    """The runner's own context (the nodes' ``--ros-args`` are its global arguments), executor and collector."""
+    ctx = Context()
+    init_kwargs = {'context': ctx, 'args': ['hnav'] + plan.ros_args}
+    if domain_id is not None:
+        init_kwargs['domain_id'] = domain_id
+    with _dds_settings_of(envvars):
+        rclpy.init(**init_kwargs)
+        ex = EXECUTORS[executor](context=ctx)
+        collector = ResultCollector(context=ctx)
+    ex.add_node(collector)
+    return Graph(ctx, ex, collector, envvars=envvars)
+
+
+def _write_sims_file(graph: Graph, env: Environment, plan: _Plan) -> str:
+    """Several robots: refuse a namespace in use on this domain, then write the sims' parameters file."""
+    import yaml
+    used = namespace_in_use(graph.collector, plan.namespaces, executor=graph.executor)
+    if used is not None:
+        raise RunnerError(f'namespace /{used.split("/")[1]} is already in use on this ROS domain ({used}); '
+                          'stop that graph, or run on another ROS_DOMAIN_ID')
+    graph.tmpdir = tempfile.mkdtemp(prefix='hnav-robots-')
+    sims_file = os.path.join(graph.tmpdir, 'robot_sim.yaml')
+    with open(sims_file, 'w') as fh:
+        yaml.safe_dump({'/**/robot_sim': {'ros__parameters': _sim_params(env, plan.ros_args)}}, fh)
+    return sims_file
+
+
+def _start_bag(graph: Graph, bag: str) -> None:
+    """The MCAP recorder in its own process, listening before any node exists."""
+    graph.bag_proc = spawn([sys.executable, '-m', 'harmonic_nav.mcap_bag', '--ros-args', '-p',
+                            f'hnav_bag:path:={bag}'], graph.envvars, stdout=None)
+    if not graph.spin_until(lambda: graph.collector.bag_messages >= 0 or graph.bag_proc.poll() is not None,
+                            RECORDER_START_TIMEOUT) or graph.bag_proc.poll() is not None:
+        raise RunnerError(f'the MCAP recorder did not start (writing {bag})')
+
+
+def _start_recorder(graph: Graph, plan: _Plan) -> None:
+    """The recorder node in its own process; one that does not come up leaves the run unrecorded."""
+    graph.recorder_proc = spawn([sys.executable, '-m', 'harmonic_nav.recorder_node'] + plan.ros_args +
+                                plan.rec_args, graph.envvars)
+    # the loop's topics are volatile: the recorder must listen before the first trial starts
+    if not graph.spin_until(lambda: graph.collector.recorded >= 0 or graph.recorder_proc is None,
+                            RECORDER_START_TIMEOUT):
+        print(f'hnav: error: the recorder did not start within {RECORDER_START_TIMEOUT:.0f} s; '
+              'the run goes on unrecorded', file=sys.stderr)
+        graph.recorder_proc.kill()
+        graph.recorder_proc.wait()
+        graph.recorder_proc = None
+
+
+def _spawn_nodes(graph: Graph, plan: _Plan, nodes: tuple[str, ...], sims_file: str | None) -> None:
+    """Processes mode: each node as ``python -m <module>`` with the graph's arguments and environment."""
+    for key, mod in zip(('field', 'sim', 'policy'), NODE_MODULES):
+        if key not in nodes:
+            continue
+        if key == 'sim' and sims_file is not None:
+            for ns, name in zip(plan.namespaces, plan.sim_names):
+                argv = [sys.executable, '-m', mod, '--ros-args', '-r', f'__ns:=/{ns}', '--params-file', sims_file]
+                graph.commands.append((name, argv))
+                graph.procs.append(spawn(argv, graph.envvars))
+            continue
+        argv = [sys.executable, '-m', mod] + plan.ros_args
+        graph.commands.append((NODE_NAMES[key], argv))
+        graph.procs.append(spawn(argv, graph.envvars))
+
+
+def _add_nodes(graph: Graph, plan: _Plan, nodes: tuple[str, ...], sims_file: str | None, classes: tuple) -> None:
+    """In-process mode: each node in the runner's context and executor (the context's global arguments
+    are the graph's; namespaced sims read the sims' file instead)."""
+    for key, cls in zip(('field', 'sim', 'policy'), classes):
+        if key not in nodes:
+            continue
+        if key == 'sim' and sims_file is not None:
+            for ns in plan.namespaces:
+                node = cls(context=graph.context, namespace=ns, use_global_arguments=False,
+                           cli_args=['--ros-args', '--params-file', sims_file])
+                graph.nodes.append(node)
+                graph.executor.add_node(node)
+            continue
+        node = cls(context=graph.context)
+        graph.nodes.append(node)
+        graph.executor.add_node(node)
+
+
 def start_graph(env: Environment, extra_args: list[str] | None = None, *, processes: bool = False,
                 domain_id: int | None = None, executor: str = 'events',
                 nodes: tuple[str, ...] = ('field', 'sim', 'policy'), recorder=None,
@@ -330,103 +495,28 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
     ``robots``: N > 1 starts N sims in the namespaces robot_0 .. robot_{N-1} (each its own process in
     processes mode) and tells the policy node to drive them all, feeding one learner. A namespace
     already in use on the domain is a RunnerError before anything starts.
+    ``domain_id``: the graph's ROS domain (default: ROS_DOMAIN_ID). Child processes get
+    :func:`graph_environment`; this process's environment is left as it was.
     """
+    # imported first: a node that cannot be imported fails before anything starts
     from harmonic_field.field_node import FieldNode
     from mixing_policy.policy_node import PolicyNode
     from robot_sim.sim_node import SimNode
 
-    namespaces = robot_namespaces(robots)
-    sim_names = [f'{ns}/{NODE_NAMES["sim"]}' if ns else NODE_NAMES['sim'] for ns in namespaces]
-    managed = [NODE_NAMES[k] for k in ('field', 'sim', 'policy') if k in nodes]
-    ros_args = env.ros_args() + [a for name in managed for a in ('-p', f'{name}:autostart:=false')] + \
-        list(extra_args or [])
-    if robots > 1:
-        ros_args += ['-p', f'mixing_policy:robots:={robots}']
-        if 'sim' in nodes:
-            managed = [n for name in managed for n in (sim_names if name == NODE_NAMES['sim'] else [name])]
-    rec_args = []
-    if recorder is not None:
-        rec_args = [f'hnav_recorder:{k}:={v}' for k, v in recorder.items()]
-        if env.starts:
-            rec_args.append('hnav_recorder:stars:=[' + ', '.join(repr(float(c)) for xy in env.starts for c in xy) + ']')
-        rec_args = [a for r in rec_args for a in ('-p', r)]
-    # DDS stays on this machine unless the user says otherwise (README: running across machines)
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    # Fast DDS publishes from the caller's thread: with its default (asynchronous: a flow-controller
-    # thread sends) the lockstep loop between node processes ran 340 steps/s instead of 448 (one robot)
-    os.environ.setdefault('RMW_FASTRTPS_PUBLICATION_MODE', 'SYNCHRONOUS')
-    ctx = Context()
-    init_kwargs = {'context': ctx, 'args': ['hnav'] + ros_args}
-    if domain_id is not None:
-        init_kwargs['domain_id'] = domain_id
-    rclpy.init(**init_kwargs)
-    executor = EXECUTORS[executor](context=ctx)
-    collector = ResultCollector(context=ctx)
-    executor.add_node(collector)
-    graph = Graph(ctx, executor, collector)
+    plan = _plan(env, extra_args, nodes, robots, recorder)
+    graph = _open_graph(plan, domain_id, executor, graph_environment(domain_id))
     try:
-        sims_file = None
-        if robots > 1 and 'sim' in nodes:
-            used = namespace_in_use(collector, namespaces, executor=executor)
-            if used is not None:
-                raise RunnerError(f'namespace /{used.split("/")[1]} is already in use on this ROS domain ({used}); '
-                                  'stop that graph, or run on another ROS_DOMAIN_ID')
-            import yaml
-            graph.tmpdir = tempfile.mkdtemp(prefix='hnav-robots-')
-            sims_file = os.path.join(graph.tmpdir, 'robot_sim.yaml')
-            with open(sims_file, 'w') as fh:
-                yaml.safe_dump({'/**/robot_sim': {'ros__parameters': _sim_params(env, ros_args)}}, fh)
-        envvars = dict(os.environ)
-        if domain_id is not None:
-            envvars['ROS_DOMAIN_ID'] = str(domain_id)
+        sims_file = _write_sims_file(graph, env, plan) if robots > 1 and 'sim' in nodes else None
         if bag is not None:
-            graph.bag_proc = spawn([sys.executable, '-m', 'harmonic_nav.mcap_bag', '--ros-args', '-p',
-                                    f'hnav_bag:path:={bag}'], envvars, stdout=None)
-            if not graph.spin_until(lambda: graph.collector.bag_messages >= 0 or graph.bag_proc.poll() is not None,
-                                    RECORDER_START_TIMEOUT) or graph.bag_proc.poll() is not None:
-                raise RunnerError(f'the MCAP recorder did not start (writing {bag})')
+            _start_bag(graph, bag)
         if recorder is not None:
-            graph.recorder_proc = spawn([sys.executable, '-m', 'harmonic_nav.recorder_node'] + ros_args + rec_args,
-                                        envvars)
-            # the loop's topics are volatile: the recorder must listen before the first trial starts
-            if not graph.spin_until(lambda: graph.collector.recorded >= 0 or graph.recorder_proc is None,
-                                    RECORDER_START_TIMEOUT):
-                print(f'hnav: error: the recorder did not start within {RECORDER_START_TIMEOUT:.0f} s; '
-                      'the run goes on unrecorded', file=sys.stderr)
-                graph.recorder_proc.kill()
-                graph.recorder_proc.wait()
-                graph.recorder_proc = None
-        graph.envvars = envvars
+            _start_recorder(graph, plan)
         if processes:
             graph.supervise = supervise
-            for key, mod in zip(('field', 'sim', 'policy'), NODE_MODULES):
-                if key not in nodes:
-                    continue
-                if key == 'sim' and sims_file is not None:
-                    for ns, name in zip(namespaces, sim_names):
-                        argv = [sys.executable, '-m', mod, '--ros-args', '-r', f'__ns:=/{ns}',
-                                '--params-file', sims_file]
-                        graph.commands.append((name, argv))
-                        graph.procs.append(spawn(argv, envvars))
-                    continue
-                argv = [sys.executable, '-m', mod] + ros_args
-                graph.commands.append((NODE_NAMES[key], argv))
-                graph.procs.append(spawn(argv, envvars))
+            _spawn_nodes(graph, plan, nodes, sims_file)
         else:
-            for key, cls in zip(('field', 'sim', 'policy'), (FieldNode, SimNode, PolicyNode)):
-                if key not in nodes:
-                    continue
-                if key == 'sim' and sims_file is not None:
-                    for ns in namespaces:
-                        node = SimNode(context=ctx, namespace=ns, use_global_arguments=False,
-                                       cli_args=['--ros-args', '--params-file', sims_file])
-                        graph.nodes.append(node)
-                        executor.add_node(node)
-                    continue
-                node = cls(context=ctx)
-                graph.nodes.append(node)
-                executor.add_node(node)
-        graph.managed = managed
+            _add_nodes(graph, plan, nodes, sims_file, (FieldNode, SimNode, PolicyNode))
+        graph.managed = plan.managed
         graph.bring_up()
     except BaseException:
         graph.shutdown()
