@@ -36,8 +36,6 @@ import numpy as np
 from scipy import ndimage
 
 from .checks import head_on_cells, trace_streamlines
-# harmonic_nav.cli imports these two from here
-from .checks import descent_reaches_goal, streamline_reaches_goal  # noqa: F401
 from .grid import (FOUR_CONNECTED, central_differences, connected_to, four_neighbours, goal_region, inflate,
                    shifted)
 from .laplace import (PERMC_SPECS, available_memory_bytes, default_neumann_source, grid_nested_dissection,

@@ -95,7 +95,7 @@ def cmd_headroom(args) -> int:
 
 
 def cmd_field(args) -> int:
-    from harmonic_field.fields import descent_reaches_goal, streamline_reaches_goal
+    from harmonic_field.checks import descent_reaches_goal, streamline_reaches_goal
     env = environment(args)
     world = world_of(env)
     f = world.fields
