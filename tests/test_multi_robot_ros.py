@@ -56,13 +56,26 @@ def test_robots_live_in_their_namespaces(domain_id):
         graph.shutdown()
 
 
+def small_room(tmp_path):
+    """A 12 x 12 room at 0.1 m (walls at its border): 100 free cells, fewer once inflated."""
+    import numpy as np
+    from harmonic_field.maps import FREE_PIXEL, OCCUPIED_PIXEL, save_map
+    pixels = np.full((12, 12), FREE_PIXEL, np.uint8)
+    pixels[[0, -1], :] = pixels[:, [0, -1]] = OCCUPIED_PIXEL
+    return save_map(tmp_path / 'small.yaml', pixels, 0.1)
+
+
 def test_bad_robot_counts_are_one_line_errors(tmp_path, bad_input, domain_id):
     for what, extra in (('--robots 0', ['--robots', '0']), ('--robots -3', ['--robots', '-3']),
-                        ('more robots than start cells', ['--robots', '1000000']),
+                        ('more robots than the policy node takes', ['--robots', '257']),
+                        ('a million robots', ['--robots', '1000000']),
+                        ('more robots than start cells', ['--map', str(small_room(tmp_path)), '--goal', '0.9,0.9',
+                                                          '--robots', '200']),
                         ('--robots with a rerun sink', ['--robots', '2', '--rerun', 'rrd'])):
         with bad_input.case(f'hnav run {what}'):
             out = tmp_path / what.replace(' ', '_')
-            r = hnav('run', '--env', 'two_room', '--trials', '2', '--quiet', '--out', str(out), *extra, domain_id=domain_id)
+            where = [] if '--map' in extra else ['--env', 'two_room']
+            r = hnav('run', *where, '--trials', '2', '--quiet', '--out', str(out), *extra, domain_id=domain_id)
             assert r.returncode != 0
             lines = r.stderr.strip().splitlines()
             assert len(lines) == 1 and lines[0].startswith('hnav: error:'), r.stderr

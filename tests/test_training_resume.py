@@ -55,7 +55,9 @@ def test_no_run_json_is_none_and_check_resume_says_why(tmp_path):
 
 
 @pytest.mark.parametrize('text, why', [('{not json', 'Expecting property name'),
-                                       ('{"env": "two_room"}', "'session'"),
+                                       ('{"env": "two_room"}', '"session"'),
+                                       ('[1, 2]', 'not a JSON object'),
+                                       ('{"session": [1]}', 'not a JSON object'),
                                        ('{"session": {"trials": 1, "seed": 0}}', "'eval_every'"),
                                        ('{"session": {"trials": 1, "seed": 0, "eval_every": 1}, "robots": "x"}',
                                         'invalid literal')])

@@ -28,7 +28,9 @@ DEFAULT_TRIALS: int = policy_param('trials').default
 """``--trials`` when not given (the policy node's ``trials``); ``hnav run --resume`` then takes the run's own."""
 DEFAULT_EVAL_EVERY: int = policy_param('eval_every').default
 DEFAULT_SEED: int = policy_param('seed').default
-DEFAULT_ROBOTS: int = policy_param('robots').default
+ROBOTS: ParamSpec = policy_param('robots')
+"""``--robots``: its default and its range."""
+DEFAULT_ROBOTS: int = ROBOTS.default
 LEARNER: ParamSpec = policy_param('learner')
 """``--learner``: its default and the learners there are."""
 K: ParamSpec = policy_param('k')

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from .cli_common import (DEFAULT_SINK, DEFAULT_TRIALS, LEARNER, STARS, check_trials, checked_world, die,
+from .cli_common import (DEFAULT_SINK, DEFAULT_TRIALS, LEARNER, ROBOTS, STARS, check_trials, checked_world, die,
                          env_cli_args, environment, parse_seeds, random_starts, warn, world_of)
 
 
@@ -54,6 +54,8 @@ def _check_run_args(args) -> None:
         die(f'unknown learner {args.learner!r} ({" or ".join(LEARNER.choices)})')
     if args.robots < 1:
         die(f'--robots must be at least 1, got {args.robots}')
+    if args.robots > ROBOTS.range[1]:
+        die(f'--robots {args.robots} is more than the policy node takes (at most {int(ROBOTS.range[1])})')
     if args.robots > 1 and args.rerun not in (None, 'off'):
         die('--rerun records one robot: with --robots > 1 use --rerun off (the default then)')
 

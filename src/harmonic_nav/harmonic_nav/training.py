@@ -95,6 +95,8 @@ def resume_settings(run_dir: Path, *, trials: int | None = None, robots: int = 1
         return None
     try:
         saved = json.loads(path.read_text())
+        if not isinstance(saved, dict) or not isinstance(saved.get('session'), dict):
+            raise ValueError('not a JSON object with a "session" object')
         env, learner = saved.get('env'), saved.get('learner', 'harmonic')
         if trials is None:
             trials = saved['session']['trials']

@@ -2,6 +2,7 @@
 that only evaluate read them without loading torch); :mod:`mixing_policy.learner` re-exports them."""
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 
 from hnav_ros.params import check_settings, setting
@@ -59,6 +60,11 @@ class LearnerConfig:
 
 def config_docs() -> dict[str, str]:
     """The docstring line of every LearnerConfig field (for parameter descriptions and the README)."""
+    return dict(_config_docs())
+
+
+@functools.cache
+def _config_docs() -> dict[str, str]:
     import ast
     import inspect
     tree = ast.parse(inspect.getsource(LearnerConfig))
