@@ -15,6 +15,7 @@ from harmonic_field.grid import inflate
 from harmonic_field.maps import OccupancyMap, load_map, obstacle_mask
 from mixing_policy.agent import FixedMixAgent
 from mixing_policy.controller import ControllerParams, FieldSampler, MixedController
+from mixing_policy.driver import TrialDriver, drive_sims
 
 if TYPE_CHECKING:   # the learning modules import torch (180 MB): an evaluation does without them
     from mixing_policy.learner import LearnerConfig
@@ -144,79 +145,37 @@ def build_session(world: World, cfg: SessionConfig, learner_cfg: LearnerConfig |
 
 def run_session(world: World, session: LearningSession, *, on_trial=None, stop_after: int | None = None,
                 recorder=None) -> None:
-    """Drive ``session`` to completion with the ROS-free sim (``on_trial(record)`` after each trial).
+    """Drive ``session`` to completion with the ROS-free sim, one per robot, in the policy node's rounds.
 
-    ``stop_after``: stop after that many finished trials (tests of checkpoint and resume).
+    The rounds are :class:`mixing_policy.driver.TrialDriver`'s, the same the policy node runs through
+    ROS, so one seed gives the same run through the graph.
+    ``on_trial(record)``: after each trial. ``stop_after``: stop after that many finished trials, at the
+    first moment no robot runs a trial (tests of checkpoint and resume).
     ``recorder``: a :class:`harmonic_nav.recording.Recorder` that logs every step and trial (as the
-    recorder node does for the ROS graph).
+    recorder node does for the ROS graph; one robot only).
     """
-    if session.robots > 1:
-        if recorder is not None:
-            raise ValueError('recording several robots is not supported (use --rerun off)')
-        return run_session_robots(world, session, on_trial=on_trial, stop_after=stop_after)
-    sim = world.sim()
-    finished = 0
-    clock = 0.0                     # the recording's sim_time: monotone over trials, as the sim node's clock
+    if session.robots > 1 and recorder is not None:
+        raise ValueError('recording several robots is not supported (use --rerun off)')
+    clock = [0.0]                   # the recording's sim_time: monotone over trials, as the sim node's clock
+    on_step = None
     if recorder is not None:
         from .recording import record_session_trial
-    while (trial := session.next_trial()) is not None:
-        sim.reset(np.asarray(trial.pos, float), np.asarray(trial.vel, float))
-        t = 0.0
-        while True:
-            acc, k = session.act(sim.pos, sim.vel)
-            if recorder is not None:     # one row per state the policy acted in, with the k it chose there
-                recorder.step(clock + t, float(sim.pos[0]), float(sim.pos[1]), k)
-            r = sim.step(acc)
-            t = r.t
-            if r.event is not None:
-                rec = session.end_trial(r.event, r.pos, r.vel, r.steps, r.t)
-                if recorder is not None:
-                    record_session_trial(recorder, session, rec, (float(r.pos[0]), float(r.pos[1])), clock + r.t)
-                clock += r.t
-                break
-        finished += 1
+
+        def on_step(lane, pos, t, k):  # one row per state the policy acted in, with the k it chose there
+            recorder.step(clock[0] + t, float(pos[0]), float(pos[1]), k)
+
+    def ended(end) -> None:
+        if recorder is not None:
+            record_session_trial(recorder, session, end.record, end.end, clock[0] + end.time)
+            clock[0] += end.time
         if on_trial is not None:
-            on_trial(rec)
-        if stop_after is not None and finished >= stop_after:
-            return
+            on_trial(end.record)
+
+    drive_sims(TrialDriver(session), [world.sim() for _ in range(session.robots)], on_step=on_step,
+               on_trial=ended, stop_after=stop_after)
 
 
 def run_session_robots(world: World, session: LearningSession, *, on_trial=None,
                        stop_after: int | None = None) -> None:
-    """Drive a several-robot ``session`` in rounds, exactly as the policy node does through ROS.
-
-    Each robot has its own sim. A round hands every robot with a trial its input, in robot order: the
-    state after its last command (the policy acts, the sim steps) or the end of its trial (the policy
-    learns from it and records it). After the round, robots without a trial get the next one, in robot
-    order; a new trial's start state is that robot's input in the next round. The policy node waits
-    for the input of every robot with a trial before it processes a round, so one seed gives the same
-    run through the graph.
-    """
-    sims = [world.sim() for _ in range(session.robots)]
-    inputs: dict[int, object] = {}          # robot -> None (the start state) or the sim's StepResult
-    finished = 0
-
-    def assign() -> None:
-        for i, sim in enumerate(sims):
-            if i not in inputs and session.lanes[i].current is None:
-                trial = session.next_trial(i)
-                if trial is not None:
-                    sim.reset(np.asarray(trial.pos, float), np.asarray(trial.vel, float))
-                    inputs[i] = None
-
-    assign()
-    while inputs:
-        arrived, inputs = inputs, {}
-        for i in sorted(arrived):
-            r, sim = arrived[i], sims[i]
-            if r is None or r.event is None:
-                acc, _k = session.act(sim.pos, sim.vel, lane=i)
-                inputs[i] = sim.step(acc)
-                continue
-            rec = session.end_trial(r.event, r.pos, r.vel, r.steps, r.t, lane=i)
-            finished += 1
-            if on_trial is not None:
-                on_trial(rec)
-            if stop_after is not None and finished >= stop_after and not session.running():
-                return
-        assign()
+    """:func:`run_session` without a recorder (one robot or several: the same rounds)."""
+    run_session(world, session, on_trial=on_trial, stop_after=stop_after)

@@ -1,16 +1,18 @@
 """Agents: what picks k at each step. ROS-free; the policy node and the headless trainer share them.
 
 An agent sees the robot state and returns the acceleration command and the k it used. Episode
-bookkeeping (``begin_trial`` / ``end_trial``) is explicit so that learning agents (next issue) can
-hook their updates onto the same calls in both paths.
+bookkeeping (``begin_trial`` / ``end_trial``) is explicit so that an agent with per-trial state can
+hook it onto the same calls in both paths. :class:`FixedSchedule` runs an agent as a
+:class:`mixing_policy.driver.Schedule`.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .controller import MixedController
+from .driver import Schedule, Trial
 
 POLICIES = {'dirichlet': 0.0, 'neumann': 1.0}
 
@@ -52,36 +54,54 @@ class FixedMixAgent:
         pass
 
 
-class FixedSchedule:
-    """One trial of a :class:`FixedMixAgent` from every start: the same interface as a learning session.
+class FixedSchedule(Schedule):
+    """One trial of a :class:`FixedMixAgent` from every start, at rest: the schedule of eval mode.
 
-    ``next_trial() -> Trial | None``, ``act(pos, vel) -> (acc, k)``, ``end_trial(outcome, pos, vel, steps,
-    time) -> record``, ``done``.
+    One robot; nothing is learned, so there is no checkpoint and an interrupted trial is simply run again.
     """
 
     def __init__(self, agent: FixedMixAgent, starts):
-        from .session import Trial
         self.agent = agent
         self.trials = [Trial('fixed', (float(x), float(y)), (0.0, 0.0), i, i) for i, (x, y) in enumerate(starts)]
         self.next_index = 0
         self.current = None
         self.records: list[dict] = []
 
+    @staticmethod
+    def _check(lane: int) -> None:
+        if lane != 0:
+            raise ValueError(f'robot {lane!r} out of range (a fixed schedule drives robot 0 only)')
+
     @property
     def done(self) -> bool:
         return self.current is None and self.next_index >= len(self.trials)
 
-    def next_trial(self):
+    def running(self) -> list:
+        return [] if self.current is None else [self.current]
+
+    def next_trial(self, lane: int = 0):
+        self._check(lane)
         if self.current is None and self.next_index < len(self.trials):
             self.current = self.trials[self.next_index]
             self.agent.begin_trial(np.asarray(self.current.pos), np.zeros(2))
         return self.current
 
-    def act(self, pos, vel):
+    def restart_trials(self) -> None:
+        if self.current is not None:
+            self.agent.begin_trial(np.asarray(self.current.pos), np.zeros(2))
+
+    def use_controller(self, controller: MixedController) -> None:
+        self.agent = replace(self.agent, controller=controller)
+
+    def act(self, pos, vel, lane: int = 0):
+        self._check(lane)
         return self.agent.act(np.asarray(pos, float), np.asarray(vel, float))
 
-    def end_trial(self, outcome: str, pos, vel, steps: int, time: float) -> dict:
+    def end_trial(self, outcome: str, pos, vel, steps: int, time: float, lane: int = 0) -> dict:
+        self._check(lane)
         trial = self.current
+        if trial is None:
+            raise RuntimeError('end_trial() outside a trial')
         self.agent.end_trial(outcome, np.asarray(pos, float), np.asarray(vel, float))
         rec = {'kind': 'fixed', 'index': trial.index, 'star': trial.star, 'start': list(trial.pos),
                'start_vel': [0.0, 0.0], 'outcome': outcome, 'steps': int(steps),

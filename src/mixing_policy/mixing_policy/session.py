@@ -1,7 +1,8 @@
 """A learning session: the trial schedule, exploration, evaluation and the learning curve. ROS-free.
 
-The policy node and the headless trainer drive the same :class:`LearningSession` through the same
-three calls (``next_trial`` / ``act`` / ``end_trial``), so one seed gives one curve either way.
+The policy node and the headless trainer drive the same :class:`LearningSession` through one
+:class:`mixing_policy.driver.TrialDriver` (``next_trial`` / ``act`` / ``end_trial`` in rounds), so one
+seed gives one curve either way.
 
 Schedule: the pure Dirichlet and Neumann policies once from every star (baselines), then a greedy
 evaluation from every star (no exploration, no learning) before the first learning trial, after every
@@ -21,6 +22,7 @@ from harmonic_field.grid import geodesic_distance
 from robot_sim.dynamics import max_start_speed
 
 from .controller import MixedController, speed_cap
+from .driver import Schedule, Trial
 from .profile import min_time_lower_bound
 from .learner import LEARNERS, LearnerConfig, PrimitiveLearner, linear_schedule, seed_everything
 
@@ -43,15 +45,6 @@ class SessionConfig:
             raise ValueError(f'trials must be >= 1, got {self.trials!r}')
         if int(self.eval_every) < 1:
             raise ValueError(f'eval_every must be >= 1, got {self.eval_every!r}')
-
-
-@dataclass(frozen=True)
-class Trial:
-    kind: str               # 'dirichlet' | 'neumann' (baselines), 'eval' (greedy), 'learn'
-    pos: tuple
-    vel: tuple
-    star: int | None = None
-    index: int = 0          # learning-trial number for 'learn', evaluation point for the others
 
 
 class GridInfo:
@@ -114,8 +107,13 @@ def start_cell_mask(grid: GridInfo, margin: float) -> np.ndarray:
     return grid.free & ~grid.goal & (grid.clearance > margin + grid.resolution)
 
 
-class LearningSession:
-    """Trial schedule + harmonic learner + PD controller for one run."""
+class LearningSession(Schedule):
+    """Trial schedule + learner + PD controller for one run: a :class:`mixing_policy.driver.Schedule`.
+
+    ``robots`` robots (lanes) feed the one learner, each with its own running trial.
+    """
+
+    learns = True
 
     def __init__(self, controller: MixedController, grid: GridInfo, stars, cfg: SessionConfig,
                  learner_cfg: LearnerConfig | None = None, dt: float = 0.1, max_steps: int = 1500,
@@ -171,6 +169,19 @@ class LearningSession:
 
     def running(self) -> list[Trial]:
         return [ln.current for ln in self.lanes if ln.current is not None]
+
+    @property
+    def maps_k(self) -> bool:
+        return not self.primitive
+
+    def restart_trials(self) -> None:
+        for i, ln in enumerate(self.lanes):
+            if ln.current is not None:
+                self._reset_decision(i)
+                self.learner.begin_trial(i)
+
+    def use_controller(self, controller: MixedController) -> None:
+        self.controller = controller
 
     def _lane(self, lane: int) -> '_Lane':
         if not (0 <= int(lane) < self.robots):
@@ -345,6 +356,14 @@ class LearningSession:
         kmap[cells[:, 0], cells[:, 1]] = np.round(ks, 4)
         return [[None if np.isnan(v) else float(v) for v in row] for row in kmap]
 
+    def report(self, record: dict) -> dict:
+        """Learning progress for the report of ``record``'s trial (read when the report goes out)."""
+        out = dict(trial=self.learn_done, epsilon=round(self.epsilon(), 4), crashes=self.learn_crashes,
+                   eval_points=len(self.curve), last_eval=self.curve[-1]['mean_time_to_goal'] if self.curve else None)
+        if record['kind'] in ('dirichlet', 'neumann'):
+            out['pure_mean'] = self.pure_means()[record['kind']]
+        return out
+
     def pure_means(self) -> dict[str, float | None]:
         """Mean time to goal over the stars of each pure policy (None until its baseline is complete)."""
         return {k: _star_mean(sorted(v, key=lambda r: r['star']), self.max_steps * self.dt)
@@ -387,6 +406,16 @@ class LearningSession:
                 'curve': self.curve, 'baselines': self.baselines, 'learn_crashes': self.learn_crashes,
                 'learn_timeouts': self.learn_timeouts, 'eval_buffer': self._eval_buffer,
                 'session': asdict(self.cfg), 'stars': self.stars})   # a snapshot, not live lists
+
+    def save(self, path: str) -> bool:
+        """:meth:`state_dict` to ``path``, atomically (:func:`atomic_save`)."""
+        atomic_save(self.state_dict(), path)
+        return True
+
+    def load(self, path: str) -> bool:
+        """:meth:`load_state_dict` from the checkpoint file ``path``."""
+        self.load_state_dict(torch.load(path, weights_only=False))
+        return True
 
     def load_state_dict(self, state: dict) -> None:
         if state.get('format_version') != FORMAT_VERSION:
