@@ -2,7 +2,7 @@
 
 Subscribes: /map, /harmonic/{dirichlet,neumann}/{gradient,potential}, /harmonic/clearance,
 /harmonic/goal, /mixing/k_map (latched), /mixing/trace (every step, batched by the policy) and
-/diagnostics (the policy's per-trial results). Publishes 'hnav_recorder/status' on /diagnostics.
+/diagnostics (the policy's trial reports, :mod:`hnav_ros.trial_report`). Publishes 'hnav_recorder/status' on /diagnostics.
 
 Messages may come in any order: a trial is logged once its result and all of its steps are in (the
 result says how many) and the map is known; trials are logged in order.
@@ -21,6 +21,7 @@ from hnav_ros import qos
 from hnav_ros.conversions import msg_to_grid
 from hnav_ros.node_main import spin_node
 from hnav_ros.ros_params import declare_parameters
+from hnav_ros.trial_report import TRIAL_STATUS, TrialReport, TrialReportError, from_status
 from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
 from std_msgs.msg import Float32MultiArray, Float64MultiArray
@@ -54,7 +55,7 @@ class RecorderNode(Node):
         self.goal_logged = None
         self.fields_logged = False
         self.traces: dict[int, list] = {}  # trial index -> its steps (rows of /mixing/trace) so far
-        self.results: dict[int, dict] = {} # trial index -> the policy's result, until logged
+        self.results: dict[int, TrialReport] = {}  # trial index -> the policy's report, until logged
         self.next_index = 0                # trials are logged in order
         self.lost_steps = 0
         self.pure_logged: set[str] = set()
@@ -173,12 +174,13 @@ class RecorderNode(Node):
 
     def diagnostics_callback(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
-            if st.name == 'mixing_policy/trial':
-                v = {kv.key: kv.value for kv in st.values}
+            if st.name == TRIAL_STATUS:
                 try:
-                    self.results[int(v['index'])] = v
-                except (KeyError, ValueError):
-                    self.get_logger().error(f'trial result without an index: {v}')
+                    report = from_status(st)
+                except TrialReportError as exc:
+                    self.get_logger().error(f'{exc}; not recorded')
+                    continue
+                self.results[report.index] = report
         self.finish_ready()
 
     def finish_ready(self) -> None:
@@ -186,44 +188,36 @@ class RecorderNode(Node):
         if not self.ready:
             return
         while self.next_index in self.results:
-            v = self.results[self.next_index]
+            report = self.results[self.next_index]
             rows = self.traces.get(self.next_index, [])
-            steps = int(v.get('steps', 0))
-            if len(rows) < steps and self.next_index + 1 not in self.traces and \
+            if len(rows) < report.steps and self.next_index + 1 not in self.traces and \
                     self.next_index + 1 not in self.results:
                 return                     # its last steps are still on their way
-            if len(rows) != steps:
-                self.lost_steps += abs(steps - len(rows))
-            self.log_trial(rows, v)
+            if len(rows) != report.steps:
+                self.lost_steps += abs(report.steps - len(rows))
+            self.log_trial(rows, report)
             del self.results[self.next_index]
             self.traces.pop(self.next_index, None)
             self.next_index += 1
             self.publish_status()
 
-    def log_trial(self, rows: list, v: dict) -> None:
+    def log_trial(self, rows: list, report: TrialReport) -> None:
         for r in rows:
             self.rec.step(float(r[1]), float(r[2]), float(r[3]), float(r[6]))
-        ttg = v.get('time_to_goal', 'None')
-        trials = int(v['trial']) if v.get('trial', '').isdigit() else None
-        try:
-            end = (float(v['end_x']), float(v['end_y']))
-            t = float(v['end_time'])
-        except (KeyError, ValueError):
-            end, t = None, None
-        self.rec.trial_end(v.get('kind', 'fixed'), v.get('outcome', '?'), end,
-                           time_to_goal=None if ttg in ('None', '') else float(ttg), learn_trials=trials, t=t)
+        end, t = (report.end, report.end_time) if report.end is not None and report.end_time is not None \
+            else (None, None)
+        self.rec.trial_end(report.kind, report.outcome, end, time_to_goal=report.time_to_goal,
+                           learn_trials=report.trial, t=t)
         self.recorded += 1
-        if trials is not None:
-            self.trials = trials
-        kind = v.get('kind')
-        if kind in ('dirichlet', 'neumann') and v.get('pure_mean', 'None') != 'None' and kind not in self.rec.pure:
-            self.rec.pure_line(kind, float(v['pure_mean']))
-        points = int(v.get('eval_points', '0') or 0)
+        if report.trial is not None:
+            self.trials = report.trial
+        kind = report.kind
+        if kind in ('dirichlet', 'neumann') and report.pure_mean is not None and kind not in self.rec.pure:
+            self.rec.pure_line(kind, report.pure_mean)
+        points = report.eval_points or 0
         if points > self.rec.eval_points:
             self.rec.eval_points = points
-            last = v.get('last_eval', '')
-            self.rec.learning_point(self.trials, float(last) if last not in ('', 'None') else None,
-                                    int(v['crashes']) if v.get('crashes', '').isdigit() else None)
+            self.rec.learning_point(self.trials, report.last_eval, report.crashes)
 
     def destroy_node(self):
         if self.owns_recorder and self.rec is not None:

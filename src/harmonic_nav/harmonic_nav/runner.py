@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from hnav_ros import qos
+from hnav_ros.trial_report import SESSION_STATUS, TRIAL_STATUS, TrialReportError, from_status
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.context import Context
@@ -67,7 +68,11 @@ def spawn(argv: list[str], env: dict | None, stdout=subprocess.DEVNULL) -> subpr
 
 
 class ResultCollector(Node):
-    """Listens to /diagnostics for the policy node's per-trial results and its 'done' (or 'failed')."""
+    """Listens to /diagnostics for the policy node's trial reports and its 'done' (or 'failed').
+
+    ``trials``: each report as :meth:`hnav_ros.trial_report.TrialReport.as_dict` (a malformed one is
+    logged and skipped), once per trial index.
+    """
 
     def __init__(self, **kwargs):
         super().__init__('hnav_runner', **kwargs)
@@ -81,24 +86,23 @@ class ResultCollector(Node):
 
     def callback(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
-            v = {kv.key: kv.value for kv in st.values}
-            if st.name == 'mixing_policy/trial':
-                index = int(v.get('index', len(self.trials)))
-                if index in self.seen:
+            if st.name == TRIAL_STATUS:
+                try:
+                    report = from_status(st)
+                except TrialReportError as exc:
+                    self.get_logger().error(f'{exc}; ignored')
                     continue
-                self.seen.add(index)
-                ttg = v.get('time_to_goal', 'None')
-                v.update(start=[float(v['start_x']), float(v['start_y'])] if v.get('start_x') else None,
-                         time_to_goal=None if ttg == 'None' else float(ttg), steps=int(v['steps']))
-                v['index'] = index
-                for key in ('start_x', 'start_y', 'k'):
-                    v.pop(key, None)
-                self.trials.append(v)
-            elif st.name == 'hnav_bag/status':
+                if report.index in self.seen:
+                    continue
+                self.seen.add(report.index)
+                self.trials.append(report.as_dict())
+                continue
+            v = {kv.key: kv.value for kv in st.values}
+            if st.name == 'hnav_bag/status':
                 self.bag_messages = int(v.get('messages', 0))
             elif st.name == 'hnav_recorder/status':
                 self.recorded = int(v.get('trials', 0))
-            elif st.name == 'mixing_policy/session':
+            elif st.name == SESSION_STATUS:
                 if st.message == 'done':
                     self.done = True
                 elif st.message == 'failed':

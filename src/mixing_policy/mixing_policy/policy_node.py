@@ -4,7 +4,7 @@ Subscribes: /harmonic/dirichlet/gradient, /harmonic/neumann/gradient, /harmonic/
   /odom, /sim/episode_event.
 Publishes: /cmd_accel (geometry_msgs/AccelStamped, stamp = the /odom stamp it answers), /mixing/k
   (std_msgs/Float32: the k in use, published when it changes and at the start of each trial), /sim/set_state (nav_msgs/Odometry: start of a trial) and /diagnostics (one
-  'mixing_policy/trial' status per finished trial, 'mixing_policy/session' when the schedule is done),
+  'mixing_policy/trial' status per finished trial (hnav_ros.trial_report), 'mixing_policy/session' when the schedule is done),
   /mixing/k_map (std_msgs/Float32MultiArray on the /map grid, latched: the greedy k at zero velocity
   per cell, NaN where there is no free cell; after each greedy evaluation, while someone subscribes),
   /mixing/trace (std_msgs/Float64MultiArray, rows x 7: trial index, t, x, y, vx, vy, k of every
@@ -33,6 +33,7 @@ from hnav_ros.conversions import grid_to_msg, msg_to_grid
 from hnav_ros.lifecycle import ManagedNode
 from hnav_ros.node_main import spin_node
 from hnav_ros.ros_params import declare_parameters
+from hnav_ros.trial_report import TrialReport, to_status
 from nav_msgs.msg import OccupancyGrid, Odometry
 from std_msgs.msg import Float32, Float32MultiArray, Float64MultiArray
 
@@ -423,21 +424,14 @@ class PolicyNode(ManagedNode):
         return len(s.records) if isinstance(s, LearningSession) else len(self.results)
 
     def publish_trial(self, index: int, rec: dict, end, end_time: float) -> None:
-        s = self.schedule
-        values = {'index': index, 'kind': rec['kind'],
-                  'start_x': repr(rec['start'][0]), 'start_y': repr(rec['start'][1]), 'outcome': rec['outcome'],
-                  'end_x': repr(float(end[0])), 'end_y': repr(float(end[1])), 'end_time': repr(end_time),
-                  'time_to_goal': repr(rec['time_to_goal']), 'steps': rec['steps'], 'k': self.p['k']}
-        if 'robot' in rec:
-            values['robot'] = rec['robot']
-        if isinstance(s, LearningSession):
-            values.update(trial=s.learn_done, epsilon=round(s.epsilon(), 4), crashes=s.learn_crashes,
-                          eval_points=len(s.curve),
-                          last_eval=s.curve[-1]['mean_time_to_goal'] if s.curve else '')
-            if rec['kind'] in ('dirichlet', 'neumann'):
-                values['pure_mean'] = s.pure_means()[rec['kind']]
-        self.publish_status('mixing_policy/trial', rec['outcome'], values,
-                            DiagnosticStatus.OK if rec['outcome'] == 'goal' else DiagnosticStatus.WARN)
+        report = TrialReport(index=index, kind=rec['kind'], outcome=rec['outcome'], steps=rec['steps'],
+                             start=(rec['start'][0], rec['start'][1]), end=(float(end[0]), float(end[1])),
+                             end_time=end_time, time_to_goal=rec['time_to_goal'], k=float(self.p['k']),
+                             robot=rec.get('robot'), **self.schedule.report(rec))
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [to_status(report)]
+        self.diag_pub.publish(arr)
 
     def publish_k_map(self) -> None:
         """The zero-velocity greedy k map (paper Fig. 2D/3C), for viewers: computed only when subscribed."""
