@@ -1,6 +1,7 @@
 """Unit tests of mixing_policy.driver (ROS-free): the rounds, checkpoints and rewinds of a schedule, the
 two schedules speaking its protocol, and the in-process loop the headless trainer runs."""
 
+import re
 import sys
 from dataclasses import fields as dc_fields
 from pathlib import Path
@@ -349,3 +350,12 @@ def test_an_interrupted_learning_trial_is_redone_exactly_from_the_checkpoint(roo
     assert d.rewind()                                       # back to the checkpoint: nothing of it survives
     drive_sims(d, sims)
     assert s.records == ref.records and torch.equal(s.learner.net.weight, ref.learner.net.weight)
+
+
+def test_no_schedule_type_branches_in_the_sources():
+    """The schedules speak one protocol: nothing tests which one it has."""
+    pattern = re.compile(r'isinstance\([^)]*(Schedule|LearningSession)\b')
+    hits = [f'{p}:{i}' for p in _SRC.glob('*/*/*.py') for i, line in enumerate(p.read_text().splitlines(), 1)
+            if pattern.search(line) and '/test/' not in str(p)]
+    assert hits == []
+
