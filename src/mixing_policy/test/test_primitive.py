@@ -67,8 +67,8 @@ def test_primitive_session_uses_raw_accelerations_and_counts_crashes():
     seen = {'learn_accels': set()}
     original_act = session.act
 
-    def act(pos, vel):
-        acc, k = original_act(pos, vel)
+    def act(pos, vel, lane=0):          # the Schedule protocol: the driver names the robot
+        acc, k = original_act(pos, vel, lane=lane)
         if session.current.kind == 'learn':
             seen['learn_accels'].add(round(float(np.hypot(*acc)), 12))
             assert math.isnan(k)
