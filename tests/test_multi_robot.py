@@ -17,8 +17,15 @@ CFG = SessionConfig(trials=8, eval_every=4, seed=2)
 
 
 def test_one_robot_in_rounds_is_the_plain_session(world):
+    """The driver's rounds with one robot on two_room equal one robot written out by hand: trial after
+    trial, act and step until its end (the loop the headless trainer was before the driver)."""
     plain = build_session(world, CFG)
-    run_session(world, plain)
+    sim = world.sim()
+    while (trial := plain.next_trial()) is not None:
+        sim.reset(np.asarray(trial.pos, float), np.asarray(trial.vel, float))
+        while (r := sim.step(plain.act(sim.pos, sim.vel)[0])).event is None:
+            pass
+        plain.end_trial(r.event, r.pos, r.vel, r.steps, r.t)
     rounds = build_session(world, CFG, robots=1)
     run_session_robots(world, rounds)
     assert rounds.records == plain.records
