@@ -554,9 +554,10 @@ def solve_neumann(free, goal, source, *, method: str = 'direct', tol: float = 1e
 
 
 #: Peak bytes of one direct solve per ``n log2 n`` unknowns (n = free cells): SuperLU's L and U with
-#: their indices and its working storage, measured on open square floors (the worst case of fill;
-#: 1024 x 1024: 1.51 GB for the whole process, 64 B) and on the Nav2 warehouse (1.3M unknowns:
-#: 1.35 GB, 51 B). An upper estimate, with a margin for the rest of the process.
+#: their indices and its working storage, measured with SuperLU's default panel on open square floors
+#: (the worst case of fill; 1024 x 1024: 1.51 GB for the whole process, 64 B) and on the Nav2 warehouse
+#: (1.3M unknowns: 1.35 GB, 51 B). An upper estimate, with a margin for the rest of the process; large
+#: solves factor with the smaller LARGE_SOLVE_PANEL and stay further below it (1024 x 1024: 1.23 GB).
 SOLVE_BYTES_PER_NLOGN = 72.0
 
 #: Solves estimated above this many bytes factor with SuperLU panels of ``LARGE_SOLVE_PANEL`` columns
