@@ -113,7 +113,7 @@ def _amg_fields(omap, goal_xy, robot_radius, ref_path):
     """Both fields from pyamg on the systems of the direct run (its free / goal / source masks)."""
     import pyamg
 
-    from harmonic_field.laplace import _dirichlet_system, _neumann_system
+    from harmonic_field.laplace import dirichlet_system, neumann_system
 
     ref = np.load(ref_path)
     free, goal, source = ref['free'], ref['goal'], ref['source']
@@ -122,8 +122,8 @@ def _amg_fields(omap, goal_xy, robot_radius, ref_path):
     iterations = {}
     start_both = time.perf_counter()
     for kind, (unknown, (matrix, rhs, _)) in (
-            ('dirichlet', _dirichlet_system(free, goal)),
-            ('neumann', _neumann_system(free, goal, source))):
+            ('dirichlet', dirichlet_system(free, goal)),
+            ('neumann', neumann_system(free, goal, source))):
         start = time.perf_counter()
         ml = pyamg.ruge_stuben_solver(matrix.tocsr())
         residuals = []

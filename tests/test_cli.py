@@ -270,9 +270,9 @@ def test_run_and_headroom_tables_say_how_many_arrived(tmp_path):
 def test_experiment_subprocesses_get_the_goal_of_a_shipped_environment_too():
     """hnav experiment/compare --env E --goal X,Y: the seeds' `hnav run` subprocesses run to that goal."""
     import argparse
-    from harmonic_nav.cli import _env_cli_args
+    from harmonic_nav.cli_common import env_cli_args
     ns = argparse.Namespace(env='two_room', map=None, goal='-1.5,2.0', starts=None, params_file=[], param=[])
-    out = _env_cli_args(ns)
+    out = env_cli_args(ns)
     assert out[:2] == ['--env', 'two_room'] and '--goal=-1.5,2.0' in out
     ns = argparse.Namespace(env=None, map='m.yaml', goal='1,2', starts=None, params_file=[], param=[])
-    assert _env_cli_args(ns)[:3] == ['--map', 'm.yaml', '--goal=1,2']
+    assert env_cli_args(ns)[:3] == ['--map', 'm.yaml', '--goal=1,2']

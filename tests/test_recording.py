@@ -420,7 +420,7 @@ def test_figures_frame_the_known_part_of_the_map():
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     from harmonic_field.maps import OccupancyMap
-    from harmonic_nav.figures import _map_axes
+    from harmonic_nav.figures import map_axes
 
     d = np.full((384, 384), -1, np.int8)
     d[147:252, 141:255] = 0
@@ -430,6 +430,6 @@ def test_figures_frame_the_known_part_of_the_map():
         geo = MapGeometry(rows, cols, omap.resolution, omap.origin)
         for image in (None, np.zeros((rows, cols, 3), np.uint8)):       # the map, or the k map on its grid
             fig, ax = plt.subplots()
-            _map_axes(ax, omap, geo, image)
+            map_axes(ax, omap, geo, image)
             assert ax.get_xlim() == pytest.approx(xlim) and ax.get_ylim() == pytest.approx(ylim)
             plt.close(fig)

@@ -1,5 +1,5 @@
 """One source per setting: a node parameter that is also a field of a core's settings dataclass
-(``SimParams``, ``ControllerParams``, ``LearnerConfig``) has one default and one set of allowed values.
+(``SimParams``, ``ControllerParams``, ``LearnerConfig``, ``SessionConfig``) has one default and one set of allowed values.
 
 Both paths are tried at the edges of the range, not only compared by their tables: the node's check
 (``ParamSpec.check``, what the nodes run at start-up and on every set request) and the dataclass's own
@@ -14,7 +14,7 @@ from dataclasses import fields
 import pytest
 
 from mixing_policy.controller import ControllerParams
-from mixing_policy.learner_config import LearnerConfig
+from mixing_policy.learner_config import LearnerConfig, SessionConfig
 from mixing_policy.params import PARAMS as POLICY_PARAMS
 from robot_sim.dynamics import SimParams
 from robot_sim.params import PARAMS as SIM_PARAMS
@@ -29,6 +29,8 @@ def mapped():
     for spec in POLICY_PARAMS:
         if spec.name.startswith('learner.'):
             out.append(('mixing_policy', spec, LearnerConfig, spec.name.removeprefix('learner.')))
+        elif spec.name in SessionConfig.__dataclass_fields__:
+            out.append(('mixing_policy', spec, SessionConfig, spec.name))
         elif spec.name in ControllerParams.__dataclass_fields__:
             out.append(('mixing_policy', spec, ControllerParams, spec.name))
         elif spec.name in SimParams.__dataclass_fields__:        # max_steps: the sim's timeout
@@ -47,9 +49,10 @@ def build(cls, field, value):
 def test_every_setting_is_a_node_parameter():
     covered = {(cls, field) for _, _, cls, field in MAPPED}
     not_nodes = {cls.__name__: {f.name for f in fields(cls)} - {f for c, f in covered if c is cls}
-                 for cls in (SimParams, ControllerParams, LearnerConfig)}
+                 for cls in (SimParams, ControllerParams, LearnerConfig, SessionConfig)}
     # the start-speed bound is the trainer's, the safety filter is always on in the nodes
-    assert not_nodes == {'SimParams': {'v_max_start'}, 'ControllerParams': {'safety_filter'}, 'LearnerConfig': set()}
+    assert not_nodes == {'SimParams': {'v_max_start'}, 'ControllerParams': {'safety_filter'}, 'LearnerConfig': set(),
+                        'SessionConfig': set()}
 
 
 @pytest.mark.parametrize('node,spec,cls,field', MAPPED, ids=[f'{n}.{s.name}' for n, s, _, _ in MAPPED])
@@ -94,6 +97,8 @@ def test_node_parameter_and_dataclass_field_agree(node, spec, cls, field):
     (LearnerConfig, 'lam', 1.5), (LearnerConfig, 'lam', -0.1), (LearnerConfig, 'gamma', 1.1),
     (LearnerConfig, 'width', 0.0), (LearnerConfig, 'epsilon_start', 2.0), (LearnerConfig, 'n_v', 2.0),
     (LearnerConfig, 'inversion_iters', True), (LearnerConfig, 'crash_penalty', 'high'),
+    (SessionConfig, 'trials', 0), (SessionConfig, 'eval_every', 0), (SessionConfig, 'seed', -1),
+    (SessionConfig, 'seed', 2**31), (SessionConfig, 'trials', 2.5),
 ], ids=lambda v: v.__name__ if isinstance(v, type) else repr(v))
 def test_dataclasses_refuse_bad_values_in_one_line(cls, field, bad):
     with pytest.raises(ValueError, match=rf'^{cls.__name__}\.{field} = .* allowed: ') as err:

@@ -94,7 +94,7 @@ def test_check_resume_refuses_a_run_that_does_not_match(tmp_path, change, why):
 
 def test_the_cli_takes_the_runs_settings_unless_given(tmp_path):
     from harmonic_nav.cli_common import DEFAULT_TRIALS
-    from harmonic_nav.cli_learn import _take_resumed_settings
+    from harmonic_nav.cli_learn import take_resumed_settings
     write_run(tmp_path / 'run')
 
     def args(**kw):
@@ -102,13 +102,13 @@ def test_the_cli_takes_the_runs_settings_unless_given(tmp_path):
                     seed=0, eval_every=25, robots=1)
         return argparse.Namespace(**dict(base, **kw))
     a = args()
-    _take_resumed_settings(a)
+    take_resumed_settings(a)
     assert (a.env, a.trials, a.seed, a.eval_every, a.robots) == ('two_room', 40, 3, 10, 2)
     a = args(trials=7)
-    _take_resumed_settings(a)
+    take_resumed_settings(a)
     assert a.trials == 7
     a = args(env='two_room')                      # an environment given: nothing is read
-    _take_resumed_settings(a)
+    take_resumed_settings(a)
     assert (a.trials, a.seed, a.robots) == (DEFAULT_TRIALS, 0, 1)
 
 

@@ -61,8 +61,10 @@ __all__ = [
     'PERMC_SPECS',
     'UNDERFLOW_LEVEL',
     'default_neumann_source',
+    'dirichlet_system',
     'grid_nested_dissection',
     'laplacian_residual',
+    'neumann_system',
     'optimal_omega',
     'solve_dirichlet',
     'solve_neumann',
@@ -151,7 +153,9 @@ def _assemble(unknown, diag, rhs_count):
     return matrix, rhs, index
 
 
-def _dirichlet_system(free, goal):
+def dirichlet_system(free, goal):
+    """``(unknown, (matrix, rhs, index))``: the cells solved for and the sparse 5-point system of the
+    Dirichlet problem (what :func:`solve_dirichlet` factorises; benchmarks time its parts)."""
     # islands (free cells with no 4-path to the goal) are exactly 0: not unknowns
     unknown = free & ~goal & _connected_to_any(free, goal)
     diag = np.where(unknown, 4, 0)
@@ -159,7 +163,9 @@ def _dirichlet_system(free, goal):
     return unknown, _assemble(unknown, diag, rhs)
 
 
-def _neumann_system(free, goal, source):
+def neumann_system(free, goal, source):
+    """``(unknown, (matrix, rhs, index))``: the cells solved for and the sparse system of the Neumann
+    problem, held at 0 on ``goal`` and 1 on ``source`` (what :func:`solve_neumann` factorises)."""
     unknown = free & ~goal & ~source
     diag = _count_neighbours(unknown, free)
     rhs = _count_neighbours(unknown, source)
@@ -489,7 +495,7 @@ def solve_dirichlet(free, goal, *, method: str = 'direct', tol: float = 1e-8, ma
         raise ValueError('goal mask is empty')
     if (goal & ~free).any():
         raise ValueError(f'{int((goal & ~free).sum())} goal cells are not free')
-    unknown, system = _dirichlet_system(free, goal)
+    unknown, system = dirichlet_system(free, goal)
     return _solve('dirichlet', unknown, system, free, goal, fixed_one=goal, method=method, tol=tol,
                   maxiter=maxiter, omega=omega, residuals=residuals, stats=stats, x0=x0,
                   permc_spec=permc_spec, order=order)
@@ -547,7 +553,7 @@ def solve_neumann(free, goal, source, *, method: str = 'direct', tol: float = 1e
     if floating.any():
         raise ValueError(f'{int(floating.sum())} free cells are not connected to a goal or source '
                          'cell: the Neumann problem is singular there')
-    unknown, system = _neumann_system(free, goal, source)
+    unknown, system = neumann_system(free, goal, source)
     return _solve('neumann', unknown, system, free, goal, fixed_one=source, method=method, tol=tol,
                   maxiter=maxiter, omega=omega, residuals=residuals, stats=stats, x0=x0,
                   permc_spec=permc_spec, order=order)

@@ -20,7 +20,6 @@ import os
 import sys
 
 from .cli_common import K, die
-from .cli_common import env_cli_args as _env_cli_args  # noqa: F401  (the name tests/test_cli.py imports)
 from .cli_parser import COORDINATE_OPTIONS, build_parser, join_negative_values  # noqa: F401  (re-exported)
 
 

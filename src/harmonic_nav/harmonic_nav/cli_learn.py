@@ -19,7 +19,7 @@ def cmd_run(args) -> int:
     from .training import train
     _check_run_args(args)
     if args.resume:
-        _take_resumed_settings(args)
+        take_resumed_settings(args)
     env, world = _run_world(args)
     if args.resume:
         run_dir = Path(args.resume)
@@ -60,7 +60,7 @@ def _check_run_args(args) -> None:
         die('--rerun records one robot: with --robots > 1 use --rerun off (the default then)')
 
 
-def _take_resumed_settings(args) -> None:
+def take_resumed_settings(args) -> None:
     """``--resume RUN_DIR`` without --env/--map: the run's own environment, learner, seed, schedule and
     robots from its run.json (:func:`harmonic_nav.training.resume_settings`); --trials wins when given."""
     from .training import resume_settings

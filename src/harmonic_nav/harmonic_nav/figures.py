@@ -126,7 +126,7 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def _map_axes(ax, omap, geo: MapGeometry, image=None) -> None:
+def map_axes(ax, omap, geo: MapGeometry, image=None) -> None:
     """The map (or ``image`` on the map's grid, e.g. the k map) in map pixels, framed on its known part."""
     ax.imshow(map_image(omap.data) if image is None else image, extent=(0, geo.cols, geo.rows, 0),
               interpolation='nearest')
@@ -182,7 +182,7 @@ def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[i
 
     # A: environment
     fig, ax = plt.subplots(figsize=FIGSIZE['environment'])
-    _map_axes(ax, omap, geo)
+    map_axes(ax, omap, geo)
     _goal_and_stars(ax, spec, results, geo, radius)
     ax.set_title(f'{spec.get("env")}: goal and star starts')
     fig.tight_layout()
@@ -200,7 +200,7 @@ def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[i
         for row, s in enumerate(chosen):
             for col, ttype in enumerate(('dirichlet', 'neumann', 'learned')):
                 ax = axes[row][col]
-                _map_axes(ax, omap, geo)
+                map_axes(ax, omap, geo)
                 _goal_and_stars(ax, spec, results, geo, radius, numbers=False)
                 from_star = [t for t in trials if t['type'] == ttype and len(t['px'])
                              and np.hypot(*(t['px'][0] - star_px[s])) < 1e-3]
@@ -220,7 +220,7 @@ def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[i
     # D: zero-velocity k map
     if results.get('k_map'):
         fig, ax = plt.subplots(figsize=FIGSIZE['k_map'])
-        _map_axes(ax, omap, geo, k_map_image(results['k_map']))
+        map_axes(ax, omap, geo, k_map_image(results['k_map']))
         _goal_and_stars(ax, spec, results, geo, radius, numbers=False)
         from matplotlib.cm import ScalarMappable
         from matplotlib.colors import LinearSegmentedColormap, Normalize

@@ -74,3 +74,19 @@ def _config_docs() -> dict[str, str]:
         if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
             docs[node.target.id] = ' '.join(str(nxt.value.value).split())
     return docs
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """The schedule of one learning run (the policy node's ``trials``, ``eval_every`` and ``seed`` are
+    these fields: their defaults and ranges are written here only)."""
+
+    trials: int = setting(300, range=(1, 10_000_000))
+    """Learning trials (evaluations and baselines come on top)."""
+    eval_every: int = setting(25, range=(1, 10_000_000))
+    """Greedy evaluation from the stars after every this many learning trials."""
+    seed: int = setting(0, range=(0, 2**31 - 1))
+    """Seeds the start draws and the exploration (one seed reproduces a run)."""
+
+    def __post_init__(self):
+        check_settings(self)

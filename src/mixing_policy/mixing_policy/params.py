@@ -11,7 +11,7 @@ from hnav_ros.params import AUTOSTART, ParamSpec
 from robot_sim.dynamics import SimParams
 
 from .controller import ControllerParams
-from .learner_config import LearnerConfig, config_docs
+from .learner_config import LearnerConfig, SessionConfig, config_docs
 
 PARAMS = (
     ParamSpec('k', 0.0, 'Mixing coefficient of the fixed policy (eval, idle): 0 = Dirichlet, 1 = Neumann.',
@@ -38,10 +38,9 @@ PARAMS = (
     ParamSpec('starts', [], 'Star starts, flat [x0, y0, x1, y1, ...] (m).'),
     ParamSpec('learner', 'harmonic', 'learn: harmonic (k(s) over the two fields) or primitive (the 9 raw '
               'accelerations, the paper\'s baseline).', choices=('harmonic', 'primitive')),
-    ParamSpec('trials', 300, 'learn: learning trials.', range=(1, 10_000_000)),
-    ParamSpec('eval_every', 25, 'learn: greedy evaluation from the stars after this many trials.',
-              range=(1, 10_000_000)),
-    ParamSpec('seed', 0, 'learn: seed of start draws and exploration.', range=(0, 2**31 - 1)),
+    ParamSpec.of(SessionConfig, 'trials', 'learn: learning trials.'),
+    ParamSpec.of(SessionConfig, 'eval_every', 'learn: greedy evaluation from the stars after this many trials.'),
+    ParamSpec.of(SessionConfig, 'seed', 'learn: seed of start draws and exploration.'),
     ParamSpec('checkpoint', '', 'learn: checkpoint file, rewritten after every trial ("" = none).'),
     ParamSpec('resume', False, 'learn: continue from the checkpoint file.'),
     ParamSpec('results', '', 'learn: JSON file the session results are written to when done ("" = none).'),

@@ -25,26 +25,9 @@ from .controller import MixedController, speed_cap
 from .driver import Schedule, Trial
 from .profile import min_time_lower_bound
 from .learner import LEARNERS, LearnerConfig, PrimitiveLearner, linear_schedule, seed_everything
+from .learner_config import SessionConfig  # noqa: F401  (re-exported: the session's schedule)
 
 FORMAT_VERSION = 1
-
-
-@dataclass(frozen=True)
-class SessionConfig:
-    """The schedule of one learning run."""
-
-    trials: int = 300
-    """Learning trials (evaluations and baselines come on top)."""
-    eval_every: int = 25
-    """Greedy evaluation from the stars after every this many learning trials."""
-    seed: int = 0
-    """Seeds the start draws and the exploration (one seed reproduces a run)."""
-
-    def __post_init__(self):
-        if int(self.trials) < 1:
-            raise ValueError(f'trials must be >= 1, got {self.trials!r}')
-        if int(self.eval_every) < 1:
-            raise ValueError(f'eval_every must be >= 1, got {self.eval_every!r}')
 
 
 class GridInfo:
