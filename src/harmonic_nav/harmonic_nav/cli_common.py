@@ -162,6 +162,33 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+NODES = ('field', 'sim', 'policy')
+"""``--nodes``: the graph's nodes by the runner's names for them (``sim``: every robot's sim)."""
+
+
+def parse_nodes(text: str | None) -> tuple[str, ...]:
+    """``--nodes field,policy`` -> ('field', 'policy') (in the graph's order); None: all of them.
+
+    >>> parse_nodes('policy,field'), parse_nodes(None)
+    (('field', 'policy'), ('field', 'sim', 'policy'))
+    """
+    if text is None:
+        return NODES
+    names = [n.strip() for n in text.split(',') if n.strip()]
+    bad = [n for n in names if n not in NODES]
+    if bad or not names:
+        die(f'--nodes takes a comma-separated subset of {", ".join(NODES)}, got {text!r}')
+    return tuple(n for n in NODES if n in names)
+
+
+def check_robots(robots: int) -> None:
+    """``--robots``: at least 1, at most what the policy node takes."""
+    if robots < 1:
+        die(f'--robots must be at least 1, got {robots}')
+    if robots > ROBOTS.range[1]:
+        die(f'--robots {robots} is more than the policy node takes (at most {int(ROBOTS.range[1])})')
+
+
 def check_trials(args) -> None:
     if args.trials < 1:
         die(f'--trials must be a positive number of trials, got {args.trials}')

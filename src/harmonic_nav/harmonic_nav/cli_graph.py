@@ -6,24 +6,31 @@ import json
 import os
 import sys
 
-from .cli_common import checked_world, die, environment
+from .cli_common import check_robots, checked_world, die, environment, parse_nodes
 
 
 def cmd_up(args) -> int:
-    """Start the graph (policy idle unless told otherwise) and keep it up until Ctrl-C: for inspection."""
+    """Start the graph (policy idle unless told otherwise) and keep it up until Ctrl-C: for inspection, or
+    (``--nodes``) the part of a graph that runs on this machine."""
     import signal
 
     from .runner import start_graph
+    nodes = parse_nodes(args.nodes)
+    check_robots(args.robots)
+    if args.robots > 1 and 'policy' in nodes and args.mode != 'learn':
+        die(f'--robots {args.robots} with the policy node needs --mode learn (eval and idle drive one robot)')
     env = environment(args)
     checked_world(env)
     extra = ['-p', f'mixing_policy:mode:={args.mode}']
     if args.realtime:
         extra += ['-p', 'robot_sim:clock_mode:=realtime']
-    graph = start_graph(env, extra, processes=args.processes)
+    graph = start_graph(env, extra, processes=args.processes, nodes=nodes, robots=args.robots)
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    print(f'hnav: graph up on ROS domain {os.environ.get("ROS_DOMAIN_ID", "0")} ({env.name}, policy {args.mode}'
-          f'{", realtime clock" if args.realtime else ""}); Ctrl-C stops it', file=sys.stderr, flush=True)
+    what = f'policy {args.mode}' if 'policy' in nodes else 'no policy'
+    part = '' if nodes == parse_nodes(None) else f'; nodes {", ".join("/" + n for n in graph.managed)}'
+    print(f'hnav: graph up on ROS domain {os.environ.get("ROS_DOMAIN_ID", "0")} ({env.name}, {what}'
+          f'{", realtime clock" if args.realtime else ""}{part}); Ctrl-C stops it', file=sys.stderr, flush=True)
     try:
         graph.spin_until(lambda: bool(stop), args.duration or 1e12)
     except KeyboardInterrupt:

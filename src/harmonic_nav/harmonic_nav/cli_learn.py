@@ -8,8 +8,8 @@ import sys
 import time
 from pathlib import Path
 
-from .cli_common import (DEFAULT_SINK, DEFAULT_TRIALS, LEARNER, ROBOTS, STARS, check_trials, checked_world, die,
-                         env_cli_args, environment, parse_seeds, random_starts, warn, world_of)
+from .cli_common import (DEFAULT_SINK, DEFAULT_TRIALS, LEARNER, STARS, check_robots, check_trials, checked_world,
+                         die, env_cli_args, environment, parse_nodes, parse_seeds, random_starts, warn, world_of)
 
 
 def cmd_run(args) -> int:
@@ -17,7 +17,7 @@ def cmd_run(args) -> int:
     from mixing_policy.session import SessionConfig
 
     from .training import train
-    _check_run_args(args)
+    nodes = _check_run_args(args)
     if args.resume:
         take_resumed_settings(args)
     env, world = _run_world(args)
@@ -31,7 +31,7 @@ def cmd_run(args) -> int:
     res = train(env, run_dir, cfg, headless=args.headless, processes=args.processes, resume=bool(args.resume),
                 quiet=args.quiet or args.json, k_map=not args.no_k_map, learner=args.learner, world=world,
                 rerun=args.rerun, warn=lambda m: print(f'hnav: error: {m}', file=sys.stderr), record=args.record,
-                robots=args.robots)
+                robots=args.robots, nodes=nodes)
     figures = []
     if not args.no_figures:
         from .figures import FigureError, make_figures
@@ -47,17 +47,20 @@ def cmd_run(args) -> int:
     return 0
 
 
-def _check_run_args(args) -> None:
-    """The checks of ``hnav run``'s own options, before anything is read or solved."""
+def _check_run_args(args) -> tuple[str, ...]:
+    """The checks of ``hnav run``'s own options, before anything is read or solved; the nodes to start."""
     check_trials(args)
     if args.learner not in LEARNER.choices:
         die(f'unknown learner {args.learner!r} ({" or ".join(LEARNER.choices)})')
-    if args.robots < 1:
-        die(f'--robots must be at least 1, got {args.robots}')
-    if args.robots > ROBOTS.range[1]:
-        die(f'--robots {args.robots} is more than the policy node takes (at most {int(ROBOTS.range[1])})')
+    check_robots(args.robots)
     if args.robots > 1 and args.rerun not in (None, 'off'):
         die('--rerun records one robot: with --robots > 1 use --rerun off (the default then)')
+    nodes = parse_nodes(args.nodes)
+    if args.nodes is not None and args.headless:
+        die('--nodes picks nodes of the ROS graph: not with --headless')
+    if 'policy' not in nodes:
+        die('hnav run learns in the policy node: --nodes must include policy (start the others with hnav up --nodes)')
+    return nodes
 
 
 def take_resumed_settings(args) -> None:

@@ -85,6 +85,18 @@ def _processes_arg(p) -> None:
     p.add_argument('--processes', action='store_true', help='each node in its own process')
 
 
+def _nodes_arg(p) -> None:
+    p.add_argument('--nodes', metavar='LIST',
+                   help='start only these nodes (comma-separated: field, sim, policy; default all); the others '
+                        'run elsewhere on the same ROS domain, e.g. on another machine (README: across machines)')
+
+
+def _robots_arg(p) -> None:
+    p.add_argument('--robots', type=int, default=DEFAULT_ROBOTS, metavar='N',
+                   help=f'N robots (namespaces robot_0 .. robot_N-1) feeding one learner (default {DEFAULT_ROBOTS}: '
+                        '/odom, ...)')
+
+
 def _jobs_arg(p) -> None:
     p.add_argument('--jobs', type=int, default=None, help='parallel processes (default: the number of cores)')
 
@@ -132,9 +144,8 @@ def _run(sub) -> None:
                         'all but off also write the file')
     p.add_argument('--no-figures', action='store_true', help='do not write figures/ at the end')
     p.add_argument('--record', metavar='FILE.mcap', help='record every topic of the run into an MCAP file')
-    p.add_argument('--robots', type=int, default=DEFAULT_ROBOTS, metavar='N',
-                   help=f'N robots (namespaces robot_0 .. robot_N-1) feeding one learner (default {DEFAULT_ROBOTS}: '
-                        '/odom, ...)')
+    _robots_arg(p)
+    _nodes_arg(p)
     p.set_defaults(func=cmd_run)
 
 
@@ -178,6 +189,8 @@ def _up(sub) -> None:
     p.add_argument('--mode', default='idle', choices=('idle', 'eval', 'learn'), help='policy mode (default idle)')
     p.add_argument('--realtime', action='store_true', help='the sim on its wall-clock timer (odometry flows)')
     _processes_arg(p)
+    _robots_arg(p)
+    _nodes_arg(p)
     p.add_argument('--duration', type=float, default=None, help='stop after this many seconds')
     p.set_defaults(func=cmd_up)
 

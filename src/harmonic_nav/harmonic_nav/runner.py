@@ -296,14 +296,21 @@ def _sim_params(env: Environment, ros_args: list[str]) -> dict:
     return values
 
 
-def namespace_in_use(collector: Node, namespaces: list[str], wait: float = 3.0, executor=None) -> str | None:
-    """A node or topic already in one of ``namespaces`` on this ROS domain (polled for ``wait`` s of discovery)."""
+def namespace_in_use(collector: Node, namespaces: list[str], wait: float = 3.0, executor=None,
+                     topics: bool = True) -> str | None:
+    """A node or topic already in one of ``namespaces`` on this ROS domain (polled for ``wait`` s of discovery).
+
+    ``topics`` false: nodes only. Sims started without their policy node (it runs elsewhere, e.g. on
+    another machine) expect that policy's /robot_i/... topics; another sim in the namespace still counts.
+    """
     wanted = {f'/{ns}' for ns in namespaces if ns}
 
     def found() -> str | None:
         for name, ns in collector.get_node_names_and_namespaces():
             if ns in wanted:
                 return f'node {ns}/{name}'
+        if not topics:
+            return None
         for topic, _types in collector.get_topic_names_and_types():
             if any(topic.startswith(w + '/') for w in wanted):
                 return f'topic {topic}'
@@ -412,10 +419,14 @@ def _open_graph(plan: _Plan, domain_id: int | None, executor: str, envvars: dict
     return Graph(ctx, ex, collector, envvars=envvars)
 
 
-def _write_sims_file(graph: Graph, env: Environment, plan: _Plan) -> str:
-    """Several robots: refuse a namespace in use on this domain, then write the sims' parameters file."""
+def _write_sims_file(graph: Graph, env: Environment, plan: _Plan, nodes: tuple[str, ...]) -> str:
+    """Several robots: refuse a namespace in use on this domain, then write the sims' parameters file.
+
+    Without the policy node among ``nodes`` only another node in a namespace is a clash (see
+    :func:`namespace_in_use`): the policy that drives these sims may be up already, elsewhere.
+    """
     import yaml
-    used = namespace_in_use(graph.collector, plan.namespaces, executor=graph.executor)
+    used = namespace_in_use(graph.collector, plan.namespaces, executor=graph.executor, topics='policy' in nodes)
     if used is not None:
         raise RunnerError(f'namespace /{used.split("/")[1]} is already in use on this ROS domain ({used}); '
                           'stop that graph, or run on another ROS_DOMAIN_ID')
@@ -489,7 +500,10 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
                 bag: str | None = None, supervise: bool = True, robots: int = 1) -> Graph:
     """Start the field, sim and policy nodes for ``env`` (plus ``-p`` style ``extra_args``).
 
-    ``nodes`` picks a subset (tests drive the sim themselves without a policy node).
+    ``nodes`` picks a subset: tests drive the sim themselves without a policy node, and a graph split
+    over machines starts ``('field', 'policy')`` on one and ``('sim',)`` on another (same ROS domain,
+    discovery opened: docs/ARCHITECTURE.md, across machines); the runner manages the lifecycle of the
+    nodes it starts only.
     ``recorder``: ``{'sink': ..., 'path': ..., 'recording_id': ...}`` starts the recorder node in its own
     process (see :mod:`harmonic_nav.recorder_node`); it may die without stopping the run.
     ``bag``: an MCAP file: every topic is recorded into it by :mod:`harmonic_nav.mcap_bag` (own process,
@@ -510,7 +524,7 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
     plan = _plan(env, extra_args, nodes, robots, recorder)
     graph = _open_graph(plan, domain_id, executor, graph_environment(domain_id))
     try:
-        sims_file = _write_sims_file(graph, env, plan) if robots > 1 and 'sim' in nodes else None
+        sims_file = _write_sims_file(graph, env, plan, nodes) if robots > 1 and 'sim' in nodes else None
         if bag is not None:
             _start_bag(graph, bag)
         if recorder is not None:

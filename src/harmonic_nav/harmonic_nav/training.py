@@ -143,12 +143,14 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
           processes: bool = False, resume: bool = False, quiet: bool = False,
           domain_id: int | None = None, k_map: bool = True, learner: str = 'harmonic',
           world: World | None = None, rerun: str = 'off', warn=None, record: str | None = None,
-          robots: int = 1) -> dict:
+          robots: int = 1, nodes: tuple[str, ...] = ('field', 'sim', 'policy')) -> dict:
     """Run (or resume) a learning session; write run.json, checkpoint.pt and results.json; return results.
 
     ``world``: the solved ``build_world(env)`` when the caller has it already (solved once, not again).
     ``rerun``: the recording sink (:func:`harmonic_nav.recording.parse_sink`); every sink but ``off``
     writes ``recording.rrd`` in the run directory. ``record``: an MCAP file of every topic (ROS runs only).
+    ``nodes`` (ROS runs): the nodes this process starts (it must include the policy); the others run
+    elsewhere on the ROS domain, e.g. the sims on another machine (``hnav up --nodes sim``).
     """
     from .recording import Recorder, parse_sink, resolve_sink
     parse_sink(rerun)                   # a bad --rerun fails before anything is written
@@ -205,7 +207,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
     else:
         recorder = None if sink == 'off' else {'sink': sink, 'path': str(rrd), 'recording_id': rec_id}
         session = _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder,
-                             record, robots)
+                             record, robots, nodes)
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()
@@ -234,8 +236,8 @@ def recording_path(run_dir: Path) -> Path:
 
 
 def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder=None,
-               record=None, robots=1):
-    from .runner import RunnerError, start_graph
+               record=None, robots=1, nodes=('field', 'sim', 'policy')):
+    from .runner import RunnerError, robot_namespaces, start_graph
     ckpt = run_dir / 'checkpoint.pt'
     args = ['-p', 'mixing_policy:mode:=learn', '-p', f'mixing_policy:learner:={learner}',
             '-p', f'mixing_policy:trials:={cfg.trials}',
@@ -247,7 +249,12 @@ def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, lear
         if getattr(lcfg, name) != getattr(defaults, name):
             args += ['-p', f'mixing_policy:learner.{name}:={yaml_value(getattr(lcfg, name))}']
     graph = start_graph(env, args, processes=processes, domain_id=domain_id, recorder=recorder, bag=record,
-                        robots=robots)
+                        robots=robots, nodes=nodes)
+    if 'sim' not in nodes and bar is not None:
+        sims = ', '.join(f'/{ns}/robot_sim' if ns else '/robot_sim' for ns in robot_namespaces(robots))
+        print(f'hnav: the policy waits for {sims} (started elsewhere on ROS domain '
+              f'{domain_id if domain_id is not None else os.environ.get("ROS_DOMAIN_ID", "0")})',
+              file=sys.stderr, flush=True)
     try:
         seen = [0]
 
