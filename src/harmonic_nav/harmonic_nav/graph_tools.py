@@ -235,10 +235,16 @@ def message_class(type_name: str):
     if len(parts) != 3 or parts[1] != 'msg':
         raise ToolError(f'{type_name!r} is not a message type (pkg/msg/Type)')
     try:
-        return getattr(importlib.import_module(f'{parts[0]}.msg'), parts[2])
-    except (ImportError, AttributeError):
+        module = importlib.import_module(f'{parts[0]}.msg')
+    except ImportError:
         raise ToolError(f'message type {type_name} is not installed (the ROS wheels here do not ship '
                         f'{parts[0]})') from None
+    cls = getattr(module, parts[2], None)
+    if not isinstance(cls, type) or not hasattr(cls, 'get_fields_and_field_types'):
+        near = [n for n in dir(module) if n.lower() == parts[2].lower() and isinstance(getattr(module, n), type)]
+        raise ToolError(f'{parts[0]} has no message type {parts[2]!r}'
+                        + (f' (did you mean {parts[0]}/msg/{near[0]}?)' if near else ''))
+    return cls
 
 
 def check_field(cls, path: str) -> None:
@@ -269,8 +275,8 @@ def _scalar(v) -> str:
         return '.nan' if v != v else ('.inf' if v == math.inf else ('-.inf' if v == -math.inf else repr(v)))
     if isinstance(v, (int, np.integer)):
         return str(int(v))
-    if isinstance(v, (bytes, bytearray)):
-        return str(list(v))
+    if isinstance(v, (bytes, bytearray)):          # a byte field is bytes of length 1: its number
+        return str(v[0]) if len(v) == 1 else str(list(v))
     s = str(v)
     return "''" if s == '' else (f"'{s}'" if any(c in s for c in ':#{}[],&*?|<>=!%@`\'"') or s.strip() != s else s)
 
