@@ -11,7 +11,7 @@ Every error is one line on stderr and a non-zero exit (2 for bad input, 1 for a 
 This module is the entry point (``python -m harmonic_nav.cli``, the ``hnav`` script): the checks every
 command shares and the mapping of errors to exit codes. The arguments are in :mod:`.cli_parser`, the
 commands in :mod:`.cli_eval` (eval, headroom, field), :mod:`.cli_learn` (run, experiment, compare,
-figures) and :mod:`.cli_graph` (up, topic, node, param, replay, params), what they share in
+figures) and :mod:`.cli_graph` (up, topic, goal, node, param, replay, params), what they share in
 :mod:`.cli_common`.
 """
 from __future__ import annotations
@@ -30,7 +30,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     # torch (180 MB) only where something learns: not the graph tools (they start fast), not the field
     # check, not a headless evaluation of a constant k
-    no_torch = args.command in ('topic', 'node', 'param', 'params', 'figures', 'replay', 'field') or \
+    no_torch = args.command in ('topic', 'goal', 'node', 'param', 'params', 'figures', 'replay', 'field') or \
         (args.command == 'eval' and args.headless)
     if not no_torch:
         import torch
@@ -40,7 +40,7 @@ def main(argv=None) -> int:
 
     from .envs import EnvError
     from .errors import RunnerError, ToolError, is_ros_import_error, no_ros_message
-    graph_command = args.command in ('up', 'topic', 'node', 'param') or \
+    graph_command = args.command in ('up', 'topic', 'goal', 'node', 'param') or \
         (args.command == 'replay' and not args.info) or \
         (args.command in ('run', 'eval', 'experiment') and not getattr(args, 'headless', False))
     if graph_command:                 # say so before anything is written or started

@@ -1,12 +1,19 @@
 """The ``hnav`` commands for a live graph: ``up`` (start one), ``topic``, ``node`` and ``param`` (inspect
-one, like ros2cli), ``replay`` (re-publish a recording), and ``params`` (every node parameter)."""
+one, like ros2cli; ``topic pub`` publishes), ``goal`` (a new goal for its field node), ``replay``
+(re-publish a recording), and ``params`` (every node parameter)."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 
-from .cli_common import checked_world, die, environment
+from .cli_common import checked_world, die, environment, warn
+
+MATCH_WAIT_S = 10.0
+"""Seconds ``topic pub`` and ``goal`` wait for a subscriber to match before they give up, nothing published."""
+GOAL_TIMEOUT_S = 60.0
+"""Seconds ``goal --wait`` waits for the field node's new grids (a large map takes its while to solve)."""
 
 
 def cmd_up(args) -> int:
@@ -39,6 +46,8 @@ def _tool():
 
 
 def cmd_topic(args) -> int:
+    if args.topic_cmd == 'pub':
+        return _topic_pub(args)
     with _tool() as t:
         if args.topic_cmd == 'list':
             for name, types in t.settled_topics().items():
@@ -54,6 +63,59 @@ def cmd_topic(args) -> int:
             stats = t.hz(args.topic, window=args.window, duration=args.duration)
             if not stats and args.duration is not None:
                 die(f'fewer than two messages on {args.topic} within {args.duration:g} s', code=1)
+    return 0
+
+
+def _topic_pub(args) -> int:
+    """``hnav topic pub``: the message is made (and bad input refused) before anything joins the graph."""
+    from .graph_pub import check_topic_name, publish, pub_qos
+    from .message_fill import make_message, stamps_now
+    if not (math.isfinite(args.rate) and args.rate > 0):
+        die(f'--rate must be a positive number of messages per second, got {args.rate:g}')
+    if args.times is not None and args.times < 1:
+        die(f'--times must be >= 1, got {args.times}')
+    wait_subs = args.wait_matching_subscriptions
+    if wait_subs is None:
+        wait_subs = 1 if (args.once or args.times is not None) else 0
+    if wait_subs < 0:
+        die(f'--wait-matching-subscriptions must be >= 0, got {wait_subs}')
+    if not (math.isfinite(args.max_wait_time) and args.max_wait_time > 0):
+        die(f'--max-wait-time must be a positive number of seconds, got {args.max_wait_time:g}')
+    if args.qos_depth < 1:
+        die(f'--qos-depth must be >= 1, got {args.qos_depth}')
+    topic = check_topic_name(args.topic)
+    type_name, msg = make_message(args.type, args.values)
+    # 'stamp: now' and 'header: auto' stamp every message anew, as ros2 topic pub does
+    refresh = (lambda: make_message(args.type, args.values)[1]) if stamps_now(args.values) else None
+    with _tool() as t:
+        publish(t, topic, type_name, msg, rate=args.rate, times=1 if args.once else args.times,
+                wait_subscriptions=wait_subs, wait_s=args.max_wait_time, refresh=refresh,
+                qos=pub_qos(args.qos_reliability, args.qos_durability, args.qos_depth))
+    return 0
+
+
+def cmd_goal(args) -> int:
+    """``hnav goal X,Y``: the field node of the running graph re-solves for a new goal."""
+    from .envs import parse_xy
+    x, y = parse_xy(args.xy, 'the goal')
+    for name, value in (('--timeout', args.timeout), ('--max-wait-time', args.max_wait_time)):
+        if not (math.isfinite(value) and value > 0):
+            die(f'{name} must be a positive number of seconds, got {value:g}')
+    from .graph_pub import send_goal
+    with _tool() as t:
+        result = send_goal(t, x, y, frame=args.frame, wait=args.wait, timeout=args.timeout,
+                           wait_s=args.max_wait_time)
+    if not result.get('acknowledged', True):
+        warn(f'the field node did not acknowledge the goal on {result["topic"]} in time (--wait says whether it '
+             f'took it)')
+    if args.json:
+        print(json.dumps(result))
+    elif args.wait:
+        print(f'goal ({x:g}, {y:g}): the field node published its new grids {1e3 * result["seconds"]:.0f} ms '
+              f'after the goal went out on {result["topic"]}')
+    else:
+        print(f'goal ({x:g}, {y:g}) in frame {args.frame!r} sent on {result["topic"]} '
+              f'(--wait to wait for the new grids)')
     return 0
 
 

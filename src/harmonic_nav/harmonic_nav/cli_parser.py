@@ -8,11 +8,15 @@ import re
 
 from .cli_common import DEFAULT_EVAL_EVERY, DEFAULT_ROBOTS, DEFAULT_SEED, DEFAULT_TRIALS, LEARNER
 from .cli_eval import cmd_eval, cmd_field, cmd_headroom
-from .cli_graph import cmd_node, cmd_param, cmd_params, cmd_replay, cmd_topic, cmd_up
+from .cli_graph import GOAL_TIMEOUT_S, MATCH_WAIT_S, cmd_goal, cmd_node, cmd_param, cmd_params, cmd_replay, \
+    cmd_topic, cmd_up
 from .cli_learn import cmd_compare, cmd_experiment, cmd_figures, cmd_run
 
 COORDINATE_OPTIONS = ('--goal', '--starts')
 """The options whose value is a coordinate (list) and so may begin with '-': Nav2 maps have negative origins."""
+
+COORDINATE_COMMANDS = ('goal',)
+"""The commands whose positional argument is a coordinate X,Y (``hnav goal -1.5,0.5``)."""
 
 _NEGATIVE_VALUE = re.compile(r'-(\.?\d|inf|nan)', re.IGNORECASE)
 
@@ -29,7 +33,17 @@ def join_negative_values(argv: list[str]) -> list[str]:
     ['field', '--goal=-1.5,0.5', '--starts=-1,2;3,-4', '--json']
     >>> join_negative_values(['eval', '--goal', '1,2', '--go', '-.5,1', '--', '--goal', '-1,1'])
     ['eval', '--goal', '1,2', '--go=-.5,1', '--', '--goal', '-1,1']
+
+    The positional X,Y of a command of COORDINATE_COMMANDS moves behind a ``--`` at the end, where argparse
+    takes it for what it is:
+
+    >>> join_negative_values(['goal', '-1.5,0.5', '--wait'])
+    ['goal', '--wait', '--', '-1.5,0.5']
     """
+    if argv and argv[0] in COORDINATE_COMMANDS and '--' not in argv:
+        xy = next((i for i, tok in enumerate(argv[1:], 1) if ',' in tok and _NEGATIVE_VALUE.match(tok)), None)
+        if xy is not None:
+            argv = [*argv[:xy], *argv[xy + 1:], '--', argv[xy]]
     out: list[str] = []
     i = 0
     while i < len(argv):
@@ -51,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest='command', required=True)
     for add in (_eval, _headroom, _field,                          # a fixed policy, the fields
                 _run, _experiment, _compare, _figures,             # learning
-                _up, _topic, _node, _param, _replay, _params):     # the live graph and its parameters
+                _up, _topic, _goal, _node, _param, _replay, _params):   # the live graph and its parameters
         add(sub)
     return parser
 
@@ -197,11 +211,44 @@ def _topic(sub) -> None:
     q.add_argument('--count', type=int, default=None, help='stop after N messages')
     q.add_argument('--timeout', type=float, default=None, help='give up after S seconds (exit 1 if none came)')
     q.add_argument('--full', action='store_true', help='print arrays in full, not abbreviated')
+    q = tsub.add_parser('pub', help='publish a message given as YAML (like ros2 topic pub)')
+    q.add_argument('topic')
+    q.add_argument('type', metavar='TYPE',
+                   help='message type, e.g. geometry_msgs/msg/PoseStamped or geometry_msgs/PoseStamped')
+    q.add_argument('values', metavar='YAML', nargs='?', default='',
+                   help='the message\'s fields as YAML, e.g. "{linear: {x: 0.5}}" (default: the default message)')
+    times = q.add_mutually_exclusive_group()
+    times.add_argument('-1', '--once', action='store_true', help='publish one message, then exit')
+    times.add_argument('-t', '--times', type=int, default=None, metavar='N', help='publish N messages, then exit')
+    q.add_argument('-r', '--rate', type=float, default=1.0, metavar='HZ', help='messages per second (default 1)')
+    q.add_argument('-w', '--wait-matching-subscriptions', type=int, default=None, metavar='N',
+                   help='first wait until N subscriptions matched (default: 1 with --once or --times, else 0)')
+    q.add_argument('--max-wait-time', type=float, default=MATCH_WAIT_S, metavar='S',
+                   help=f'give up waiting for subscriptions after S seconds, nothing published '
+                        f'(default {MATCH_WAIT_S:g})')
+    q.add_argument('--qos-reliability', default='reliable', choices=('reliable', 'best_effort', 'system_default'))
+    q.add_argument('--qos-durability', default='volatile', choices=('volatile', 'transient_local', 'system_default'))
+    q.add_argument('--qos-depth', type=int, default=1, metavar='N', help='history depth (default 1)')
     q = tsub.add_parser('hz', help='message rate')
     q.add_argument('topic')
     q.add_argument('--window', type=int, default=10000, help='messages the statistics cover')
     q.add_argument('--duration', type=float, default=None, help='stop after S seconds')
     p.set_defaults(func=cmd_topic)
+
+
+def _goal(sub) -> None:
+    p = sub.add_parser('goal', help='send the running graph (hnav up) a new goal X,Y: the field node re-solves')
+    p.add_argument('xy', metavar='X,Y', help='the goal in metres, e.g. 20,10 or -1.5,0.5')
+    p.add_argument('--frame', default='map', help='frame_id of the goal (default map: the field node\'s frame)')
+    p.add_argument('--wait', action='store_true',
+                   help='wait until the field node has published the new grids, and say how long that took')
+    p.add_argument('--timeout', type=float, default=GOAL_TIMEOUT_S, metavar='S',
+                   help=f'with --wait: give up after S seconds (exit 1; default {GOAL_TIMEOUT_S:g})')
+    p.add_argument('--max-wait-time', type=float, default=MATCH_WAIT_S, metavar='S',
+                   help=f'give up after S seconds when no field node subscribes, nothing sent (exit 1; '
+                        f'default {MATCH_WAIT_S:g})')
+    p.add_argument('--json', action='store_true', help='print exactly one JSON object on stdout')
+    p.set_defaults(func=cmd_goal)
 
 
 def _node(sub) -> None:
