@@ -26,6 +26,7 @@ from pathlib import Path
 import pytest
 import torch
 from conftest import HNAV, hnav
+from harmonic_nav.runner import stop_process
 
 pytestmark = pytest.mark.ros
 
@@ -133,13 +134,7 @@ def in_netns(ns: str, argv: list[str], env: dict, log: Path):
     try:
         yield proc
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_process(proc, timeout=30, sig=signal.SIGTERM)
 
 
 def wait_for(log: Path, text: str, proc: subprocess.Popen, timeout: float) -> None:

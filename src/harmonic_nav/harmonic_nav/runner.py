@@ -64,6 +64,17 @@ def _die_with_parent() -> None:
         pass
 
 
+def stop_process(proc: subprocess.Popen, timeout: float, sig: int | None = None) -> None:
+    """Send ``sig`` (if given and ``proc`` still runs), wait up to ``timeout`` s for it to end, else kill it."""
+    if sig is not None and proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
 def spawn(argv: list[str], env: dict | None, stdout=subprocess.DEVNULL) -> subprocess.Popen:
     """A child process of the runner: a node, the recorder or the bag (ends when the runner ends)."""
     return subprocess.Popen(argv, env=env, stdout=stdout, stderr=None, preexec_fn=_die_with_parent)
@@ -256,11 +267,7 @@ class Graph:
             if p is self.bag_proc and p.poll() is None:
                 time.sleep(0.3)              # its last messages
                 p.send_signal(signal.SIGINT)
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+            stop_process(p, timeout=10)
         self.executor.shutdown()
         for n in self.nodes + [self.collector]:
             n.destroy_node()

@@ -40,10 +40,6 @@ SESSION_STATUS = 'mixing_policy/session'
 HARDWARE_ID = 'mixing_policy'
 
 
-class TrialReportError(ValueError):
-    """A status that is not a well-formed trial report (the message names the key and the value)."""
-
-
 @dataclass(frozen=True)
 class TrialReport:
     """One finished trial (see the module docstring for the meaning of each field)."""
@@ -78,6 +74,10 @@ TEXT = ('kind', 'outcome')
 INTS = ('index', 'steps', 'robot', 'trial', 'crashes', 'eval_points')
 PAIRS = ('start', 'end')
 REQUIRED = ('index', 'kind', 'outcome', 'steps')
+
+
+class TrialReportError(ValueError):
+    """A status that is not a well-formed trial report (the message names the key and the value)."""
 
 
 def _number(value) -> str:
