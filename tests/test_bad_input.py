@@ -26,7 +26,7 @@ from harmonic_nav.envs import EnvError, custom_environment, load_environment, pa
 from harmonic_nav.headless import build_world, check_starts
 from mixing_policy.controller import ControllerParams, FieldSampler, MixedController
 from mixing_policy.params import PARAMS as POLICY_PARAMS
-from robot_sim.dynamics import PointMassSim, SimParams
+from robot_sim.dynamics import SimParams
 from robot_sim.params import PARAMS as SIM_PARAMS
 
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True, database=None,   # one run = one set of cases

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 from harmonic_nav.envs import load_environment
-from harmonic_nav.headless import build_session, build_world, run_session, run_session_robots
+from harmonic_nav.headless import build_session, build_world, run_session
 from mixing_policy.session import SessionConfig
 
 
@@ -27,7 +27,7 @@ def test_one_robot_in_rounds_is_the_plain_session(world):
             pass
         plain.end_trial(r.event, r.pos, r.vel, r.steps, r.t)
     rounds = build_session(world, CFG, robots=1)
-    run_session_robots(world, rounds)
+    run_session(world, rounds)
     assert rounds.records == plain.records
     assert rounds.results()['curve'] == plain.results()['curve']
     assert torch.equal(rounds.learner.net.weight, plain.learner.net.weight)
@@ -93,7 +93,7 @@ def test_checkpoint_when_all_robots_are_idle_resumes_exactly(world):
     run_session(world, full)
     part = build_session(world, cfg, robots=2)
     # stop at the first moment all robots are idle after 20 finished trials (an evaluation barrier)
-    run_session_robots(world, part, stop_after=20)
+    run_session(world, part, stop_after=20)
     assert not part.running()
     state = part.state_dict()
     with pytest.raises(ValueError, match='2 robots, not 3'):

@@ -174,9 +174,3 @@ def run_session(world: World, session: LearningSession, *, on_trial=None, stop_a
 
     drive_sims(TrialDriver(session), [world.sim() for _ in range(session.robots)], on_step=on_step,
                on_trial=ended, stop_after=stop_after)
-
-
-def run_session_robots(world: World, session: LearningSession, *, on_trial=None,
-                       stop_after: int | None = None) -> None:
-    """:func:`run_session` without a recorder (one robot or several: the same rounds)."""
-    run_session(world, session, on_trial=on_trial, stop_after=stop_after)

@@ -5,8 +5,8 @@ headless trainer, ``hnav params`` and the README tables read the same defaults t
 (``ros_params.declare_parameters`` turns a table into ROS parameters with descriptors).
 
 One source per setting. A node parameter that is also a field of a core's settings dataclass
-(``SimParams``, ``ControllerParams``, ``LearnerConfig``) is declared once, on the field, with
-:func:`setting` (its default and its allowed values); the dataclass checks itself by it
+(``SimParams``, ``ControllerParams``, ``LearnerConfig``, ``SessionConfig``) is declared once, on the
+field, with :func:`setting` (its default and its allowed values); the dataclass checks itself by it
 (:func:`check_settings`) and the node table takes the default, range and choices from it
 (:meth:`ParamSpec.of`), so a value the node refuses is refused by the dataclass too, and the other way
 round.
