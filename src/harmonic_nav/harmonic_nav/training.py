@@ -20,6 +20,7 @@ from pathlib import Path
 
 import torch
 from mixing_policy.controller import ControllerParams
+from mixing_policy.driver import write_json
 from mixing_policy.learner import LearnerConfig
 from mixing_policy.session import SessionConfig, atomic_save
 
@@ -220,9 +221,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
         results['k_map_info'] = {'resolution': world.omap.resolution, 'origin': list(world.omap.origin),
                                  'rows': world.omap.shape[0], 'cols': world.omap.shape[1],
                                  'meaning': 'greedy k at zero velocity per cell (row 0 = bottom); null = no free cell'}
-    tmp = run_dir / 'results.json.tmp'
-    tmp.write_text(json.dumps(results))
-    os.replace(tmp, run_dir / 'results.json')
+    write_json(run_dir / 'results.json', results)
     return results
 
 

@@ -236,9 +236,7 @@ class TrialDriver:
         results = self.schedule.results()
         if not path or results is None:
             return False
-        with open(f'{path}.tmp', 'w') as fh:
-            json.dump(results, fh)
-        os.replace(f'{path}.tmp', path)
+        write_json(path, results)
         return True
 
     # -- checkpoints, stalls and pauses -----------------------------------------------------------
@@ -275,6 +273,14 @@ class TrialDriver:
     def _drop(self) -> None:
         self.trials = [None] * len(self.trials)
         self.inputs = [None] * len(self.inputs)
+
+
+def write_json(path, obj) -> None:
+    """``obj`` as JSON to ``path`` through a temporary file and a rename: a reader never sees it torn."""
+    tmp = f'{path}.tmp'
+    with open(tmp, 'w') as fh:
+        json.dump(obj, fh)
+    os.replace(tmp, path)
 
 
 def drive_sims(driver: TrialDriver, sims, *, on_step=None, on_trial=None, stop_after: int | None = None) -> None:
