@@ -185,9 +185,8 @@ def _nested(slot: NamespacedType, current, value, now, path: str):
 
 
 def _wall_now():
-    from builtin_interfaces.msg import Time
-    ns = time.time_ns()
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    from hnav_ros.conversions import ns_to_time
+    return ns_to_time(time.time_ns())
 
 
 def _msg_type(idl: str) -> str:

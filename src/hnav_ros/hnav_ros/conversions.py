@@ -9,6 +9,7 @@ from __future__ import annotations
 import array
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose
 from nav_msgs.msg import OccupancyGrid
 from std_msgs.msg import Float32MultiArray, Float64MultiArray, MultiArrayDimension
@@ -77,3 +78,12 @@ def msg_to_occupancy(msg: OccupancyGrid) -> tuple[np.ndarray, float, tuple[float
     return (data.reshape(rows, cols).copy(), float(msg.info.resolution),
             (float(msg.info.origin.position.x), float(msg.info.origin.position.y)))
 
+
+def ns_to_time(ns: int) -> Time:
+    """Nanoseconds -> ``builtin_interfaces/Time``."""
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def time_to_ns(t: Time) -> int:
+    """``builtin_interfaces/Time`` -> nanoseconds."""
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)

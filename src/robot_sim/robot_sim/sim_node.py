@@ -24,7 +24,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped, PoseStamped, PoseWithCovarianceStamped
 from hnav_ros import qos
-from hnav_ros.conversions import msg_to_occupancy
+from hnav_ros.conversions import msg_to_occupancy, ns_to_time, time_to_ns
 from hnav_ros.lifecycle import ManagedNode
 from hnav_ros.node_main import spin_node
 from hnav_ros.ros_params import declare_parameters
@@ -36,14 +36,6 @@ from rosgraph_msgs.msg import Clock
 from .dynamics import PointMassSim, SimParams
 from .params import PARAMS
 
-
-
-def ns_to_time(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-def time_to_ns(t: Time) -> int:
-    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
 
 
 class SimNode(ManagedNode):
