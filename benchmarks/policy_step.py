@@ -31,11 +31,13 @@ def main() -> int:
     torch.set_num_threads(1)
     from harmonic_nav.envs import load_environment
     from harmonic_nav.headless import build_session, build_world
+    from mixing_policy.driver import settle_heap
     from mixing_policy.session import SessionConfig
 
     world = build_world(load_environment(args.env))
     session = build_session(world, SessionConfig(trials=args.trials, eval_every=args.trials, seed=args.seed))
     sim = world.sim()
+    settle_heap()               # as the policy node and the headless trainer do before the first trial
     every = session.learner_cfg.decision_steps
     times = {'decision': [], 'learn': [], 'all': []}
     clock = time.perf_counter

@@ -255,13 +255,18 @@ class FieldSampler:
         self._free = cl > 0
         self._free.setflags(write=False)
         self._rows, self._cols = cl.shape
+        # cells (r, c) whose 2 x 2 block (r..r+1, c..c+1) is all free: _sample_xy's branch-free path
+        blk = np.zeros(cl.shape, np.uint8)
+        f = self._free
+        blk[:-1, :-1] = f[:-1, :-1] & f[:-1, 1:] & f[1:, :-1] & f[1:, 1:]
+        self._blk = blk
         self._res = float(resolution)
         self._inv_res = 1.0 / self._res
         self._ox, self._oy = ox, oy
         self._grid = CollisionGrid(~self._free, self._res, (ox, oy))
         self._make_views()
 
-    _VIEWS = ('_cl_m', '_dd_m', '_dn_m', '_free_m')
+    _VIEWS = ('_cl_m', '_dd_m', '_dn_m', '_free_m', '_blk_m')
 
     def _make_views(self):
         # flat, zero-copy views for the per-step scalar reads (a memoryview index is a few times cheaper
@@ -270,6 +275,7 @@ class FieldSampler:
         self._dd_m = memoryview(self._dd.reshape(-1))
         self._dn_m = memoryview(self._dn.reshape(-1))
         self._free_m = memoryview(self._free.reshape(-1).view(np.uint8))
+        self._blk_m = memoryview(self._blk.reshape(-1))
 
     def __getstate__(self):   # memoryviews neither pickle nor copy: rebuilt from the arrays
         return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
@@ -311,6 +317,39 @@ class FieldSampler:
         fy = gy - r0
         rows, cols = self._rows, self._cols
         cl, dd, dn = self._cl_m, self._dd_m, self._dn_m
+        if 0 <= r0 < rows and 0 <= c0 < cols and self._blk_m[r0 * cols + c0]:
+            # all four cells free (most samples): the loop below with its branches unrolled, the same
+            # operations in the same order, so the same bits (the sums start from 0.0 there too)
+            gx = 1.0 - fx
+            gy = 1.0 - fy
+            w0 = gx * gy
+            w1 = fx * gy
+            w2 = gx * fy
+            w3 = fx * fy
+            i = r0 * cols + c0
+            j = i + cols
+            i2 = i + i
+            j2 = j + j
+            sw = 0.0 + w0 + w1 + w2 + w3
+            a0 = 0.0 + w0 * dd[i2] + w1 * dd[i2 + 2] + w2 * dd[j2] + w3 * dd[j2 + 2]
+            a1 = 0.0 + w0 * dd[i2 + 1] + w1 * dd[i2 + 3] + w2 * dd[j2 + 1] + w3 * dd[j2 + 3]
+            a2 = 0.0 + w0 * dn[i2] + w1 * dn[i2 + 2] + w2 * dn[j2] + w3 * dn[j2 + 2]
+            a3 = 0.0 + w0 * dn[i2 + 1] + w1 * dn[i2 + 3] + w2 * dn[j2 + 1] + w3 * dn[j2 + 3]
+            a4 = 0.0 + w0 * cl[i] + w1 * cl[i + 1] + w2 * cl[j] + w3 * cl[j + 1]
+            if sw > 1e-12:
+                inv = 1.0 / sw
+                clr = a4 * inv
+                nd = math.hypot(a0, a1)
+                nn = math.hypot(a2, a3)
+                if nd * inv > ZERO_DIR:
+                    ddx, ddy = a0 / nd, a1 / nd
+                else:
+                    ddx = ddy = 0.0
+                if nn * inv > ZERO_DIR:
+                    dnx, dny = a2 / nn, a3 / nn
+                else:
+                    dnx = dny = 0.0
+                return ddx, ddy, dnx, dny, clr
         sw = 0.0
         nfree = 0
         a0 = a1 = a2 = a3 = a4 = 0.0   # weighted sums: ddx, ddy, dnx, dny, clearance

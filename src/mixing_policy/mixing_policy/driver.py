@@ -15,6 +15,7 @@ get the next one, in robot order (:meth:`TrialDriver.assign`). With one robot a 
 """
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -22,6 +23,21 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
+
+
+def settle_heap() -> None:
+    """Collect the garbage, then move every object alive now to the collector's permanent generation.
+
+    Called once the world, the network and the schedule exist, before the trials run. With torch (and
+    rclpy) loaded the heap holds hundreds of thousands of tracked objects; a full collection walks them
+    all (tens of milliseconds, inside whichever control step triggers it), and the younger generations'
+    passes grow with what they inherit. Frozen, those objects are never scanned again, so the periodic
+    passes scan only what the trials allocate. Reference counting frees everything as before; the results
+    do not change (the collector never touches numbers). ``gc.freeze`` is process-wide and may be called
+    again (a new goal, a new session).
+    """
+    gc.collect()
+    gc.freeze()
 
 
 @dataclass(frozen=True)

@@ -122,6 +122,11 @@ class HarmonicLearner:
             self._cen[row, :len(cen)] = cen.numpy()
         self._wid = np.array([[net.sx], [net.sy], [net.sv], [net.sv]])
         self._a2 = np.ones((len(self._ck), 2))                          # [a, 1], a filled per inversion
+        # the ascent's working arrays, allocated once: per iteration it is a dozen ufunc calls on (S, n_k)
+        # arrays, where an allocation costs as much as the arithmetic (out= runs the same loops: same bits)
+        S, nk = len(self._starts_np), len(self._ck)
+        self._asc = {'d': np.empty((S, nk)), 'g': np.empty((S, nk)), 'gd': np.empty((S, nk)),
+                     'm1': np.empty((S, 2)), 'm2': np.empty((S, 2)), 't1': np.empty(S), 't2': np.empty(S)}
         self.stats = {'updates': 0, 'inversion_disagreements': 0, 'inversions': 0}
         self._phi_cache: dict[tuple, torch.Tensor] = {}
 
@@ -214,15 +219,29 @@ class HarmonicLearner:
         a2 = self._a2
         a2[:, 0] = a_t.numpy()
         c, m = self._ck, self._gauss_m
+        b = self._asc
+        d, g, gd, m1, m2, t1, t2 = b['d'], b['g'], b['gd'], b['m1'], b['m2'], b['t1'], b['t2']
+        m1a, m1g, m2a, m2g = m1[:, 0], m1[:, 1], m2[:, 0], m2[:, 1]
+        sub, mul, mm = np.subtract, np.multiply, np.matmul
         k = self._starts_np.copy()
+        kc = k[:, None]
         lr = self.cfg.inversion_lr
         for _ in range(self.cfg.inversion_iters):
-            d = k[:, None] - c                                          # (S, n_k)
-            g = np.exp(d * d * m)
-            m1 = g @ a2                                                 # (S, 2): sum a g, sum g
-            m2 = (g * d) @ a2                                           # (S, 2): sum a g d, sum g d
-            k += lr * np.sign(m1[:, 0] * m2[:, 1] - m2[:, 0] * m1[:, 1])
-            np.clip(k, 0.0, 1.0, out=k)
+            sub(kc, c, out=d)                                           # (S, n_k)
+            mul(d, d, out=g)
+            mul(g, m, out=g)
+            np.exp(g, out=g)
+            mm(g, a2, out=m1)                                           # (S, 2): sum a g, sum g
+            mul(g, d, out=gd)
+            mm(gd, a2, out=m2)                                          # (S, 2): sum a g d, sum g d
+            mul(m1a, m2g, out=t1)
+            mul(m2a, m1g, out=t2)
+            sub(t1, t2, out=t1)
+            np.sign(t1, out=t1)
+            mul(t1, lr, out=t1)
+            k += t1
+            np.maximum(k, 0.0, out=k)                                   # np.clip(k, 0, 1) for finite k
+            np.minimum(k, 1.0, out=k)
             lr *= 0.6
         return self._best_of(torch.from_numpy(k), a_t, pos)
 

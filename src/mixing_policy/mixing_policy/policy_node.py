@@ -24,7 +24,7 @@ from std_msgs.msg import Float32MultiArray, Float64MultiArray, Header
 
 from .agent import FixedMixAgent, FixedSchedule
 from .controller import ControllerParams, FieldSampler, MixedController
-from .driver import TrialDriver, TrialEnd
+from .driver import TrialDriver, TrialEnd, settle_heap
 from .learner import LearnerConfig
 from .params import PARAMS
 from .robot_link import RobotLink, robot_namespaces
@@ -172,6 +172,7 @@ class PolicyNode(ManagedNode):
             if p['resume'] and session.load(p['checkpoint']):
                 self.get_logger().info(f'resumed from {p["checkpoint"]} after {session.learn_done} trials')
             self.driver = TrialDriver(session, p['checkpoint'])
+        settle_heap()               # before the first trial: the collector leaves the built world alone
 
     # -- trials -------------------------------------------------------------------------------
     def drive(self) -> None:

@@ -159,6 +159,28 @@ def test_sampler_output_is_unit_or_zero():
             assert n == 0.0 or abs(n - 1.0) < 1e-12
 
 
+def test_sampler_all_free_block_path_gives_the_bits_of_the_general_loop():
+    """_sample_xy's unrolled path for a 2 x 2 block of free cells returns exactly what its general loop does."""
+    import copy
+    rng = np.random.default_rng(7)
+    dd = rng.normal(size=(12, 15, 2)).astype(np.float32)
+    dn = rng.normal(size=(12, 15, 2)).astype(np.float32)
+    dn[4:6, 4:9] = 0.0                            # zero directions inside free cells (a goal)
+    cl = np.where(rng.random((12, 15)) < 0.8, rng.uniform(0.01, 2.0, (12, 15)), 0.0).astype(np.float32)
+    fast = FieldSampler(dd, dn, cl, 0.25, (-1.5, 0.5))
+    slow = copy.copy(fast)
+    slow._blk_m = memoryview(np.zeros(cl.size, np.uint8))     # every sample takes the general loop
+    pts = rng.uniform([-1.7, 0.3], [2.4, 3.7], (4000, 2))
+    pts[:200] = np.round(pts[:200] / 0.125) * 0.125            # on cell centres and edges
+    blocks = 0
+    for x, y in pts:
+        got, want = fast._sample_xy(x, y), slow._sample_xy(x, y)
+        assert got == want and all(math.copysign(1, a) == math.copysign(1, b) for a, b in zip(got, want))
+        c0, r0 = math.floor((x + 1.5) / 0.25 - 0.5), math.floor((y - 0.5) / 0.25 - 0.5)
+        blocks += bool(0 <= r0 < 11 and 0 <= c0 < 14 and (cl[r0:r0 + 2, c0:c0 + 2] > 0).all())
+    assert blocks > 1000                          # the unrolled path was taken, often
+
+
 def test_sampler_survives_pickle_and_deepcopy():
     """The sampler's flat read views are rebuilt on unpickling: the copy samples the same numbers."""
     import copy
