@@ -260,13 +260,16 @@ class FieldSampler:
         f = self._free
         blk[:-1, :-1] = f[:-1, :-1] & f[:-1, 1:] & f[1:, :-1] & f[1:, 1:]
         self._blk = blk
+        # the goal cells: free, and zero in both direction grids (compute_fields zeroes exactly those)
+        self._goal = self._free & ~dd.any(-1) & ~dn.any(-1)
+        self._goal.setflags(write=False)
         self._res = float(resolution)
         self._inv_res = 1.0 / self._res
         self._ox, self._oy = ox, oy
         self._grid = CollisionGrid(~self._free, self._res, (ox, oy))
         self._make_views()
 
-    _VIEWS = ('_cl_m', '_dd_m', '_dn_m', '_free_m', '_blk_m')
+    _VIEWS = ('_cl_m', '_dd_m', '_dn_m', '_free_m', '_blk_m', '_goal_m')
 
     def _make_views(self):
         # flat, zero-copy views for the per-step scalar reads (a memoryview index is a few times cheaper
@@ -276,6 +279,7 @@ class FieldSampler:
         self._dn_m = memoryview(self._dn.reshape(-1))
         self._free_m = memoryview(self._free.reshape(-1).view(np.uint8))
         self._blk_m = memoryview(self._blk.reshape(-1))
+        self._goal_m = memoryview(self._goal.reshape(-1).view(np.uint8))
 
     def __getstate__(self):   # memoryviews neither pickle nor copy: rebuilt from the arrays
         return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
@@ -396,6 +400,12 @@ class FieldSampler:
         else:
             dnx = dny = 0.0
         return ddx, ddy, dnx, dny, clr
+
+    def _in_goal_xy(self, x, y):
+        """Does (x, y) lie in a goal cell (free, both directions zero)?"""
+        c = math.floor((x - self._ox) * self._inv_res)
+        r = math.floor((y - self._oy) * self._inv_res)
+        return 0 <= r < self._rows and 0 <= c < self._cols and self._goal_m[r * self._cols + c] != 0
 
     def _is_free_xy(self, x, y):
         c = math.floor((x - self._ox) * self._inv_res)
@@ -601,8 +611,9 @@ class MixedController:
         ``v_lim^2 = lat_fraction a_max / kappa`` at a turn of curvature ``kappa`` (the turning angle between
         two steps over ``h``), ``v_lim = 0`` at ``margin`` before a non-free cell the streamline would
         enter and cannot slide past (it slides along the face, as the reference does), and no limit
-        inside the goal (where both directions are zero; a vanishing mix elsewhere is moved off by
-        Appendix B). The look-ahead ends where no limit further on
+        from the first goal cell on (free, both directions zero: the trial ends there, so a turn the
+        field makes inside or beyond the goal does not slow the approach; the safety filter still keeps
+        every wall behind the goal within braking reach). The look-ahead ends where no limit further on
         can bind (``2 bf a_max sigma >= s^2``), at most ``lookahead_points`` steps ahead, and it never
         looks beyond the braking distance of ``min(cap, |v| + probe)``: a reference that far above the
         current speed saturates the PD anyway. Every limit is planned ``lead`` metres early (the travel of
@@ -627,11 +638,13 @@ class MixedController:
             if nxt is None:                     # a wall it cannot slide along: stop before it
                 return math.sqrt(min(s2, bfa2 * max(sigma - margin, 0.0)))
             nx_, ny_ = nxt
+            if smp._in_goal_xy(nx_, ny_):      # the trial ends in the goal: no limit from there on
+                break
             sigma += h
             ddx, ddy, dnx, dny, _ = smp._sample_xy(nx_, ny_)
             ex, ey, _k = _mix_xy(ddx, ddy, dnx, dny, k, MIN_MIX_NORM)
-            if ex == 0.0 and ey == 0.0:         # a free point with no direction: inside the goal
-                break                           # (no stop required there)
+            if ex == 0.0 and ey == 0.0:         # a free point with no direction (a goal cell's corner)
+                break
             cosang = dx * ex + dy * ey
             if cosang < 1.0:
                 ang = math.acos(max(cosang, -1.0))

@@ -302,6 +302,32 @@ def test_pd_law_in_open_space_and_in_the_goal():
     assert_allclose(acc, [-0.3, 0.6], atol=1e-15)
 
 
+def test_streamline_envelope_sets_no_limit_beyond_the_goal_cells():
+    """The look-ahead ends where the streamline enters a goal cell (free, both directions zero): the trial ends
+    there, so a turn the field makes on the goal's far side must not slow the approach."""
+    rows, cols, res = 30, 60, 0.2
+    free = np.ones((rows, cols), bool)
+    clr = clearance_of(free, res)
+    straight = uniform_field(free, [1.0, 0.0])
+    turning = straight.copy()
+    turning[:, 31:] = (0.0, -1.0)                 # beyond the goal the field turns a right angle
+    for f in (straight, turning):
+        f[13:17, 30] = 0.0                        # the goal cells: one column thick (x 6.0 .. 6.2), so no
+                                                  # sample on the way is all goal (zero): it turns there
+    start, vel = [3.0, 3.0], [3.0, 0.0]           # 3 m/s, 3 m before the goal: the turn is within reach
+    limits = []
+    for f in (straight, turning):
+        ctl = MixedController(FieldSampler(f, f, clr, res, (0.0, 0.0)), ControllerParams())
+        limits.append(ctl.command(start, vel, 0.0)[1].speed_limit)
+    assert limits[0] == limits[1]
+    assert limits[0] > 3.0                        # nothing ahead limits it: above the current speed
+    # the same turn before the goal does limit it (the look-ahead does see that far)
+    early = straight.copy()
+    early[:, 25:30] = (0.0, -1.0)
+    ctl = MixedController(FieldSampler(early, early, clr, res, (0.0, 0.0)), ControllerParams())
+    assert ctl.command(start, vel, 0.0)[1].speed_limit < 0.8 * limits[0]
+
+
 @pytest.mark.parametrize('mode', ['streamline', 'directional', 'isotropic', 'off'])
 @pytest.mark.parametrize('safety_filter', [True, False])
 def test_acceleration_bounded_and_deterministic(mode, safety_filter):
