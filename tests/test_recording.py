@@ -433,3 +433,46 @@ def test_figures_frame_the_known_part_of_the_map():
             map_axes(ax, omap, geo, image)
             assert ax.get_xlim() == pytest.approx(xlim) and ax.get_ylim() == pytest.approx(ylim)
             plt.close(fig)
+
+
+@pytest.mark.ros
+def test_reports_that_overtake_their_rows_wait_for_them(tmp_path, domain_id):
+    """/diagnostics and /mixing/trace have no order between them: a trial's report, and the next trial's,
+    may arrive before the trial's last rows. The report's ``traced`` count keeps the recorder waiting."""
+    import rclpy
+    import rerun as rr
+    from diagnostic_msgs.msg import DiagnosticArray
+    from hnav_ros.conversions import grid_to_msg, map_to_msg
+    from hnav_ros.trial_report import TrialReport, to_status
+    from harmonic_field.maps import load_map
+    from rclpy.context import Context
+
+    from harmonic_nav.recorder_node import RecorderNode
+    env = load_environment('two_room')
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    stream = rr.RecordingStream('harmonic_nav_test')
+    stream.save(str(tmp_path / 'order.rrd'))
+    rec = Recorder(stream)
+    node = RecorderNode(recorder=rec, context=ctx)
+    try:
+        node.map_callback(map_to_msg(load_map(env.map_yaml)))
+        trace = [np.array([[i, 0.1 * j, 2.0 + 0.1 * j, 11.0, 1.0, 0.0, 0.5] for j in range(n)]) for i, n in ((0, 25), (1, 7))]
+
+        def report(i, n):
+            return DiagnosticArray(status=[to_status(TrialReport(index=i, kind='eval', outcome='goal', steps=n,
+                                                                 end=(4.0, 11.0), end_time=0.1 * n,
+                                                                 time_to_goal=0.1 * n, traced=n))])
+        node.trace_callback(grid_to_msg(trace[0][:20], double=True))   # the first batch of trial 0
+        node.diagnostics_callback(report(0, 25))                      # both reports overtake the rest
+        node.diagnostics_callback(report(1, 7))
+        assert rec.n_trials == 0                                      # waiting for trial 0's last 5 rows
+        node.trace_callback(grid_to_msg(np.vstack([trace[0][20:], trace[1]]), double=True))
+        assert rec.n_trials == 2 and node.lost_steps == 0
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        rec.close()
+    e = read_rrd(tmp_path / 'order.rrd')
+    assert rows(e, '/world/robot', 'Points2D:positions') == 32
+    assert [len(t['px']) for t in load_trials([tmp_path / 'order.rrd'])] == [26, 8]   # every row + the end point

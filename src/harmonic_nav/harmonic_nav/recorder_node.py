@@ -190,11 +190,21 @@ class RecorderNode(Node):
         while self.next_index in self.results:
             report = self.results[self.next_index]
             rows = self.traces.get(self.next_index, [])
-            if len(rows) < report.steps and self.next_index + 1 not in self.traces and \
-                    self.next_index + 1 not in self.results:
-                return                     # its last steps are still on their way
-            if len(rows) != report.steps:
-                self.lost_steps += abs(report.steps - len(rows))
+            # /mixing/trace and /diagnostics are two topics, with no order between them: a report can
+            # overtake the trial's last rows (and the next trial's report too, on a busy machine). The
+            # report says how many rows the policy published; a policy that does not say is waited for
+            # until a later trial's rows or report arrive.
+            if report.traced is not None:
+                if len(rows) < report.traced:
+                    return                 # its last steps are still on their way
+                expected = report.traced
+            else:
+                if len(rows) < report.steps and self.next_index + 1 not in self.traces and \
+                        self.next_index + 1 not in self.results:
+                    return
+                expected = report.steps
+            if len(rows) != expected:
+                self.lost_steps += abs(expected - len(rows))
             self.log_trial(rows, report)
             del self.results[self.next_index]
             self.traces.pop(self.next_index, None)

@@ -94,6 +94,7 @@ class ResultCollector(Node):
         self.failed = ''
         self.seen: set[int] = set()     # trial indices reported (a restarted policy may report one again)
         self.recorded = -1              # trials the recorder node has logged (-1: no status yet)
+        self.recorder_lost = 0          # steps the recorder logged no row for (its status says)
         self.bag_messages = -1          # messages the MCAP bag has written (-1: no status yet)
         self.sub = self.create_subscription(DiagnosticArray, qos.DIAGNOSTICS, self.callback, qos.EVENTS)
 
@@ -115,6 +116,7 @@ class ResultCollector(Node):
                 self.bag_messages = int(v.get('messages', 0))
             elif st.name == 'hnav_recorder/status':
                 self.recorded = int(v.get('trials', 0))
+                self.recorder_lost = int(v.get('lost_steps', 0))
             elif st.name == SESSION_STATUS:
                 if st.message == 'done':
                     self.done = True

@@ -278,6 +278,9 @@ def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, lear
         if not graph.wait_recorder():
             print(f'hnav: error: the recorder logged {graph.collector.recorded} of {len(graph.collector.trials)} '
                   'trials before the deadline', file=sys.stderr)
+        elif graph.collector.recorder_lost:
+            print(f'hnav: warning: the recorder got no row for {graph.collector.recorder_lost} steps: some '
+                  'trajectories in the recording have gaps', file=sys.stderr)
     finally:
         graph.shutdown()
     # the session itself lives in the policy node; rebuild it from its final checkpoint (same code)

@@ -24,6 +24,7 @@ crash has no ``time_to_goal``). The keys:
 ``eval_points``   greedy evaluations so far
 ``last_eval``     the mean time to goal of the last greedy evaluation (s)
 ``pure_mean``     baselines: the pure policy's mean time to goal, once every star has run
+``traced``        rows of /mixing/trace the policy published for this trial before this report
 ================  =========================================================================
 """
 from __future__ import annotations
@@ -60,6 +61,7 @@ class TrialReport:
     eval_points: int | None = None
     last_eval: float | None = None
     pure_mean: float | None = None
+    traced: int | None = None
 
     def as_dict(self) -> dict:
         """The fields as a plain dict, coordinates as [x, y] lists (None where absent)."""
@@ -71,7 +73,7 @@ class TrialReport:
 
 #: fields that are text; the others are numbers (PAIRS: two numbers under <name>_x and <name>_y)
 TEXT = ('kind', 'outcome')
-INTS = ('index', 'steps', 'robot', 'trial', 'crashes', 'eval_points')
+INTS = ('index', 'steps', 'robot', 'trial', 'crashes', 'eval_points', 'traced')
 PAIRS = ('start', 'end')
 REQUIRED = ('index', 'kind', 'outcome', 'steps')
 

@@ -76,6 +76,7 @@ class PolicyNode(ManagedNode):
         self.trace_pub = self.create_publisher(Float64MultiArray, qos.TRACE, qos.EVENTS)
         self._trace: list[tuple] = []
         self._tracing = False           # someone subscribed to /mixing/trace when the trial began
+        self._traced = 0                # rows of the running trial put on /mixing/trace (its report says so)
         grids = (('dirichlet', qos.GRADIENT['dirichlet']), ('neumann', qos.GRADIENT['neumann']),
                  ('clearance', qos.CLEARANCE))
         self.subs = [self.create_subscription(Float32MultiArray, topic, lambda m, n=name: self.grid_callback(n, m),
@@ -230,8 +231,9 @@ class PolicyNode(ManagedNode):
             # the checkpoint first, then the reports: a kill between the two loses a report (the checkpoint
             # holds the trial), never counts a trial twice; several robots: when all of them are idle
             self.driver.checkpoint()
-            for end in ends:
-                self.publish(to_status(TrialReport(k=float(self.p['k']), **self.driver.report(end))))
+            for end in ends:       # traced: the recorder waits for that many rows (another topic: no order)
+                traced = self._traced if len(self.links) == 1 else 0
+                self.publish(to_status(TrialReport(k=float(self.p['k']), traced=traced, **self.driver.report(end))))
             if self.driver.new_eval_point():
                 self.publish_k_map()
             self.assign()
@@ -274,6 +276,7 @@ class PolicyNode(ManagedNode):
             return
         if link.begins_trial(pos, vel):
             self._tracing = len(self.links) == 1 and self.trace_pub.get_subscription_count() > 0
+            self._traced = 0
         elif not link.in_trial:
             return
         link.odom = (msg, stamp, pos, vel)
@@ -285,6 +288,7 @@ class PolicyNode(ManagedNode):
         if self._tracing and link.in_trial:
             self._trace.append((self.driver.next_index, stamp[0] + stamp[1] * 1e-9, pos[0], pos[1], vel[0], vel[1],
                                 k_used))
+            self._traced += 1
             if len(self._trace) >= self.p['trace_every']:
                 self.publish_trace()
         link.publish_k(k_used)
