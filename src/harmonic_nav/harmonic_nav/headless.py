@@ -15,7 +15,7 @@ from harmonic_field.grid import inflate
 from harmonic_field.maps import OccupancyMap, load_map, obstacle_mask
 from mixing_policy.agent import FixedMixAgent
 from mixing_policy.controller import ControllerParams, FieldSampler, MixedController
-from mixing_policy.driver import TrialDriver, drive_sims, settle_heap
+from mixing_policy.driver import TrialDriver, drive_sims, release_heap, settle_heap
 
 if TYPE_CHECKING:   # the learning modules import torch (180 MB): an evaluation does without them
     from mixing_policy.learner import LearnerConfig
@@ -174,5 +174,7 @@ def run_session(world: World, session: LearningSession, *, on_trial=None, stop_a
 
     driver, sims = TrialDriver(session), [world.sim() for _ in range(session.robots)]
     settle_heap()
-    drive_sims(driver, sims, on_step=on_step,
-               on_trial=ended, stop_after=stop_after)
+    try:
+        drive_sims(driver, sims, on_step=on_step, on_trial=ended, stop_after=stop_after)
+    finally:
+        release_heap()

@@ -40,6 +40,15 @@ def settle_heap() -> None:
     gc.freeze()
 
 
+def release_heap() -> None:
+    """Undo :func:`settle_heap` once the trials are over: the frozen objects become collectable again.
+
+    Needed before shutdown: rclpy's entities that sit in reference cycles are only freed by the collector,
+    and a frozen Fast DDS participant would never be destroyed, leaving its /dev/shm segments behind.
+    """
+    gc.unfreeze()
+
+
 @dataclass(frozen=True)
 class Trial:
     kind: str               # 'fixed' (eval mode), 'dirichlet' | 'neumann' (baselines), 'eval' (greedy), 'learn'

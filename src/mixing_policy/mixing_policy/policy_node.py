@@ -24,7 +24,7 @@ from std_msgs.msg import Float32MultiArray, Float64MultiArray, Header
 
 from .agent import FixedMixAgent, FixedSchedule
 from .controller import ControllerParams, FieldSampler, MixedController
-from .driver import TrialDriver, TrialEnd, settle_heap
+from .driver import TrialDriver, TrialEnd, release_heap, settle_heap
 from .learner import LearnerConfig
 from .params import PARAMS
 from .robot_link import RobotLink, robot_namespaces
@@ -107,7 +107,12 @@ class PolicyNode(ManagedNode):
         self._paused = self.driver is not None
         self.reset_links()
 
+    def destroy_node(self):
+        release_heap()                  # whatever path ends the node: its entities must be collectable
+        return super().destroy_node()
+
     def cleanup(self) -> None:
+        release_heap()
         self.destroy_timer(self.driver_timer)
         for link in self.links:
             link.destroy(self)
