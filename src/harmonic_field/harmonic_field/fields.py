@@ -288,49 +288,11 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
     ...
     harmonic_field.fields.FieldError: goal (1.05, 0.05) lies in an obstacle of the configuration space (robot_radius 0.2 m)
     """
-    if not isinstance(omap, OccupancyMap):
-        raise TypeError(f'omap must be an OccupancyMap, got {type(omap).__name__}')
-    try:
-        gx, gy = (float(v) for v in goal_xy)
-    except (TypeError, ValueError) as exc:
-        raise FieldError(f'goal must be two numbers (x, y), got {goal_xy!r}') from exc
-    goal_radius = float(goal_radius)
-    robot_radius = float(robot_radius)
-    if not (math.isfinite(goal_radius) and goal_radius >= 0):
-        raise FieldError(f'goal_radius must be finite and >= 0, got {goal_radius}')
-    if not (math.isfinite(robot_radius) and robot_radius >= 0):
-        raise FieldError(f'robot_radius must be finite and >= 0, got {robot_radius}')
+    gx, gy, goal_radius, robot_radius = check_goal(omap, goal_xy, goal_radius, robot_radius)
     if permc_spec not in PERMC_SPECS:
         raise FieldError(f'permc_spec must be one of {PERMC_SPECS}, got {permc_spec!r}')
-    if not omap.contains(gx, gy):
-        raise FieldError(f'goal ({gx}, {gy}) lies outside the map (x in [{omap.origin[0]}, '
-                         f'{omap.origin[0] + omap.width_m}), y in [{omap.origin[1]}, '
-                         f'{omap.origin[1] + omap.height_m}))')
-    blocked = inflate(obstacle_mask(omap), robot_radius, omap.resolution)
-    cspace_free = ~blocked
-    cell = omap.cell_of(gx, gy)
-    if blocked[cell]:
-        raise FieldError(f'goal ({gx}, {gy}) lies in an obstacle of the configuration space '
-                         f'(robot_radius {robot_radius:g} m)')
-    seed = np.zeros(omap.shape, bool)
-    seed[cell] = True
-    free = connected_to(cspace_free, seed)
-    cut_off = int(cspace_free.sum() - free.sum())
-    goal = goal_region(omap, (gx, gy), goal_radius, free=free)
-    free, dead_ends = prune_dead_ends(free, goal)
-    goal, pockets = absorb_goal_pockets(free, goal)
-
-    if neumann_source is None:
-        source = default_neumann_source(free, goal) if (free & ~goal).any() else None
-    else:
-        source = np.asarray(neumann_source)
-        if source.shape != omap.shape or source.dtype != bool:
-            raise FieldError(f'neumann_source must be a boolean array of shape {omap.shape}')
-        source = source & free & ~goal
-        if not source.any():
-            raise FieldError('neumann_source has no free cell outside the goal region')
-    if source is None:
-        raise FieldError(f'goal ({gx}, {gy}): every reachable free cell is a goal cell')
+    gx, gy, free, goal, source, cut_off, dead_ends, pockets = goal_domain(
+        omap, (gx, gy), goal_radius, robot_radius, neumann_source)
 
     stats = {'dirichlet': {}, 'neumann': {}}
     seconds = {}
@@ -374,6 +336,69 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         p = timed('dirichlet', solve_dirichlet, free, goal)
         phi = timed('neumann', solve_neumann, free, goal, source)
     seconds['both_wall'] = time.perf_counter() - start
+    return finish_fields(omap, free, goal, source, p, phi, stats, seconds, (gx, gy), goal_radius, cut_off,
+                         dead_ends, pockets, wall_slip=wall_slip, stagnation_repair=stagnation_repair)
+
+
+def check_goal(omap: OccupancyMap, goal_xy, goal_radius, robot_radius):
+    """``(gx, gy, goal_radius, robot_radius)`` as floats, checked as :func:`compute_fields` checks them."""
+    if not isinstance(omap, OccupancyMap):
+        raise TypeError(f'omap must be an OccupancyMap, got {type(omap).__name__}')
+    try:
+        gx, gy = (float(v) for v in goal_xy)
+    except (TypeError, ValueError) as exc:
+        raise FieldError(f'goal must be two numbers (x, y), got {goal_xy!r}') from exc
+    goal_radius = float(goal_radius)
+    robot_radius = float(robot_radius)
+    if not (math.isfinite(goal_radius) and goal_radius >= 0):
+        raise FieldError(f'goal_radius must be finite and >= 0, got {goal_radius}')
+    if not (math.isfinite(robot_radius) and robot_radius >= 0):
+        raise FieldError(f'robot_radius must be finite and >= 0, got {robot_radius}')
+    if not omap.contains(gx, gy):
+        raise FieldError(f'goal ({gx}, {gy}) lies outside the map (x in [{omap.origin[0]}, '
+                         f'{omap.origin[0] + omap.width_m}), y in [{omap.origin[1]}, '
+                         f'{omap.origin[1] + omap.height_m}))')
+    return gx, gy, goal_radius, robot_radius
+
+
+def goal_domain(omap: OccupancyMap, goal_xy, goal_radius: float, robot_radius: float, neumann_source=None):
+    """The cells of the two problems for a goal (the first steps of :func:`compute_fields`):
+    ``(gx, gy, free, goal, source, cut_off, dead_ends, pockets)``. Raises :class:`FieldError`."""
+    gx, gy = goal_xy
+    blocked = inflate(obstacle_mask(omap), robot_radius, omap.resolution)
+    cspace_free = ~blocked
+    cell = omap.cell_of(gx, gy)
+    if blocked[cell]:
+        raise FieldError(f'goal ({gx}, {gy}) lies in an obstacle of the configuration space '
+                         f'(robot_radius {robot_radius:g} m)')
+    seed = np.zeros(omap.shape, bool)
+    seed[cell] = True
+    free = connected_to(cspace_free, seed)
+    cut_off = int(cspace_free.sum() - free.sum())
+    goal = goal_region(omap, (gx, gy), goal_radius, free=free)
+    free, dead_ends = prune_dead_ends(free, goal)
+    goal, pockets = absorb_goal_pockets(free, goal)
+
+    if neumann_source is None:
+        source = default_neumann_source(free, goal) if (free & ~goal).any() else None
+    else:
+        source = np.asarray(neumann_source)
+        if source.shape != omap.shape or source.dtype != bool:
+            raise FieldError(f'neumann_source must be a boolean array of shape {omap.shape}')
+        source = source & free & ~goal
+        if not source.any():
+            raise FieldError('neumann_source has no free cell outside the goal region')
+    if source is None:
+        raise FieldError(f'goal ({gx}, {gy}): every reachable free cell is a goal cell')
+
+    return gx, gy, free, goal, source, cut_off, dead_ends, pockets
+
+
+def finish_fields(omap, free, goal, source, p, phi, stats, seconds, goal_xy, goal_radius, cut_off, dead_ends,
+                  pockets, *, wall_slip=True, stagnation_repair=True, clearance=None) -> HarmonicFields:
+    """The last steps of :func:`compute_fields` on solved potentials: directions, the stagnation repair,
+    the clearance (``clearance``: the grid of this ``free``, computed here when None) and the dataclass."""
+    gx, gy = goal_xy
     dir_info = {'dirichlet': {}, 'neumann': {}}
     dir_d = descent_directions(p, free, goal, 'dirichlet', wall_slip=wall_slip,
                                info=dir_info['dirichlet'])
@@ -387,7 +412,8 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         dir_n, repair = repair_stagnation(dir_n, dir_d, free, goal, phi)
         stats['neumann'].update(repair)
         seconds['stagnation_repair'] = time.perf_counter() - start
-    clearance = _clearance(free, omap.resolution)
+    if clearance is None:
+        clearance = _clearance(free, omap.resolution)
     for array in (free, goal, source, p, phi, dir_d, dir_n, clearance):
         array.flags.writeable = False  # the dataclass is frozen; so are its grids
     return HarmonicFields(

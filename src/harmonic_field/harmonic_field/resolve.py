@@ -1,0 +1,328 @@
+"""Fast re-solves of both fields for a new goal on the same map (live goals).
+
+:func:`harmonic_field.fields.compute_fields` factorises the Dirichlet and the Neumann systems of a goal
+from scratch. Their matrices are principal submatrices of two goal-independent operators over the free
+cells of the map: the goal (and the Neumann source) only decide which cells are held at a value.
+:class:`GoalResolver` factorises those operators once per map and imposes each goal by a small
+capacitance (Woodbury) system over the held cells that touch the unknowns:
+
+* Dirichlet: ``A = 4 I - adjacency`` over all free cells (a nonsingular M-matrix).
+* Neumann: ``L + e_k e_k^T``: the Neumann operator (diagonal = free neighbours) is singular (the
+  constants); one cell ``k`` grounded makes it a nonsingular M-matrix, and when ``k`` is an unknown of
+  a goal's problem one more capacitance row (``x_k = y_k``) removes the ground again.
+
+With ``C`` the held cells next to an unknown and targets ``t`` (1 on the Dirichlet goal; 0 on the
+Neumann goal, 1 on its source), the solution is ``x = A^{-1} E_C y`` with ``S y = t``,
+``S = E_C^T A^{-1} E_C`` (|C| x |C|, about 20 cells on the office map): ``(A x)_i = 0`` on every
+unknown. ``S`` needs only *forward* solves of unit vectors, whose nonzeros are the ancestors of the
+cells in the elimination tree (about 500 of 56,000 on the office map): ``S = W^T D^{-1} W`` with
+``W = L^{-1} P E_C`` on that reach (the factor is ``L D L^T``: diagonal pivots on a symmetric
+ordering of a symmetric matrix). Then one full solve gives ``x``. For the Dirichlet field ``y >= 0``
+(the flux out of the goal), so ``x`` is a sum of non-negative terms computed without cancellation
+and keeps componentwise relative accuracy however small ``p`` is, as the direct solve does.
+
+Every re-solve is *verified*, not trusted: the residual ``r`` of the goal's own system is evaluated
+cell by cell on the grid (with the rounding of that evaluation added, ``gamma_5 (|A| |x| + |b|)``),
+and ``|x - x_true| = |A_UU^{-1} r| <= A_UU^{-1} |r|`` (``A_UU^{-1} >= 0``, an M-matrix), which is
+one more capacitance solve. The componentwise relative bound must stay below ``tol`` (1e-9) on every
+unknown cell, and the discrete descent of both potentials must reach the goal from every free cell
+(:func:`harmonic_field.checks.descent_outcome`); otherwise, or when the goal's free cells differ from
+the factorised map's (a goal inside a pruned spur or another component), the direct solve runs
+instead and ``stats['resolve']`` says ``{'method': 'direct', 'fallback': reason}``.
+
+The first solve of a map stays :func:`compute_fields` (bit-identical results for learning runs);
+the resolver is for goal changes on a live graph.
+"""
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import linalg as splinalg
+
+from .checks import descent_outcome
+from .fields import (FieldError, HarmonicFields, _clearance, check_goal, compute_fields, finish_fields,
+                     goal_domain, prune_dead_ends)
+from .grid import connected_to, four_neighbours, inflate
+from .laplace import UNDERFLOW_LEVEL, _assemble
+from .maps import OccupancyMap, obstacle_mask
+
+__all__ = ['GoalResolver', 'CapacitanceOperator', 'RESOLVE_TOL']
+
+#: Componentwise relative error bound a re-solve must certify on every unknown cell.
+RESOLVE_TOL = 1e-9
+#: the residual is evaluated in extended precision (x86: 64-bit mantissa), so that its own rounding,
+#: ``gamma_5 (|A| |x| + |b|)``, stays far below what the bound certifies
+_WIDE = np.longdouble
+_EPS = float(np.finfo(_WIDE).eps)
+_GAMMA5 = 5 * _EPS / (1 - 5 * _EPS)     # rounding of a 5-term stencil sum
+
+
+class CapacitanceOperator:
+    """One goal-independent symmetric M-matrix over a set of cells, factorised once.
+
+    ``matrix`` (CSC, cells numbered row-major over ``cells``) is factorised by SuperLU with diagonal
+    pivots on the symmetric ``MMD_AT_PLUS_A`` ordering, as the direct solves are.
+    """
+
+    def __init__(self, matrix, pin: int | None = None):
+        self.n = matrix.shape[0]
+        self.pin = pin
+        lu = splinalg.splu(matrix, permc_spec='MMD_AT_PLUS_A', diag_pivot_thresh=0.0,
+                           options={'SymmetricMode': True})
+        if not np.array_equal(lu.perm_r, lu.perm_c):
+            raise FieldError('capacitance operator: SuperLU did not keep the pivots on the diagonal')
+        self.lu = lu
+        self.perm = lu.perm_c                  # cell i sits at position perm[i] of the factor
+        low = lu.L.tocsc()
+        low.sort_indices()
+        self.low = low
+        self.diag = lu.U.diagonal()
+        ptr, ind = low.indptr, low.indices
+        if not np.array_equal(ind[ptr[:-1]], np.arange(self.n)):
+            raise FieldError('capacitance operator: L does not store its diagonal first')
+        has = np.diff(ptr) > 1
+        self.parent = np.where(has, ind[np.minimum(ptr[:-1] + 1, ind.size - 1)], -1)   # elimination tree
+
+    def capacitance(self, cells: np.ndarray) -> np.ndarray:
+        """``S = E^T A^{-1} E`` for the given cell indices, from forward solves on their reach only."""
+        pos = self.perm[cells]
+        mark = np.zeros(self.n, bool)
+        parent = self.parent
+        for c in pos.tolist():
+            while c >= 0 and not mark[c]:
+                mark[c] = True
+                c = parent[c]
+        reach = np.flatnonzero(mark)
+        sub = sparse.csr_matrix(self.low[:, reach][reach, :])
+        unit = np.zeros((reach.size, pos.size))
+        unit[np.searchsorted(reach, pos), np.arange(pos.size)] = 1.0
+        w = splinalg.spsolve_triangular(sub, unit, lower=True, unit_diagonal=True)
+        if w.ndim == 1:
+            w = w[:, None]
+        return w.T @ (w / self.diag[reach][:, None])
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        return self.lu.solve(rhs)
+
+
+class _Problem:
+    """One goal's system on one operator: the held cells next to unknowns and the capacitance matrix."""
+
+    def __init__(self, op: CapacitanceOperator, unknown_idx: np.ndarray, held_idx: np.ndarray,
+                 targets: np.ndarray):
+        self.op = op
+        pin = op.pin
+        self.pin_row = None
+        cells = held_idx
+        if pin is not None and np.isin(pin, unknown_idx):
+            cells = np.concatenate([held_idx, [pin]])
+            self.pin_row = cells.size - 1
+        self.cells = cells
+        self.targets = targets
+        m = op.capacitance(cells)
+        if self.pin_row is not None:
+            m[self.pin_row, self.pin_row] -= 1.0
+        self.m = m
+
+    def solve(self, rhs: np.ndarray | None, targets: np.ndarray) -> np.ndarray:
+        """``x`` over all cells with ``(A x)_i = rhs_i`` on unknowns (the pin's ground removed) and
+        ``x = targets`` on the held cells (``rhs`` None: zero)."""
+        op = self.op
+        n_held = self.cells.size - (self.pin_row is not None)
+        if rhs is None:
+            v_c = np.zeros(self.cells.size)
+            v = None
+        else:
+            v = op.solve(rhs)
+            v_c = v[self.cells]
+        want = np.zeros(self.cells.size)
+        want[:n_held] = targets - v_c[:n_held]
+        if self.pin_row is not None:
+            want[self.pin_row] = -v_c[self.pin_row]
+        y = np.linalg.solve(self.m, want)
+        # one step of refinement of the small system (cheap; the big solve is done once)
+        y += np.linalg.solve(self.m, want - self.m @ y)
+        b = np.zeros(op.n)
+        b[self.cells] = y
+        x = op.solve(b)
+        return x if v is None else x + v
+
+
+def _stencil(values, free):
+    """Sum of the free 4-neighbours' values per cell (in the dtype of ``values``)."""
+    pv = np.pad(np.where(free, values, 0), 1)
+    total = pv[2:, 1:-1] + pv[:-2, 1:-1] + pv[1:-1, 2:] + pv[1:-1, :-2]
+    return total
+
+
+class GoalResolver:
+    """Re-solves both fields of one map for new goals (see the module docstring).
+
+    Built from the map and the field parameters (the same as :func:`compute_fields` gets); the two
+    operators are factorised in the constructor (two threads), about one direct solve's time.
+    :meth:`solve` returns a :class:`HarmonicFields` like :func:`compute_fields` (``solve_seconds['method']``
+    ``stats['resolve']``: ``{'method': 'capacitance' | 'direct', 'fallback': None | reason, ...}``).
+    """
+
+    def __init__(self, omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4, robot_radius: float = 0.2,
+                 tol: float = RESOLVE_TOL, wall_slip: bool = True, stagnation_repair: bool = True,
+                 parallel: bool = True):
+        gx, gy, goal_radius, robot_radius = check_goal(omap, goal_xy, goal_radius, robot_radius)
+        self.omap = omap
+        self.goal_radius, self.robot_radius, self.tol = goal_radius, robot_radius, float(tol)
+        self.wall_slip, self.stagnation_repair, self.parallel = wall_slip, stagnation_repair, parallel
+        start = time.perf_counter()
+        blocked = inflate(obstacle_mask(omap), robot_radius, omap.resolution)
+        cell = omap.cell_of(gx, gy)
+        if blocked[cell]:
+            raise FieldError(f'goal ({gx}, {gy}) lies in an obstacle of the configuration space '
+                             f'(robot_radius {robot_radius:g} m)')
+        seed = np.zeros(omap.shape, bool)
+        seed[cell] = True
+        # the goal-independent free cells: the component, with every dead-end spur pruned
+        base, _ = prune_dead_ends(connected_to(~blocked, seed), np.zeros(omap.shape, bool))
+        base.flags.writeable = False
+        self.free = base
+        self.n = int(base.sum())
+        self.index = np.full(base.shape, -1, np.int64)
+        self.index[base] = np.arange(self.n)
+        n_free = four_neighbours(base).astype(np.int64)
+        zeros = np.zeros(base.shape)
+        matrix_d, _, _ = _assemble(base, np.where(base, 4, 0), zeros)
+        matrix_n, _, _ = _assemble(base, n_free, zeros)
+        self.neighbours = n_free
+        pin = 0
+        matrix_n = (matrix_n + sparse.csc_matrix(([1.0], ([pin], [pin])), shape=matrix_n.shape)).tocsc()
+        if parallel:
+            with ThreadPoolExecutor(max_workers=2) as pool:
+                jd = pool.submit(CapacitanceOperator, matrix_d)
+                jn = pool.submit(CapacitanceOperator, matrix_n, pin)
+                self.op_d, self.op_n = jd.result(), jn.result()
+        else:
+            self.op_d, self.op_n = CapacitanceOperator(matrix_d), CapacitanceOperator(matrix_n, pin)
+        self.clearance = _clearance(base, omap.resolution)
+        self.clearance.flags.writeable = False
+        self.setup_seconds = time.perf_counter() - start
+
+    # ------------------------------------------------------------------ one field
+    def _field(self, kind, goal, source):
+        """Potential grid, stats and the certified bound for one field; raises _Fallback."""
+        free, idx = self.free, self.index
+        if kind == 'dirichlet':
+            unknown = free & ~goal
+            held_one, held_zero = goal, np.zeros_like(goal)
+            op = self.op_d
+            diag = np.where(free, 4.0, 0.0)
+        else:
+            unknown = free & ~goal & ~source
+            held_one, held_zero = source, goal
+            op = self.op_n
+            diag = self.neighbours.astype(np.float64)
+        touch = four_neighbours(unknown) > 0
+        ring_one = held_one & touch
+        ring_zero = held_zero & touch
+        held = np.concatenate([idx[ring_one], idx[ring_zero]])
+        targets = np.concatenate([np.ones(int(ring_one.sum())), np.zeros(int(ring_zero.sum()))])
+        u_idx = idx[unknown]
+        prob = _Problem(op, u_idx, held, targets)
+        x = prob.solve(None, targets)
+        values = np.zeros(free.shape)
+        values[unknown] = x[u_idx]
+        values[held_one] = 1.0
+        xu = values[unknown]
+        if not (np.all(np.isfinite(xu)) and xu.min(initial=1.0) > UNDERFLOW_LEVEL):
+            raise _Fallback(f'{kind}: non-positive or underflowing values')
+        # certified componentwise bound: |x - x*| <= A_UU^{-1} (|r| + gamma5 (|A||x| + |b|))
+        wide = values.astype(_WIDE)
+        nb = _stencil(wide, free)
+        resid = np.abs(diag.astype(_WIDE) * wide - nb)
+        scale = diag.astype(_WIDE) * wide + nb
+        v = np.where(unknown, resid + _GAMMA5 * scale, 0).astype(np.float64) * (1 + 4 * np.finfo(np.float64).eps)
+        rhs = np.zeros(self.n)
+        rhs[idx[free]] = v[free]
+        z = prob.solve(rhs, np.zeros(held.size))
+        bound = 1.01 * np.abs(z[u_idx]) / xu
+        worst = float(bound.max(initial=0.0))
+        stats = {'method': 'capacitance', 'unknowns': int(u_idx.size), 'capacitance_cells': int(prob.cells.size),
+                 'error_bound': worst, 'iterations': 0, 'converged': True,
+                 'residual': float(resid[unknown].max(initial=0)),
+                 'min_positive': float(xu.min(initial=math.nan)) if xu.size else math.nan,
+                 'min_value': float(xu.min()) if xu.size else math.nan,
+                 'max_value': float(xu.max()) if xu.size else math.nan}
+        if kind == 'dirichlet':
+            stats['underflow_cells'] = 0
+        if not worst <= self.tol:
+            raise _Fallback(f'{kind}: certified relative error {worst:.1e} > {self.tol:.0e}')
+        return values, stats
+
+    # ------------------------------------------------------------------ both
+    def solve(self, goal_xy, *, neumann_source=None) -> HarmonicFields:
+        """Both fields for ``goal_xy``: the capacitance re-solve, verified, else :func:`compute_fields`."""
+        t0 = time.perf_counter()
+        gx, gy, _, _ = check_goal(self.omap, goal_xy, self.goal_radius, self.robot_radius)
+        gx, gy, free, goal, source, cut_off, dead_ends, pockets = goal_domain(
+            self.omap, (gx, gy), self.goal_radius, self.robot_radius, neumann_source)
+        t_domain = time.perf_counter() - t0
+        reason = None
+        if free.shape != self.free.shape or not np.array_equal(free, self.free):
+            reason = 'the free cells differ from the factorised map (another component or a spur)'
+        else:
+            try:
+                fields = self._fast(free, goal, source, cut_off, dead_ends, pockets, (gx, gy), t0, t_domain)
+                if fields is not None:
+                    return fields
+                reason = 'the discrete descent does not reach the goal from every free cell'
+            except _Fallback as exc:
+                reason = str(exc)
+        fields = compute_fields(self.omap, (gx, gy), goal_radius=self.goal_radius, robot_radius=self.robot_radius,
+                                neumann_source=neumann_source, wall_slip=self.wall_slip,
+                                stagnation_repair=self.stagnation_repair)
+        fields.stats['resolve'] = {'method': 'direct', 'fallback': reason}
+        fields.solve_seconds['total'] = time.perf_counter() - t0
+        return fields
+
+    def _fast(self, free, goal, source, cut_off, dead_ends, pockets, goal_xy, t0, t_domain):
+        seconds = {'domain': t_domain}
+        stats = {'dirichlet': {}, 'neumann': {}}
+
+        def timed(kind, src):
+            start = time.perf_counter()
+            out = self._field(kind, goal, src)
+            seconds[kind] = time.perf_counter() - start
+            return out
+
+        start = time.perf_counter()
+        if self.parallel:
+            with ThreadPoolExecutor(max_workers=2) as pool:
+                jd = pool.submit(timed, 'dirichlet', None)
+                jn = pool.submit(timed, 'neumann', source)
+                (p, sd), (phi, sn) = jd.result(), jn.result()
+        else:
+            p, sd = timed('dirichlet', None)
+            phi, sn = timed('neumann', source)
+        seconds['both_wall'] = time.perf_counter() - start
+        stats['dirichlet'].update(sd)
+        stats['neumann'].update(sn)
+        start = time.perf_counter()
+        free = self.free
+        fields = finish_fields(self.omap, free, goal, source, p, phi, stats, seconds, goal_xy, self.goal_radius,
+                               cut_off, dead_ends, pockets, wall_slip=self.wall_slip,
+                               stagnation_repair=self.stagnation_repair, clearance=self.clearance)
+        seconds['finish'] = time.perf_counter() - start
+        start = time.perf_counter()
+        ok = all(bool(np.array_equal(descent_outcome(fields, kind), free)) for kind in ('dirichlet', 'neumann'))
+        seconds['descent_check'] = time.perf_counter() - start
+        if not ok:
+            return None
+        stats['resolve'] = {'method': 'capacitance', 'fallback': None,
+                            'error_bound': max(sd['error_bound'], sn['error_bound'])}
+        seconds['total'] = time.perf_counter() - t0
+        return fields
+
+
+class _Fallback(Exception):
+    pass
