@@ -13,6 +13,7 @@ Subscribes: /goal_pose (geometry_msgs/PoseStamped): re-solves and republishes; a
 """
 from __future__ import annotations
 
+import threading
 import time
 
 from geometry_msgs.msg import PoseStamped
@@ -25,9 +26,13 @@ from nav_msgs.msg import OccupancyGrid
 from std_msgs.msg import Float32MultiArray, Float64MultiArray
 
 from .fields import FieldError, compute_fields
+from .resolve import GoalResolver
 from .maps import MapError, load_map
 from .params import PARAMS
 
+#: The capacitance re-solver is prepared (in a background thread, after the first solve) on maps of at most
+#: this many free cells; larger maps re-solve directly (its factors would cost gigabytes and tens of seconds).
+RESOLVER_MAX_CELLS = 300_000
 
 
 class FieldNode(ManagedNode):
@@ -47,6 +52,8 @@ class FieldNode(ManagedNode):
             raise FieldError(f'harmonic_field: parameter goal must be [x, y], got {goal!r}')
         self.fields = None
         self.omap = None
+        self.resolver = None
+        self._resolver_job = None
         self.autostart(self.p['autostart'])
 
     def configure(self) -> None:
@@ -62,6 +69,38 @@ class FieldNode(ManagedNode):
                                                  qos.RELIABLE)
         goal = self.p['goal']
         self.solve((float(goal[0]), float(goal[1])))      # raises on a bad start-up goal
+        self.prepare_resolver()
+
+    def prepare_resolver(self) -> None:
+        """Factorise the goal-independent operators for live goals in a background thread (SuperLU
+        releases the GIL); the first goal change waits for it. The start-up fields are not touched."""
+        self.resolver, self._resolver_job = None, None
+        if (self.p['live_goal_solver'] != 'capacitance' or self.p['solver'] != 'direct'
+                or int(self.fields.free.sum()) > RESOLVER_MAX_CELLS):
+            return
+        omap, goal = self.omap, self.fields.goal_xy
+        box = {}
+
+        def build():
+            try:
+                box['resolver'] = GoalResolver(omap, goal, goal_radius=self.p['goal_radius'],
+                                               robot_radius=self.p['robot_radius'])
+            except (FieldError, ValueError, MemoryError) as exc:
+                box['error'] = exc
+
+        job = threading.Thread(target=build, name='goal_resolver', daemon=True)
+        job.start()
+        self._resolver_job = (job, box)
+
+    def _take_resolver(self):
+        if self.resolver is None and self._resolver_job is not None:
+            job, box = self._resolver_job
+            job.join()
+            self._resolver_job = None
+            self.resolver = box.get('resolver')
+            if 'error' in box:
+                self.get_logger().warning(f'live goals re-solve directly: {box["error"]}')
+        return self.resolver
 
     def activate(self) -> None:
         self.map_pub.publish(map_to_msg(self.omap, self.p['frame_id']))
@@ -72,8 +111,10 @@ class FieldNode(ManagedNode):
                     *self.potential_pubs.values()]:
             self.destroy_publisher(ent)
         self.destroy_subscription(self.goal_sub)
+        self._take_resolver()
         self.fields = None
         self.omap = None
+        self.resolver = None
 
     def goal_callback(self, msg: PoseStamped) -> None:
         if not self.lc_active:
@@ -86,22 +127,31 @@ class FieldNode(ManagedNode):
             return
         goal = (msg.pose.position.x, msg.pose.position.y)
         try:
-            self.solve(goal)
+            self.solve(goal, live=True)
         except FieldError as exc:
             self.get_logger().error(f'goal rejected, keeping the current one: {exc}')
             return
         self.publish_fields()
 
-    def solve(self, goal_xy: tuple[float, float]) -> None:
+    def solve(self, goal_xy: tuple[float, float], live: bool = False) -> None:
         t0 = time.perf_counter()
-        fields = compute_fields(self.omap, goal_xy, goal_radius=self.p['goal_radius'],
-                                robot_radius=self.p['robot_radius'], method=self.p['solver'])
+        resolver = self._take_resolver() if live else None
+        how = ''
+        if resolver is not None:
+            fields = resolver.solve(goal_xy)
+            info = fields.stats['resolve']
+            how = (' (capacitance re-solve, certified relative error <= '
+                   f'{info["error_bound"]:.1e})' if info['fallback'] is None else
+                   f' (direct: the capacitance re-solve fell back: {info["fallback"]})')
+        else:
+            fields = compute_fields(self.omap, goal_xy, goal_radius=self.p['goal_radius'],
+                                    robot_radius=self.p['robot_radius'], method=self.p['solver'])
         self.fields = fields
         if fields.cut_off_cells:
             self.get_logger().warning(f'{fields.cut_off_cells} free cells are not connected to the goal; '
                                       'they are treated as obstacles')
         self.get_logger().info(f'fields solved for goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) in '
-                               f'{time.perf_counter() - t0:.3f} s')
+                               f'{time.perf_counter() - t0:.3f} s{how}')
 
     def publish_fields(self) -> None:
         fields = self.fields

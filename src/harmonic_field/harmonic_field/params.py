@@ -11,6 +11,10 @@ PARAMS = (
               range=(0.0, 10.0)),
     ParamSpec('solver', 'direct', 'Laplace solver: sparse direct factorisation or the SOR reference.',
               choices=('direct', 'sor')),
+    ParamSpec('live_goal_solver', 'capacitance',
+              'Re-solve for a new /goal_pose: capacitance (operators factorised once per map, each re-solve '
+              'verified, else direct) or direct (compute_fields from scratch). The first solve is always direct.',
+              choices=('capacitance', 'direct')),
     ParamSpec('frame_id', 'map', 'Frame of the map and the grids.'),
     AUTOSTART,
 )
