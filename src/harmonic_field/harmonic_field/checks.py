@@ -198,53 +198,71 @@ def trace_streamlines(dirs, free, goal, *, step: float = 0.5, max_steps=None,
         hit = (ex * ex + ey * ey <= tol2) & (state[k] == 0)
         return np.where(hit, j, -1)
 
-    for _ in range(int(max_steps)):
-        if ids.size == 0:
-            break
-        # bilinear sample over the four centres around (x, y), the free ones only, weights renormalised
-        u, v = x - 0.5, y - 0.5
-        cc, rr = np.floor(u), np.floor(v)
-        fx, fy = u - cc, v - rr
-        k00 = (rr.astype(np.int64) + 1) * wp + cc.astype(np.int64) + 1
-        k01, k10 = k00 + 1, k00 + wp
-        k11 = k10 + 1
-        w00, w01, w10, w11 = (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
-        wsum = w00 * valid[k00] + w01 * valid[k01] + w10 * valid[k10] + w11 * valid[k11]
-        ax = (w00 * dxp[k00] + w01 * dxp[k01] + w10 * dxp[k10] + w11 * dxp[k11]) / wsum
-        ay = (w00 * dyp[k00] + w01 * dyp[k01] + w10 * dyp[k10] + w11 * dyp[k11]) / wsum
-        norm = np.hypot(ax, ay)
-        stuck = ~(norm > 1e-6)
-        safe = np.where(stuck, 1.0, norm)
-        ux, uy = ax / safe, ay / safe
-        nx = x + step * ux
-        ny = y + step * uy
-        c0, r0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
-        c1, r1 = np.floor(nx).astype(np.int64), np.floor(ny).astype(np.int64)
-        # the intermediate cell when the segment crosses a vertical and a horizontal grid line
-        both = (c1 != c0) & (r1 != r0)
-        with np.errstate(divide='ignore', invalid='ignore'):
-            tx = (np.where(c1 > c0, c0 + 1, c0) - x) / (nx - x)
-            ty = (np.where(r1 > r0, r0 + 1, r0) - y) / (ny - y)
-        mid_r = np.where(tx < ty, r0, r1)  # x-line first: column changes first
-        mid_c = np.where(tx < ty, c1, c0)
-        k_mid = (mid_r + 1) * wp + mid_c + 1
-        k_end = (r1 + 1) * wp + c1 + 1
-        mid_state = np.where(both, state[k_mid], 0)
-        result = np.where(mid_state != 0, mid_state, state[k_end]).astype(np.int8)
-        result = np.where(stuck, -2, result).astype(np.int8)
-        done = result != 0
-        flat_out[ids[done]] = result[done]
-        end_at[ids[done]] = (r0 * cols + c0)[done]
-        keep = ~done
-        if link_tol > 0:
-            # a free, non-goal cell passed (the segment stays in free cells here): join its streamline
-            j = near_centre(k_end, r1, c1, x, y, ux, uy)
-            j = np.where((j < 0) & both, near_centre(k_mid, mid_r, mid_c, x, y, ux, uy), j)
-            j = np.where(j == ids, -1, j)
-            joined = keep & (j >= 0)
-            link[ids[joined]] = j[joined]
-            keep &= ~joined
-        ids, x, y = ids[keep], nx[keep], ny[keep]
+    def advance(ids, x, y):
+        """Every streamline of ``ids`` (at ``x, y``) to its end; returns those still travelling after
+        ``max_steps``. The intermediate-cell and second link tests run on the segments that cross two
+        grid lines only (the same operations on each of them as on all, so the same outcome)."""
+        for _ in range(int(max_steps)):
+            if ids.size == 0:
+                break
+            # bilinear sample over the four centres around (x, y), the free ones only, weights renormalised
+            u, v = x - 0.5, y - 0.5
+            cc, rr = np.floor(u), np.floor(v)
+            fx, fy = u - cc, v - rr
+            k00 = (rr.astype(np.int64) + 1) * wp + cc.astype(np.int64) + 1
+            k01, k10 = k00 + 1, k00 + wp
+            k11 = k10 + 1
+            gx = 1 - fx
+            gy = 1 - fy
+            w00, w01, w10, w11 = gx * gy, fx * gy, gx * fy, fx * fy
+            wsum = w00 * valid[k00] + w01 * valid[k01] + w10 * valid[k10] + w11 * valid[k11]
+            ax = (w00 * dxp[k00] + w01 * dxp[k01] + w10 * dxp[k10] + w11 * dxp[k11]) / wsum
+            ay = (w00 * dyp[k00] + w01 * dyp[k01] + w10 * dyp[k10] + w11 * dyp[k11]) / wsum
+            norm = np.hypot(ax, ay)
+            stuck = ~(norm > 1e-6)
+            safe = np.where(stuck, 1.0, norm)
+            ux, uy = ax / safe, ay / safe
+            nx = x + step * ux
+            ny = y + step * uy
+            c0, r0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+            c1, r1 = np.floor(nx).astype(np.int64), np.floor(ny).astype(np.int64)
+            k_end = (r1 + 1) * wp + c1 + 1
+            result = state[k_end]
+            # the intermediate cell when the segment crosses a vertical and a horizontal grid line
+            both = np.flatnonzero((c1 != c0) & (r1 != r0))
+            if both.size:
+                xb, yb, nxb, nyb = x[both], y[both], nx[both], ny[both]
+                c0b, r0b, c1b, r1b = c0[both], r0[both], c1[both], r1[both]
+                with np.errstate(divide='ignore', invalid='ignore'):
+                    tx = (np.where(c1b > c0b, c0b + 1, c0b) - xb) / (nxb - xb)
+                    ty = (np.where(r1b > r0b, r0b + 1, r0b) - yb) / (nyb - yb)
+                mid_r = np.where(tx < ty, r0b, r1b)  # x-line first: column changes first
+                mid_c = np.where(tx < ty, c1b, c0b)
+                k_mid = (mid_r + 1) * wp + mid_c + 1
+                mid_state = state[k_mid]
+                result[both] = np.where(mid_state != 0, mid_state, result[both])
+            result[stuck] = -2
+            done = result != 0
+            flat_out[ids[done]] = result[done]
+            end_at[ids[done]] = (r0 * cols + c0)[done]
+            keep = ~done
+            if link_tol > 0:
+                # a free, non-goal cell passed (the segment stays in free cells here): join its streamline
+                j = near_centre(k_end, r1, c1, x, y, ux, uy)
+                if both.size:
+                    jb = j[both]
+                    miss = jb < 0
+                    sel = both[miss]
+                    jb[miss] = near_centre(k_mid[miss], mid_r[miss], mid_c[miss], x[sel], y[sel], ux[sel], uy[sel])
+                    j[both] = jb
+                j[j == ids] = -1
+                joined = keep & (j >= 0)
+                link[ids[joined]] = j[joined]
+                keep &= ~joined
+            ids, x, y = ids[keep], nx[keep], ny[keep]
+        return ids, x, y
+
+    ids, x, y = advance(ids, x, y)
     if ids.size:   # out of steps
         end_at[ids] = np.floor(y).astype(np.int64) * cols + np.floor(x).astype(np.int64)
     if link_tol > 0:

@@ -36,8 +36,8 @@ import numpy as np
 from scipy import ndimage
 
 from .checks import head_on_cells, trace_streamlines
-from .grid import (FOUR_CONNECTED, central_differences, connected_to, four_neighbours, goal_region, inflate,
-                   shifted)
+from .grid import (FOUR_CONNECTED, central_differences, connected_to, four_neighbours, geodesic_distance,
+                   goal_region, inflate, shifted)
 from .laplace import (PERMC_SPECS, available_memory_bytes, default_neumann_source, grid_nested_dissection,
                       solve_dirichlet, solve_memory_bytes, solve_neumann)
 from .maps import OccupancyMap, obstacle_mask
@@ -291,7 +291,7 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
     gx, gy, goal_radius, robot_radius = check_goal(omap, goal_xy, goal_radius, robot_radius)
     if permc_spec not in PERMC_SPECS:
         raise FieldError(f'permc_spec must be one of {PERMC_SPECS}, got {permc_spec!r}')
-    gx, gy, free, goal, source, cut_off, dead_ends, pockets = goal_domain(
+    gx, gy, free, goal, source, cut_off, dead_ends, pockets, dist = goal_domain(
         omap, (gx, gy), goal_radius, robot_radius, neumann_source)
 
     stats = {'dirichlet': {}, 'neumann': {}}
@@ -337,7 +337,7 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         phi = timed('neumann', solve_neumann, free, goal, source)
     seconds['both_wall'] = time.perf_counter() - start
     return finish_fields(omap, free, goal, source, p, phi, stats, seconds, (gx, gy), goal_radius, cut_off,
-                         dead_ends, pockets, wall_slip=wall_slip, stagnation_repair=stagnation_repair)
+                         dead_ends, pockets, wall_slip=wall_slip, stagnation_repair=stagnation_repair, dist=dist)
 
 
 def check_goal(omap: OccupancyMap, goal_xy, goal_radius, robot_radius):
@@ -363,7 +363,8 @@ def check_goal(omap: OccupancyMap, goal_xy, goal_radius, robot_radius):
 
 def goal_domain(omap: OccupancyMap, goal_xy, goal_radius: float, robot_radius: float, neumann_source=None):
     """The cells of the two problems for a goal (the first steps of :func:`compute_fields`):
-    ``(gx, gy, free, goal, source, cut_off, dead_ends, pockets)``. Raises :class:`FieldError`."""
+    ``(gx, gy, free, goal, source, cut_off, dead_ends, pockets, dist)`` (``dist``: the 4-connected
+    geodesic distance to the goal, in cells). Raises :class:`FieldError`."""
     gx, gy = goal_xy
     blocked = inflate(obstacle_mask(omap), robot_radius, omap.resolution)
     cspace_free = ~blocked
@@ -379,8 +380,10 @@ def goal_domain(omap: OccupancyMap, goal_xy, goal_radius: float, robot_radius: f
     free, dead_ends = prune_dead_ends(free, goal)
     goal, pockets = absorb_goal_pockets(free, goal)
 
+    # the 4-connected distance to the goal: the default source, and the streamline step limit of the repair
+    dist = geodesic_distance(free, goal)
     if neumann_source is None:
-        source = default_neumann_source(free, goal) if (free & ~goal).any() else None
+        source = default_neumann_source(free, goal, dist=dist) if (free & ~goal).any() else None
     else:
         source = np.asarray(neumann_source)
         if source.shape != omap.shape or source.dtype != bool:
@@ -391,11 +394,11 @@ def goal_domain(omap: OccupancyMap, goal_xy, goal_radius: float, robot_radius: f
     if source is None:
         raise FieldError(f'goal ({gx}, {gy}): every reachable free cell is a goal cell')
 
-    return gx, gy, free, goal, source, cut_off, dead_ends, pockets
+    return gx, gy, free, goal, source, cut_off, dead_ends, pockets, dist
 
 
 def finish_fields(omap, free, goal, source, p, phi, stats, seconds, goal_xy, goal_radius, cut_off, dead_ends,
-                  pockets, *, wall_slip=True, stagnation_repair=True, clearance=None) -> HarmonicFields:
+                  pockets, *, wall_slip=True, stagnation_repair=True, clearance=None, dist=None) -> HarmonicFields:
     """The last steps of :func:`compute_fields` on solved potentials: directions, the stagnation repair,
     the clearance (``clearance``: the grid of this ``free``, computed here when None) and the dataclass."""
     gx, gy = goal_xy
@@ -409,7 +412,7 @@ def finish_fields(omap, free, goal, source, p, phi, stats, seconds, goal_xy, goa
     stats['goal_pocket_cells'] = pockets
     if stagnation_repair:
         start = time.perf_counter()
-        dir_n, repair = repair_stagnation(dir_n, dir_d, free, goal, phi)
+        dir_n, repair = repair_stagnation(dir_n, dir_d, free, goal, phi, dist=dist)
         stats['neumann'].update(repair)
         seconds['stagnation_repair'] = time.perf_counter() - start
     if clearance is None:
@@ -451,7 +454,7 @@ def absorb_goal_pockets(free: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray,
 
 def repair_stagnation(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, goal: np.ndarray,
                       phi_n: np.ndarray, *, radii=(4, 6, 8, 12, 16),
-                      exact_cells: int = 20000) -> tuple[np.ndarray, dict]:
+                      exact_cells: int = 20000, dist=None) -> tuple[np.ndarray, dict]:
     """Neumann directions with a way round the front stagnation points of free-standing obstacles.
 
     Potential flow round an obstacle has a stagnation point in front of it, where the streamline
@@ -476,16 +479,19 @@ def repair_stagnation(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, go
     """
     n_free = int(free.sum())
     exact = n_free <= exact_cells
+    if dist is None:
+        dist = geodesic_distance(free, goal)
+    max_steps = int(math.ceil(4.0 * dist[np.isfinite(dist)].max() / 0.5)) + 100   # trace_streamlines' default
 
     def trace(dirs):
         """Failing cells, where their streamlines ended, and the linked check's fraction: the linked
         check, and on a small map the exact one as well (it also sees the rare corner that a linked
         neighbour stepped past)."""
-        out, end = trace_streamlines(dirs, free, goal)
+        out, end = trace_streamlines(dirs, free, goal, max_steps=max_steps)
         failed = free & (out != 1)
         frac = 1.0 - float(failed.sum()) / n_free
         if exact:
-            out0, end0 = trace_streamlines(dirs, free, goal, link_tol=0.0)
+            out0, end0 = trace_streamlines(dirs, free, goal, link_tol=0.0, max_steps=max_steps)
             failed0 = free & (out0 != 1)
             end = np.where(failed0 & ~failed, end0, end)
             failed |= failed0

@@ -613,7 +613,7 @@ def available_memory_bytes() -> int:
     return avail
 
 
-def default_neumann_source(free, goal) -> np.ndarray:
+def default_neumann_source(free, goal, *, dist=None) -> np.ndarray:
     """The free cells geodesically farthest from the goal (4-connected path length).
 
     All cells at the maximum distance are returned (ties included). With
@@ -635,7 +635,8 @@ def default_neumann_source(free, goal) -> np.ndarray:
     """
     free = _bool_grid(free, 'free')
     goal = _bool_grid(goal, 'goal', free.shape)
-    dist = geodesic_distance(free, goal & free, connectivity=4)
+    if dist is None:       # (a caller may pass geodesic_distance(free, goal) computed beforehand)
+        dist = geodesic_distance(free, goal & free, connectivity=4)
     finite = np.isfinite(dist)
     if not finite.any():
         raise ValueError('no goal cell is free')

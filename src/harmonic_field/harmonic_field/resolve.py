@@ -264,7 +264,7 @@ class GoalResolver:
         """Both fields for ``goal_xy``: the capacitance re-solve, verified, else :func:`compute_fields`."""
         t0 = time.perf_counter()
         gx, gy, _, _ = check_goal(self.omap, goal_xy, self.goal_radius, self.robot_radius)
-        gx, gy, free, goal, source, cut_off, dead_ends, pockets = goal_domain(
+        gx, gy, free, goal, source, cut_off, dead_ends, pockets, dist = goal_domain(
             self.omap, (gx, gy), self.goal_radius, self.robot_radius, neumann_source)
         t_domain = time.perf_counter() - t0
         reason = None
@@ -272,7 +272,7 @@ class GoalResolver:
             reason = 'the free cells differ from the factorised map (another component or a spur)'
         else:
             try:
-                fields = self._fast(free, goal, source, cut_off, dead_ends, pockets, (gx, gy), t0, t_domain)
+                fields = self._fast(free, goal, source, cut_off, dead_ends, pockets, dist, (gx, gy), t0, t_domain)
                 if fields is not None:
                     return fields
                 reason = 'the discrete descent does not reach the goal from every free cell'
@@ -285,7 +285,7 @@ class GoalResolver:
         fields.solve_seconds['total'] = time.perf_counter() - t0
         return fields
 
-    def _fast(self, free, goal, source, cut_off, dead_ends, pockets, goal_xy, t0, t_domain):
+    def _fast(self, free, goal, source, cut_off, dead_ends, pockets, dist, goal_xy, t0, t_domain):
         seconds = {'domain': t_domain}
         stats = {'dirichlet': {}, 'neumann': {}}
 
@@ -311,7 +311,7 @@ class GoalResolver:
         free = self.free
         fields = finish_fields(self.omap, free, goal, source, p, phi, stats, seconds, goal_xy, self.goal_radius,
                                cut_off, dead_ends, pockets, wall_slip=self.wall_slip,
-                               stagnation_repair=self.stagnation_repair, clearance=self.clearance)
+                               stagnation_repair=self.stagnation_repair, clearance=self.clearance, dist=dist)
         seconds['finish'] = time.perf_counter() - start
         start = time.perf_counter()
         ok = all(bool(np.array_equal(descent_outcome(fields, kind), free)) for kind in ('dirichlet', 'neumann'))
