@@ -8,6 +8,7 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from hnav_ros import qos
 from nav_msgs.msg import Odometry
 
+from harmonic_field.field_node import FieldNode
 from harmonic_nav.envs import load_environment
 from harmonic_nav.runner import start_graph
 
@@ -50,6 +51,9 @@ def test_robot_heads_to_a_goal_given_while_it_drives(domain_id):
         goal_pub.publish(new)
         assert graph.spin_until(lambda: goals[-1].pose.position.y == 10.0, 10), 'the field node never re-solved'
         solve_s = time.monotonic() - t0
+        field = next(n for n in graph.nodes if isinstance(n, FieldNode))
+        assert field.fields.stats['resolve'] == {'method': 'capacitance', 'fallback': None,
+                                                 'error_bound': field.fields.stats['resolve']['error_bound']}
         assert graph.spin_until(lambda: any(e.message in ('goal', 'crash', 'timeout') for e in events), 60)
         end = next(e for e in events if e.message in ('goal', 'crash', 'timeout'))
         v = {kv.key: kv.value for kv in end.values}

@@ -1,0 +1,163 @@
+"""The live-goal re-solver (harmonic_field.resolve): equal to the direct solve cell by cell, descent from
+every free cell, and the fallback to the direct solve when it cannot certify a goal."""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_array_equal
+
+try:
+    import harmonic_field  # noqa: F401
+except ImportError:  # running from a source checkout without colcon
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from harmonic_field import resolve
+from harmonic_field.checks import descent_outcome, streamline_reaches_goal
+from harmonic_field.fields import FieldError, compute_fields
+from harmonic_field.layouts import horseshoe_occupancy, two_room_occupancy
+from harmonic_field.maps import OccupancyMap, load_map
+from harmonic_field.resolve import RESOLVE_TOL, GoalResolver
+
+ROOT = Path(__file__).resolve().parents[3]
+#: what a re-solve must match the direct solve to, cell by cell (both are within ~1e-12 of the truth)
+REL_TOL = 1e-10
+
+
+def rel_diff(a, b, cells):
+    m = cells & (b > 0)
+    return float((np.abs(a - b)[m] / b[m]).max(initial=0.0))
+
+
+def assert_matches_direct(fast, direct):
+    assert fast.stats['resolve'] == {'method': 'capacitance', 'fallback': None,
+                                     'error_bound': fast.stats['resolve']['error_bound']}
+    assert fast.stats['resolve']['error_bound'] <= RESOLVE_TOL
+    for name in ('free', 'goal', 'source', 'clearance'):
+        assert_array_equal(getattr(fast, name), getattr(direct, name))
+    inner = direct.free & ~direct.goal
+    assert rel_diff(fast.p_dirichlet, direct.p_dirichlet, inner) <= REL_TOL
+    assert rel_diff(fast.phi_neumann, direct.phi_neumann, inner & ~direct.source) <= REL_TOL
+    assert_array_equal(fast.p_dirichlet[~inner], direct.p_dirichlet[~inner])      # the held values exactly
+    assert_array_equal(fast.phi_neumann[~inner], direct.phi_neumann[~inner])
+    # Dirichlet directions come from log p: as good as p itself
+    assert float(np.abs(fast.dir_dirichlet - direct.dir_dirichlet).max()) <= 1e-5
+    for which in ('dirichlet', 'neumann'):
+        assert_array_equal(descent_outcome(fast, which), fast.free)
+
+
+def two_room_map():
+    return OccupancyMap(two_room_occupancy(64, 128), 0.2, (-1.0, -2.0))
+
+
+def corridor_map():
+    """A 3-cell-wide corridor 396 cells long (after the inflation by two cells): p falls below 1e-100."""
+    data = np.full((9, 402), 100, np.int8)
+    data[1:8, 1:401] = 0
+    return OccupancyMap(data, 0.1, (0.0, 0.0))
+
+
+@pytest.fixture(scope='module')
+def two_room():
+    m = two_room_map()
+    return m, GoalResolver(m, (19.0, 4.5))
+
+
+@pytest.fixture(scope='module')
+def office():
+    m = load_map(ROOT / 'config' / 'maps' / 'office.yaml')
+    return m, GoalResolver(m, (16.0, 4.0))
+
+
+@pytest.mark.parametrize('goal', [(19.0, 4.5), (3.0, 8.0), (-0.5, -1.5), (11.9, 4.4), (24.2, 10.2)])
+def test_two_room_resolve_equals_direct(two_room, goal):
+    m, r = two_room
+    fast = r.solve(goal)
+    assert_matches_direct(fast, compute_fields(m, goal))
+    assert streamline_reaches_goal(fast, 'dirichlet') == 1.0
+    assert streamline_reaches_goal(fast, 'neumann') == 1.0
+
+
+@pytest.mark.parametrize('goal', [(4.0, 24.0), (22.0, 17.0), (12.8, 12.8), (20.0, 2.0)])
+def test_office_resolve_equals_direct(office, goal):
+    m, r = office
+    fast = r.solve(goal)
+    direct = compute_fields(m, goal)
+    assert_matches_direct(fast, direct)
+    # the stagnation repair ran on the re-solved field as on the direct one
+    assert fast.stats['neumann']['streamline_reaches_goal'] == 1.0
+    assert fast.stats['neumann']['stagnation_radius'] == direct.stats['neumann']['stagnation_radius']
+
+
+def test_horseshoe_and_pin_inside_the_goal():
+    """The Neumann operator is grounded at the first free cell (row-major, bottom left); a goal there
+    holds the ground, a goal elsewhere removes it with one more capacitance row: both as direct."""
+    m = OccupancyMap(horseshoe_occupancy(64, 128, 14), 0.2, (0.0, 0.0))
+    r = GoalResolver(m, (1.7, 11.1))
+    first = tuple(int(v) for v in np.argwhere(r.free)[0])
+    at_pin = m.center_of(*first)
+    for goal in (at_pin, (1.7, 11.1), (24.0, 6.5)):
+        assert_matches_direct(r.solve(goal), compute_fields(m, goal))
+
+
+def test_tiny_potentials_keep_their_relative_accuracy():
+    m = corridor_map()
+    r = GoalResolver(m, (20.0, 0.45))
+    goal = (0.35, 0.45)
+    fast, direct = r.solve(goal), compute_fields(m, goal)
+    inner = direct.free & ~direct.goal
+    assert direct.p_dirichlet[inner].min() < 1e-100
+    assert_matches_direct(fast, direct)
+
+
+def test_goal_errors_are_those_of_compute_fields(two_room):
+    m, r = two_room
+    for goal in [(-5.0, 0.0), (11.9, 0.0)]:              # off the map; in the dividing wall
+        with pytest.raises(FieldError) as fast:
+            r.solve(goal)
+        with pytest.raises(FieldError) as direct:
+            compute_fields(m, goal)
+        assert str(fast.value) == str(direct.value)
+
+
+def test_fallback_when_the_bound_cannot_be_certified(two_room):
+    m, _ = two_room
+    r = GoalResolver(m, (19.0, 4.5), tol=1e-30)
+    f = r.solve((3.0, 8.0))
+    assert f.stats['resolve']['method'] == 'direct'
+    assert 'certified relative error' in f.stats['resolve']['fallback']
+    direct = compute_fields(m, (3.0, 8.0))
+    assert_array_equal(f.p_dirichlet, direct.p_dirichlet)          # the direct solve itself, to the bit
+    assert_array_equal(f.phi_neumann, direct.phi_neumann)
+    assert_array_equal(f.dir_neumann, direct.dir_neumann)
+
+
+def test_fallback_when_the_descent_fails(two_room, monkeypatch):
+    m, r = two_room
+    monkeypatch.setattr(resolve, 'descent_outcome', lambda fields, which: np.zeros_like(fields.free))
+    f = r.solve((3.0, 8.0))
+    assert f.stats['resolve'] == {'method': 'direct',
+                                  'fallback': 'the discrete descent does not reach the goal from every free cell'}
+    assert_array_equal(f.p_dirichlet, compute_fields(m, (3.0, 8.0)).p_dirichlet)
+
+
+def test_fallback_for_a_goal_in_another_component():
+    data = np.zeros((20, 41), np.int8)
+    data[:, 20] = 100                                    # two rooms, no door
+    m = OccupancyMap(data, 0.1, (0.0, 0.0))
+    r = GoalResolver(m, (0.55, 0.55), robot_radius=0.0)
+    same = r.solve((1.55, 1.05))
+    assert same.stats['resolve']['method'] == 'capacitance'
+    other = r.solve((3.55, 1.05))
+    assert other.stats['resolve']['method'] == 'direct'
+    assert 'free cells differ' in other.stats['resolve']['fallback']
+    assert_array_equal(other.p_dirichlet, compute_fields(m, (3.55, 1.05), robot_radius=0.0).p_dirichlet)
+
+
+def test_capacitance_matrix_is_the_inverse_restricted(two_room):
+    """S = E^T A^{-1} E from the forward solves on the reach equals the full solves' columns."""
+    _, r = two_room
+    op = r.op_d
+    cells = np.array([5, 700, 3000, 3001])
+    full = np.stack([op.solve(np.eye(op.n)[c]) for c in cells], axis=1)[cells]
+    assert np.allclose(op.capacitance(cells), full, rtol=1e-12, atol=0)
