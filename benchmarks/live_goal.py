@@ -22,7 +22,8 @@ Two parts, per map:
    /goal_pose, and the time until the policy node holds the new Dirichlet *and* Neumann grids, once with
    ``live_goal_solver: direct`` (before) and once with ``capacitance`` (after; the resolver is prepared in
    the background after start-up and the measurement waits for it). Reported: that latency (median, max),
-   the field node's own time for the same goals, and the rest (publishing, DDS, the policy's rebuild).
+   the field node's own time for the same goals, and the rest (publishing, DDS, the policy's rebuild), and the CPU time of the process per goal
+   (all nodes and threads; on a shared machine less noisy than the wall time).
 
 Target (issue 15): under 100 ms on a 256 x 256 map (the office map). The last line is a JSON summary
 (``results``: the graph with the capacitance re-solver, keys as before; ``before``: the same with the
@@ -169,7 +170,7 @@ def measure(env_name: str, n_goals: int, domain_id: int, live_solver: str = 'cap
     policy = next(n for n in graph.nodes if isinstance(n, PolicyNode))
     field = next(n for n in graph.nodes if isinstance(n, FieldNode))
     pub = graph.collector.create_publisher(PoseStamped, qos.GOAL_POSE, qos.RELIABLE)
-    latencies, solves, totals, methods = [], [], [], []
+    latencies, solves, totals, methods, cpus = [], [], [], [], []
     shape = None
     setup_ms = None
     try:
@@ -193,11 +194,12 @@ def measure(env_name: str, n_goals: int, domain_id: int, live_solver: str = 'cap
                         and np.array_equal(g['dirichlet'], f.dir_dirichlet)
                         and np.array_equal(g['neumann'], f.dir_neumann))
 
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             pub.publish(msg)
             if not graph.spin_until(arrived, 30):
                 raise RuntimeError(f'goal {goal} never reached the policy')
             latencies.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
             fs = field.fields
             solves.append(fs.solve_seconds['both_wall'])
             totals.append(fs.solve_seconds.get('total', np.nan))
@@ -212,7 +214,9 @@ def measure(env_name: str, n_goals: int, domain_id: int, live_solver: str = 'cap
                           'all': [round(1e3 * x, 1) for x in latencies]},
            'solve_ms': {'median': round(1e3 * float(np.median(solves)), 1)},
            'transport_ms_median': round(1e3 * float(np.median(lat - np.array(solves))), 1),
-           'methods': methods, 'resolver_setup_ms': setup_ms}
+           'methods': methods, 'resolver_setup_ms': setup_ms,
+           # CPU seconds of this process (every node, all threads) per goal: less sensitive to other load
+           'cpu_ms': {'median': round(1e3 * float(np.median(cpus)), 1)}}
     if np.all(np.isfinite(totals)):
         out['field_total_ms'] = {'median': round(1e3 * float(np.median(totals)), 1)}
         out['after_field_ms_median'] = round(1e3 * float(np.median(lat - np.array(totals))), 1)
@@ -246,7 +250,8 @@ def main() -> None:
         out.append(r)
         print(f'{name} {r["grid"][0]}x{r["grid"][1]}: goal -> new grids in the policy: median '
               f'{b["latency_ms"]["median"]:.0f} ms before (direct re-solve) -> {r["latency_ms"]["median"]:.0f} ms '
-              f'(capacitance; max {r["latency_ms"]["max"]:.0f} ms); of which the field node '
+              f'(capacitance; max {r["latency_ms"]["max"]:.0f} ms; CPU per goal {b["cpu_ms"]["median"]:.0f} -> '
+              f'{r["cpu_ms"]["median"]:.0f} ms); of which the field node '
               f'{r.get("field_total_ms", {}).get("median", float("nan")):.0f} ms (potentials '
               f'{r["solve_ms"]["median"]:.0f} ms) and {r.get("after_field_ms_median", float("nan")):.0f} ms '
               'publishing, DDS and the policy rebuild (medians)')
