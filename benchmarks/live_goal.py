@@ -121,8 +121,12 @@ def candidates(env_name: str, n_goals: int, repeats: int) -> dict:
             times['reuse_ordering'].append(time.perf_counter() - t)
             t = time.perf_counter()
             try:
-                (pb, sd), (phib, sn) = both(lambda: resolver._field('dirichlet', goal, None),
-                                            lambda: resolver._field('neumann', goal, source))
+                def solved(kind, src):
+                    values, _, certify = resolver._field(kind, goal, src)
+                    certify()
+                    return values
+
+                pb, phib = both(lambda: solved('dirichlet', None), lambda: solved('neumann', source))
                 ok = True
             except Exception:           # noqa: BLE001 - a candidate that cannot certify is reported, not fatal
                 pb, phib, ok = p, phi, False

@@ -361,20 +361,27 @@ def check_goal(omap: OccupancyMap, goal_xy, goal_radius, robot_radius):
     return gx, gy, goal_radius, robot_radius
 
 
-def goal_domain(omap: OccupancyMap, goal_xy, goal_radius: float, robot_radius: float, neumann_source=None):
+def goal_domain(omap: OccupancyMap, goal_xy, goal_radius: float, robot_radius: float, neumann_source=None, *,
+                blocked=None, component=None):
     """The cells of the two problems for a goal (the first steps of :func:`compute_fields`):
     ``(gx, gy, free, goal, source, cut_off, dead_ends, pockets, dist)`` (``dist``: the 4-connected
-    geodesic distance to the goal, in cells). Raises :class:`FieldError`."""
+    geodesic distance to the goal, in cells). Raises :class:`FieldError`. ``blocked`` (the inflated
+    obstacles of this map and robot radius) and ``component`` (one 4-connected component of the free
+    cells) may be given when known: the component is used when it holds the goal's cell."""
     gx, gy = goal_xy
-    blocked = inflate(obstacle_mask(omap), robot_radius, omap.resolution)
+    if blocked is None:
+        blocked = inflate(obstacle_mask(omap), robot_radius, omap.resolution)
     cspace_free = ~blocked
     cell = omap.cell_of(gx, gy)
     if blocked[cell]:
         raise FieldError(f'goal ({gx}, {gy}) lies in an obstacle of the configuration space '
                          f'(robot_radius {robot_radius:g} m)')
-    seed = np.zeros(omap.shape, bool)
-    seed[cell] = True
-    free = connected_to(cspace_free, seed)
+    if component is not None and component[cell]:
+        free = component.copy()
+    else:
+        seed = np.zeros(omap.shape, bool)
+        seed[cell] = True
+        free = connected_to(cspace_free, seed)
     cut_off = int(cspace_free.sum() - free.sum())
     goal = goal_region(omap, (gx, gy), goal_radius, free=free)
     free, dead_ends = prune_dead_ends(free, goal)

@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
+from types import SimpleNamespace
 
 import numpy as np
 from scipy import sparse
@@ -170,11 +171,15 @@ class GoalResolver:
 
     def __init__(self, omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4, robot_radius: float = 0.2,
                  tol: float = RESOLVE_TOL, wall_slip: bool = True, stagnation_repair: bool = True,
-                 parallel: bool = True):
+                 parallel: bool = True, overlap_checks: bool = False):
         gx, gy, goal_radius, robot_radius = check_goal(omap, goal_xy, goal_radius, robot_radius)
         self.omap = omap
         self.goal_radius, self.robot_radius, self.tol = goal_radius, robot_radius, float(tol)
         self.wall_slip, self.stagnation_repair, self.parallel = wall_slip, stagnation_repair, parallel
+        # run the certificates and descent checks in the pool while this thread computes the directions and
+        # the repair: no faster on the shared 2-core machine (343 vs 320 ms median; the trace's many small
+        # numpy calls then wait for the GIL), so off by default
+        self.overlap_checks = overlap_checks
         start = time.perf_counter()
         blocked = inflate(obstacle_mask(omap), robot_radius, omap.resolution)
         cell = omap.cell_of(gx, gy)
@@ -184,7 +189,11 @@ class GoalResolver:
         seed = np.zeros(omap.shape, bool)
         seed[cell] = True
         # the goal-independent free cells: the component, with every dead-end spur pruned
-        base, _ = prune_dead_ends(connected_to(~blocked, seed), np.zeros(omap.shape, bool))
+        self.blocked = blocked
+        self.component = connected_to(~blocked, seed)
+        for array in (self.blocked, self.component):
+            array.flags.writeable = False
+        base, _ = prune_dead_ends(self.component, np.zeros(omap.shape, bool))
         base.flags.writeable = False
         self.free = base
         self.n = int(base.sum())
@@ -210,7 +219,8 @@ class GoalResolver:
 
     # ------------------------------------------------------------------ one field
     def _field(self, kind, goal, source):
-        """Potential grid, stats and the certified bound for one field; raises _Fallback."""
+        """``(values, stats, certify)`` for one field: the potential grid, its stats, and the check of its
+        componentwise error bound (``certify()`` adds ``error_bound`` to the stats or raises _Fallback)."""
         free, idx = self.free, self.index
         if kind == 'dirichlet':
             unknown = free & ~goal
@@ -236,28 +246,32 @@ class GoalResolver:
         xu = values[unknown]
         if not (np.all(np.isfinite(xu)) and xu.min(initial=1.0) > UNDERFLOW_LEVEL):
             raise _Fallback(f'{kind}: non-positive or underflowing values')
-        # certified componentwise bound: |x - x*| <= A_UU^{-1} (|r| + gamma5 (|A||x| + |b|))
-        wide = values.astype(_WIDE)
-        nb = _stencil(wide, free)
-        resid = np.abs(diag.astype(_WIDE) * wide - nb)
-        scale = diag.astype(_WIDE) * wide + nb
-        v = np.where(unknown, resid + _GAMMA5 * scale, 0).astype(np.float64) * (1 + 4 * np.finfo(np.float64).eps)
-        rhs = np.zeros(self.n)
-        rhs[idx[free]] = v[free]
-        z = prob.solve(rhs, np.zeros(held.size))
-        bound = 1.01 * np.abs(z[u_idx]) / xu
-        worst = float(bound.max(initial=0.0))
         stats = {'method': 'capacitance', 'unknowns': int(u_idx.size), 'capacitance_cells': int(prob.cells.size),
-                 'error_bound': worst, 'iterations': 0, 'converged': True,
-                 'residual': float(resid[unknown].max(initial=0)),
+                 'iterations': 0, 'converged': True,
                  'min_positive': float(xu.min(initial=math.nan)) if xu.size else math.nan,
                  'min_value': float(xu.min()) if xu.size else math.nan,
                  'max_value': float(xu.max()) if xu.size else math.nan}
         if kind == 'dirichlet':
             stats['underflow_cells'] = 0
-        if not worst <= self.tol:
-            raise _Fallback(f'{kind}: certified relative error {worst:.1e} > {self.tol:.0e}')
-        return values, stats
+
+        def certify():
+            # |x - x*| <= A_UU^{-1} (|r| + gamma5 (|A||x| + |b|)), A_UU^{-1} >= 0: one more capacitance solve
+            wide = values.astype(_WIDE)
+            nb = _stencil(wide, free)
+            resid = np.abs(diag.astype(_WIDE) * wide - nb)
+            scale = diag.astype(_WIDE) * wide + nb
+            v = (np.where(unknown, resid + _GAMMA5 * scale, 0).astype(np.float64)
+                 * (1 + 4 * np.finfo(np.float64).eps))
+            rhs = np.zeros(self.n)
+            rhs[idx[free]] = v[free]
+            z = prob.solve(rhs, np.zeros(held.size))
+            worst = float((1.01 * np.abs(z[u_idx]) / xu).max(initial=0.0))
+            stats.update(error_bound=worst, residual=float(resid[unknown].max(initial=0)))
+            if not worst <= self.tol:
+                raise _Fallback(f'{kind}: certified relative error {worst:.1e} > {self.tol:.0e}')
+            return worst
+
+        return values, stats, certify
 
     # ------------------------------------------------------------------ both
     def solve(self, goal_xy, *, neumann_source=None) -> HarmonicFields:
@@ -265,7 +279,8 @@ class GoalResolver:
         t0 = time.perf_counter()
         gx, gy, _, _ = check_goal(self.omap, goal_xy, self.goal_radius, self.robot_radius)
         gx, gy, free, goal, source, cut_off, dead_ends, pockets, dist = goal_domain(
-            self.omap, (gx, gy), self.goal_radius, self.robot_radius, neumann_source)
+            self.omap, (gx, gy), self.goal_radius, self.robot_radius, neumann_source, blocked=self.blocked,
+            component=self.component)
         t_domain = time.perf_counter() - t0
         reason = None
         if free.shape != self.free.shape or not np.array_equal(free, self.free):
@@ -288,6 +303,7 @@ class GoalResolver:
     def _fast(self, free, goal, source, cut_off, dead_ends, pockets, dist, goal_xy, t0, t_domain):
         seconds = {'domain': t_domain}
         stats = {'dirichlet': {}, 'neumann': {}}
+        free = self.free
 
         def timed(kind, src):
             start = time.perf_counter()
@@ -295,34 +311,48 @@ class GoalResolver:
             seconds[kind] = time.perf_counter() - start
             return out
 
-        start = time.perf_counter()
-        if self.parallel:
-            with ThreadPoolExecutor(max_workers=2) as pool:
-                jd = pool.submit(timed, 'dirichlet', None)
-                jn = pool.submit(timed, 'neumann', source)
-                (p, sd), (phi, sn) = jd.result(), jn.result()
-        else:
-            p, sd = timed('dirichlet', None)
-            phi, sn = timed('neumann', source)
-        seconds['both_wall'] = time.perf_counter() - start
-        stats['dirichlet'].update(sd)
-        stats['neumann'].update(sn)
-        start = time.perf_counter()
-        free = self.free
-        fields = finish_fields(self.omap, free, goal, source, p, phi, stats, seconds, goal_xy, self.goal_radius,
-                               cut_off, dead_ends, pockets, wall_slip=self.wall_slip,
-                               stagnation_repair=self.stagnation_repair, clearance=self.clearance, dist=dist)
-        seconds['finish'] = time.perf_counter() - start
-        start = time.perf_counter()
-        ok = all(bool(np.array_equal(descent_outcome(fields, kind), free)) for kind in ('dirichlet', 'neumann'))
-        seconds['descent_check'] = time.perf_counter() - start
-        if not ok:
+        def reaches(values, which):
+            view = SimpleNamespace(free=free, goal=goal, potential=lambda _: values)
+            return bool(np.array_equal(descent_outcome(view, which), free))
+
+        with ThreadPoolExecutor(max_workers=2 if self.parallel else 1) as pool:
+            start = time.perf_counter()
+            jd = pool.submit(timed, 'dirichlet', None)
+            jn = pool.submit(timed, 'neumann', source)
+            (p, sd, cert_d), (phi, sn, cert_n) = jd.result(), jn.result()
+            seconds['both_wall'] = time.perf_counter() - start
+            # the certificates and the descent checks need the potentials only: off the critical path,
+            # while this thread computes the directions and the stagnation repair
+            if self.overlap_checks:
+                checks = [pool.submit(cert_d), pool.submit(cert_n),
+                          pool.submit(reaches, p, 'dirichlet'), pool.submit(reaches, phi, 'neumann')]
+            else:
+                checks = [_Done(cert_d()), _Done(cert_n()), _Done(reaches(p, 'dirichlet')),
+                          _Done(reaches(phi, 'neumann'))]
+            start = time.perf_counter()
+            stats['dirichlet'].update(sd)
+            stats['neumann'].update(sn)
+            fields = finish_fields(self.omap, free, goal, source, p, phi, stats, seconds, goal_xy,
+                                   self.goal_radius, cut_off, dead_ends, pockets, wall_slip=self.wall_slip,
+                                   stagnation_repair=self.stagnation_repair, clearance=self.clearance, dist=dist)
+            seconds['finish'] = time.perf_counter() - start
+            start = time.perf_counter()
+            bound_d, bound_n, ok_d, ok_n = (job.result() for job in checks)    # a _Fallback is raised here
+            seconds['checks_wait'] = time.perf_counter() - start
+        if not (ok_d and ok_n):
             return None
-        stats['resolve'] = {'method': 'capacitance', 'fallback': None,
-                            'error_bound': max(sd['error_bound'], sn['error_bound'])}
+        stats['resolve'] = {'method': 'capacitance', 'fallback': None, 'error_bound': max(bound_d, bound_n)}
         seconds['total'] = time.perf_counter() - t0
         return fields
 
 
 class _Fallback(Exception):
     pass
+
+
+class _Done:
+    def __init__(self, value):
+        self._value = value
+
+    def result(self):
+        return self._value
