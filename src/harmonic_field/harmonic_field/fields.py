@@ -49,6 +49,7 @@ __all__ = [
     'descent_directions',
     'absorb_goal_pockets',
     'repair_stagnation',
+    'stagnation_candidate',
 ]
 
 _KINDS = ('dirichlet', 'neumann')
@@ -513,10 +514,7 @@ def repair_stagnation(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, go
             return dir_n, info
     else:
         failed = np.zeros(free.shape, bool)
-    blend = dir_n.astype(np.float64) + dir_d.astype(np.float64)
-    norm = np.hypot(blend[..., 0], blend[..., 1])
-    tiny = norm < 1e-3
-    blend = np.where(tiny[..., None], dir_d, blend / np.where(tiny, 1.0, norm)[..., None]).astype(np.float32)
+    blend = _stagnation_blend(dir_n, dir_d)
     for radius in radii:
         if failed.any():
             e = end[failed]
@@ -532,6 +530,29 @@ def repair_stagnation(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, go
     info['stagnation_points'] = int(ndimage.label(seeds, np.ones((3, 3), bool))[1])
     info['streamline_reaches_goal'] = frac
     return repaired, info
+
+
+def _stagnation_blend(dir_n, dir_d):
+    """The repaired direction: the normalised sum of the two unit directions (Dirichlet where it vanishes)."""
+    blend = dir_n.astype(np.float64) + dir_d.astype(np.float64)
+    norm = np.hypot(blend[..., 0], blend[..., 1])
+    tiny = norm < 1e-3
+    return np.where(tiny[..., None], dir_d, blend / np.where(tiny, 1.0, norm)[..., None]).astype(np.float32)
+
+
+def stagnation_candidate(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, goal: np.ndarray,
+                         phi_n: np.ndarray, *, radius: int = 4) -> np.ndarray:
+    """What :func:`repair_stagnation` returns when the streamlines of its first candidate all reach the
+    goal, without tracing them: ``dir_n`` itself when no cell meets an obstacle head-on, else the blend
+    within ``radius`` (its first radius) of those cells. The live-goal path publishes it at once and runs
+    :func:`repair_stagnation` after (see :meth:`harmonic_field.resolve.GoalResolver.solve_deferred`)."""
+    seeds = head_on_cells(phi_n, free, goal)
+    if not seeds.any():
+        return dir_n
+    zone = ndimage.binary_dilation(seeds, FOUR_CONNECTED, iterations=int(radius)) & free & ~goal
+    out = np.where(zone[..., None], _stagnation_blend(dir_n, dir_d), dir_n)
+    out.flags.writeable = False
+    return out
 
 
 def prune_dead_ends(free: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, int]:

@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -46,7 +47,7 @@ from scipy.sparse import linalg as splinalg
 
 from .checks import descent_outcome
 from .fields import (FieldError, HarmonicFields, _clearance, check_goal, compute_fields, finish_fields,
-                     goal_domain, prune_dead_ends)
+                     goal_domain, prune_dead_ends, repair_stagnation, stagnation_candidate)
 from .grid import connected_to, four_neighbours, inflate
 from .laplace import UNDERFLOW_LEVEL, _assemble
 from .maps import OccupancyMap, obstacle_mask
@@ -276,6 +277,18 @@ class GoalResolver:
     # ------------------------------------------------------------------ both
     def solve(self, goal_xy, *, neumann_source=None) -> HarmonicFields:
         """Both fields for ``goal_xy``: the capacitance re-solve, verified, else :func:`compute_fields`."""
+        fields, finish = self.solve_deferred(goal_xy, neumann_source=neumann_source)
+        return fields if finish is None else finish()
+
+    def solve_deferred(self, goal_xy, *, neumann_source=None):
+        """``(fields, finish)``: the re-solved fields with the stagnation repair's *first candidate* as
+        the Neumann directions (:func:`harmonic_field.fields.stagnation_candidate`: no streamline traced
+        yet), and ``finish()``, which runs :func:`repair_stagnation` itself (the streamline trace, most of
+        a re-solve's time) and returns the final fields, ``stats['resolve']['streamlines'] = 'verified'``
+        and ``'candidate_kept'``: whether the final Neumann directions equal the candidate (the usual case:
+        the first radius suffices). The potentials are certified and their descent checked *before*
+        this returns. ``finish`` is None when there is nothing to finish (no repair, or the direct solve).
+        """
         t0 = time.perf_counter()
         gx, gy, _, _ = check_goal(self.omap, goal_xy, self.goal_radius, self.robot_radius)
         gx, gy, free, goal, source, cut_off, dead_ends, pockets, dist = goal_domain(
@@ -287,9 +300,9 @@ class GoalResolver:
             reason = 'the free cells differ from the factorised map (another component or a spur)'
         else:
             try:
-                fields = self._fast(free, goal, source, cut_off, dead_ends, pockets, dist, (gx, gy), t0, t_domain)
-                if fields is not None:
-                    return fields
+                out = self._fast(free, goal, source, cut_off, dead_ends, pockets, dist, (gx, gy), t0, t_domain)
+                if out is not None:
+                    return out
                 reason = 'the discrete descent does not reach the goal from every free cell'
             except _Fallback as exc:
                 reason = str(exc)
@@ -298,7 +311,7 @@ class GoalResolver:
                                 stagnation_repair=self.stagnation_repair)
         fields.stats['resolve'] = {'method': 'direct', 'fallback': reason}
         fields.solve_seconds['total'] = time.perf_counter() - t0
-        return fields
+        return fields, None
 
     def _fast(self, free, goal, source, cut_off, dead_ends, pockets, dist, goal_xy, t0, t_domain):
         seconds = {'domain': t_domain}
@@ -334,7 +347,11 @@ class GoalResolver:
             stats['neumann'].update(sn)
             fields = finish_fields(self.omap, free, goal, source, p, phi, stats, seconds, goal_xy,
                                    self.goal_radius, cut_off, dead_ends, pockets, wall_slip=self.wall_slip,
-                                   stagnation_repair=self.stagnation_repair, clearance=self.clearance, dist=dist)
+                                   stagnation_repair=False, clearance=self.clearance, dist=dist)
+            raw_n = fields.dir_neumann
+            if self.stagnation_repair:
+                fields = replace(fields, dir_neumann=stagnation_candidate(raw_n, fields.dir_dirichlet, free, goal,
+                                                                           phi))
             seconds['finish'] = time.perf_counter() - start
             start = time.perf_counter()
             bound_d, bound_n, ok_d, ok_n = (job.result() for job in checks)    # a _Fallback is raised here
@@ -343,7 +360,22 @@ class GoalResolver:
             return None
         stats['resolve'] = {'method': 'capacitance', 'fallback': None, 'error_bound': max(bound_d, bound_n)}
         seconds['total'] = time.perf_counter() - t0
-        return fields
+        if not self.stagnation_repair:
+            return fields, None
+        stats['resolve']['streamlines'] = 'pending'
+
+        def finish() -> HarmonicFields:
+            start = time.perf_counter()
+            dir_n, repair = repair_stagnation(raw_n, fields.dir_dirichlet, free, goal, phi, dist=dist)
+            final_stats = {k: dict(v) if isinstance(v, dict) else v for k, v in stats.items()}
+            final_stats['neumann'].update(repair)
+            final_stats['resolve'].update(streamlines='verified',
+                                          candidate_kept=bool(np.array_equal(dir_n, fields.dir_neumann)))
+            final_seconds = dict(seconds, stagnation_repair=time.perf_counter() - start)
+            final_seconds['total'] = seconds['total'] + final_seconds['stagnation_repair']
+            return replace(fields, dir_neumann=dir_n, stats=final_stats, solve_seconds=final_seconds)
+
+        return fields, finish
 
 
 class _Fallback(Exception):

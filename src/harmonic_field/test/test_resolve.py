@@ -14,7 +14,7 @@ except ImportError:  # running from a source checkout without colcon
 
 from harmonic_field import resolve
 from harmonic_field.checks import descent_outcome, streamline_reaches_goal
-from harmonic_field.fields import FieldError, compute_fields
+from harmonic_field.fields import FieldError, compute_fields, descent_directions, repair_stagnation
 from harmonic_field.layouts import horseshoe_occupancy, two_room_occupancy
 from harmonic_field.maps import OccupancyMap, load_map
 from harmonic_field.resolve import RESOLVE_TOL, GoalResolver
@@ -30,8 +30,10 @@ def rel_diff(a, b, cells):
 
 
 def assert_matches_direct(fast, direct):
-    assert fast.stats['resolve'] == {'method': 'capacitance', 'fallback': None,
-                                     'error_bound': fast.stats['resolve']['error_bound']}
+    info = fast.stats['resolve']
+    assert info['method'] == 'capacitance' and info['fallback'] is None
+    assert info['streamlines'] == 'verified'
+    assert_array_equal(fast.dir_neumann, direct_repair(fast))      # the repair of compute_fields, to the bit
     assert fast.stats['resolve']['error_bound'] <= RESOLVE_TOL
     for name in ('free', 'goal', 'source', 'clearance'):
         assert_array_equal(getattr(fast, name), getattr(direct, name))
@@ -44,6 +46,12 @@ def assert_matches_direct(fast, direct):
     assert float(np.abs(fast.dir_dirichlet - direct.dir_dirichlet).max()) <= 1e-5
     for which in ('dirichlet', 'neumann'):
         assert_array_equal(descent_outcome(fast, which), fast.free)
+
+
+def direct_repair(fields):
+    """compute_fields' stagnation repair run on the re-solved potentials and directions."""
+    raw = descent_directions(fields.phi_neumann, fields.free, fields.goal, 'neumann')
+    return repair_stagnation(raw, fields.dir_dirichlet, fields.free, fields.goal, fields.phi_neumann)[0]
 
 
 def two_room_map():
@@ -161,3 +169,41 @@ def test_capacitance_matrix_is_the_inverse_restricted(two_room):
     cells = np.array([5, 700, 3000, 3001])
     full = np.stack([op.solve(np.eye(op.n)[c]) for c in cells], axis=1)[cells]
     assert np.allclose(op.capacitance(cells), full, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize('goal', [(22.0, 17.0), (12.8, 12.8)])
+def test_deferred_candidate_is_the_final_repair(office, goal):
+    """solve_deferred: certified potentials and the repair's first candidate at once; finish() runs the
+    repair's streamline trace and, when the first radius suffices (these goals), keeps the candidate."""
+    _, r = office
+    first, finish = r.solve_deferred(goal)
+    assert first.stats['resolve']['streamlines'] == 'pending'
+    assert first.stats['resolve']['error_bound'] <= RESOLVE_TOL
+    assert 'stagnation_radius' not in first.stats['neumann']
+    final = finish()
+    assert final.stats['resolve']['streamlines'] == 'verified'
+    assert final.stats['resolve']['candidate_kept'] is True
+    assert final.stats['neumann']['stagnation_radius'] == 4
+    assert_array_equal(final.dir_neumann, first.dir_neumann)
+    assert final.p_dirichlet is first.p_dirichlet and final.phi_neumann is first.phi_neumann
+    assert_array_equal(final.dir_neumann, r.solve(goal).dir_neumann)
+
+
+def test_deferred_candidate_replaced_when_the_repair_grows(office):
+    """Goal (4, 24): the first radius leaves streamlines that fail, the repair grows to 6 cells; finish()
+    returns that repair and says the candidate was not kept."""
+    _, r = office
+    first, finish = r.solve_deferred((4.0, 24.0))
+    final = finish()
+    assert final.stats['resolve']['candidate_kept'] is False
+    assert final.stats['neumann']['stagnation_radius'] == 6
+    assert final.stats['neumann']['streamline_reaches_goal'] == 1.0
+    assert not np.array_equal(final.dir_neumann, first.dir_neumann)
+    assert_array_equal(final.dir_neumann, direct_repair(final))
+
+
+def test_deferred_direct_fallback_has_nothing_to_finish(two_room):
+    m, _ = two_room
+    r = GoalResolver(m, (19.0, 4.5), tol=1e-30)
+    fields, finish = r.solve_deferred((3.0, 8.0))
+    assert finish is None and fields.stats['resolve']['method'] == 'direct'
