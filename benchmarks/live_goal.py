@@ -21,13 +21,16 @@ Two parts, per map:
 2. The graph (field, sim, policy; one process, EventsExecutor) with the policy idle: a PoseStamped on
    /goal_pose, and the time until the policy node holds the new Dirichlet *and* Neumann grids, once with
    ``live_goal_solver: direct`` (before) and once with ``capacitance`` (after; the resolver is prepared in
-   the background after start-up and the measurement waits for it). Reported: that latency (median, max),
+   the background after start-up and the measurement waits for it), and with ``capacitance_blocking``
+   (the stagnation repair's streamline check before publishing instead of right after; with
+   ``capacitance`` the time to the checked grids, and how often they had to be republished, is reported
+   too). Reported: that latency (median, max),
    the field node's own time for the same goals, and the rest (publishing, DDS, the policy's rebuild), and the CPU time of the process per goal
    (all nodes and threads; on a shared machine less noisy than the wall time).
 
 Target (issue 15): under 100 ms on a 256 x 256 map (the office map). The last line is a JSON summary
 (``results``: the graph with the capacitance re-solver, keys as before; ``before``: the same with the
-direct re-solve; ``candidates``: part 1).
+direct re-solve; ``blocking``: capacitance_blocking; ``candidates``: part 1).
 """
 from __future__ import annotations
 
@@ -174,7 +177,7 @@ def measure(env_name: str, n_goals: int, domain_id: int, live_solver: str = 'cap
     policy = next(n for n in graph.nodes if isinstance(n, PolicyNode))
     field = next(n for n in graph.nodes if isinstance(n, FieldNode))
     pub = graph.collector.create_publisher(PoseStamped, qos.GOAL_POSE, qos.RELIABLE)
-    latencies, solves, totals, methods, cpus = [], [], [], [], []
+    latencies, solves, totals, methods, cpus, finals, republished = [], [], [], [], [], [], []
     shape = None
     setup_ms = None
     try:
@@ -190,13 +193,21 @@ def measure(env_name: str, n_goals: int, domain_id: int, live_solver: str = 'cap
             msg.pose.position.x, msg.pose.position.y = goal
             msg.pose.orientation.w = 1.0
 
-            def arrived():
+            seen = []                           # the field node's fields for this goal (first, final)
+
+            def arrived(final=False):
                 f = field.fields
+                if tuple(f.goal_xy) != goal:
+                    return False
+                if not any(x is f for x in seen):
+                    seen.append(f)
+                if final and (f.stats.get('resolve') or {}).get('streamlines') == 'pending':
+                    return False
                 g = policy.grids
-                return (tuple(f.goal_xy) == goal and policy.controller is not None
-                        and 'dirichlet' in g and 'neumann' in g
-                        and np.array_equal(g['dirichlet'], f.dir_dirichlet)
-                        and np.array_equal(g['neumann'], f.dir_neumann))
+                want = [f] if final else seen
+                return (policy.controller is not None and 'dirichlet' in g and 'neumann' in g
+                        and any(np.array_equal(g['dirichlet'], x.dir_dirichlet)
+                                and np.array_equal(g['neumann'], x.dir_neumann) for x in want))
 
             t0, c0 = time.perf_counter(), time.process_time()
             pub.publish(msg)
@@ -204,7 +215,11 @@ def measure(env_name: str, n_goals: int, domain_id: int, live_solver: str = 'cap
                 raise RuntimeError(f'goal {goal} never reached the policy')
             latencies.append(time.perf_counter() - t0)
             cpus.append(time.process_time() - c0)
-            fs = field.fields
+            if not graph.spin_until(lambda: arrived(final=True), 30):
+                raise RuntimeError(f'goal {goal}: the final fields never reached the policy')
+            finals.append(time.perf_counter() - t0)
+            republished.append(not (field.fields.stats.get('resolve') or {}).get('candidate_kept', True))
+            fs = seen[0]                         # the fields first published (timings up to publishing)
             solves.append(fs.solve_seconds['both_wall'])
             totals.append(fs.solve_seconds.get('total', np.nan))
             methods.append((fs.stats.get('resolve') or {'method': 'direct'})['method'])
@@ -219,6 +234,11 @@ def measure(env_name: str, n_goals: int, domain_id: int, live_solver: str = 'cap
            'solve_ms': {'median': round(1e3 * float(np.median(solves)), 1)},
            'transport_ms_median': round(1e3 * float(np.median(lat - np.array(solves))), 1),
            'methods': methods, 'resolver_setup_ms': setup_ms,
+           # live_goal_solver capacitance: the streamline check of the repair runs after publishing; the
+           # time until the policy holds the final (checked) grids, and the goals where they were republished
+           'final_latency_ms': {'median': round(1e3 * float(np.median(finals)), 1),
+                                'max': round(1e3 * float(np.max(finals)), 1)},
+           'republished': int(sum(republished)),
            # CPU seconds of this process (every node, all threads) per goal: less sensitive to other load
            'cpu_ms': {'median': round(1e3 * float(np.median(cpus)), 1)}}
     if np.all(np.isfinite(totals)):
@@ -234,7 +254,7 @@ def main() -> None:
     parser.add_argument('--repeats', type=int, default=3, help='rounds of the candidate comparison')
     parser.add_argument('--no-candidates', action='store_true', help='the graph part only')
     args = parser.parse_args()
-    out, before, cands = [], [], []
+    out, before, blocking, cands = [], [], [], []
     for i, name in enumerate(args.envs.split(',')):
         if not args.no_candidates:
             c = candidates(name, args.goals, args.repeats)
@@ -248,22 +268,28 @@ def main() -> None:
                   f'{c["capacitance_certified_all"]}; whole fields {m["capacitance_fields"]:.0f} ms; setup once '
                   f'{c["capacitance_setup_ms"]:.0f} ms) | (c) warm CG {m["iterative"]:.0f} ms (rel diff '
                   f'{e["iterative"]:.0e})')
-        b = measure(name, args.goals, 70 + 2 * i, 'direct')
-        r = measure(name, args.goals, 71 + 2 * i, 'capacitance')
+        b = measure(name, args.goals, 70 + 3 * i, 'direct')
+        k = measure(name, args.goals, 71 + 3 * i, 'capacitance_blocking')
+        r = measure(name, args.goals, 72 + 3 * i, 'capacitance')
         before.append(b)
+        blocking.append(k)
         out.append(r)
-        print(f'{name} {r["grid"][0]}x{r["grid"][1]}: goal -> new grids in the policy: median '
-              f'{b["latency_ms"]["median"]:.0f} ms before (direct re-solve) -> {r["latency_ms"]["median"]:.0f} ms '
-              f'(capacitance; max {r["latency_ms"]["max"]:.0f} ms; CPU per goal {b["cpu_ms"]["median"]:.0f} -> '
-              f'{r["cpu_ms"]["median"]:.0f} ms); of which the field node '
+        print(f'{name} {r["grid"][0]}x{r["grid"][1]}: goal -> new grids in the policy, median (max): before '
+              f'(direct re-solve) {b["latency_ms"]["median"]:.0f} ms ({b["latency_ms"]["max"]:.0f}) | capacitance '
+              f'with the streamline check before publishing {k["latency_ms"]["median"]:.0f} ms '
+              f'({k["latency_ms"]["max"]:.0f}) | capacitance, check after publishing {r["latency_ms"]["median"]:.0f} ms '
+              f'({r["latency_ms"]["max"]:.0f}), checked grids at {r["final_latency_ms"]["median"]:.0f} ms, '
+              f'republished for {r["republished"]} of {r["goals"]} goals; of the last, the field node '
               f'{r.get("field_total_ms", {}).get("median", float("nan")):.0f} ms (potentials '
               f'{r["solve_ms"]["median"]:.0f} ms) and {r.get("after_field_ms_median", float("nan")):.0f} ms '
-              'publishing, DDS and the policy rebuild (medians)')
+              f'publishing, DDS and the policy rebuild; CPU per goal {b["cpu_ms"]["median"]:.0f} / '
+              f'{k["cpu_ms"]["median"]:.0f} / {r["cpu_ms"]["median"]:.0f} ms')
     big = next((r for r in out if r['grid'] == [256, 256]), None)
     if big:
         print(f'256x256 target < {TARGET_MS} ms: {"met" if big["latency_ms"]["median"] < TARGET_MS else "not met"} '
               f'(median {big["latency_ms"]["median"]:.0f} ms, max {big["latency_ms"]["max"]:.0f} ms)')
-    print(json.dumps({'benchmark': 'live_goal', 'results': out, 'before': before, 'candidates': cands,
+    print(json.dumps({'benchmark': 'live_goal', 'results': out, 'before': before, 'blocking': blocking,
+                      'candidates': cands,
                       'target_ms_256': TARGET_MS,
                       'target_met': bool(big and big['latency_ms']['median'] < TARGET_MS),
                       'machine': f'{os.cpu_count()} cores'}))

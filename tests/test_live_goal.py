@@ -52,8 +52,9 @@ def test_robot_heads_to_a_goal_given_while_it_drives(domain_id):
         assert graph.spin_until(lambda: goals[-1].pose.position.y == 10.0, 10), 'the field node never re-solved'
         solve_s = time.monotonic() - t0
         field = next(n for n in graph.nodes if isinstance(n, FieldNode))
-        assert field.fields.stats['resolve'] == {'method': 'capacitance', 'fallback': None,
-                                                 'error_bound': field.fields.stats['resolve']['error_bound']}
+        info = field.fields.stats['resolve']              # re-solved by the capacitance system, certified
+        assert info['method'] == 'capacitance' and info['fallback'] is None, info
+        assert graph.spin_until(lambda: field.fields.stats['resolve'].get('streamlines') == 'verified', 10)
         assert graph.spin_until(lambda: any(e.message in ('goal', 'crash', 'timeout') for e in events), 60)
         end = next(e for e in events if e.message in ('goal', 'crash', 'timeout'))
         v = {kv.key: kv.value for kv in end.values}

@@ -54,6 +54,9 @@ class FieldNode(ManagedNode):
         self.omap = None
         self.resolver = None
         self._resolver_job = None
+        self._finish = None             # the deferred streamline check of the fields just solved
+        self._finishing = None          # (fields, thread, result box) of the one running
+        self._finish_timer = None
         self.autostart(self.p['autostart'])
 
     def configure(self) -> None:
@@ -75,7 +78,7 @@ class FieldNode(ManagedNode):
         """Factorise the goal-independent operators for live goals in a background thread (SuperLU
         releases the GIL); the first goal change waits for it. The start-up fields are not touched."""
         self.resolver, self._resolver_job = None, None
-        if (self.p['live_goal_solver'] != 'capacitance' or self.p['solver'] != 'direct'
+        if (self.p['live_goal_solver'] == 'direct' or self.p['solver'] != 'direct'
                 or int(self.fields.free.sum()) > RESOLVER_MAX_CELLS):
             return
         omap, goal = self.omap, self.fields.goal_xy
@@ -111,6 +114,7 @@ class FieldNode(ManagedNode):
                     *self.potential_pubs.values()]:
             self.destroy_publisher(ent)
         self.destroy_subscription(self.goal_sub)
+        self._stop_finishing()
         self._take_resolver()
         self.fields = None
         self.omap = None
@@ -132,16 +136,74 @@ class FieldNode(ManagedNode):
             self.get_logger().error(f'goal rejected, keeping the current one: {exc}')
             return
         self.publish_fields()
+        if self._finish is not None:
+            self._start_finishing()
+
+    # -- the deferred streamline check of a live goal -----------------------------------------------
+    def _start_finishing(self) -> None:
+        """Run the stagnation repair (its streamline trace) of the fields just published in a thread; a
+        timer takes the result back to the executor (:meth:`_poll_finishing`)."""
+        fields, finish, box = self.fields, self._finish, {}
+        self._finish = None
+
+        def run():
+            try:
+                box['fields'] = finish()
+            except Exception as exc:    # noqa: BLE001 - reported by the poll, on the executor
+                box['error'] = exc
+
+        thread = threading.Thread(target=run, name='live_goal_streamlines', daemon=True)
+        thread.start()
+        self._finishing = (fields, thread, box)
+        if self._finish_timer is None:
+            self._finish_timer = self.create_timer(0.005, self._poll_finishing)
+
+    def _stop_finishing(self) -> None:
+        if self._finish_timer is not None:
+            self.destroy_timer(self._finish_timer)
+        self._finish_timer, self._finishing, self._finish = None, None, None
+
+    def _poll_finishing(self) -> None:
+        if self._finishing is None:
+            self._stop_finishing()
+            return
+        fields, thread, box = self._finishing
+        if thread.is_alive():
+            return
+        self._stop_finishing()
+        if self.fields is not fields:       # a newer goal replaced these fields meanwhile
+            return
+        if 'error' in box:
+            self.get_logger().error(f'the streamline check of goal {fields.goal_xy} failed: {box["error"]!r}; '
+                                    'keeping the published fields')
+            return
+        final = box['fields']
+        self.fields = final
+        info = final.stats['neumann']
+        if final.stats['resolve']['candidate_kept']:
+            self.get_logger().info(f'goal {fields.goal_xy}: streamline check passed (repair radius '
+                                   f'{info["stagnation_radius"]}), the published fields stand')
+            return
+        self.get_logger().warning(f'goal {fields.goal_xy}: the streamline check grew the stagnation repair to '
+                                  f'{info["stagnation_radius"]} cells; republishing the Neumann directions')
+        if self.lc_active:
+            self.publish_fields()
 
     def solve(self, goal_xy: tuple[float, float], live: bool = False) -> None:
         t0 = time.perf_counter()
         resolver = self._take_resolver() if live else None
         how = ''
+        self._finish = None
         if resolver is not None:
-            fields = resolver.solve(goal_xy)
+            if self.p['live_goal_solver'] == 'capacitance':
+                fields, self._finish = resolver.solve_deferred(goal_xy)
+            else:
+                fields = resolver.solve(goal_xy)
             info = fields.stats['resolve']
             how = (' (capacitance re-solve, certified relative error <= '
-                   f'{info["error_bound"]:.1e})' if info['fallback'] is None else
+                   f'{info["error_bound"]:.1e}'
+                   + ('; the streamline check follows)' if self._finish is not None else ')')
+                   if info['fallback'] is None else
                    f' (direct: the capacitance re-solve fell back: {info["fallback"]})')
         else:
             fields = compute_fields(self.omap, goal_xy, goal_radius=self.p['goal_radius'],

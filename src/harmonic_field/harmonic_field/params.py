@@ -12,9 +12,11 @@ PARAMS = (
     ParamSpec('solver', 'direct', 'Laplace solver: sparse direct factorisation or the SOR reference.',
               choices=('direct', 'sor')),
     ParamSpec('live_goal_solver', 'capacitance',
-              'Re-solve for a new /goal_pose: capacitance (operators factorised once per map, each re-solve '
-              'verified, else direct) or direct (compute_fields from scratch). The first solve is always direct.',
-              choices=('capacitance', 'direct')),
+              'Re-solve for a new /goal_pose: capacitance (operators factorised once per map; potentials '
+              'certified before publishing, the stagnation repair\'s streamline check right after, republished '
+              'if it grows the repair), capacitance_blocking (that check before publishing), or direct '
+              '(compute_fields from scratch). The first solve is always direct.',
+              choices=('capacitance', 'capacitance_blocking', 'direct')),
     ParamSpec('frame_id', 'map', 'Frame of the map and the grids.'),
     AUTOSTART,
 )
