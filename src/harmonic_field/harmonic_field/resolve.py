@@ -24,7 +24,8 @@ and keeps componentwise relative accuracy however small ``p`` is, as the direct 
 Every re-solve is *verified*, not trusted: the residual ``r`` of the goal's own system is evaluated
 cell by cell on the grid (with the rounding of that evaluation added, ``gamma_5 (|A| |x| + |b|)``),
 and ``|x - x_true| = |A_UU^{-1} r| <= A_UU^{-1} |r|`` (``A_UU^{-1} >= 0``, an M-matrix), which is
-one more capacitance solve. The componentwise relative bound must stay below ``tol`` (1e-9) on every
+one more capacitance solve (first tried as just ``A^{-1} |r|``, an upper bound of it when every
+capacitance charge is <= 0, which saves a full solve where that bound suffices: Dirichlet, most goals). The componentwise relative bound must stay below ``tol`` (1e-9) on every
 unknown cell, and the discrete descent of both potentials must reach the goal from every free cell
 (:func:`harmonic_field.checks.descent_outcome`); otherwise, or when the goal's free cells differ from
 the factorised map's (a goal inside a pruned spur or another component), the direct solve runs
@@ -130,9 +131,11 @@ class _Problem:
             m[self.pin_row, self.pin_row] -= 1.0
         self.m = m
 
-    def solve(self, rhs: np.ndarray | None, targets: np.ndarray) -> np.ndarray:
+    def solve(self, rhs: np.ndarray | None, targets: np.ndarray, *, upper_bound: bool = False) -> np.ndarray:
         """``x`` over all cells with ``(A x)_i = rhs_i`` on unknowns (the pin's ground removed) and
-        ``x = targets`` on the held cells (``rhs`` None: zero)."""
+        ``x = targets`` on the held cells (``rhs`` None: zero). ``upper_bound`` (``rhs >= 0``, zero
+        targets): an entrywise upper bound of ``x`` is enough; when every capacitance charge is <= 0
+        that is ``A^{-1} rhs`` itself (``A^{-1} >= 0``), and the second full solve is skipped."""
         op = self.op
         n_held = self.cells.size - (self.pin_row is not None)
         if rhs is None:
@@ -148,6 +151,9 @@ class _Problem:
         y = np.linalg.solve(self.m, want)
         # one step of refinement of the small system (cheap; the big solve is done once)
         y += np.linalg.solve(self.m, want - self.m @ y)
+        self.loose = upper_bound and v is not None and bool((y <= 0).all())
+        if self.loose:
+            return v                # the charges that pull the held cells down to 0 are all <= 0
         b = np.zeros(op.n)
         b[self.cells] = y
         x = op.solve(b)
@@ -172,15 +178,11 @@ class GoalResolver:
 
     def __init__(self, omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4, robot_radius: float = 0.2,
                  tol: float = RESOLVE_TOL, wall_slip: bool = True, stagnation_repair: bool = True,
-                 parallel: bool = True, overlap_checks: bool = False):
+                 parallel: bool = True):
         gx, gy, goal_radius, robot_radius = check_goal(omap, goal_xy, goal_radius, robot_radius)
         self.omap = omap
         self.goal_radius, self.robot_radius, self.tol = goal_radius, robot_radius, float(tol)
         self.wall_slip, self.stagnation_repair, self.parallel = wall_slip, stagnation_repair, parallel
-        # run the certificates and descent checks in the pool while this thread computes the directions and
-        # the repair: no faster on the shared 2-core machine (343 vs 320 ms median; the trace's many small
-        # numpy calls then wait for the GIL), so off by default
-        self.overlap_checks = overlap_checks
         start = time.perf_counter()
         blocked = inflate(obstacle_mask(omap), robot_radius, omap.resolution)
         cell = omap.cell_of(gx, gy)
@@ -265,8 +267,11 @@ class GoalResolver:
                  * (1 + 4 * np.finfo(np.float64).eps))
             rhs = np.zeros(self.n)
             rhs[idx[free]] = v[free]
-            z = prob.solve(rhs, np.zeros(held.size))
+            z = prob.solve(rhs, np.zeros(held.size), upper_bound=True)
             worst = float((1.01 * np.abs(z[u_idx]) / xu).max(initial=0.0))
+            if not worst <= self.tol and prob.loose:        # too loose (a goal in a doorway): the exact one
+                z = prob.solve(rhs, np.zeros(held.size))
+                worst = float((1.01 * np.abs(z[u_idx]) / xu).max(initial=0.0))
             stats.update(error_bound=worst, residual=float(resid[unknown].max(initial=0)))
             if not worst <= self.tol:
                 raise _Fallback(f'{kind}: certified relative error {worst:.1e} > {self.tol:.0e}')
@@ -318,46 +323,42 @@ class GoalResolver:
         stats = {'dirichlet': {}, 'neumann': {}}
         free = self.free
 
-        def timed(kind, src):
-            start = time.perf_counter()
-            out = self._field(kind, goal, src)
-            seconds[kind] = time.perf_counter() - start
-            return out
-
         def reaches(values, which):
             view = SimpleNamespace(free=free, goal=goal, potential=lambda _: values)
             return bool(np.array_equal(descent_outcome(view, which), free))
 
-        with ThreadPoolExecutor(max_workers=2 if self.parallel else 1) as pool:
+        def one(kind, src):
+            """One field, in its own thread: the potential, its certificate, its descent check."""
             start = time.perf_counter()
-            jd = pool.submit(timed, 'dirichlet', None)
-            jn = pool.submit(timed, 'neumann', source)
-            (p, sd, cert_d), (phi, sn, cert_n) = jd.result(), jn.result()
-            seconds['both_wall'] = time.perf_counter() - start
-            # the certificates and the descent checks need the potentials only: off the critical path,
-            # while this thread computes the directions and the stagnation repair
-            if self.overlap_checks:
-                checks = [pool.submit(cert_d), pool.submit(cert_n),
-                          pool.submit(reaches, p, 'dirichlet'), pool.submit(reaches, phi, 'neumann')]
-            else:
-                checks = [_Done(cert_d()), _Done(cert_n()), _Done(reaches(p, 'dirichlet')),
-                          _Done(reaches(phi, 'neumann'))]
-            start = time.perf_counter()
-            stats['dirichlet'].update(sd)
-            stats['neumann'].update(sn)
-            fields = finish_fields(self.omap, free, goal, source, p, phi, stats, seconds, goal_xy,
-                                   self.goal_radius, cut_off, dead_ends, pockets, wall_slip=self.wall_slip,
-                                   stagnation_repair=False, clearance=self.clearance, dist=dist)
-            raw_n = fields.dir_neumann
-            if self.stagnation_repair:
-                fields = replace(fields, dir_neumann=stagnation_candidate(raw_n, fields.dir_dirichlet, free, goal,
-                                                                           phi))
-            seconds['finish'] = time.perf_counter() - start
-            start = time.perf_counter()
-            bound_d, bound_n, ok_d, ok_n = (job.result() for job in checks)    # a _Fallback is raised here
-            seconds['checks_wait'] = time.perf_counter() - start
+            values, info, certify = self._field(kind, goal, src)
+            seconds[kind] = time.perf_counter() - start
+            bound = certify()                   # raises _Fallback
+            ok = reaches(values, kind)
+            seconds[f'{kind}_checks'] = time.perf_counter() - start - seconds[kind]
+            return values, info, bound, ok
+
+        start = time.perf_counter()
+        if self.parallel:
+            with ThreadPoolExecutor(max_workers=2) as pool:
+                jd = pool.submit(one, 'dirichlet', None)
+                jn = pool.submit(one, 'neumann', source)
+                (p, sd, bound_d, ok_d), (phi, sn, bound_n, ok_n) = jd.result(), jn.result()
+        else:
+            p, sd, bound_d, ok_d = one('dirichlet', None)
+            phi, sn, bound_n, ok_n = one('neumann', source)
+        seconds['both_wall'] = time.perf_counter() - start
         if not (ok_d and ok_n):
             return None
+        start = time.perf_counter()
+        stats['dirichlet'].update(sd)
+        stats['neumann'].update(sn)
+        fields = finish_fields(self.omap, free, goal, source, p, phi, stats, seconds, goal_xy,
+                               self.goal_radius, cut_off, dead_ends, pockets, wall_slip=self.wall_slip,
+                               stagnation_repair=False, clearance=self.clearance, dist=dist)
+        raw_n = fields.dir_neumann
+        if self.stagnation_repair:
+            fields = replace(fields, dir_neumann=stagnation_candidate(raw_n, fields.dir_dirichlet, free, goal, phi))
+        seconds['finish'] = time.perf_counter() - start
         stats['resolve'] = {'method': 'capacitance', 'fallback': None, 'error_bound': max(bound_d, bound_n)}
         seconds['total'] = time.perf_counter() - t0
         if not self.stagnation_repair:
@@ -380,11 +381,3 @@ class GoalResolver:
 
 class _Fallback(Exception):
     pass
-
-
-class _Done:
-    def __init__(self, value):
-        self._value = value
-
-    def result(self):
-        return self._value
