@@ -227,11 +227,16 @@ def geodesic_distance(free, seed_mask, *, connectivity: int = 4) -> np.ndarray:
     return out
 
 
-def _bfs_distance(free, seeds):
-    """4-connected step counts from the nearest seed (flat indices of free cells): one breadth-first
-    search from a virtual node joined to every seed (scipy's C traversal), then the depths by pointer
-    jumping over the predecessors. The same integers as Dijkstra on the unweighted graph, in a fifth
-    of the time on the office map."""
+_ADJACENCY_CACHE: list = []          # [(shape, free bytes, (indptr, indices))]: the last grid's, reused
+
+
+def _adjacency(free):
+    """CSR ``(indptr, indices)`` of the 4-neighbour graph of the free cells over all cells (row-major), one
+    more (empty) row for a virtual node; the last grid's is kept (a re-solve asks for the same one)."""
+    key = (free.shape, free.tobytes())
+    cached = _ADJACENCY_CACHE[0] if _ADJACENCY_CACHE else None
+    if cached is not None and cached[0] == key[0] and cached[1] == key[1]:
+        return cached[2]
     rows, cols = free.shape
     n = rows * cols
     idx = np.arange(n).reshape(rows, cols)
@@ -239,9 +244,28 @@ def _bfs_distance(free, seeds):
     v = free[:-1, :] & free[1:, :]
     a = np.concatenate([idx[:, :-1][h], idx[:-1, :][v]])
     b = np.concatenate([idx[:, 1:][h], idx[1:, :][v]])
-    heads = np.concatenate([a, b, np.full(seeds.size, n)])
-    tails = np.concatenate([b, a, seeds])
-    graph = sparse.csr_matrix((np.ones(heads.size, np.int8), (heads, tails)), shape=(n + 1, n + 1))
+    graph = sparse.csr_matrix((np.ones(2 * a.size, np.int8), (np.concatenate([a, b]), np.concatenate([b, a]))),
+                              shape=(n, n))
+    graph.sort_indices()
+    out = (graph.indptr.copy(), graph.indices.copy())
+    for array in out:
+        array.flags.writeable = False
+    _ADJACENCY_CACHE[:] = [(key[0], key[1], out)]
+    return out
+
+
+def _bfs_distance(free, seeds):
+    """4-connected step counts from the nearest seed (flat indices of free cells): one breadth-first
+    search from a virtual node joined to every seed (scipy's C traversal), then the depths by pointer
+    jumping over the predecessors. The same integers as Dijkstra on the unweighted graph, in a fifth
+    of the time on the office map."""
+    rows, cols = free.shape
+    n = rows * cols
+    indptr, indices = _adjacency(free)
+    # the virtual node n is one more row, holding the seeds
+    graph = sparse.csr_matrix((np.ones(indices.size + seeds.size, np.int8),
+                               np.concatenate([indices, seeds.astype(indices.dtype)]),
+                               np.concatenate([indptr, [indptr[-1] + seeds.size]])), shape=(n + 1, n + 1))
     order, pred = csgraph.breadth_first_order(graph, n, directed=True, return_predecessors=True)
     anc = np.arange(n + 1)
     depth = np.zeros(n + 1, np.int64)
