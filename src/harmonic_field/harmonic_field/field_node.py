@@ -13,6 +13,7 @@ Subscribes: /goal_pose (geometry_msgs/PoseStamped): re-solves and republishes; a
 """
 from __future__ import annotations
 
+import threading
 import time
 
 from geometry_msgs.msg import PoseStamped
@@ -25,9 +26,13 @@ from nav_msgs.msg import OccupancyGrid
 from std_msgs.msg import Float32MultiArray, Float64MultiArray
 
 from .fields import FieldError, compute_fields
+from .resolve import GoalResolver
 from .maps import MapError, load_map
 from .params import PARAMS
 
+#: The capacitance re-solver is prepared (in a background thread, after the first solve) on maps of at most
+#: this many free cells; larger maps re-solve directly (its factors would cost gigabytes and tens of seconds).
+RESOLVER_MAX_CELLS = 300_000
 
 
 class FieldNode(ManagedNode):
@@ -47,6 +52,11 @@ class FieldNode(ManagedNode):
             raise FieldError(f'harmonic_field: parameter goal must be [x, y], got {goal!r}')
         self.fields = None
         self.omap = None
+        self.resolver = None
+        self._resolver_job = None
+        self._finish = None             # the deferred streamline check of the fields just solved
+        self._finishing = None          # (fields, thread, result box) of the one running
+        self._finish_timer = None
         self.autostart(self.p['autostart'])
 
     def configure(self) -> None:
@@ -62,6 +72,38 @@ class FieldNode(ManagedNode):
                                                  qos.RELIABLE)
         goal = self.p['goal']
         self.solve((float(goal[0]), float(goal[1])))      # raises on a bad start-up goal
+        self.prepare_resolver()
+
+    def prepare_resolver(self) -> None:
+        """Factorise the goal-independent operators for live goals in a background thread (SuperLU
+        releases the GIL); the first goal change waits for it. The start-up fields are not touched."""
+        self.resolver, self._resolver_job = None, None
+        if (self.p['live_goal_solver'] == 'direct' or self.p['solver'] != 'direct'
+                or int(self.fields.free.sum()) > RESOLVER_MAX_CELLS):
+            return
+        omap, goal = self.omap, self.fields.goal_xy
+        box = {}
+
+        def build():
+            try:
+                box['resolver'] = GoalResolver(omap, goal, goal_radius=self.p['goal_radius'],
+                                               robot_radius=self.p['robot_radius'])
+            except (FieldError, ValueError, MemoryError) as exc:
+                box['error'] = exc
+
+        job = threading.Thread(target=build, name='goal_resolver', daemon=True)
+        job.start()
+        self._resolver_job = (job, box)
+
+    def _take_resolver(self):
+        if self.resolver is None and self._resolver_job is not None:
+            job, box = self._resolver_job
+            job.join()
+            self._resolver_job = None
+            self.resolver = box.get('resolver')
+            if 'error' in box:
+                self.get_logger().warning(f'live goals re-solve directly: {box["error"]}')
+        return self.resolver
 
     def activate(self) -> None:
         self.map_pub.publish(map_to_msg(self.omap, self.p['frame_id']))
@@ -72,8 +114,11 @@ class FieldNode(ManagedNode):
                     *self.potential_pubs.values()]:
             self.destroy_publisher(ent)
         self.destroy_subscription(self.goal_sub)
+        self._stop_finishing()
+        self._take_resolver()
         self.fields = None
         self.omap = None
+        self.resolver = None
 
     def goal_callback(self, msg: PoseStamped) -> None:
         if not self.lc_active:
@@ -86,22 +131,89 @@ class FieldNode(ManagedNode):
             return
         goal = (msg.pose.position.x, msg.pose.position.y)
         try:
-            self.solve(goal)
+            self.solve(goal, live=True)
         except FieldError as exc:
             self.get_logger().error(f'goal rejected, keeping the current one: {exc}')
             return
         self.publish_fields()
+        if self._finish is not None:
+            self._start_finishing()
 
-    def solve(self, goal_xy: tuple[float, float]) -> None:
+    # -- the deferred streamline check of a live goal -----------------------------------------------
+    def _start_finishing(self) -> None:
+        """Run the stagnation repair (its streamline trace) of the fields just published in a thread; a
+        timer takes the result back to the executor (:meth:`_poll_finishing`)."""
+        fields, finish, box = self.fields, self._finish, {}
+        self._finish = None
+
+        def run():
+            try:
+                box['fields'] = finish()
+            except Exception as exc:    # noqa: BLE001 - reported by the poll, on the executor
+                box['error'] = exc
+
+        thread = threading.Thread(target=run, name='live_goal_streamlines', daemon=True)
+        thread.start()
+        self._finishing = (fields, thread, box)
+        if self._finish_timer is None:
+            self._finish_timer = self.create_timer(0.005, self._poll_finishing)
+
+    def _stop_finishing(self) -> None:
+        if self._finish_timer is not None:
+            self.destroy_timer(self._finish_timer)
+        self._finish_timer, self._finishing, self._finish = None, None, None
+
+    def _poll_finishing(self) -> None:
+        if self._finishing is None:
+            self._stop_finishing()
+            return
+        fields, thread, box = self._finishing
+        if thread.is_alive():
+            return
+        self._stop_finishing()
+        if self.fields is not fields:       # a newer goal replaced these fields meanwhile
+            return
+        if 'error' in box:
+            self.get_logger().error(f'the streamline check of goal {fields.goal_xy} failed: {box["error"]!r}; '
+                                    'keeping the published fields')
+            return
+        final = box['fields']
+        self.fields = final
+        info = final.stats['neumann']
+        if final.stats['resolve']['candidate_kept']:
+            self.get_logger().info(f'goal {fields.goal_xy}: streamline check passed (repair radius '
+                                   f'{info["stagnation_radius"]}), the published fields stand')
+            return
+        self.get_logger().warning(f'goal {fields.goal_xy}: the streamline check grew the stagnation repair to '
+                                  f'{info["stagnation_radius"]} cells; republishing the Neumann directions')
+        if self.lc_active:
+            self.publish_fields()
+
+    def solve(self, goal_xy: tuple[float, float], live: bool = False) -> None:
         t0 = time.perf_counter()
-        fields = compute_fields(self.omap, goal_xy, goal_radius=self.p['goal_radius'],
-                                robot_radius=self.p['robot_radius'], method=self.p['solver'])
+        resolver = self._take_resolver() if live else None
+        how = ''
+        self._finish = None
+        if resolver is not None:
+            if self.p['live_goal_solver'] == 'capacitance':
+                fields, self._finish = resolver.solve_deferred(goal_xy)
+            else:
+                fields = resolver.solve(goal_xy)
+            info = fields.stats['resolve']
+            how = (' (capacitance re-solve, certified relative error <= '
+                   f'{info["error_bound"]:.1e}'
+                   + ('; the streamline check follows)' if self._finish is not None else ')')
+                   if info['fallback'] is None else
+                   f' (direct: the capacitance re-solve fell back: {info["fallback"]})')
+        else:
+            fields = compute_fields(self.omap, goal_xy, goal_radius=self.p['goal_radius'],
+                                    robot_radius=self.p['robot_radius'], method=self.p['solver'])
         self.fields = fields
         if fields.cut_off_cells:
             self.get_logger().warning(f'{fields.cut_off_cells} free cells are not connected to the goal; '
                                       'they are treated as obstacles')
         self.get_logger().info(f'fields solved for goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) in '
-                               f'{time.perf_counter() - t0:.3f} s')
+                               f'{time.perf_counter() - t0:.3f} s{how}')
 
     def publish_fields(self) -> None:
         fields = self.fields

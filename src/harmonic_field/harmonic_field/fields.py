@@ -36,8 +36,8 @@ import numpy as np
 from scipy import ndimage
 
 from .checks import head_on_cells, trace_streamlines
-from .grid import (FOUR_CONNECTED, central_differences, connected_to, four_neighbours, goal_region, inflate,
-                   shifted)
+from .grid import (FOUR_CONNECTED, central_differences, connected_to, four_neighbours, geodesic_distance,
+                   goal_region, inflate, shifted)
 from .laplace import (PERMC_SPECS, available_memory_bytes, default_neumann_source, grid_nested_dissection,
                       solve_dirichlet, solve_memory_bytes, solve_neumann)
 from .maps import OccupancyMap, obstacle_mask
@@ -49,6 +49,7 @@ __all__ = [
     'descent_directions',
     'absorb_goal_pockets',
     'repair_stagnation',
+    'stagnation_candidate',
 ]
 
 _KINDS = ('dirichlet', 'neumann')
@@ -288,49 +289,11 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
     ...
     harmonic_field.fields.FieldError: goal (1.05, 0.05) lies in an obstacle of the configuration space (robot_radius 0.2 m)
     """
-    if not isinstance(omap, OccupancyMap):
-        raise TypeError(f'omap must be an OccupancyMap, got {type(omap).__name__}')
-    try:
-        gx, gy = (float(v) for v in goal_xy)
-    except (TypeError, ValueError) as exc:
-        raise FieldError(f'goal must be two numbers (x, y), got {goal_xy!r}') from exc
-    goal_radius = float(goal_radius)
-    robot_radius = float(robot_radius)
-    if not (math.isfinite(goal_radius) and goal_radius >= 0):
-        raise FieldError(f'goal_radius must be finite and >= 0, got {goal_radius}')
-    if not (math.isfinite(robot_radius) and robot_radius >= 0):
-        raise FieldError(f'robot_radius must be finite and >= 0, got {robot_radius}')
+    gx, gy, goal_radius, robot_radius = check_goal(omap, goal_xy, goal_radius, robot_radius)
     if permc_spec not in PERMC_SPECS:
         raise FieldError(f'permc_spec must be one of {PERMC_SPECS}, got {permc_spec!r}')
-    if not omap.contains(gx, gy):
-        raise FieldError(f'goal ({gx}, {gy}) lies outside the map (x in [{omap.origin[0]}, '
-                         f'{omap.origin[0] + omap.width_m}), y in [{omap.origin[1]}, '
-                         f'{omap.origin[1] + omap.height_m}))')
-    blocked = inflate(obstacle_mask(omap), robot_radius, omap.resolution)
-    cspace_free = ~blocked
-    cell = omap.cell_of(gx, gy)
-    if blocked[cell]:
-        raise FieldError(f'goal ({gx}, {gy}) lies in an obstacle of the configuration space '
-                         f'(robot_radius {robot_radius:g} m)')
-    seed = np.zeros(omap.shape, bool)
-    seed[cell] = True
-    free = connected_to(cspace_free, seed)
-    cut_off = int(cspace_free.sum() - free.sum())
-    goal = goal_region(omap, (gx, gy), goal_radius, free=free)
-    free, dead_ends = prune_dead_ends(free, goal)
-    goal, pockets = absorb_goal_pockets(free, goal)
-
-    if neumann_source is None:
-        source = default_neumann_source(free, goal) if (free & ~goal).any() else None
-    else:
-        source = np.asarray(neumann_source)
-        if source.shape != omap.shape or source.dtype != bool:
-            raise FieldError(f'neumann_source must be a boolean array of shape {omap.shape}')
-        source = source & free & ~goal
-        if not source.any():
-            raise FieldError('neumann_source has no free cell outside the goal region')
-    if source is None:
-        raise FieldError(f'goal ({gx}, {gy}): every reachable free cell is a goal cell')
+    gx, gy, free, goal, source, cut_off, dead_ends, pockets, dist = goal_domain(
+        omap, (gx, gy), goal_radius, robot_radius, neumann_source)
 
     stats = {'dirichlet': {}, 'neumann': {}}
     seconds = {}
@@ -374,6 +337,79 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         p = timed('dirichlet', solve_dirichlet, free, goal)
         phi = timed('neumann', solve_neumann, free, goal, source)
     seconds['both_wall'] = time.perf_counter() - start
+    return finish_fields(omap, free, goal, source, p, phi, stats, seconds, (gx, gy), goal_radius, cut_off,
+                         dead_ends, pockets, wall_slip=wall_slip, stagnation_repair=stagnation_repair, dist=dist)
+
+
+def check_goal(omap: OccupancyMap, goal_xy, goal_radius, robot_radius):
+    """``(gx, gy, goal_radius, robot_radius)`` as floats, checked as :func:`compute_fields` checks them."""
+    if not isinstance(omap, OccupancyMap):
+        raise TypeError(f'omap must be an OccupancyMap, got {type(omap).__name__}')
+    try:
+        gx, gy = (float(v) for v in goal_xy)
+    except (TypeError, ValueError) as exc:
+        raise FieldError(f'goal must be two numbers (x, y), got {goal_xy!r}') from exc
+    goal_radius = float(goal_radius)
+    robot_radius = float(robot_radius)
+    if not (math.isfinite(goal_radius) and goal_radius >= 0):
+        raise FieldError(f'goal_radius must be finite and >= 0, got {goal_radius}')
+    if not (math.isfinite(robot_radius) and robot_radius >= 0):
+        raise FieldError(f'robot_radius must be finite and >= 0, got {robot_radius}')
+    if not omap.contains(gx, gy):
+        raise FieldError(f'goal ({gx}, {gy}) lies outside the map (x in [{omap.origin[0]}, '
+                         f'{omap.origin[0] + omap.width_m}), y in [{omap.origin[1]}, '
+                         f'{omap.origin[1] + omap.height_m}))')
+    return gx, gy, goal_radius, robot_radius
+
+
+def goal_domain(omap: OccupancyMap, goal_xy, goal_radius: float, robot_radius: float, neumann_source=None, *,
+                blocked=None, component=None):
+    """The cells of the two problems for a goal (the first steps of :func:`compute_fields`):
+    ``(gx, gy, free, goal, source, cut_off, dead_ends, pockets, dist)`` (``dist``: the 4-connected
+    geodesic distance to the goal, in cells). Raises :class:`FieldError`. ``blocked`` (the inflated
+    obstacles of this map and robot radius) and ``component`` (one 4-connected component of the free
+    cells) may be given when known: the component is used when it holds the goal's cell."""
+    gx, gy = goal_xy
+    if blocked is None:
+        blocked = inflate(obstacle_mask(omap), robot_radius, omap.resolution)
+    cspace_free = ~blocked
+    cell = omap.cell_of(gx, gy)
+    if blocked[cell]:
+        raise FieldError(f'goal ({gx}, {gy}) lies in an obstacle of the configuration space '
+                         f'(robot_radius {robot_radius:g} m)')
+    if component is not None and component[cell]:
+        free = component.copy()
+    else:
+        seed = np.zeros(omap.shape, bool)
+        seed[cell] = True
+        free = connected_to(cspace_free, seed)
+    cut_off = int(cspace_free.sum() - free.sum())
+    goal = goal_region(omap, (gx, gy), goal_radius, free=free)
+    free, dead_ends = prune_dead_ends(free, goal)
+    goal, pockets = absorb_goal_pockets(free, goal)
+
+    # the 4-connected distance to the goal: the default source, and the streamline step limit of the repair
+    dist = geodesic_distance(free, goal)
+    if neumann_source is None:
+        source = default_neumann_source(free, goal, dist=dist) if (free & ~goal).any() else None
+    else:
+        source = np.asarray(neumann_source)
+        if source.shape != omap.shape or source.dtype != bool:
+            raise FieldError(f'neumann_source must be a boolean array of shape {omap.shape}')
+        source = source & free & ~goal
+        if not source.any():
+            raise FieldError('neumann_source has no free cell outside the goal region')
+    if source is None:
+        raise FieldError(f'goal ({gx}, {gy}): every reachable free cell is a goal cell')
+
+    return gx, gy, free, goal, source, cut_off, dead_ends, pockets, dist
+
+
+def finish_fields(omap, free, goal, source, p, phi, stats, seconds, goal_xy, goal_radius, cut_off, dead_ends,
+                  pockets, *, wall_slip=True, stagnation_repair=True, clearance=None, dist=None) -> HarmonicFields:
+    """The last steps of :func:`compute_fields` on solved potentials: directions, the stagnation repair,
+    the clearance (``clearance``: the grid of this ``free``, computed here when None) and the dataclass."""
+    gx, gy = goal_xy
     dir_info = {'dirichlet': {}, 'neumann': {}}
     dir_d = descent_directions(p, free, goal, 'dirichlet', wall_slip=wall_slip,
                                info=dir_info['dirichlet'])
@@ -384,10 +420,11 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
     stats['goal_pocket_cells'] = pockets
     if stagnation_repair:
         start = time.perf_counter()
-        dir_n, repair = repair_stagnation(dir_n, dir_d, free, goal, phi)
+        dir_n, repair = repair_stagnation(dir_n, dir_d, free, goal, phi, dist=dist)
         stats['neumann'].update(repair)
         seconds['stagnation_repair'] = time.perf_counter() - start
-    clearance = _clearance(free, omap.resolution)
+    if clearance is None:
+        clearance = _clearance(free, omap.resolution)
     for array in (free, goal, source, p, phi, dir_d, dir_n, clearance):
         array.flags.writeable = False  # the dataclass is frozen; so are its grids
     return HarmonicFields(
@@ -425,7 +462,7 @@ def absorb_goal_pockets(free: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray,
 
 def repair_stagnation(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, goal: np.ndarray,
                       phi_n: np.ndarray, *, radii=(4, 6, 8, 12, 16),
-                      exact_cells: int = 20000) -> tuple[np.ndarray, dict]:
+                      exact_cells: int = 20000, dist=None) -> tuple[np.ndarray, dict]:
     """Neumann directions with a way round the front stagnation points of free-standing obstacles.
 
     Potential flow round an obstacle has a stagnation point in front of it, where the streamline
@@ -450,16 +487,19 @@ def repair_stagnation(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, go
     """
     n_free = int(free.sum())
     exact = n_free <= exact_cells
+    if dist is None:
+        dist = geodesic_distance(free, goal)
+    max_steps = int(math.ceil(4.0 * dist[np.isfinite(dist)].max() / 0.5)) + 100   # trace_streamlines' default
 
     def trace(dirs):
         """Failing cells, where their streamlines ended, and the linked check's fraction: the linked
         check, and on a small map the exact one as well (it also sees the rare corner that a linked
         neighbour stepped past)."""
-        out, end = trace_streamlines(dirs, free, goal)
+        out, end = trace_streamlines(dirs, free, goal, max_steps=max_steps)
         failed = free & (out != 1)
         frac = 1.0 - float(failed.sum()) / n_free
         if exact:
-            out0, end0 = trace_streamlines(dirs, free, goal, link_tol=0.0)
+            out0, end0 = trace_streamlines(dirs, free, goal, link_tol=0.0, max_steps=max_steps)
             failed0 = free & (out0 != 1)
             end = np.where(failed0 & ~failed, end0, end)
             failed |= failed0
@@ -474,10 +514,7 @@ def repair_stagnation(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, go
             return dir_n, info
     else:
         failed = np.zeros(free.shape, bool)
-    blend = dir_n.astype(np.float64) + dir_d.astype(np.float64)
-    norm = np.hypot(blend[..., 0], blend[..., 1])
-    tiny = norm < 1e-3
-    blend = np.where(tiny[..., None], dir_d, blend / np.where(tiny, 1.0, norm)[..., None]).astype(np.float32)
+    blend = _stagnation_blend(dir_n, dir_d)
     for radius in radii:
         if failed.any():
             e = end[failed]
@@ -493,6 +530,29 @@ def repair_stagnation(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, go
     info['stagnation_points'] = int(ndimage.label(seeds, np.ones((3, 3), bool))[1])
     info['streamline_reaches_goal'] = frac
     return repaired, info
+
+
+def _stagnation_blend(dir_n, dir_d):
+    """The repaired direction: the normalised sum of the two unit directions (Dirichlet where it vanishes)."""
+    blend = dir_n.astype(np.float64) + dir_d.astype(np.float64)
+    norm = np.hypot(blend[..., 0], blend[..., 1])
+    tiny = norm < 1e-3
+    return np.where(tiny[..., None], dir_d, blend / np.where(tiny, 1.0, norm)[..., None]).astype(np.float32)
+
+
+def stagnation_candidate(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, goal: np.ndarray,
+                         phi_n: np.ndarray, *, radius: int = 4) -> np.ndarray:
+    """What :func:`repair_stagnation` returns when the streamlines of its first candidate all reach the
+    goal, without tracing them: ``dir_n`` itself when no cell meets an obstacle head-on, else the blend
+    within ``radius`` (its first radius) of those cells. The live-goal path publishes it at once and runs
+    :func:`repair_stagnation` after (see :meth:`harmonic_field.resolve.GoalResolver.solve_deferred`)."""
+    seeds = head_on_cells(phi_n, free, goal)
+    if not seeds.any():
+        return dir_n
+    zone = ndimage.binary_dilation(seeds, FOUR_CONNECTED, iterations=int(radius)) & free & ~goal
+    out = np.where(zone[..., None], _stagnation_blend(dir_n, dir_d), dir_n)
+    out.flags.writeable = False
+    return out
 
 
 def prune_dead_ends(free: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, int]:
