@@ -380,15 +380,23 @@ class LearningSession(Schedule):
 
     # -- checkpoint ---------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        """Everything needed to continue exactly where the last finished trial left off."""
+        """Everything needed to continue exactly where the last finished trial left off: a snapshot, not
+        live lists. The records, the curve, the baselines and the evaluation buffer only grow by entries
+        that never change once added, so copies of those lists (of the same entries) are their snapshot;
+        the rest is deep-copied. (Deep-copying every record cost the policy node O(trials) per trial, since
+        it checkpoints after each one: tens of ms per trial after 2,000 trials.)"""
         if self.running():
             raise RuntimeError('checkpoint between trials only (with several robots: when all are idle)')
-        return copy.deepcopy({'format_version': FORMAT_VERSION, 'learner': self.learner.state_dict(),
-                'rng': self.rng.bit_generator.state, 'queue': [asdict(t) for t in self.queue],
-                'learn_done': self.learn_done, 'learn_started': self.learn_started, 'robots': self.robots, 'eval_points': self.eval_points, 'records': self.records,
-                'curve': self.curve, 'baselines': self.baselines, 'learn_crashes': self.learn_crashes,
-                'learn_timeouts': self.learn_timeouts, 'eval_buffer': self._eval_buffer,
-                'session': asdict(self.cfg), 'stars': self.stars})   # a snapshot, not live lists
+        state = copy.deepcopy({'format_version': FORMAT_VERSION, 'learner': self.learner.state_dict(),
+                               'rng': self.rng.bit_generator.state, 'queue': [asdict(t) for t in self.queue],
+                               'learn_done': self.learn_done, 'learn_started': self.learn_started,
+                               'robots': self.robots, 'eval_points': self.eval_points})
+        state.update({'records': list(self.records), 'curve': list(self.curve),
+                      'baselines': {k: list(v) for k, v in self.baselines.items()},
+                      'learn_crashes': self.learn_crashes, 'learn_timeouts': self.learn_timeouts,
+                      'eval_buffer': list(self._eval_buffer),
+                      'session': asdict(self.cfg), 'stars': copy.deepcopy(self.stars)})
+        return state
 
     def save(self, path: str) -> bool:
         """:meth:`state_dict` to ``path``, atomically (:func:`atomic_save`)."""
