@@ -40,9 +40,9 @@ test-all: setup
 	./scripts/run_tests.sh --runslow $(PYTEST_ARGS)
 
 # every benchmark, its JSON summary in runs/bench/, and the performance section of docs/PERFORMANCE.md rewritten
-# (SOAK=1: the 2,000-trial ROS soak too, about 10 minutes more)
+# (NOSOAK=1: without the 2,000-trial ROS soak, about 7 of the ~30 minutes)
 bench: setup
-	./scripts/with_env.sh python tools/bench_report.py --write $(if $(SOAK),--soak)
+	./scripts/with_env.sh python tools/bench_report.py --write $(if $(NOSOAK),--no-soak)
 
 clean:
 	rm -rf $(WS)/build $(WS)/install $(WS)/log

@@ -249,9 +249,28 @@ def soak_ros(env, trials: int, every: int, seed: int, processes: bool, scan_prob
                final_eval_p50_ms=round(rows[-1]['eval_p50_ms'], 3) if rows[-1]['eval_p50_ms'] else None,
                cpu_ms_per_step_first={n: round(first['cpu_ms_per_step'][n], 3) for n in names},
                cpu_ms_per_step_last={n: round(last['cpu_ms_per_step'][n], 3) for n in names},
+               cpu_ms_per_step_drift=round(sum(last['cpu_ms_per_step'].values()) /
+                                           sum(first['cpu_ms_per_step'].values()), 3),
                steps_per_s=[round(r['steps_per_s']) for r in learning_rows],
                other_cores=[round(r['other_cores'], 2) for r in learning_rows], scan_probe=scan_probe)
+    out.update(load_fit(learning_rows))
     return out
+
+
+def load_fit(rows: list[dict]) -> dict:
+    """The p50 of the intervals fitted as a + b * (cores busy outside the soak) + c * (trials / 1000):
+    on a shared machine the other load moves single intervals by tens of percent, so the drift with that
+    load held at its mean (``latency_p50_drift_load_held``) tells ageing from neighbours."""
+    if len(rows) < 4:
+        return {}
+    y = np.array([r['p50_ms'] for r in rows])
+    other = np.array([r['other_cores'] for r in rows])
+    t = np.array([r['trials'] for r in rows]) / 1000.0
+    (a, b, c), *_ = np.linalg.lstsq(np.column_stack([np.ones_like(t), other, t]), y, rcond=None)
+    at = lambda tt: a + b * other.mean() + c * tt  # noqa: E731
+    return {'latency_p50_fit': {'ms': round(float(a), 3), 'ms_per_other_core': round(float(b), 3),
+                                'ms_per_1000_trials': round(float(c), 3)},
+            'latency_p50_drift_load_held': round(float(at(t[-1]) / at(t[0])), 3)}
 
 
 def main() -> int:

@@ -28,6 +28,7 @@ def stamp(d: dict) -> dict:
 def soak(drift: float, growth: float = 3.0) -> dict:
     return stamp({'trials': 2000, 'latency_p50_ms_first': 1.0, 'latency_p50_ms_last': drift,
                   'latency_p50_drift': drift, 'latency_p99_drift': 1.0, 'latency_p50_ms': [1.0, drift],
+                  'latency_p50_drift_load_held': 0.97, 'cpu_ms_per_step_drift': 1.04,
                   'rss_growth_mb': {'policy': growth, 'sim': 0.0}, 'rss_growth_mb_max': growth})
 
 
@@ -76,7 +77,7 @@ def test_every_measure_has_a_row_even_with_no_results(br):
     assert {v for *_, v in rows} == {'not run'}
     text = br.render({})
     assert text.count('\n| ') == len(br.ROWS) + 1          # + the header row
-    assert 'make bench SOAK=1' in text                     # how to get the optional soak's row
+    assert 'tools/bench_report.py --only soak' in text     # how to get a missing row
 
 
 @pytest.mark.parametrize('drift, verdict', [(1.05, '**met**'), (1.1, '**met**'), (1.45, '**not met**')])
@@ -84,7 +85,9 @@ def test_soak_drift_verdict_comes_from_the_number(br, drift, verdict):
     res = {'soak': soak(drift)}
     assert row(br, res, 'Soak: p50') == verdict
     assert row(br, res, 'Soak: RSS') == '**met**'
-    assert f'**{drift:.2f}**' in br.render(res)
+    text = br.render(res)
+    assert f'**{drift:.2f}**' in text
+    assert 'held at its mean 0.97' in text and 'last / first 1.04' in text   # shown; the verdict is the printed ratio
     assert row(br, {'soak': soak(1.0, growth=25.0)}, 'Soak: RSS') == '**not met**'
 
 

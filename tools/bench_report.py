@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """`make bench`: run every benchmark, keep each one's JSON summary, write the performance section of docs/PERFORMANCE.md.
 
-Usage: scripts/with_env.sh python tools/bench_report.py [--only a,b] [--soak] [--from-json] [--write]
+Usage: scripts/with_env.sh python tools/bench_report.py [--only a,b] [--no-soak] [--from-json] [--write]
 
 Each benchmark runs in its own process (benchmarks/<name>.py); its last stdout line is its JSON
 summary, saved as runs/bench/<name>.json next to its full output (<name>.log). ``--from-json``
@@ -11,8 +11,8 @@ measured side by side in one run of one benchmark on the machine named in it.
 
 The section has one row per measure of :data:`ROWS` (issue 15's table first), always: the verdict (met /
 not met) is computed from the benchmark's JSON against :data:`TARGETS`, and a benchmark without a JSON
-gives 'not run'. The 2,000-trial soak is left out of the default set (about 10 minutes): ``--soak``
-(``make bench SOAK=1``) runs it too, ``--only soak`` alone; a soak.json saved earlier is rendered.
+gives 'not run'. The 2,000-trial soak (about 7 minutes of the ~30) is in the default set; ``--no-soak``
+(``make bench NOSOAK=1``) leaves it out, and then a soak.json saved earlier is rendered, or 'not run'.
 """
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ BENCHMARKS = {
     'envelope': [],
     'large_maps': [],
     'live_goal': [],
-    'soak': ['--trials', '2000', '--every', '100'],     # optional (OPTIONAL): about 10 minutes
+    'soak': ['--trials', '2000', '--every', '100'],     # about 7 minutes (SKIPPABLE)
 }
 
 
@@ -105,8 +105,8 @@ TARGETS = {
     'large_eval_gb': 1.5,
 }
 
-#: benchmarks that `make bench` leaves out unless asked for (``--soak`` / ``make bench SOAK=1``, or ``--only``)
-OPTIONAL = {'soak'}
+#: long benchmarks that ``--no-soak`` (``make bench NOSOAK=1``) leaves out
+SKIPPABLE = {'soak'}
 
 
 def _scaling(s):
@@ -216,6 +216,10 @@ def _soak_drift(sk):
             f'{sk["latency_p50_ms_last"]:.2f} ms (last) = **{sk["latency_p50_drift"]:.2f}**; p99 drift '
             f'{fmt(sk.get("latency_p99_drift"))}'
             + (f'; p50 per interval {min(series):.2f}-{max(series):.2f} ms' if series else '')
+            + (f'; with the load outside the soak held at its mean {sk["latency_p50_drift_load_held"]:.2f}'
+               if 'latency_p50_drift_load_held' in sk else '')
+            + (f'; CPU per step of all processes, last / first {sk["cpu_ms_per_step_drift"]:.2f}'
+               if 'cpu_ms_per_step_drift' in sk else '')
             + (f'; {sk["_wall_s"]:.0f} s' if '_wall_s' in sk else ''))
     return text, sk['latency_p50_drift'] <= TARGETS['soak_p50_drift']
 
@@ -281,8 +285,7 @@ def load_results(directory: Path) -> dict:
 
 
 def not_run(name: str) -> str:
-    how = ('`make bench SOAK=1` or `tools/bench_report.py --only soak`' if name in OPTIONAL
-           else f'`tools/bench_report.py --only {name}`')
+    how = f'`tools/bench_report.py --only {name}`'
     return f'not run (no runs/bench/{name}.json; {how})'
 
 
@@ -335,15 +338,16 @@ def write_report(section: str) -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--only', help=f'comma-separated benchmarks (default: all but {", ".join(sorted(OPTIONAL))})')
-    parser.add_argument('--soak', action='store_true',
-                        help='also run the 2,000-trial ROS soak (benchmarks/soak.py, about 10 minutes)')
+    parser.add_argument('--only', help='comma-separated benchmarks (default: all)')
+    parser.add_argument('--no-soak', action='store_true',
+                        help='leave out the 2,000-trial ROS soak (benchmarks/soak.py, about 7 minutes)')
     parser.add_argument('--from-json', action='store_true', help='render from runs/bench/*.json, run nothing')
     parser.add_argument('--write', '--write-readme', dest='write', action='store_true',
                         help='replace the performance section of docs/PERFORMANCE.md')
     args = parser.parse_args()
-    names = ([n for n in BENCHMARKS if n not in OPTIONAL or args.soak] if not args.only
-             else args.only.split(',') + (['soak'] if args.soak else []))
+    names = list(BENCHMARKS) if not args.only else args.only.split(',')
+    if args.no_soak:
+        names = [n for n in names if n not in SKIPPABLE]
     unknown = [n for n in names if n not in BENCHMARKS]
     if unknown:
         parser.error(f'unknown benchmark(s) {", ".join(unknown)} (one of {", ".join(BENCHMARKS)})')
