@@ -15,6 +15,7 @@ get the next one, in robot order (:meth:`TrialDriver.assign`). With one robot a 
 """
 from __future__ import annotations
 
+import atexit
 import gc
 import json
 import math
@@ -38,6 +39,14 @@ def settle_heap() -> None:
     """
     gc.collect()
     gc.freeze()
+    if not _unfreeze_at_exit:
+        # frozen objects are never collected, and some of rclpy's and Fast DDS's only go with a collection:
+        # frozen until exit, their participants' shared-memory segments stayed in /dev/shm
+        atexit.register(gc.unfreeze)
+        _unfreeze_at_exit.append(True)
+
+
+_unfreeze_at_exit: list[bool] = []
 
 
 @dataclass(frozen=True)
