@@ -7,6 +7,7 @@ checkpointed after every trial; 'idle': fixed-k control of whatever trial someon
 """
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import fields as dc_fields
 
@@ -68,6 +69,13 @@ class PolicyNode(ManagedNode):
         self.autostart(p['autostart'])
 
     cmd_pub = property(lambda self: self.links[0].cmd_pub)   # one robot: its /cmd_accel publisher
+
+    def destroy_node(self) -> None:
+        # settle_heap froze the heap: the collector must reach the rclpy objects again (some go only with a
+        # collection), or their Fast DDS shared-memory segments can outlive a normal exit
+        gc.unfreeze()
+        super().destroy_node()
+        gc.collect()
 
     def configure(self) -> None:
         self.links = [RobotLink(self, i, ns) for i, ns in enumerate(self.namespaces)]
