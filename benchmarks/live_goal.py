@@ -63,7 +63,7 @@ def candidates(env_name: str, n_goals: int, repeats: int) -> dict:
 
     from scipy.sparse import linalg as splinalg
 
-    from harmonic_field.fields import compute_fields, goal_domain
+    from harmonic_field.fields import goal_domain
     from harmonic_field.laplace import dirichlet_system, neumann_system, solve_dirichlet, solve_neumann
     from harmonic_field.maps import load_map
     from harmonic_field.resolve import GoalResolver
@@ -184,7 +184,6 @@ def measure(env_name: str, n_goals: int, domain_id: int, live_solver: str = 'cap
         if not graph.spin_until(lambda: policy.controller is not None and pub.get_subscription_count() > 0, 60):
             raise RuntimeError('the graph did not come up')
         shape = list(field.omap.shape)          # the managed field node drops its map at cleanup
-        t = time.perf_counter()
         if field._take_resolver() is not None:  # prepared in the background after start-up: wait for it
             setup_ms = round(1e3 * field.resolver.setup_seconds, 1)
         for goal in GOALS[env_name][:n_goals]:

@@ -73,7 +73,7 @@ class PolicyNode(ManagedNode):
     def destroy_node(self) -> None:
         # settle_heap froze the heap: the collector must reach the rclpy objects again (some go only with a
         # collection), or their Fast DDS shared-memory segments can outlive a normal exit
-        gc.unfreeze()
+        release_heap()
         super().destroy_node()
         gc.collect()
 
@@ -114,10 +114,6 @@ class PolicyNode(ManagedNode):
                                       'redone exactly')
         self._paused = self.driver is not None
         self.reset_links()
-
-    def destroy_node(self):
-        release_heap()                  # whatever path ends the node: its entities must be collectable
-        return super().destroy_node()
 
     def cleanup(self) -> None:
         release_heap()
