@@ -128,3 +128,15 @@ def test_from_json_renders_the_saved_files(br, tmp_path, monkeypatch, capsys):
     assert '**1.30**' in out
     assert lines['Learning wall time, ROS graph vs headless (benchmarks/learning.py)'].endswith('| **met** |')
     assert sum(ln.endswith('| not run |') for ln in lines.values()) == len(br.ROWS) - 3   # soak x2, learning
+
+
+def test_the_readme_summary_has_every_row_with_its_bold_figures_and_verdict(br):
+    res = {'soak': soak(1.06), 'loop': loop(0.3, 0.7)}
+    text = br.render_summary(res)
+    lines = [ln for ln in text.splitlines() if ln.startswith('| ') and not ln.startswith('| measure')]
+    assert len(lines) == len(br.ROWS)
+    (drift,) = [ln for ln in lines if ln.startswith('| Soak: p50')]
+    assert '**1.06**' not in drift and '| 1.06' in drift and drift.endswith('| **met** |')
+    (single,) = [ln for ln in lines if 'single-threaded' in ln]
+    assert '0.30' in single and single.endswith('| **not met** |')
+    assert text.startswith(br.SUMMARY_BEGIN) and text.endswith(br.SUMMARY_END)

@@ -21,6 +21,7 @@ import datetime as dt
 import json
 import os
 import platform
+import re
 import subprocess
 import sys
 import time
@@ -322,17 +323,33 @@ def render(res: dict) -> str:
     return '\n'.join(out)
 
 
+def headline(result: str) -> str:
+    """The figures a row's result puts in bold (its verdict's numbers), else its first 60 characters."""
+    bold = re.findall(r'\*\*([^*]+)\*\*', result)
+    return ', '.join(bold) if bold else (result if len(result) <= 100 else result[:97] + '...')
+
+
+def render_summary(res: dict) -> str:
+    """The README's short table: each row's measure, its bold figures, target and verdict."""
+    out = [SUMMARY_BEGIN, '', '| measure | measured | target | |', '|---|---|---|---|']
+    out += [f'| {a} | {headline(b)} | {c} | {d} |' for a, b, c, d in rows_of(res)]
+    out += ['', SUMMARY_END]
+    return '\n'.join(out)
+
+
 REPORT = ROOT / 'docs' / 'PERFORMANCE.md'
 """The page whose ``bench-report`` section ``--write`` rewrites."""
+README = ROOT / 'README.md'
+"""The page whose ``bench-summary`` section ``--write`` rewrites (the short table)."""
+SUMMARY_BEGIN, SUMMARY_END = '<!-- bench-summary:begin -->', '<!-- bench-summary:end -->'
 
 
-def write_report(section: str) -> None:
-    path = REPORT
+def write_report(section: str, path: Path = REPORT, begin: str = BEGIN, end: str = END) -> None:
     text = path.read_text()
-    if BEGIN not in text or END not in text:
-        raise SystemExit(f'bench_report: error: {path.relative_to(ROOT)} has no {BEGIN} ... {END} markers')
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
+    if begin not in text or end not in text:
+        raise SystemExit(f'bench_report: error: {path.relative_to(ROOT)} has no {begin} ... {end} markers')
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
     path.write_text(head + section + tail)
 
 
@@ -343,7 +360,7 @@ def main() -> int:
                         help='leave out the 2,000-trial ROS soak (benchmarks/soak.py, about 7 minutes)')
     parser.add_argument('--from-json', action='store_true', help='render from runs/bench/*.json, run nothing')
     parser.add_argument('--write', '--write-readme', dest='write', action='store_true',
-                        help='replace the performance section of docs/PERFORMANCE.md')
+                        help='replace the performance section of docs/PERFORMANCE.md and the README summary')
     args = parser.parse_args()
     names = list(BENCHMARKS) if not args.only else args.only.split(',')
     if args.no_soak:
@@ -363,7 +380,8 @@ def main() -> int:
     print(section)
     if args.write:
         write_report(section)
-        print('[bench] docs/PERFORMANCE.md performance section rewritten', file=sys.stderr)
+        write_report(render_summary(res), README, SUMMARY_BEGIN, SUMMARY_END)
+        print('[bench] docs/PERFORMANCE.md performance section and the README summary rewritten', file=sys.stderr)
     return 0
 
 
