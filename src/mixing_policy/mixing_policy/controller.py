@@ -321,6 +321,7 @@ class FieldSampler:
         fy = gy - r0
         rows, cols = self._rows, self._cols
         cl, dd, dn = self._cl_m, self._dd_m, self._dn_m
+        inv = 0.0                      # 1 / (sum of the weights), set by whichever path sums them
         if 0 <= r0 < rows and 0 <= c0 < cols and self._blk_m[r0 * cols + c0]:
             # all four cells free (most samples): the loop below with its branches unrolled, the same
             # operations in the same order, so the same bits (the sums start from 0.0 there too)
@@ -342,52 +343,41 @@ class FieldSampler:
             a4 = 0.0 + w0 * cl[i] + w1 * cl[i + 1] + w2 * cl[j] + w3 * cl[j + 1]
             if sw > 1e-12:
                 inv = 1.0 / sw
-                clr = a4 * inv
-                nd = math.hypot(a0, a1)
-                nn = math.hypot(a2, a3)
-                if nd * inv > ZERO_DIR:
-                    ddx, ddy = a0 / nd, a1 / nd
-                else:
-                    ddx = ddy = 0.0
-                if nn * inv > ZERO_DIR:
-                    dnx, dny = a2 / nn, a3 / nn
-                else:
-                    dnx = dny = 0.0
-                return ddx, ddy, dnx, dny, clr
-        sw = 0.0
-        nfree = 0
-        a0 = a1 = a2 = a3 = a4 = 0.0   # weighted sums: ddx, ddy, dnx, dny, clearance
-        e0 = e1 = e2 = e3 = e4 = 0.0   # unweighted sums (fallback when every free weight is zero)
-        for r, c, w in ((r0, c0, (1.0 - fx) * (1.0 - fy)), (r0, c0 + 1, fx * (1.0 - fy)),
-                        (r0 + 1, c0, (1.0 - fx) * fy), (r0 + 1, c0 + 1, fx * fy)):
-            if 0 <= r < rows and 0 <= c < cols:
-                i = r * cols + c
-                k = cl[i]
-                if k > 0.0:
-                    i += i
-                    v0 = dd[i]
-                    v1 = dd[i + 1]
-                    v2 = dn[i]
-                    v3 = dn[i + 1]
-                    nfree += 1
-                    sw += w
-                    a0 += w * v0
-                    a1 += w * v1
-                    a2 += w * v2
-                    a3 += w * v3
-                    a4 += w * k
-                    e0 += v0
-                    e1 += v1
-                    e2 += v2
-                    e3 += v3
-                    e4 += k
-        if nfree == 0:
-            return 0.0, 0.0, 0.0, 0.0, 0.0
-        if sw > 1e-12:
-            inv = 1.0 / sw
-        else:
-            a0, a1, a2, a3, a4 = e0, e1, e2, e3, e4
-            inv = 1.0 / nfree
+        if inv == 0.0:                 # the general loop: some cell not free, or off the map
+            sw = 0.0
+            nfree = 0
+            a0 = a1 = a2 = a3 = a4 = 0.0   # weighted sums: ddx, ddy, dnx, dny, clearance
+            e0 = e1 = e2 = e3 = e4 = 0.0   # unweighted sums (fallback when every free weight is zero)
+            for r, c, w in ((r0, c0, (1.0 - fx) * (1.0 - fy)), (r0, c0 + 1, fx * (1.0 - fy)),
+                            (r0 + 1, c0, (1.0 - fx) * fy), (r0 + 1, c0 + 1, fx * fy)):
+                if 0 <= r < rows and 0 <= c < cols:
+                    i = r * cols + c
+                    k = cl[i]
+                    if k > 0.0:
+                        i += i
+                        v0 = dd[i]
+                        v1 = dd[i + 1]
+                        v2 = dn[i]
+                        v3 = dn[i + 1]
+                        nfree += 1
+                        sw += w
+                        a0 += w * v0
+                        a1 += w * v1
+                        a2 += w * v2
+                        a3 += w * v3
+                        a4 += w * k
+                        e0 += v0
+                        e1 += v1
+                        e2 += v2
+                        e3 += v3
+                        e4 += k
+            if nfree == 0:
+                return 0.0, 0.0, 0.0, 0.0, 0.0
+            if sw > 1e-12:
+                inv = 1.0 / sw
+            else:
+                a0, a1, a2, a3, a4 = e0, e1, e2, e3, e4
+                inv = 1.0 / nfree
         clr = a4 * inv
         nd = math.hypot(a0, a1)   # the common factor inv does not change the direction
         nn = math.hypot(a2, a3)
