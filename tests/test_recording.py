@@ -1,4 +1,5 @@
 """Rerun recording (issue 5): what a short run writes, read back with rerun.chunk.RrdReader; the figures; bad input."""
+import contextlib
 import json
 import socket
 import time
@@ -138,63 +139,74 @@ def test_trajectory_figure_draws_the_recorded_trials(headless_run, tmp_path):
     assert any('no recording' in s for s in said)
 
 
+@contextlib.contextmanager
+def recorder_node(path: Path, domain_id: int):
+    """A RecorderNode recording to ``path`` in a context of its own: (context, recorder, node); all closed after."""
+    import rclpy
+    import rerun as rr
+    from rclpy.context import Context
+
+    from harmonic_nav.recorder_node import RecorderNode
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    stream = rr.RecordingStream('harmonic_nav_test')
+    stream.save(str(path))
+    rec = Recorder(stream)
+    node = RecorderNode(recorder=rec, context=ctx)
+    try:
+        yield ctx, rec, node
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        rec.close()
+
+
 @pytest.mark.ros
 def test_recorder_survives_messages_before_the_map(tmp_path, domain_id):
     """A trial's steps and result arriving before /map are logged once the map comes."""
     import rclpy
-    import rerun as rr
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from hnav_ros import qos
     from hnav_ros.conversions import grid_to_msg, map_to_msg
     from harmonic_field.maps import load_map
-    from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64MultiArray
 
-    from harmonic_nav.recorder_node import RecorderNode
     env = load_environment('two_room')
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain_id)
-    stream = rr.RecordingStream('harmonic_nav_test')
-    stream.save(str(tmp_path / 'early.rrd'))
-    rec = Recorder(stream)
-    node = RecorderNode(recorder=rec, context=ctx)
-    pub_node = rclpy.create_node('feeder', context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    ex.add_node(pub_node)
-    try:
-        trace = pub_node.create_publisher(Float64MultiArray, qos.TRACE, qos.EVENTS)
-        diag = pub_node.create_publisher(DiagnosticArray, qos.DIAGNOSTICS, qos.EVENTS)
-        mp = pub_node.create_publisher(type(map_to_msg(load_map(env.map_yaml))), qos.MAP, qos.LATCHED)
-        deadline = time.monotonic() + 10
-        while trace.get_subscription_count() == 0 or diag.get_subscription_count() == 0:
-            ex.spin_once(timeout_sec=0.05)
-            assert time.monotonic() < deadline, 'no discovery'
-        rows_ = np.array([[0, 0.1 * i, 2.0 + 0.1 * i, 11.0, 1.0, 0.0, 0.5] for i in range(5)])
-        trace.publish(grid_to_msg(rows_, double=True))
-        st = DiagnosticStatus(name='mixing_policy/trial', message='goal', values=[
-            KeyValue(key=k, value=v) for k, v in dict(index='0', kind='eval', outcome='goal', steps='5',
-                                                      time_to_goal='0.5', end_x='2.5', end_y='11.0',
-                                                      end_time='0.5').items()])
-        diag.publish(DiagnosticArray(status=[st]))
-        deadline = time.monotonic() + 10
-        while node.steps_recorded < len(rows_) or not node.results:  # both arrived, before any map
-            ex.spin_once(timeout_sec=0.05)
-            assert time.monotonic() < deadline, 'the early steps or the early trial result never arrived'
-        assert rec.n_trials == 0 and len(node.results) == 1       # kept, not lost, not crashed
-        mp.publish(map_to_msg(load_map(env.map_yaml)))
-        deadline = time.monotonic() + 10
-        while rec.n_trials == 0:
-            ex.spin_once(timeout_sec=0.05)
-            assert time.monotonic() < deadline, 'the early trial was never logged'
-        assert node.recorded == 1 and node.lost_steps == 0
-    finally:
-        ex.shutdown()
-        node.destroy_node()
-        pub_node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-        rec.close()
+    with recorder_node(tmp_path / 'early.rrd', domain_id) as (ctx, rec, node):
+        pub_node = rclpy.create_node('feeder', context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        ex.add_node(pub_node)
+        try:
+            trace = pub_node.create_publisher(Float64MultiArray, qos.TRACE, qos.EVENTS)
+            diag = pub_node.create_publisher(DiagnosticArray, qos.DIAGNOSTICS, qos.EVENTS)
+            mp = pub_node.create_publisher(type(map_to_msg(load_map(env.map_yaml))), qos.MAP, qos.LATCHED)
+            deadline = time.monotonic() + 10
+            while trace.get_subscription_count() == 0 or diag.get_subscription_count() == 0:
+                ex.spin_once(timeout_sec=0.05)
+                assert time.monotonic() < deadline, 'no discovery'
+            rows_ = np.array([[0, 0.1 * i, 2.0 + 0.1 * i, 11.0, 1.0, 0.0, 0.5] for i in range(5)])
+            trace.publish(grid_to_msg(rows_, double=True))
+            st = DiagnosticStatus(name='mixing_policy/trial', message='goal', values=[
+                KeyValue(key=k, value=v) for k, v in dict(index='0', kind='eval', outcome='goal', steps='5',
+                                                          time_to_goal='0.5', end_x='2.5', end_y='11.0',
+                                                          end_time='0.5').items()])
+            diag.publish(DiagnosticArray(status=[st]))
+            deadline = time.monotonic() + 10
+            while node.steps_recorded < len(rows_) or not node.results:  # both arrived, before any map
+                ex.spin_once(timeout_sec=0.05)
+                assert time.monotonic() < deadline, 'the early steps or the early trial result never arrived'
+            assert rec.n_trials == 0 and len(node.results) == 1       # kept, not lost, not crashed
+            mp.publish(map_to_msg(load_map(env.map_yaml)))
+            deadline = time.monotonic() + 10
+            while rec.n_trials == 0:
+                ex.spin_once(timeout_sec=0.05)
+                assert time.monotonic() < deadline, 'the early trial was never logged'
+            assert node.recorded == 1 and node.lost_steps == 0
+        finally:
+            ex.shutdown()
+            pub_node.destroy_node()
     e = read_rrd(tmp_path / 'early.rrd')
     assert rows(e, '/world/robot', 'Points2D:positions') == 5
     assert list(trial_entities(e).values()) == ['learned']
@@ -439,23 +451,13 @@ def test_figures_frame_the_known_part_of_the_map():
 def test_reports_that_overtake_their_rows_wait_for_them(tmp_path, domain_id):
     """/diagnostics and /mixing/trace have no order between them: a trial's report, and the next trial's,
     may arrive before the trial's last rows. The report's ``traced`` count keeps the recorder waiting."""
-    import rclpy
-    import rerun as rr
     from diagnostic_msgs.msg import DiagnosticArray
     from hnav_ros.conversions import grid_to_msg, map_to_msg
     from hnav_ros.trial_report import TrialReport, to_status
     from harmonic_field.maps import load_map
-    from rclpy.context import Context
 
-    from harmonic_nav.recorder_node import RecorderNode
     env = load_environment('two_room')
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain_id)
-    stream = rr.RecordingStream('harmonic_nav_test')
-    stream.save(str(tmp_path / 'order.rrd'))
-    rec = Recorder(stream)
-    node = RecorderNode(recorder=rec, context=ctx)
-    try:
+    with recorder_node(tmp_path / 'order.rrd', domain_id) as (_ctx, rec, node):
         node.map_callback(map_to_msg(load_map(env.map_yaml)))
         trace = [np.array([[i, 0.1 * j, 2.0 + 0.1 * j, 11.0, 1.0, 0.0, 0.5] for j in range(n)]) for i, n in ((0, 25), (1, 7))]
 
@@ -469,10 +471,6 @@ def test_reports_that_overtake_their_rows_wait_for_them(tmp_path, domain_id):
         assert rec.n_trials == 0                                      # waiting for trial 0's last 5 rows
         node.trace_callback(grid_to_msg(np.vstack([trace[0][20:], trace[1]]), double=True))
         assert rec.n_trials == 2 and node.lost_steps == 0
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-        rec.close()
     e = read_rrd(tmp_path / 'order.rrd')
     assert rows(e, '/world/robot', 'Points2D:positions') == 32
     assert [len(t['px']) for t in load_trials([tmp_path / 'order.rrd'])] == [26, 8]   # every row + the end point
