@@ -182,7 +182,8 @@ class PolicyNode(ManagedNode):
             if p['resume'] and session.load(p['checkpoint']):
                 self.get_logger().info(f'resumed from {p["checkpoint"]} after {session.learn_done} trials')
             self.driver = TrialDriver(session, p['checkpoint'])
-        settle_heap()               # before the first trial: the collector leaves the built world alone
+        if self.driver is not None:
+            settle_heap()           # before the first trial: the collector leaves the built world alone
 
     # -- trials -------------------------------------------------------------------------------
     def drive(self) -> None:
