@@ -113,3 +113,38 @@ def test_no_child_outlives_a_killed_runner(tmp_path, domain_id):
     for k in alive:
         os.kill(k, signal.SIGKILL)
     assert not alive, f'{len(alive)} children outlived the runner'
+
+
+@pytest.mark.parametrize('processes', [False, True], ids=['in-process', 'processes'])
+def test_ctrl_c_stops_a_run_cleanly_and_keeps_its_checkpoint(tmp_path, processes, domain_id):
+    """SIGINT to the terminal's process group of `hnav run` mid-learning: exit 130 with the --resume hint, no
+    traceback, the checkpoint kept, no node process left running and no shared memory left behind."""
+    import signal
+    import time
+    run_dir = tmp_path / 'run'
+    before = shm()
+    envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
+    proc = subprocess.Popen([*HNAV, 'run', '--env', 'two_room', '--trials', '3000', '--rerun', 'off', '--quiet',
+                             '--no-figures', '--out', str(run_dir), *(['--processes'] if processes else [])],
+                            cwd=ROOT, env=envvars, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not (run_dir / 'checkpoint.pt').is_file() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.communicate()[1]
+        kids = children(proc.pid)
+        time.sleep(1.0)                          # learning trials under way
+        os.killpg(proc.pid, signal.SIGINT)       # what Ctrl-C in a terminal does
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert f'hnav run --resume {run_dir}' in err and 'Traceback' not in err, err
+    assert (run_dir / 'checkpoint.pt').stat().st_size > 0
+    alive = [k for k in kids if Path(f'/proc/{k}').exists() and '(zombie)' not in Path(f'/proc/{k}/status').read_text()]
+    assert not alive, f'{len(alive)} node processes still run'
+    left = {name for name in shm() - before - shm_in_use() if of_domain(name, domain_id)}
+    assert not left, f'shared memory left behind: {sorted(left)[:5]}'

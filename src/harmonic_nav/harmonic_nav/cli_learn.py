@@ -28,10 +28,16 @@ def cmd_run(args) -> int:
         run_dir = Path(args.out or (Path('runs') / name))
     cfg = SessionConfig(trials=args.trials, eval_every=args.eval_every, seed=args.seed)
     _check_recording_args(args)
-    res = train(env, run_dir, cfg, headless=args.headless, processes=args.processes, resume=bool(args.resume),
-                quiet=args.quiet or args.json, k_map=not args.no_k_map, learner=args.learner, world=world,
-                rerun=args.rerun, warn=lambda m: print(f'hnav: error: {m}', file=sys.stderr), record=args.record,
-                robots=args.robots, nodes=nodes)
+    try:
+        res = train(env, run_dir, cfg, headless=args.headless, processes=args.processes, resume=bool(args.resume),
+                    quiet=args.quiet or args.json, k_map=not args.no_k_map, learner=args.learner, world=world,
+                    rerun=args.rerun, warn=lambda m: print(f'hnav: error: {m}', file=sys.stderr),
+                    record=args.record, robots=args.robots, nodes=nodes)
+    except KeyboardInterrupt:
+        if (run_dir / 'checkpoint.pt').is_file():
+            die(f'interrupted; the trials so far are in {run_dir}/checkpoint.pt: hnav run --resume {run_dir} '
+                'goes on from there', code=130)
+        raise
     figures = []
     if not args.no_figures:
         from .figures import FigureError, make_figures

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from hnav_ros import qos
+from hnav_ros.stop_signals import StopSignals
 from hnav_ros.trial_report import SESSION_STATUS, TRIAL_STATUS, TrialReportError, from_status
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
@@ -76,8 +77,14 @@ def stop_process(proc: subprocess.Popen, timeout: float, sig: int | None = None)
 
 
 def spawn(argv: list[str], env: dict | None, stdout=subprocess.DEVNULL) -> subprocess.Popen:
-    """A child process of the runner: a node, the recorder or the bag (ends when the runner ends)."""
-    return subprocess.Popen(argv, env=env, stdout=stdout, stderr=None, preexec_fn=_die_with_parent)
+    """A child process of the runner: a node, the recorder or the bag (ends when the runner ends).
+
+    In a process group of its own: Ctrl-C in a terminal reaches the runner only, which then brings the
+    nodes down in order and stops them (:meth:`Graph.shutdown`), instead of every process stopping on
+    its own at once (and the runner restarting the nodes it sees end).
+    """
+    return subprocess.Popen(argv, env=env, stdout=stdout, stderr=None, preexec_fn=_die_with_parent,
+                            process_group=0)
 
 
 class ResultCollector(Node):
@@ -142,6 +149,11 @@ class Graph:
     restarts: dict = field(default_factory=dict)     # node name -> restarts so far
     envvars: dict | None = None
     tmpdir: str | None = None                        # files of this graph (the robots' params file)
+    stops: StopSignals = field(default_factory=StopSignals)   # Ctrl-C acts between spins, never in a callback
+
+    def spin_once(self, timeout_sec: float = 0.05) -> None:
+        """One ``spin_once`` of the graph's executor; ``KeyboardInterrupt`` after it on SIGINT or SIGTERM."""
+        self.stops.spin_once(self.executor, timeout_sec)
 
     def spin_until(self, predicate, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -159,7 +171,7 @@ class Graph:
                 print(f'hnav: error: the recorder exited with code {r.returncode}; the run goes on unrecorded',
                       file=sys.stderr)
                 self.recorder_proc = None
-            self.executor.spin_once(timeout_sec=0.05)
+            self.spin_once(0.05)
         return predicate()
 
     def wait_recorder(self, timeout: float = 30.0) -> bool:
@@ -256,6 +268,7 @@ class Graph:
                     break
 
     def shutdown(self) -> None:
+        self.supervise = False            # a node that ends from here on is not restarted
         if self.managed and rclpy.ok(context=self.context):
             alive = all(p.poll() is None for p in self.procs)
             if alive:
@@ -276,6 +289,7 @@ class Graph:
         rclpy.try_shutdown(context=self.context)
         if self.tmpdir is not None:
             shutil.rmtree(self.tmpdir, ignore_errors=True)
+        self.stops.uninstall()
 
 
 def robot_namespaces(robots: int, prefix: str = 'robot_') -> list[str]:
@@ -331,7 +345,7 @@ def namespace_in_use(collector: Node, namespaces: list[str], wait: float = 3.0, 
         if hit is not None or time.monotonic() >= deadline:
             return hit
         if executor is not None:
-            executor.spin_once(timeout_sec=0.05)
+            executor.spin_once(timeout_sec=0.05)   # an executor, or a Graph (its Ctrl-C between spins)
         else:
             time.sleep(0.05)
 
@@ -425,7 +439,9 @@ def _open_graph(plan: _Plan, domain_id: int | None, executor: str, envvars: dict
         ex = EXECUTORS[executor](context=ctx)
         collector = ResultCollector(context=ctx)
     ex.add_node(collector)
-    return Graph(ctx, ex, collector, envvars=envvars)
+    graph = Graph(ctx, ex, collector, envvars=envvars)
+    graph.stops.install()
+    return graph
 
 
 def _write_sims_file(graph: Graph, env: Environment, plan: _Plan, nodes: tuple[str, ...]) -> str:
@@ -435,7 +451,7 @@ def _write_sims_file(graph: Graph, env: Environment, plan: _Plan, nodes: tuple[s
     :func:`namespace_in_use`): the policy that drives these sims may be up already, elsewhere.
     """
     import yaml
-    used = namespace_in_use(graph.collector, plan.namespaces, executor=graph.executor, topics='policy' in nodes)
+    used = namespace_in_use(graph.collector, plan.namespaces, executor=graph, topics='policy' in nodes)
     if used is not None:
         raise RunnerError(f'namespace /{used.split("/")[1]} is already in use on this ROS domain ({used}); '
                           'stop that graph, or run on another ROS_DOMAIN_ID')
