@@ -320,30 +320,40 @@ def _sim_params(env: Environment, ros_args: list[str]) -> dict:
 
 
 def namespace_in_use(collector: Node, namespaces: list[str], wait: float = 3.0, executor=None,
-                     topics: bool = True) -> str | None:
-    """A node or topic already in one of ``namespaces`` on this ROS domain (polled for ``wait`` s of discovery).
+                     topics: bool = True, settle: float = 1.0, longest: float = 10.0) -> str | None:
+    """A node or topic already in one of ``namespaces`` on this ROS domain (polled while discovery runs).
 
     ``topics`` false: nodes only. Sims started without their policy node (it runs elsewhere, e.g. on
     another machine) expect that policy's /robot_i/... topics; another sim in the namespace still counts.
+    Discovery is watched for ``wait`` s at least, and then for as long as what it finds (node names and
+    topics anywhere on the domain) still changed within the last ``settle`` s, up to ``longest`` s: on a
+    loaded machine the other graph's names arrive late and one by one (a fixed 3 s wait missed a running
+    graph's /robot_0 and /robot_1 in a CI run, and the second graph then drove the first one's sims).
     """
     wanted = {f'/{ns}' for ns in namespaces if ns}
 
-    def found() -> str | None:
-        for name, ns in collector.get_node_names_and_namespaces():
+    def look():
+        nodes = collector.get_node_names_and_namespaces()
+        found_topics = collector.get_topic_names_and_types() if topics else []
+        for name, ns in nodes:
             if ns in wanted:
-                return f'node {ns}/{name}'
-        if not topics:
-            return None
-        for topic, _types in collector.get_topic_names_and_types():
+                return f'node {ns}/{name}', None
+        for topic, _types in found_topics:
             if any(topic.startswith(w + '/') for w in wanted):
-                return f'topic {topic}'
-        return None
+                return f'topic {topic}', None
+        return None, (frozenset(nodes), frozenset(t for t, _ in found_topics))
 
-    deadline = time.monotonic() + wait
+    start = time.monotonic()
+    seen, changed = None, start
     while True:
-        hit = found()
-        if hit is not None or time.monotonic() >= deadline:
+        hit, state = look()
+        if hit is not None:
             return hit
+        now = time.monotonic()
+        if state != seen:
+            seen, changed = state, now
+        if now - start >= longest or (now - start >= wait and now - changed >= settle):
+            return None
         if executor is not None:
             executor.spin_once(timeout_sec=0.05)   # an executor, or a Graph (its Ctrl-C between spins)
         else:
