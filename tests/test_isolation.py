@@ -84,6 +84,14 @@ def children(pid: int) -> set[int]:
         return set()
 
 
+def running(pid: int) -> bool:
+    """Process ``pid`` exists and is not a zombie."""
+    try:
+        return '(zombie)' not in Path(f'/proc/{pid}/status').read_text()
+    except OSError:
+        return False
+
+
 def test_no_child_outlives_a_killed_runner(tmp_path, domain_id):
     """SIGKILL the runner of a --processes run with a recorder: its nodes and recorder end with it."""
     import signal
@@ -101,11 +109,6 @@ def test_no_child_outlives_a_killed_runner(tmp_path, domain_id):
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-    def running(k):
-        try:
-            return '(zombie)' not in Path(f'/proc/{k}/status').read_text()
-        except OSError:
-            return False
     deadline = time.monotonic() + 30
     while any(running(k) for k in kids) and time.monotonic() < deadline:
         time.sleep(0.2)
@@ -144,7 +147,7 @@ def test_ctrl_c_stops_a_run_cleanly_and_keeps_its_checkpoint(tmp_path, processes
     assert proc.returncode == 130, err
     assert f'hnav run --resume {run_dir}' in err and 'Traceback' not in err, err
     assert (run_dir / 'checkpoint.pt').stat().st_size > 0
-    alive = [k for k in kids if Path(f'/proc/{k}').exists() and '(zombie)' not in Path(f'/proc/{k}/status').read_text()]
+    alive = [k for k in kids if running(k)]
     assert not alive, f'{len(alive)} node processes still run'
     left = {name for name in shm() - before - shm_in_use() if of_domain(name, domain_id)}
     assert not left, f'shared memory left behind: {sorted(left)[:5]}'
