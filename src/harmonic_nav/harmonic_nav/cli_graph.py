@@ -17,10 +17,9 @@ GOAL_TIMEOUT_S = 60.0
 
 
 def cmd_up(args) -> int:
-    """Start the graph (policy idle unless told otherwise) and keep it up until Ctrl-C: for inspection, or
-    (``--nodes``) the part of a graph that runs on this machine."""
-    import signal
-
+    """Start the graph (policy idle unless told otherwise) and keep it up until Ctrl-C or SIGTERM (the graph's
+    StopSignals: either ends the spin): for inspection, or (``--nodes``) the part of a graph that runs on this
+    machine."""
     from .runner import start_graph
     nodes = parse_nodes(args.nodes)
     check_robots(args.robots)
@@ -32,14 +31,12 @@ def cmd_up(args) -> int:
     if args.realtime:
         extra += ['-p', 'robot_sim:clock_mode:=realtime']
     graph = start_graph(env, extra, processes=args.processes, nodes=nodes, robots=args.robots)
-    stop = []
-    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    what = f'policy {args.mode}' if 'policy' in nodes else 'no policy'
-    part = '' if nodes == parse_nodes(None) else f'; nodes {", ".join("/" + n for n in graph.managed)}'
-    print(f'hnav: graph up on ROS domain {os.environ.get("ROS_DOMAIN_ID", "0")} ({env.name}, {what}'
-          f'{", realtime clock" if args.realtime else ""}{part}); Ctrl-C stops it', file=sys.stderr, flush=True)
     try:
-        graph.spin_until(lambda: bool(stop), args.duration or 1e12)
+        what = f'policy {args.mode}' if 'policy' in nodes else 'no policy'
+        part = '' if nodes == parse_nodes(None) else f'; nodes {", ".join("/" + n for n in graph.managed)}'
+        print(f'hnav: graph up on ROS domain {os.environ.get("ROS_DOMAIN_ID", "0")} ({env.name}, {what}'
+              f'{", realtime clock" if args.realtime else ""}{part}); Ctrl-C stops it', file=sys.stderr, flush=True)
+        graph.spin_until(lambda: False, args.duration or 1e12)
     except KeyboardInterrupt:
         pass
     finally:
