@@ -130,3 +130,78 @@ def test_cruise_parameters_file_reproduces_the_capped_setup():
     assert [s['time_to_goal'] for s in doc['starts']] == pytest.approx([24.7, 18.4, 19.6, 5.5, 9.1, 9.0])
     assert doc['mean_time_to_goal'] > 1.5 * json.loads(
         hnav('eval', '--env', 'two_room', '--headless', '--json').stdout)['mean_time_to_goal']
+
+
+# ------------------------------------------------------------------ the best k schedule (headroom --schedules)
+@pytest.fixture(scope='module')
+def two_room_world():
+    return build_world(load_environment('two_room'))
+
+
+def test_a_constant_schedule_is_the_constant_mix_bit_for_bit(two_room_world):
+    from harmonic_nav.headless import run_episode
+    from mixing_policy.agent import ScheduleAgent
+    w = two_room_world
+    start = w.env.starts[3]
+    for k in (0.0, 0.3, 1.0):
+        fixed = evaluate(w, k, [start], record=True)[0]
+        sched = run_episode(w.sim(), ScheduleAgent(w.controller(), (k,), hold=5), start, record=True)
+        assert (sched.outcome, sched.time_to_goal, sched.trajectory) == (fixed.outcome, fixed.time_to_goal,
+                                                                          fixed.trajectory)
+
+
+def test_a_schedule_holds_each_entry_for_its_steps_and_the_last_after(two_room_world):
+    from mixing_policy.agent import ScheduleAgent
+    agent = ScheduleAgent(two_room_world.controller(), (0.0, 1.0, 0.5), hold=3)
+    agent.begin_trial(None, None)
+    pos, vel = np.array(two_room_world.env.starts[0]), np.zeros(2)
+    used = [agent.act(pos, vel)[1] for _ in range(12)]
+    assert used == [0.0] * 3 + [1.0] * 3 + [0.5] * 6
+    agent.begin_trial(None, None)
+    assert agent.act(pos, vel)[1] == 0.0
+    for ks, hold in (((), 1), ((0.2, 1.2), 1), ((float('nan'),), 1), ((0.2,), 0)):
+        with pytest.raises(ValueError):
+            ScheduleAgent(two_room_world.controller(), ks, hold=hold)
+
+
+def test_best_schedule_is_a_replayable_witness_never_slower_than_the_best_constant(two_room_world):
+    """The search keeps its incumbent, so it ends at or below the best constant; its schedule, replayed,
+    takes exactly the time it reports; one seed gives one result."""
+    from harmonic_nav.headless import run_episode
+    from harmonic_nav.headroom import best_schedule
+    from mixing_policy.agent import ScheduleAgent
+    w = two_room_world
+    start = (16.0, 2.0)                                   # a short trial: 60 rollouts in about a second
+    k0, t0 = 0.2, evaluate(w, 0.2, [start])[0].time_to_goal
+    res = best_schedule(w, start, k0, t0, hold=5, iters=2, seed=3)
+    assert set(res) == {'time', 'k', 'hold_s', 'rollouts'} and res['rollouts'] == 1 + 2 * 59
+    assert res['time'] <= t0 and res['hold_s'] == pytest.approx(0.5)
+    assert all(0.0 <= k <= 1.0 for k in res['k'])
+    assert len(res['k']) == math.ceil(round(res['time'] / w.sim_params.dt) / 5)
+    replay = run_episode(w.sim(), ScheduleAgent(w.controller(), tuple(res['k']), hold=5), start)
+    assert replay.outcome == 'goal' and replay.time_to_goal == res['time']
+    assert best_schedule(w, start, k0, t0, hold=5, iters=2, seed=3) == res
+
+
+def test_headroom_schedules_json_and_its_bad_input(bad_input):
+    res = hnav('headroom', '--env', 'two_room', '--starts', '16,2;24,11', '--schedules', '--schedule-iters', '1',
+               '--json')
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(res.stdout)
+    for s in doc['stars']:
+        b = s['best_schedule']
+        assert set(b) >= {'time', 'k', 'hold_s', 'rollouts'}
+        assert b['time'] <= s['best_constant']['time'] and b['rollouts'] == 60
+    assert doc['mean']['best_schedule']['time'] == pytest.approx(
+        np.mean([s['best_schedule']['time'] for s in doc['stars']]))
+    assert doc['mean']['failures']['best_schedule'] == 0
+    table = hnav('headroom', '--env', 'two_room', '--starts', '16,2', '--schedules', '--schedule-iters', '1')
+    assert table.returncode == 0 and '| best k schedule found |' in table.stdout, table.stderr
+    for args, needle in ((['--schedule-iters', '5'], '--schedule-iters needs --schedules'),
+                         (['--schedules', '--schedule-iters', '0'], 'must lie in [1, 1000], got 0'),
+                         (['--schedules', '--schedule-iters', '1001'], 'must lie in [1, 1000], got 1001')):
+        with bad_input.case(f'hnav headroom {" ".join(args)}'):
+            res = hnav('headroom', '--env', 'two_room', *args)
+            lines = res.stderr.strip().splitlines()
+            assert res.returncode == 2 and len(lines) == 1 and needle in lines[0], res.stderr
+            assert res.stdout == ''

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -81,15 +82,33 @@ def arrival_summary(mean: float | None, reached: int, total: int, timeouts: int,
 
 def cmd_headroom(args) -> int:
     """Per star: a physical lower bound, both pure controllers, the best constant k, the learned policy."""
-    from .headroom import headroom, markdown
-    world = world_of(environment(args))
+    from .headroom import SCHEDULE_ITERS, headroom, markdown
+    if args.schedule_iters is not None and not args.schedules:
+        die('--schedule-iters needs --schedules')
+    iters = SCHEDULE_ITERS if args.schedule_iters is None else args.schedule_iters
+    if not 1 <= iters <= 1000:
+        die(f'--schedule-iters must lie in [1, 1000], got {iters}')
+    env = environment(args)
+    world = world_of(env)
     starts = stars(args, world)
     if args.run and not Path(args.run).is_dir():
         die(f'run directory {args.run} does not exist')
+    schedules = bar = None
+    if args.schedules:
+        from tqdm import tqdm
+
+        from .envs import learner_config
+        bar = tqdm(total=iters * len(starts), desc='schedule search', unit='iter', file=sys.stderr,
+                   dynamic_ncols=True, disable=None)
+        schedules = {'hold': learner_config(env).decision_steps, 'iters': iters, 'seed': args.seed,
+                     'on_iter': bar.update}
     try:
-        doc = headroom(world, starts, Path(args.run) if args.run else None)
+        doc = headroom(world, starts, Path(args.run) if args.run else None, schedules=schedules)
     except ValueError as exc:
         die(str(exc))
+    finally:
+        if bar is not None:
+            bar.close()
     print(json.dumps(doc) if args.json else markdown(doc))
     return 0
 

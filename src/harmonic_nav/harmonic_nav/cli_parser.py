@@ -130,6 +130,11 @@ def _headroom(sub) -> None:
     p = sub.add_parser('headroom', help='per star: lower bound, both pure controllers, best constant k, learned')
     _env_args(p)
     p.add_argument('--run', help='a run directory (runs/<name>) whose last evaluation fills the learned column')
+    p.add_argument('--schedules', action='store_true',
+                   help='also search the fastest k schedule in time from every star (best_schedule; about '
+                        'a thousand trials per star)')
+    p.add_argument('--schedule-iters', type=int, default=None, metavar='N',
+                   help='iterations of that search, 1 to 1000 (default 25, of 60 trials each)')
     p.set_defaults(func=cmd_headroom)
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from mixing_policy.learner_config import LearnerConfig
 
 NODES = ('harmonic_field', 'robot_sim', 'mixing_policy')
 
@@ -196,3 +197,16 @@ def parse_starts(text: str) -> list[tuple[float, float]]:
     if not items:
         raise EnvError(f'--starts must be X,Y;X,Y..., got {text!r}')
     return [parse_xy(s, 'start') for s in items]
+
+
+#: The primitive learner acts every control step (the paper's baseline), unless told otherwise.
+PRIMITIVE_DEFAULTS = {'decision_steps': 1}
+
+
+def learner_config(env: Environment, learner: str = 'harmonic') -> LearnerConfig:
+    """The learner hyperparameters of ``env`` (node parameters ``learner.*``, defaults from LearnerConfig)."""
+    pp = env.params['mixing_policy']
+    fields = LearnerConfig.__dataclass_fields__
+    defaults = PRIMITIVE_DEFAULTS if learner == 'primitive' else {}
+    return LearnerConfig(**{name: pp.get(f'learner.{name}', defaults.get(name, f.default))
+                            for name, f in fields.items()})

@@ -24,7 +24,7 @@ from mixing_policy.driver import write_json
 from mixing_policy.learner import LearnerConfig
 from mixing_policy.session import SessionConfig, atomic_save
 
-from .envs import EnvError, Environment, yaml_value
+from .envs import EnvError, Environment, learner_config, yaml_value
 from .headless import World, build_session, build_world, run_session
 
 RESULTS_FORMAT = 1
@@ -37,17 +37,6 @@ class RunDirError(EnvError):
 #: Headless runs write their checkpoint at most this often (and after the last trial).
 CHECKPOINT_EVERY_S = 2.0
 
-#: The primitive learner acts every control step (the paper's baseline), unless told otherwise.
-PRIMITIVE_DEFAULTS = {'decision_steps': 1}
-
-
-def learner_config(env: Environment, learner: str = 'harmonic') -> LearnerConfig:
-    """The learner hyperparameters of ``env`` (node parameters ``learner.*``, defaults from LearnerConfig)."""
-    pp = env.params['mixing_policy']
-    fields = LearnerConfig.__dataclass_fields__
-    defaults = PRIMITIVE_DEFAULTS if learner == 'primitive' else {}
-    return LearnerConfig(**{name: pp.get(f'learner.{name}', defaults.get(name, f.default))
-                            for name, f in fields.items()})
 
 
 def free_start_cells(world: World) -> int:

@@ -54,6 +54,38 @@ class FixedMixAgent:
         pass
 
 
+@dataclass
+class ScheduleAgent:
+    """Follows a k schedule in time: ``ks[i]`` for control steps ``i * hold`` to ``(i + 1) * hold - 1`` of
+    a trial, the last entry after the list ends. From a fixed start, any state-feedback k(s) that decides
+    every ``hold`` steps produces such a schedule, so the best schedule from a start is as fast as any
+    k(s) with that decision interval can get there."""
+
+    controller: MixedController
+    ks: tuple[float, ...]
+    hold: int = 1
+
+    def __post_init__(self):
+        self.ks = tuple(float(k) for k in self.ks)
+        if not self.ks or any(not (0.0 <= k <= 1.0) for k in self.ks):
+            raise ValueError(f'every k of a schedule must lie in [0, 1], got {self.ks!r}')
+        if self.hold < 1:
+            raise ValueError(f'hold must be at least 1 step, got {self.hold!r}')
+        self._step = 0
+
+    def begin_trial(self, pos: np.ndarray, vel: np.ndarray) -> None:
+        self._step = 0
+
+    def act(self, pos: np.ndarray, vel: np.ndarray) -> tuple[np.ndarray, float]:
+        k = self.ks[min(self._step // self.hold, len(self.ks) - 1)]
+        self._step += 1
+        acc, info = self.controller.command(pos, vel, k)
+        return acc, float(info.k_used)
+
+    def end_trial(self, outcome: str, pos: np.ndarray, vel: np.ndarray) -> None:
+        pass
+
+
 class FixedSchedule(Schedule):
     """One trial of a :class:`FixedMixAgent` from every start, at rest: the schedule of eval mode.
 
