@@ -183,10 +183,12 @@ def test_best_schedule_is_a_replayable_witness_never_slower_than_the_best_consta
     assert best_schedule(w, start, k0, t0, hold=5, iters=2, seed=3) == res
 
 
-def test_headroom_schedules_json_and_its_bad_input(bad_input):
+def test_headroom_schedules_json_and_its_bad_input(tmp_path, bad_input):
+    png = tmp_path / 'schedules.png'
     res = hnav('headroom', '--env', 'two_room', '--starts', '16,2;24,11', '--schedules', '--schedule-iters', '1',
-               '--json')
+               '--json', '--plot', str(png))
     assert res.returncode == 0, res.stderr
+    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     doc = json.loads(res.stdout)
     for s in doc['stars']:
         b = s['best_schedule']
@@ -199,7 +201,10 @@ def test_headroom_schedules_json_and_its_bad_input(bad_input):
     assert table.returncode == 0 and '| best k schedule found |' in table.stdout, table.stderr
     for args, needle in ((['--schedule-iters', '5'], '--schedule-iters needs --schedules'),
                          (['--schedules', '--schedule-iters', '0'], 'must lie in [1, 1000], got 0'),
-                         (['--schedules', '--schedule-iters', '1001'], 'must lie in [1, 1000], got 1001')):
+                         (['--schedules', '--schedule-iters', '1001'], 'must lie in [1, 1000], got 1001'),
+                         (['--plot', str(tmp_path / 'a.png')], '--plot needs --schedules'),
+                         (['--schedules', '--plot', str(tmp_path / 'a.svg')], 'does not end in .png'),
+                         (['--schedules', '--plot', str(tmp_path / 'no' / 'a.png')], 'does not exist')):
         with bad_input.case(f'hnav headroom {" ".join(args)}'):
             res = hnav('headroom', '--env', 'two_room', *args)
             lines = res.stderr.strip().splitlines()

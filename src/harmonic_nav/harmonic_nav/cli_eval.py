@@ -85,6 +85,12 @@ def cmd_headroom(args) -> int:
     from .headroom import SCHEDULE_ITERS, headroom, markdown
     if args.schedule_iters is not None and not args.schedules:
         die('--schedule-iters needs --schedules')
+    if args.plot is not None and not args.schedules:
+        die('--plot needs --schedules')
+    if args.plot is not None and not args.plot.endswith('.png'):
+        die(f'--plot writes a PNG: {args.plot} does not end in .png')
+    if args.plot is not None and not Path(args.plot).resolve().parent.is_dir():
+        die(f'--plot: the directory of {args.plot} does not exist')
     iters = SCHEDULE_ITERS if args.schedule_iters is None else args.schedule_iters
     if not 1 <= iters <= 1000:
         die(f'--schedule-iters must lie in [1, 1000], got {iters}')
@@ -110,6 +116,12 @@ def cmd_headroom(args) -> int:
         if bar is not None:
             bar.close()
     print(json.dumps(doc) if args.json else markdown(doc))
+    if args.plot is not None:
+        from .figures import schedule_figure
+        try:
+            schedule_figure(world, doc, Path(args.plot))
+        except OSError as exc:
+            die(f'cannot write {args.plot}: {exc.strerror}')
     return 0
 
 

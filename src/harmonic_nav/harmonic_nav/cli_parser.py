@@ -135,6 +135,7 @@ def _headroom(sub) -> None:
                         'a thousand trials per star)')
     p.add_argument('--schedule-iters', type=int, default=None, metavar='N',
                    help='iterations of that search, 1 to 1000 (default 25, of 60 trials each)')
+    p.add_argument('--plot', metavar='FILE.png', help='with --schedules: draw the best schedules on the map')
     p.set_defaults(func=cmd_headroom)
 
 

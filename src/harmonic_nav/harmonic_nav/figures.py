@@ -269,3 +269,64 @@ def expected_size(kind: str) -> tuple[int, int]:
     w, h = FIGSIZE[kind]
     return int(round(w * DPI)), int(round(h * DPI))
 
+
+
+def schedule_figure(world, doc: dict, path: Path) -> Path:
+    """``hnav headroom --schedules --plot FILE``: from every star, pure Dirichlet's trajectory (thin, its
+    colour) and the best k schedule's, one dot per step coloured by the k it used (the Dirichlet colour at
+    0, the Neumann colour at 1), on the map."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import LinearSegmentedColormap, Normalize
+    from mixing_policy.agent import ScheduleAgent
+
+    omap = world.omap
+    rows, cols = omap.shape
+    geo = MapGeometry(rows, cols, float(omap.resolution), tuple(map(float, omap.origin)))
+    cmap = LinearSegmentedColormap.from_list('k', [np.array(TYPE_COLORS['dirichlet']) / 255,
+                                                   np.array(TYPE_COLORS['neumann']) / 255])
+    hold = max(int(round(doc['stars'][0]['best_schedule']['hold_s'] / world.sim_params.dt)), 1) \
+        if doc['stars'] else 1
+    sim, ctrl = world.sim(), world.controller()
+
+    def replay(ks):
+        agent = ScheduleAgent(ctrl, tuple(ks), hold)
+        sim.reset(np.asarray(start, float), np.zeros(2))
+        agent.begin_trial(sim.pos, sim.vel)
+        pts, used = [tuple(sim.pos)], []
+        while True:
+            acc, k = agent.act(sim.pos, sim.vel)
+            used.append(k)
+            r = sim.step(acc)
+            pts.append((float(r.pos[0]), float(r.pos[1])))
+            if r.event is not None:
+                return geo.to_px(pts[:-1]), np.array(used)
+
+    w, h = FIGSIZE['trajectories']
+    fig, ax = plt.subplots(figsize=(w * 0.75, h * 0.75))
+    map_axes(ax, omap, geo)
+    for s in doc['stars']:
+        start = s['start']
+        if s['dirichlet'] is not None:
+            px, _ = replay([0.0])
+            ax.plot(px[:, 0], px[:, 1], '-', color=np.array(TYPE_COLORS['dirichlet']) / 255, lw=0.8, alpha=0.6,
+                    zorder=5)
+        b = s['best_schedule']
+        if b['k'] is not None:
+            px, used = replay(b['k'])
+            ax.scatter(px[:, 0], px[:, 1], c=used, cmap=cmap, vmin=0.0, vmax=1.0, s=6, zorder=6)
+    from matplotlib.patches import Circle
+    g = geo.to_px([world.fields.goal_xy])[0]
+    ax.add_patch(Circle(tuple(g), world.sim_params.goal_radius / geo.resolution, color='#ffc800', alpha=0.8,
+                        zorder=3))
+    st = geo.to_px([s['start'] for s in doc['stars']])
+    ax.plot(st[:, 0], st[:, 1], '*', color='black', markersize=11, zorder=7)
+    fig.colorbar(ScalarMappable(Normalize(0, 1), cmap), ax=ax, label='k of the best schedule (0 = Dirichlet, '
+                 '1 = Neumann)', fraction=0.03)
+    m = doc['mean']
+    ax.set_title(f'{doc["env"]}: best k schedule found per star (dots, one per 0.1 s step), mean '
+                 f'{m["best_schedule"]["time"]:.2f} s; pure Dirichlet (line) {m["dirichlet"]:.2f} s', fontsize=10)
+    fig.tight_layout()
+    return _save(fig, Path(path))
