@@ -10,8 +10,8 @@ before the first goal cell centre).
 
 ``best_schedule`` (on request: it costs about a thousand trials per star) is the fastest k schedule in
 time found by a cross-entropy search from each star. A k(s) learner deciding every ``decision_steps``
-steps drives a schedule of that kind from a start at rest, so this is how fast any such learner can get
-there at least; it is a search result, not a bound: the best schedule may be faster still.
+steps drives a schedule of that kind from a start at rest, so no such learner beats the best schedule
+from that star. It is a search result, not a bound: the best schedule may be faster than the one found.
 """
 from __future__ import annotations
 
@@ -51,7 +51,8 @@ def best_schedule(world: World, start, incumbent: float, time: float, *, hold: i
         and keeps it in every population, so the result is never slower than the best constant.
     hold : control steps per entry of the schedule (the learner's ``decision_steps``).
     iters : iterations of :data:`SCHEDULE_POPULATION` schedules each.
-    seed : seeds the draws (one seed, one result).
+    seed : seeds the draws, an int or a sequence of ints as ``numpy.random.default_rng`` takes them (one
+        seed, one result).
 
     Returns ``{"time", "k", "hold_s", "rollouts"}``: ``k`` lists the entries the trial used (the last
     one holds after), and replaying it with :class:`~mixing_policy.agent.ScheduleAgent` gives ``time``.
@@ -149,7 +150,7 @@ def headroom(world: World, starts, run_dir: Path | None = None, *, schedules: di
                       'learned': learned[i] if learned is not None else None,
                       'failed': {str(k): t[i] is None for k, t in per_k.items() if t[i] is None}})
         if schedules is not None:
-            sch = dict(schedules)
+            sch = schedules
             stars[-1]['best_schedule'] = (
                 best_schedule(world, s, best[0], best[1], hold=sch['hold'], iters=sch['iters'],
                               seed=[sch['seed'], i], on_iter=sch.get('on_iter')) if best else
