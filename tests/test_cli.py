@@ -276,3 +276,27 @@ def test_experiment_subprocesses_get_the_goal_of_a_shipped_environment_too():
     assert out[:2] == ['--env', 'two_room'] and '--goal=-1.5,2.0' in out
     ns = argparse.Namespace(env=None, map='m.yaml', goal='1,2', starts=None, params_file=[], param=[])
     assert env_cli_args(ns)[:3] == ['--map', 'm.yaml', '--goal=1,2']
+
+
+@pytest.mark.parametrize('after', [0.0, 0.3, 0.8])
+def test_ctrl_c_while_hnav_starts_is_one_line(after):
+    """SIGINT once the command's modules load (numpy mapped in: hnav's own imports have begun), then
+    ``after`` seconds later (torch and the world still loading): one line on stderr, no traceback, and
+    the exit of an interrupted program (130, or death by SIGINT, which a shell shows as 130 too)."""
+    import os
+    import signal
+    import sys
+    import time
+    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', 'headroom', '--env', 'two_room'],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    maps = Path(f'/proc/{proc.pid}/maps')
+    while time.monotonic() < deadline and proc.poll() is None and 'numpy' not in maps.read_text():
+        time.sleep(0.005)
+    time.sleep(after)
+    assert proc.poll() is None, 'hnav ended before the interrupt'
+    os.kill(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode in (130, -signal.SIGINT), (proc.returncode, err)
+    assert 'Traceback' not in err and err.strip().splitlines()[-1] == 'hnav: error: interrupted', err
+    assert out == ''

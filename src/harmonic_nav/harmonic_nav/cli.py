@@ -19,18 +19,31 @@ from __future__ import annotations
 import os
 import sys
 
-from .cli_common import K, die
-from .cli_parser import COORDINATE_OPTIONS, build_parser, join_negative_values  # noqa: F401  (re-exported)
+try:
+    from .cli_common import K, die
+    from .cli_parser import COORDINATE_OPTIONS, build_parser, join_negative_values  # noqa: F401  (re-exported)
+except KeyboardInterrupt:          # Ctrl-C while the modules load (numpy, scipy): one line, no traceback
+    print('hnav: error: interrupted', file=sys.stderr)
+    raise SystemExit(130) from None
 
 
 def main(argv=None) -> int:
+    """Run one ``hnav`` command; Ctrl-C at any point (torch still loading included) is one line, exit 130."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        die('interrupted', code=130)
+
+
+def _main(argv) -> int:
     # DDS stays on this machine unless the user says otherwise (the graph tools and replay make their own
     # contexts; runner.start_graph gives its graph the same default)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     args = build_parser().parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     # torch (180 MB) only where something learns: not the graph tools (they start fast), not the field
-    # check, not a headless evaluation of a constant k
-    no_torch = args.command in ('topic', 'goal', 'node', 'param', 'params', 'figures', 'replay', 'field') or \
+    # check, not a headless evaluation of a constant k, not the headroom report
+    no_torch = args.command in ('topic', 'goal', 'node', 'param', 'params', 'figures', 'replay', 'field',
+                                'headroom') or \
         (args.command == 'eval' and args.headless)
     if not no_torch:
         import torch
@@ -66,8 +79,6 @@ def main(argv=None) -> int:
         if not is_ros_import_error(exc):
             raise
         die(no_ros_message(f'hnav {args.command}'))
-    except KeyboardInterrupt:
-        die('interrupted', code=130)
     return 0
 
 
