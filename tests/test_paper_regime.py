@@ -188,7 +188,11 @@ def test_headroom_schedules_json_and_its_bad_input(tmp_path, bad_input):
     res = hnav('headroom', '--env', 'two_room', '--starts', '16,2;24,11', '--schedules', '--schedule-iters', '1',
                '--json', '--plot', str(png))
     assert res.returncode == 0, res.stderr
-    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    head = png.read_bytes()[:24]
+    assert head[:8] == b'\x89PNG\r\n\x1a\n'
+    from harmonic_nav.figures import expected_size
+    w, h = expected_size('trajectories')
+    assert (int.from_bytes(head[16:20], 'big'), int.from_bytes(head[20:24], 'big')) == (w * 3 // 4, h * 3 // 4)
     doc = json.loads(res.stdout)
     for s in doc['stars']:
         b = s['best_schedule']
