@@ -287,8 +287,11 @@ def test_ctrl_c_while_hnav_starts_is_one_line(after):
     import signal
     import sys
     import time
+    # SIGINT as a terminal leaves it: a suite started in the background of a shell ignores it, and so
+    # would the child (Python then installs no KeyboardInterrupt handler)
     proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', 'headroom', '--env', 'two_room'],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 60
     maps = Path(f'/proc/{proc.pid}/maps')
     while time.monotonic() < deadline and proc.poll() is None and 'numpy' not in maps.read_text():
