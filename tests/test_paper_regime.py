@@ -132,6 +132,19 @@ def test_cruise_parameters_file_reproduces_the_capped_setup():
         hnav('eval', '--env', 'two_room', '--headless', '--json').stdout)['mean_time_to_goal']
 
 
+def test_long_decisions_parameters_file_sets_the_learner_it_names(tmp_path):
+    """config/learner/long_decisions.yaml: 2 s decisions and lambda 1 reach the learner (run.json records
+    the hyperparameters the run used); the rest stays at the defaults."""
+    from mixing_policy.learner_config import LearnerConfig
+    out = tmp_path / 'run'
+    res = hnav('run', '--env', 'two_room', '--headless', '--trials', '1', '--no-figures', '--rerun', 'off',
+               '--quiet', '--out', str(out), '--params-file', 'config/learner/long_decisions.yaml')
+    assert res.returncode == 0, res.stderr
+    used = json.loads((out / 'run.json').read_text())['hyperparameters']
+    expected = dict(LearnerConfig().as_dict(), decision_steps=20, lam=1.0)
+    assert {k: used[k] for k in expected} == expected
+
+
 # ------------------------------------------------------------------ the best k schedule (headroom --schedules)
 @pytest.fixture(scope='module')
 def two_room_world():
