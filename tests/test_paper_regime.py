@@ -161,6 +161,7 @@ def test_a_constant_schedule_is_the_constant_mix_bit_for_bit(two_room_world):
         sched = run_episode(w.sim(), ScheduleAgent(w.controller(), (k,), hold=5), start, record=True)
         assert (sched.outcome, sched.time_to_goal, sched.trajectory) == (fixed.outcome, fixed.time_to_goal,
                                                                           fixed.trajectory)
+        assert sched.ks == fixed.ks and len(sched.ks) == sched.steps == len(sched.trajectory) - 1
 
 
 def test_a_schedule_holds_each_entry_for_its_steps_and_the_last_after(two_room_world):

@@ -282,6 +282,7 @@ def schedule_figure(world, doc: dict, path: Path) -> Path:
     from matplotlib.colors import LinearSegmentedColormap, Normalize
     from mixing_policy.agent import ScheduleAgent
 
+    from .headless import run_episode
     omap = world.omap
     rows, cols = omap.shape
     geo = MapGeometry(rows, cols, float(omap.resolution), tuple(map(float, omap.origin)))
@@ -291,18 +292,9 @@ def schedule_figure(world, doc: dict, path: Path) -> Path:
         if doc['stars'] else 1
     sim, ctrl = world.sim(), world.controller()
 
-    def replay(ks):
-        agent = ScheduleAgent(ctrl, tuple(ks), hold)
-        sim.reset(np.asarray(start, float), np.zeros(2))
-        agent.begin_trial(sim.pos, sim.vel)
-        pts, used = [tuple(sim.pos)], []
-        while True:
-            acc, k = agent.act(sim.pos, sim.vel)
-            used.append(k)
-            r = sim.step(acc)
-            pts.append((float(r.pos[0]), float(r.pos[1])))
-            if r.event is not None:
-                return geo.to_px(pts[:-1]), np.array(used)
+    def replay(start, ks):
+        r = run_episode(sim, ScheduleAgent(ctrl, tuple(ks), hold), start, record=True)
+        return geo.to_px(r.trajectory[:-1]), np.array(r.ks)     # the position each k was chosen at
 
     w, h = FIGSIZE['trajectories']
     fig, ax = plt.subplots(figsize=(w * 0.75, h * 0.75))
@@ -310,19 +302,15 @@ def schedule_figure(world, doc: dict, path: Path) -> Path:
     for s in doc['stars']:
         start = s['start']
         if s['dirichlet'] is not None:
-            px, _ = replay([0.0])
+            px, _ = replay(start, [0.0])
             ax.plot(px[:, 0], px[:, 1], '-', color=np.array(TYPE_COLORS['dirichlet']) / 255, lw=0.8, alpha=0.6,
-                    zorder=5)
+                    zorder=3.2)
         b = s['best_schedule']
         if b['k'] is not None:
-            px, used = replay(b['k'])
-            ax.scatter(px[:, 0], px[:, 1], c=used, cmap=cmap, vmin=0.0, vmax=1.0, s=6, zorder=6)
-    from matplotlib.patches import Circle
-    g = geo.to_px([world.fields.goal_xy])[0]
-    ax.add_patch(Circle(tuple(g), world.sim_params.goal_radius / geo.resolution, color='#ffc800', alpha=0.8,
-                        zorder=3))
-    st = geo.to_px([s['start'] for s in doc['stars']])
-    ax.plot(st[:, 0], st[:, 1], '*', color='black', markersize=11, zorder=7)
+            px, used = replay(start, b['k'])
+            ax.scatter(px[:, 0], px[:, 1], c=used, cmap=cmap, vmin=0.0, vmax=1.0, s=6, zorder=3.5)   # under the stars
+    _goal_and_stars(ax, {'goal': world.fields.goal_xy}, {'stars': [s['start'] for s in doc['stars']]}, geo,
+                    world.sim_params.goal_radius, numbers=False)
     fig.colorbar(ScalarMappable(Normalize(0, 1), cmap), ax=ax, label='k of the best schedule (0 = Dirichlet, '
                  '1 = Neumann)', fraction=0.03)
     m = doc['mean']

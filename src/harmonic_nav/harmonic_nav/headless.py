@@ -95,6 +95,8 @@ class EpisodeResult:
     time_to_goal: float | None
     steps: int
     trajectory: list[tuple[float, float]] = field(default_factory=list, repr=False)
+    ks: list[float] = field(default_factory=list, repr=False)
+    """With ``record``: the k the agent used at each step (one fewer than the trajectory's points)."""
 
     def as_dict(self) -> dict:
         return {'start': [self.start[0], self.start[1]], 'outcome': self.outcome,
@@ -102,19 +104,22 @@ class EpisodeResult:
 
 
 def run_episode(sim: PointMassSim, agent, start, vel=(0.0, 0.0), *, record: bool = False) -> EpisodeResult:
-    """One trial: reset, act/step until a terminal event."""
+    """One trial: reset, act/step until a terminal event (``record``: the positions and the k of every step)."""
     sim.reset(np.asarray(start, float), np.asarray(vel, float))
     agent.begin_trial(sim.pos, sim.vel)
     traj = [tuple(sim.pos)] if record else []
+    ks = []
     while True:
-        acc, _ = agent.act(sim.pos, sim.vel)
+        acc, k = agent.act(sim.pos, sim.vel)
         result = sim.step(acc)
         if record:
             traj.append((float(result.pos[0]), float(result.pos[1])))
+            ks.append(k)
         if result.event is not None:
             agent.end_trial(result.event, result.pos, result.vel)
             ttg = float(result.t) if result.event == 'goal' else None
-            return EpisodeResult((float(start[0]), float(start[1])), result.event, ttg, int(result.steps), traj)
+            return EpisodeResult((float(start[0]), float(start[1])), result.event, ttg, int(result.steps), traj,
+                                 ks)
 
 
 def evaluate(world: World, k: float, starts=None, *, record: bool = False) -> list[EpisodeResult]:
