@@ -150,11 +150,11 @@ def headroom(world: World, starts, run_dir: Path | None = None, *, schedules: di
                       'learned': learned[i] if learned is not None else None,
                       'failed': {str(k): t[i] is None for k, t in per_k.items() if t[i] is None}})
         if schedules is not None:
-            sch = schedules
+            hold = schedules['hold']
             stars[-1]['best_schedule'] = (
-                best_schedule(world, s, best[0], best[1], hold=sch['hold'], iters=sch['iters'],
-                              seed=[sch['seed'], i], on_iter=sch.get('on_iter')) if best else
-                {'time': None, 'k': None, 'hold_s': sch['hold'] * world.sim_params.dt, 'rollouts': 0})
+                best_schedule(world, s, best[0], best[1], hold=hold, iters=schedules['iters'],
+                              seed=[schedules['seed'], i], on_iter=schedules.get('on_iter')) if best else
+                {'time': None, 'k': None, 'hold_s': hold * world.sim_params.dt, 'rollouts': 0})
     # the best constant k on the star mean (one k for every star) besides the per-star best
     means = {k: _mean(t) for k, t in per_k.items()}
     ok_means = {k: m for k, m in means.items() if m is not None}
