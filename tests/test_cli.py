@@ -55,6 +55,7 @@ def test_field_json(tmp_path):
     assert out['cut_off_cells'] == 0
     assert out['descent_reaches_goal'] == {'dirichlet': 1.0, 'neumann': 1.0}
     assert set(out['solve_seconds']) >= {'dirichlet', 'neumann'}
+    assert out['solver'] == 'superlu'          # a small map: SuperLU, whatever is installed
     assert out['min_gradient_norm']['dirichlet'] > 0
 
 

@@ -15,8 +15,8 @@ from scipy import ndimage
 from harmonic_field.checks import descent_outcome
 from harmonic_field.fields import FieldError, compute_fields
 from harmonic_field.grid import inflate
-from harmonic_field.laplace import (grid_nested_dissection, solve_dirichlet, solve_neumann,
-                                    default_neumann_source)
+from harmonic_field.laplace import (_cvxopt_cholmod, default_neumann_source, grid_nested_dissection,
+                                    solve_dirichlet, solve_neumann)
 from harmonic_field.maps import load_map, obstacle_mask
 from harmonic_nav.warehouse import (FULL_RESOLUTION, FULL_SHAPE, GOAL_XY, ISLANDS_MIN,
                                     warehouse_grid, warehouse_map, write_warehouse)
@@ -125,6 +125,22 @@ def test_grid_nd_fields_equal_the_default_on_the_warehouse(small_fields, small_y
         assert descent_outcome(g, which)[g.free].all()
     with pytest.raises(FieldError, match='permc_spec'):
         compute_fields(f.omap, GOAL_XY, permc_spec='METIS')
+
+
+@pytest.mark.skipif(_cvxopt_cholmod() is None,
+                    reason='cvxopt (CHOLMOD) is not installed')
+def test_cholmod_fields_equal_superlus_on_the_warehouse(small_fields, small_yaml):
+    """CHOLMOD (what the full warehouse takes by default) against SuperLU (what this scaled one takes):
+    the same potentials to rounding, down to p ~ 1e-38, and descent from every free cell."""
+    f = small_fields
+    assert f.stats['dirichlet']['solver'] == 'superlu' and f.stats['solver'] == 'superlu'
+    g = compute_fields(load_map(small_yaml), GOAL_XY, robot_radius=ROBOT_RADIUS, solver='cholmod')
+    assert g.stats['dirichlet']['solver'] == g.stats['neumann']['solver'] == g.stats['solver'] == 'cholmod'
+    assert_array_equal(g.free, f.free)
+    assert_allclose(g.p_dirichlet, f.p_dirichlet, rtol=1e-11, atol=0)
+    assert_allclose(g.phi_neumann, f.phi_neumann, rtol=1e-9, atol=1e-300)
+    for which in ('dirichlet', 'neumann'):
+        assert descent_outcome(g, which)[g.free].all()
 
 
 # ----------------------------------------------------------------------------- GRID_ND solver

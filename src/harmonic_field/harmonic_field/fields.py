@@ -38,8 +38,8 @@ from scipy import ndimage
 from .checks import head_on_cells, trace_streamlines
 from .grid import (FOUR_CONNECTED, central_differences, connected_to, four_neighbours, geodesic_distance,
                    goal_region, inflate, shifted)
-from .laplace import (PERMC_SPECS, available_memory_bytes, default_neumann_source, grid_nested_dissection,
-                      solve_dirichlet, solve_memory_bytes, solve_neumann)
+from .laplace import (PERMC_SPECS, available_memory_bytes, default_neumann_source, direct_solver,
+                      grid_nested_dissection, solve_dirichlet, solve_memory_bytes, solve_neumann)
 from .maps import OccupancyMap, obstacle_mask
 
 __all__ = [
@@ -232,7 +232,7 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
                    robot_radius: float = 0.2, neumann_source=None,
                    method: str = 'direct', wall_slip: bool = True,
                    parallel: bool = True, permc_spec: str = 'MMD_AT_PLUS_A',
-                   stagnation_repair: bool = True) -> HarmonicFields:
+                   stagnation_repair: bool = True, solver: str = 'auto') -> HarmonicFields:
     """Solve both harmonic fields for a goal on a map.
 
     Parameters
@@ -254,8 +254,9 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         Passed to :func:`descent_directions` (default True: directions never
         point into a blocked 4-neighbour).
     parallel : bool
-        Solve the two fields in two threads when more than one CPU is available
-        (SuperLU releases the GIL). The results are identical either way.
+        Solve the two fields in two threads when more than one CPU is available and both
+        factorisations fit in memory (SuperLU releases the GIL; CHOLMOD, which holds it, always
+        solves them one after the other). The results are identical either way.
     permc_spec : str
         ``method='direct'`` only: the symmetric ordering (see
         :func:`harmonic_field.laplace.solve_dirichlet`; ``'GRID_ND'`` is the
@@ -263,6 +264,10 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
     stagnation_repair : bool
         Give the Neumann directions a way round the front stagnation points of
         free-standing obstacles (:func:`repair_stagnation`; default True).
+    solver : {'auto', 'superlu', 'cholmod'}
+        ``method='direct'`` only: the factorisation
+        (:func:`harmonic_field.laplace.direct_solver`; ``'auto'``: CHOLMOD for large maps when cvxopt
+        is installed, SuperLU otherwise).
 
     Returns
     -------
@@ -292,6 +297,11 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
     gx, gy, goal_radius, robot_radius = check_goal(omap, goal_xy, goal_radius, robot_radius)
     if permc_spec not in PERMC_SPECS:
         raise FieldError(f'permc_spec must be one of {PERMC_SPECS}, got {permc_spec!r}')
+    if method == 'direct':
+        try:
+            direct_solver(solver, 0, permc_spec)
+        except ValueError as exc:
+            raise FieldError(str(exc)) from None
     gx, gy, free, goal, source, cut_off, dead_ends, pockets, dist = goal_domain(
         omap, (gx, gy), goal_radius, robot_radius, neumann_source)
 
@@ -313,6 +323,8 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         # warehouse solves in 16 s in parallel, 19 s one after the other) and doubles the peak (2.9 GB)
         parallel = parallel and 2 * need <= min(avail, PARALLEL_SOLVE_BYTES)
         stats['memory']['parallel'] = bool(parallel)
+        # CHOLMOD (cvxopt) holds the GIL: a second thread would only wait
+        stats['solver'] = direct_solver(solver, n_free, permc_spec)
 
     order = None
     if method == 'direct' and permc_spec == 'GRID_ND':
@@ -322,7 +334,8 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
 
     def timed(kind, solve, *masks):
         start = time.perf_counter()
-        out = solve(*masks, method=method, stats=stats[kind], permc_spec=permc_spec, order=order)
+        out = solve(*masks, method=method, stats=stats[kind], permc_spec=permc_spec, order=order,
+                    solver=solver)
         seconds[kind] = time.perf_counter() - start
         return out
 

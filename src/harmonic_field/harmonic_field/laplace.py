@@ -41,6 +41,15 @@ Free cells not 4-connected to the goal (islands) are not solved for in the Diric
 problem: their exact value is 0 (no path to a cell held at 1), so they are set to 0
 and left out of the system.
 
+Large solves (estimated above ``LARGE_SOLVE_BYTES``, about 390,000 unknowns) factor with CHOLMOD's
+supernodal Cholesky ``P A P^T = L L^T`` through cvxopt when it is installed (``solver='auto'``, the
+default; :func:`direct_solver`): both fields of the Nav2 warehouse solve 1.7x faster than with SuperLU
+(benchmarks/large_maps.py), an open 2048 x 2048 floor 2.9x (benchmarks/scaling.py). The precision
+argument is the same (``L`` has non-positive off-diagonals under any symmetric ordering). Smaller solves
+keep SuperLU, so the fields of smaller maps stay the same to the bit; ``solver='superlu'`` or
+``'cholmod'`` chooses one at any size. cvxopt is GPL-3.0 licensed (this project is Apache-2.0): it is
+an optional dependency, and without it every solve takes SuperLU.
+
 The one limit left is the float64 exponent: values below ~1e-300 lose digits
 (subnormal) and below ~5e-324 become 0. They are *reported*, never hidden: pass a
 ``stats`` dict and read ``underflow_cells`` (free cells connected to the goal with
@@ -59,8 +68,10 @@ from .grid import FOUR_CONNECTED, geodesic_distance
 
 __all__ = [
     'PERMC_SPECS',
+    'SOLVERS',
     'UNDERFLOW_LEVEL',
     'default_neumann_source',
+    'direct_solver',
     'dirichlet_system',
     'grid_nested_dissection',
     'laplacian_residual',
@@ -135,22 +146,29 @@ def _assemble(unknown, diag, rhs_count):
 
     ``A`` has ``diag`` on the diagonal and -1 for each pair of 4-adjacent unknowns;
     ``b`` is ``rhs_count`` (neighbours held at value 1).
+
+    The CSC arrays are written directly: in row-major numbering the entries of column ``i`` lie in
+    rows below (r-1), left (c-1), ``i``, right (c+1), above (r+1), already in increasing order, so no
+    sort is needed (a COO -> CSC conversion took 0.7 s of 0.9 s on the Nav2 warehouse). The arrays
+    are those scipy's conversion gives, to the bit (tested).
     """
     rows, cols = unknown.shape
-    index = np.full(unknown.shape, -1, np.int64)
     n = int(unknown.sum())
-    index[unknown] = np.arange(n)
-    pairs_h = unknown[:, :-1] & unknown[:, 1:]
-    pairs_v = unknown[:-1, :] & unknown[1:, :]
-    a = np.concatenate([index[:, :-1][pairs_h], index[:-1, :][pairs_v]])
-    b = np.concatenate([index[:, 1:][pairs_h], index[1:, :][pairs_v]])
-    diag_idx = np.arange(n)
-    data = np.concatenate([diag[unknown].astype(np.float64), -np.ones(2 * a.size)])
-    ri = np.concatenate([diag_idx, a, b])
-    ci = np.concatenate([diag_idx, b, a])
-    matrix = sparse.csc_matrix((data, (ri, ci)), shape=(n, n))
+    index = np.full((rows + 2, cols + 2), -1, np.int64)
+    index[1:-1, 1:-1][unknown] = np.arange(n)
+    r, c = np.nonzero(unknown)                 # row-major: the order of the unknowns
+    entries = np.stack([index[r, c + 1], index[r + 1, c], np.arange(n),
+                        index[r + 1, c + 2], index[r + 2, c + 1]], axis=1)
+    present = entries >= 0
+    values = np.full((n, 5), -1.0)
+    values[:, 2] = diag[unknown]
+    idx = np.int32 if max(n, int(present.sum())) < np.iinfo(np.int32).max else np.int64
+    indptr = np.zeros(n + 1, idx)
+    np.cumsum(present.sum(axis=1), out=indptr[1:])
+    matrix = sparse.csc_matrix((values[present], entries[present].astype(idx), indptr), shape=(n, n))
+    matrix.has_sorted_indices = True
     rhs = rhs_count[unknown].astype(np.float64)
-    return matrix, rhs, index
+    return matrix, rhs, np.ascontiguousarray(index[1:-1, 1:-1])
 
 
 def dirichlet_system(free, goal):
@@ -208,12 +226,72 @@ def _restrict_order(order, free, unknown):
     return mapped[mapped >= 0]
 
 
-def _direct(matrix, rhs, permc_spec, stats, unknown, free, order):
+#: The factorisations ``solver`` accepts (direct method); see :func:`direct_solver`.
+SOLVERS = ('auto', 'superlu', 'cholmod')
+
+
+def _cvxopt_cholmod():
+    """cvxopt's CHOLMOD bindings ``(cholmod, matrix, spmatrix)``, or None where cvxopt is not installed."""
+    try:
+        from cvxopt import cholmod, matrix, spmatrix
+    except ImportError:
+        return None
+    return cholmod, matrix, spmatrix
+
+
+def direct_solver(solver: str, unknowns: int, permc_spec: str = 'MMD_AT_PLUS_A') -> str:
+    """The factorisation a direct solve of ``unknowns`` cells uses: ``'superlu'`` or ``'cholmod'``.
+
+    ``'auto'`` (the default of the solvers) takes CHOLMOD's supernodal Cholesky (through cvxopt) for a
+    large solve (estimated above :data:`LARGE_SOLVE_BYTES`, about 390,000 unknowns) with the default
+    ordering, when cvxopt is installed; SuperLU otherwise, so that maps below that size keep their
+    fields to the bit. ``'cholmod'`` without cvxopt raises ``ValueError``.
+    """
+    if solver not in SOLVERS:
+        raise ValueError(f'solver must be one of {SOLVERS}, got {solver!r}')
+    if solver == 'cholmod':
+        if permc_spec not in ('MMD_AT_PLUS_A', 'GRID_ND'):
+            raise ValueError(f"permc_spec {permc_spec!r} is a SuperLU ordering: solver='cholmod' orders "
+                             "with its own AMD (the default permc_spec) or takes 'GRID_ND'")
+        if _cvxopt_cholmod() is None:
+            raise ValueError("solver='cholmod' needs cvxopt (pip install cvxopt==1.3.3), which is not installed")
+        return 'cholmod'
+    if (solver == 'auto' and permc_spec == 'MMD_AT_PLUS_A'
+            and solve_memory_bytes(unknowns) > LARGE_SOLVE_BYTES and _cvxopt_cholmod() is not None):
+        return 'cholmod'
+    return 'superlu'
+
+
+def _cholmod_solve(matrix, rhs, perm, stats):
+    """``matrix x = rhs`` by CHOLMOD's Cholesky factorisation ``P A P^T = L L^T`` (``perm``: ``P``, or
+    None for CHOLMOD's AMD). The precision argument of the module holds: ``L`` of a symmetric
+    M-matrix has non-positive off-diagonals under any symmetric ordering, so both triangular solves
+    add non-negative terms only (tested against the closed form of a corridor, as SuperLU is)."""
+    cholmod, cmatrix, spmatrix = _cvxopt_cholmod()
+    start = time.perf_counter()
+    lower = sparse.tril(matrix, format='coo')
+    a = spmatrix(lower.data, lower.row.astype(np.int64), lower.col.astype(np.int64), matrix.shape)
+    del lower
+    factor = (cholmod.symbolic(a) if perm is None
+              else cholmod.symbolic(a, p=cmatrix(np.asarray(perm, np.int64))))
+    stats['analysis_seconds'] = time.perf_counter() - start
+    try:
+        cholmod.numeric(a, factor)
+    except ArithmeticError as exc:      # cannot happen for these systems: reported, never hidden
+        raise ValueError(f'CHOLMOD: the system is not positive definite ({exc})') from exc
+    del a
+    x = cmatrix(np.asarray(rhs, np.float64))
+    cholmod.solve(factor, x)
+    return np.asarray(x).ravel()
+
+
+def _direct(matrix, rhs, permc_spec, stats, unknown, free, order, solver='auto'):
     _check_permc(permc_spec)
     if order is not None and permc_spec != 'GRID_ND':
         raise ValueError("order is used with permc_spec='GRID_ND' only")
+    use = direct_solver(solver, matrix.shape[0], permc_spec)
     if matrix.shape[0] == 0:
-        stats.update(symmetric_pivots=True, factor_nnz=0, permc_spec=permc_spec)
+        stats.update(symmetric_pivots=True, factor_nnz=0, permc_spec=permc_spec, solver=use)
         return np.zeros(0)
     perm = None
     if permc_spec == 'GRID_ND':
@@ -223,6 +301,13 @@ def _direct(matrix, rhs, permc_spec, stats, unknown, free, order):
         else:
             perm = _restrict_order(order, free, unknown)
         stats['ordering_seconds'] = time.perf_counter() - start
+    if use == 'cholmod':
+        # Cholesky pivots on the diagonal by construction; CHOLMOD's factor size is not exposed by cvxopt
+        stats.update(symmetric_pivots=True, factor_nnz=None, permc_spec=permc_spec, panel_size=None,
+                     solver='cholmod')
+        return _cholmod_solve(matrix, rhs, perm, stats)
+    stats['solver'] = 'superlu'
+    if perm is not None:
         inverse = np.empty_like(perm)
         inverse[perm] = np.arange(perm.size)
         coo = matrix.tocoo()
@@ -383,12 +468,12 @@ def _sor(matrix, rhs, unknown, x0, tol, maxiter, omega, residuals, stats):
 
 
 def _solve(kind, unknown, system, free, goal, *, fixed_one, method, tol, maxiter, omega,
-           residuals, stats, x0, permc_spec, order=None):
+           residuals, stats, x0, permc_spec, order=None, solver='auto'):
     matrix, rhs, index = system
     start = time.perf_counter()
     info = {'method': method, 'unknowns': int(matrix.shape[0])}
     if method == 'direct':
-        x = _direct(matrix, rhs, permc_spec, info, unknown, free, order)
+        x = _direct(matrix, rhs, permc_spec, info, unknown, free, order, solver)
         info.update(iterations=0, converged=True)
     else:
         if maxiter is None:
@@ -430,7 +515,7 @@ def _connected_to_any(free, seeds):
 
 def solve_dirichlet(free, goal, *, method: str = 'direct', tol: float = 1e-8, maxiter=None,
                     omega=None, residuals=None, stats=None, x0=None,
-                    permc_spec: str = 'MMD_AT_PLUS_A', order=None) -> np.ndarray:
+                    permc_spec: str = 'MMD_AT_PLUS_A', order=None, solver: str = 'auto') -> np.ndarray:
     """Harmonic potential ``p`` with p = 1 on the goal and p = 0 on obstacles and off the map.
 
     Parameters
@@ -455,8 +540,8 @@ def solve_dirichlet(free, goal, *, method: str = 'direct', tol: float = 1e-8, ma
     stats : dict, optional
         Filled with ``method, unknowns, seconds, iterations, converged, residual``
         (max-norm, :func:`laplacian_residual`), ``min_positive``, ``min_value``,
-        ``max_value``, ``underflow_cells`` and, for ``direct``,
-        ``symmetric_pivots`` and ``factor_nnz``; ``warning`` when something is off.
+        ``max_value``, ``underflow_cells`` and, for ``direct``, ``solver``,
+        ``symmetric_pivots`` and ``factor_nnz`` (None for CHOLMOD); ``warning`` when something is off.
     x0 : numpy.ndarray, optional
         SOR only: initial values on the grid (default 0).
     permc_spec : str
@@ -467,6 +552,10 @@ def solve_dirichlet(free, goal, *, method: str = 'direct', tol: float = 1e-8, ma
         ``GRID_ND`` only: ``grid_nested_dissection(free)`` computed beforehand, so
         that both fields of one map share it (restricted to each system's unknowns,
         an order stays a valid nested dissection). Default: computed here.
+    solver : {'auto', 'superlu', 'cholmod'}
+        Direct only: the factorisation (:func:`direct_solver`). ``'auto'``: CHOLMOD's supernodal
+        Cholesky for large solves when cvxopt is installed (the Nav2 warehouse: 1.7x faster than
+        SuperLU, benchmarks/large_maps.py), SuperLU's LU with diagonal pivots otherwise.
 
     Returns
     -------
@@ -491,6 +580,8 @@ def solve_dirichlet(free, goal, *, method: str = 'direct', tol: float = 1e-8, ma
     free = _bool_grid(free, 'free')
     goal = _bool_grid(goal, 'goal', free.shape)
     _check_method(method, tol, maxiter, omega)
+    if method == 'direct':
+        direct_solver(solver, 0, permc_spec)   # a bad solver fails before the system is built
     if not goal.any():
         raise ValueError('goal mask is empty')
     if (goal & ~free).any():
@@ -498,12 +589,12 @@ def solve_dirichlet(free, goal, *, method: str = 'direct', tol: float = 1e-8, ma
     unknown, system = dirichlet_system(free, goal)
     return _solve('dirichlet', unknown, system, free, goal, fixed_one=goal, method=method, tol=tol,
                   maxiter=maxiter, omega=omega, residuals=residuals, stats=stats, x0=x0,
-                  permc_spec=permc_spec, order=order)
+                  permc_spec=permc_spec, order=order, solver=solver)
 
 
 def solve_neumann(free, goal, source, *, method: str = 'direct', tol: float = 1e-8, maxiter=None,
                   omega=None, residuals=None, stats=None, x0=None,
-                  permc_spec: str = 'MMD_AT_PLUS_A', order=None) -> np.ndarray:
+                  permc_spec: str = 'MMD_AT_PLUS_A', order=None, solver: str = 'auto') -> np.ndarray:
     """Harmonic potential ``phi`` with zero normal derivative at obstacles.
 
     ``phi = 0`` on ``goal``, ``phi = 1`` on ``source``; on every other free cell the
@@ -516,7 +607,7 @@ def solve_neumann(free, goal, source, *, method: str = 'direct', tol: float = 1e
         ``goal`` and ``source`` are non-empty, disjoint subsets of ``free``.
         Every free cell must be 4-connected to a goal or source cell, otherwise
         the problem is singular there and ``ValueError`` is raised.
-    method, tol, maxiter, omega, residuals, stats, x0, permc_spec, order
+    method, tol, maxiter, omega, residuals, stats, x0, permc_spec, order, solver
         As in :func:`solve_dirichlet` (the SOR residual is of the Neumann system,
         diagonal = number of free neighbours).
 
@@ -539,6 +630,8 @@ def solve_neumann(free, goal, source, *, method: str = 'direct', tol: float = 1e
     goal = _bool_grid(goal, 'goal', free.shape)
     source = _bool_grid(source, 'source', free.shape)
     _check_method(method, tol, maxiter, omega)
+    if method == 'direct':
+        direct_solver(solver, 0, permc_spec)   # a bad solver fails before the system is built
     if not goal.any():
         raise ValueError('goal mask is empty')
     if not source.any():
@@ -556,7 +649,7 @@ def solve_neumann(free, goal, source, *, method: str = 'direct', tol: float = 1e
     unknown, system = neumann_system(free, goal, source)
     return _solve('neumann', unknown, system, free, goal, fixed_one=source, method=method, tol=tol,
                   maxiter=maxiter, omega=omega, residuals=residuals, stats=stats, x0=x0,
-                  permc_spec=permc_spec, order=order)
+                  permc_spec=permc_spec, order=order, solver=solver)
 
 
 #: Peak bytes of one direct solve per ``n log2 n`` unknowns (n = free cells): SuperLU's L and U with

@@ -12,8 +12,8 @@ try:
 except ImportError:  # running from a source checkout without colcon
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from harmonic_field.laplace import (UNDERFLOW_LEVEL, default_neumann_source, laplacian_residual,
-                                    solve_dirichlet, solve_neumann)
+from harmonic_field.laplace import (UNDERFLOW_LEVEL, _cvxopt_cholmod, default_neumann_source,
+                                    laplacian_residual, solve_dirichlet, solve_neumann)
 
 NEIGHBOURS = ((0, 1), (0, -1), (1, 0), (-1, 0))
 
@@ -329,11 +329,146 @@ def test_large_solves_use_the_small_panel_and_keep_the_solution(monkeypatch):
     free[30, 40] = True
     small_stats, large_stats = {}, {}
     p_default = solve_dirichlet(free, goal, stats=small_stats)
-    assert small_stats['panel_size'] is None
+    assert small_stats['panel_size'] is None and small_stats['solver'] == 'superlu'
     monkeypatch.setattr(laplace, 'LARGE_SOLVE_BYTES', 0)
-    p_panel = solve_dirichlet(free, goal, stats=large_stats)
+    p_panel = solve_dirichlet(free, goal, stats=large_stats, solver='superlu')
     assert large_stats['panel_size'] == laplace.LARGE_SOLVE_PANEL
     assert large_stats['symmetric_pivots'] is True
     reach = p_default > 0
     assert_allclose(p_panel[reach], p_default[reach], rtol=1e-12, atol=0)
     assert_array_equal(p_panel[~reach], p_default[~reach])
+
+
+# ----------------------------------------------------------------------------- assembly and CHOLMOD
+
+
+def _assemble_by_coo(unknown, diag, rhs_count):
+    """The reference assembly: pairs of 4-adjacent unknowns as COO triplets, converted by scipy."""
+    from scipy import sparse
+    n = int(unknown.sum())
+    index = np.full(unknown.shape, -1, np.int64)
+    index[unknown] = np.arange(n)
+    pairs_h = unknown[:, :-1] & unknown[:, 1:]
+    pairs_v = unknown[:-1, :] & unknown[1:, :]
+    a = np.concatenate([index[:, :-1][pairs_h], index[:-1, :][pairs_v]])
+    b = np.concatenate([index[:, 1:][pairs_h], index[1:, :][pairs_v]])
+    d = np.arange(n)
+    data = np.concatenate([diag[unknown].astype(np.float64), -np.ones(2 * a.size)])
+    matrix = sparse.csc_matrix((data, (np.concatenate([d, a, b]), np.concatenate([d, b, a]))), shape=(n, n))
+    return matrix, rhs_count[unknown].astype(np.float64), index
+
+
+@pytest.mark.parametrize('shape', [(1, 1), (1, 9), (9, 1), (2, 2), (31, 47), (120, 90)])
+@pytest.mark.parametrize('density', [0.3, 0.8, 1.0])
+def test_direct_csc_assembly_equals_scipys_conversion_to_the_bit(shape, density):
+    """_assemble writes the CSC arrays directly: the same indptr, indices (and dtype), data and rhs
+    as the COO -> CSC conversion it replaced, so SuperLU sees the same matrix (and small maps keep
+    their fields to the bit)."""
+    from harmonic_field import laplace
+    rng = np.random.default_rng([*shape, int(density * 10)])
+    unknown = rng.random(shape) < density
+    diag = rng.integers(1, 5, shape) * unknown
+    rhs = rng.integers(0, 3, shape)
+    ref, ref_rhs, ref_index = _assemble_by_coo(unknown, diag, rhs)
+    got, got_rhs, got_index = laplace._assemble(unknown, diag, rhs)
+    assert got.shape == ref.shape and got.has_sorted_indices
+    for name in ('indptr', 'indices', 'data'):
+        assert getattr(got, name).dtype == getattr(ref, name).dtype, name
+        assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=name)
+    assert_array_equal(got_rhs, ref_rhs)
+    assert_array_equal(got_index, ref_index)
+
+
+needs_cvxopt = pytest.mark.skipif(
+    _cvxopt_cholmod() is None, reason='cvxopt (CHOLMOD) is not installed: every solve takes SuperLU')
+
+
+@needs_cvxopt
+@pytest.mark.parametrize('permc_spec', ['MMD_AT_PLUS_A', 'GRID_ND'])
+@pytest.mark.parametrize('width, length', [(1, 400), (3, 300), (8, 720)])
+def test_cholmod_keeps_relative_accuracy_in_long_corridors(width, length, permc_spec):
+    """CHOLMOD's Cholesky (its own AMD ordering, or ours) keeps p relatively exact down to 1e-229."""
+    free = np.ones((width, length + 1), bool)
+    goal = np.zeros_like(free)
+    goal[:, 0] = True
+    stats = {}
+    p = solve_dirichlet(free, goal, stats=stats, permc_spec=permc_spec, solver='cholmod')
+    assert stats['solver'] == 'cholmod' and stats['symmetric_pivots'] is True
+    exact = corridor_exact(width, length)
+    assert exact.min() < 1e-96
+    rel = np.abs(p - exact) / exact
+    assert rel.max() < 1e-11, rel.max()
+    assert stats['underflow_cells'] == 0
+
+
+@needs_cvxopt
+def test_cholmod_reports_underflow_as_superlu_does():
+    free = np.ones((1, 700), bool)
+    goal = np.zeros_like(free)
+    goal[0, 0] = True
+    ref, got = {}, {}
+    p_ref = solve_dirichlet(free, goal, stats=ref, solver='superlu')
+    p = solve_dirichlet(free, goal, stats=got, solver='cholmod')
+    assert got['underflow_cells'] == ref['underflow_cells'] > 100
+    above = p_ref[0] >= 1e-290
+    assert_allclose(p[0][above], p_ref[0][above], rtol=1e-11)
+
+
+@needs_cvxopt
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_cholmod_equals_superlu_on_random_rooms(seed):
+    rng = np.random.default_rng(seed)
+    free = rng.random((50, 64)) > 0.25
+    goal = np.zeros_like(free)
+    goal[25, 30] = free[25, 30] = True
+    from scipy import ndimage
+    labels = ndimage.label(free)[0]
+    reach = labels == labels[25, 30]
+    source = default_neumann_source(reach, goal)
+    for spec in ('MMD_AT_PLUS_A', 'GRID_ND'):
+        assert_allclose(solve_dirichlet(free, goal, solver='cholmod', permc_spec=spec),
+                        solve_dirichlet(free, goal, solver='superlu'), rtol=1e-11, atol=0)
+        assert_allclose(solve_neumann(reach, goal, source, solver='cholmod', permc_spec=spec),
+                        solve_neumann(reach, goal, source, solver='superlu'), rtol=1e-9, atol=1e-300)
+
+
+def test_auto_solver_takes_cholmod_for_large_solves_only(monkeypatch):
+    """'auto': CHOLMOD above LARGE_SOLVE_BYTES with the default ordering when cvxopt is installed;
+    SuperLU below it, with another ordering, or without cvxopt."""
+    from harmonic_field import laplace
+    have = laplace._cvxopt_cholmod() is not None
+    big = 2_000_000
+    assert laplace.solve_memory_bytes(big) > laplace.LARGE_SOLVE_BYTES
+    assert laplace.direct_solver('auto', 1000) == 'superlu'
+    assert laplace.direct_solver('auto', big) == ('cholmod' if have else 'superlu')
+    assert laplace.direct_solver('auto', big, 'GRID_ND') == 'superlu'
+    assert laplace.direct_solver('superlu', big) == 'superlu'
+    monkeypatch.setattr(laplace, '_cvxopt_cholmod', lambda: None)
+    assert laplace.direct_solver('auto', big) == 'superlu'
+    free = np.ones((6, 9), bool)
+    goal = np.zeros_like(free)
+    goal[3, 0] = True
+    with pytest.raises(ValueError, match=r'needs cvxopt \(pip install cvxopt==1.3.3\)'):
+        solve_dirichlet(free, goal, solver='cholmod')
+    stats = {}
+    monkeypatch.setattr(laplace, 'LARGE_SOLVE_BYTES', 0)
+    solve_dirichlet(free, goal, stats=stats)          # large by the rule, no cvxopt: SuperLU
+    assert stats['solver'] == 'superlu' and stats['panel_size'] == laplace.LARGE_SOLVE_PANEL
+
+
+def test_solver_bad_input_is_refused_before_the_solve():
+    free = np.ones((6, 9), bool)
+    goal = np.zeros_like(free)
+    goal[3, 0] = True
+    source = np.zeros_like(free)
+    source[3, 8] = True
+    for call in (lambda **k: solve_dirichlet(free, goal, **k), lambda **k: solve_neumann(free, goal, source, **k)):
+        with pytest.raises(ValueError, match=r"solver must be one of \('auto', 'superlu', 'cholmod'\), got 'umfpack'"):
+            call(solver='umfpack')
+        with pytest.raises(ValueError, match="'COLAMD' is a SuperLU ordering"):
+            call(solver='cholmod', permc_spec='COLAMD')
+    from harmonic_field.fields import FieldError, compute_fields
+    from harmonic_field.maps import OccupancyMap
+    m = OccupancyMap(np.zeros((10, 20), np.int8), 0.1, (0.0, 0.0))
+    with pytest.raises(FieldError, match='solver must be one of'):
+        compute_fields(m, (1.0, 0.5), robot_radius=0.0, solver='pardiso')

@@ -135,6 +135,7 @@ def cmd_field(args) -> int:
            'free_cells': int(f.free.sum()), 'cut_off_cells': int(f.cut_off_cells),
            'dead_end_cells': int(f.dead_end_cells),
            'solve_seconds': {k: round(v, 6) for k, v in f.solve_seconds.items()},
+           'solver': f.stats.get('solver'),
            'min_gradient_norm': norms,
            'min_dirichlet_p': float(f.p_dirichlet[f.free & ~f.goal].min()),
            'descent_reaches_goal': {w: descent_reaches_goal(f, w) for w in ('dirichlet', 'neumann')}}
