@@ -5,7 +5,10 @@ Usage: scripts/with_env.sh python benchmarks/large_maps.py [--skip-cli]
 
 1. `hnav field --json` on config/maps/nav2/warehouse.yaml (1674 x 1006 at 3 cm, 1.3M free cells), wall
    time, streamline check included (target < 60 s), and `hnav eval --policy dirichlet --headless` there,
-   peak RSS of the process (target < 1.5 GB). Each runs in its own process.
+   peak RSS of the process (target < 1.5 GB). Each runs in its own process. Beside the CLI run (whose
+   factorisation is the default, CHOLMOD where cvxopt is installed), both fields of the same map and goal
+   with each factorisation, SuperLU and CHOLMOD, each in a child process of its own: their solve times
+   side by side (target: both fields < 5 s) and the largest difference between their potentials.
 2. The streamline check on the Nav2 depot (156k free cells): linked (the default, link_tol 0.05 cell)
    against exact (every streamline integrated to its end), time ratio and cells where they differ, and
    beside them the cells where the exact check changes when its Euler step is halved.
@@ -48,14 +51,53 @@ def child(cmd: list[str]) -> tuple[float, float, str]:
 
 
 def square_solve(n: int) -> None:
-    """Child mode: solve both fields of an open n x n room, one at a time; print the unknowns."""
+    """Child mode: solve both fields of an open n x n room, one at a time, with SuperLU (the solver
+    whose peak the memory model estimates; CHOLMOD needs less); print the unknowns."""
     from harmonic_field.fields import compute_fields
     from harmonic_field.maps import OccupancyMap
     data = np.zeros((n, n), np.int8)
     data[[0, -1], :] = data[:, [0, -1]] = 100
     f = compute_fields(OccupancyMap(data, 0.05, (0.0, 0.0)), (n * 0.025, n * 0.025), robot_radius=0.0,
-                       parallel=False, stagnation_repair=False)
+                       parallel=False, stagnation_repair=False, solver='superlu')
     print(json.dumps({'unknowns': f.stats['dirichlet']['unknowns'], 'nnz': f.stats['dirichlet']['factor_nnz']}))
+
+
+def solver_fields(solver: str, out_dir: str) -> None:
+    """Child mode: both fields of the warehouse with one factorisation (no stagnation repair: the
+    solves are what is compared); the potentials go to ``out_dir``, the seconds to stdout."""
+    from harmonic_field.fields import compute_fields
+    from harmonic_field.maps import load_map
+    gx, gy = (float(v) for v in GOAL.split(','))
+    f = compute_fields(load_map(WAREHOUSE), (gx, gy), stagnation_repair=False, solver=solver)
+    np.savez(Path(out_dir) / f'{solver}.npz', p=f.p_dirichlet, phi=f.phi_neumann, free=f.free)
+    print(json.dumps({'solver': f.stats['solver'], 'seconds': {k: round(v, 3) for k, v in f.solve_seconds.items()},
+                      'analysis_s': {k: f.stats[k].get('analysis_seconds') for k in ('dirichlet', 'neumann')}}))
+
+
+def compare_solvers() -> dict | None:
+    """SuperLU and CHOLMOD on the warehouse, each in its own process, one after the other."""
+    from harmonic_field.laplace import _cvxopt_cholmod
+    if _cvxopt_cholmod() is None:
+        print('cvxopt is not installed: CHOLMOD not measured (pip install cvxopt==1.3.3)', flush=True)
+        return None
+    res = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for solver in ('superlu', 'cholmod'):
+            _, _, text = child([sys.executable, __file__, '--child-solver', solver, tmp])
+            res[solver] = json.loads(text.strip().splitlines()[-1])
+        a, b = np.load(Path(tmp) / 'superlu.npz'), np.load(Path(tmp) / 'cholmod.npz')
+        free = a['free']
+        diff = {}
+        for key in ('p', 'phi'):
+            x, y = a[key][free], b[key][free]
+            pos = x > 0
+            diff[key] = float(np.max(np.abs(y[pos] - x[pos]) / x[pos]))
+    s, c = res['superlu']['seconds']['both_wall'], res['cholmod']['seconds']['both_wall']
+    out = {'superlu': res['superlu'], 'cholmod': res['cholmod'], 'superlu_over_cholmod': round(s / c, 2),
+           'max_rel_difference': diff}
+    print(f'both fields, warehouse, side by side: SuperLU {s:.1f} s, CHOLMOD {c:.1f} s ({s / c:.2f}x; target '
+          f'< 5 s); largest relative difference of p {diff["p"]:.1e}, of phi {diff["phi"]:.1e}', flush=True)
+    return out
 
 
 def main() -> int:
@@ -63,9 +105,13 @@ def main() -> int:
     parser.add_argument('--skip-cli', action='store_true', help='leave out part 1 (the warehouse CLI runs)')
     parser.add_argument('--square', type=int, default=1024, help='side of the measured open square (cells)')
     parser.add_argument('--child-square', type=int, help=argparse.SUPPRESS)
+    parser.add_argument('--child-solver', nargs=2, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child_square:
         square_solve(args.child_square)
+        return 0
+    if args.child_solver:
+        solver_fields(*args.child_solver)
         return 0
     from harmonic_field.checks import streamline_outcome
     from harmonic_field.fields import compute_fields
@@ -76,11 +122,12 @@ def main() -> int:
     if not args.skip_cli:
         wall, _, text = child(hnav + ['field', '--map', str(WAREHOUSE), f'--goal={GOAL}', '--json'])
         doc = json.loads(text.strip().splitlines()[-1])
-        out['field'] = {'wall_s': round(wall, 1), 'free_cells': doc['free_cells'],
+        out['field'] = {'wall_s': round(wall, 1), 'free_cells': doc['free_cells'], 'solver': doc.get('solver'),
                         'solve_s': doc['solve_seconds'], 'descent': doc['descent_reaches_goal'],
                         'streamline': doc['streamline_reaches_goal'], 'stagnation_repair': doc['stagnation_repair']}
         print(f'hnav field --json, warehouse ({doc["free_cells"]:,} free cells): {wall:.1f} s wall (target < 60 s); '
               f'descent {doc["descent_reaches_goal"]}, streamline {doc["streamline_reaches_goal"]}', flush=True)
+        out['solvers'] = compare_solvers()
         with tempfile.TemporaryDirectory() as tmp:   # a fresh child, so its peak is its own
             script = Path(tmp) / 'peak.py'
             script.write_text('import resource, subprocess, sys\n'

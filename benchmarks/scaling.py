@@ -5,7 +5,7 @@ Usage::
 
     scripts/with_env.sh python benchmarks/scaling.py [--quick] [--sizes 128,256,512,1024,2048]
         [--sor-max 1024] [--sor-budget 150] [--no-warehouse] [--no-amg] [--warehouse-scale 1.0]
-        [--methods direct,grid_nd,sor,amg] [--out runs/scaling]
+        [--methods direct,cholmod,grid_nd,sor,amg] [--out runs/scaling]
 
 Maps: the two-room layout of :mod:`harmonic_field.layouts` (outer wall, a dividing wall with a
 doorway of rows/8 cells, goal in the right room; robot_radius 0) scaled to N x N for each
@@ -16,8 +16,10 @@ written as a Nav2 map under ``runs/scaling/`` and loaded back through the projec
 Methods, each of both fields (Dirichlet and Neumann, solved in two threads as compute_fields
 does):
 
-* ``direct``: ``compute_fields`` with the project default (SuperLU, MMD_AT_PLUS_A ordering,
-  diagonal pivots);
+* ``direct``: ``compute_fields`` with SuperLU (MMD_AT_PLUS_A ordering, diagonal pivots; the
+  project default below ~390,000 free cells, and at every size without cvxopt);
+* ``cholmod``: the same with CHOLMOD's supernodal Cholesky (cvxopt; the default above that size
+  when cvxopt is installed; skipped when it is not);
 * ``grid_nd``: the same with ``permc_spec='GRID_ND'`` (our nested dissection, then NATURAL);
 * ``sor``: ``compute_fields(method='sor')`` (red-black SOR, optimal omega, max-norm residual
   1e-8, cap 100 x max(rows, cols) iterations); run on ascending sizes while the predicted time
@@ -62,7 +64,7 @@ from harmonic_field.laplace import UNDERFLOW_LEVEL  # noqa: E402
 from harmonic_field.layouts import two_room_occupancy  # noqa: E402  (the layout benchmarks/solver.py times)
 from harmonic_field.maps import OccupancyMap, load_map  # noqa: E402
 
-METHODS = ('direct', 'grid_nd', 'sor', 'amg')
+METHODS = ('direct', 'cholmod', 'grid_nd', 'sor', 'amg')
 TWO_ROOM_RES = 0.05
 WAREHOUSE_ROBOT_RADIUS = 0.2
 
@@ -158,8 +160,8 @@ def run_child(spec):
     if method == 'amg':
         fields, ref = _amg_fields(omap, goal_xy, robot_radius, spec['ref'])
     else:
-        kwargs = {'direct': {}, 'grid_nd': {'permc_spec': 'GRID_ND'},
-                  'sor': {'method': 'sor'}}[method]
+        kwargs = {'direct': {'solver': 'superlu'}, 'cholmod': {'solver': 'cholmod'},
+                  'grid_nd': {'permc_spec': 'GRID_ND', 'solver': 'superlu'}, 'sor': {'method': 'sor'}}[method]
         fields = compute_fields(omap, goal_xy, robot_radius=robot_radius, **kwargs)
     total = time.perf_counter() - start
     sd, sn = fields.stats['dirichlet'], fields.stats['neumann']
@@ -174,8 +176,8 @@ def run_child(spec):
         zero_direction_cells_d=int(sd.get('zero_direction_cells', -1)),
         zero_direction_cells_n=int(sn.get('zero_direction_cells', -1)),
         **_descent(fields))
-    if method in ('direct', 'grid_nd'):
-        out.update(factor_nnz=int(sd['factor_nnz'] + sn['factor_nnz']),
+    if method in ('direct', 'cholmod', 'grid_nd'):
+        out.update(factor_nnz=None if method == 'cholmod' else int(sd['factor_nnz'] + sn['factor_nnz']),
                    symmetric_pivots=bool(sd['symmetric_pivots'] and sn['symmetric_pivots']))
         if method == 'grid_nd':
             out['ordering_s'] = float(sd.get('ordering_seconds', 0.0) + sn.get('ordering_seconds', 0.0))
@@ -281,12 +283,17 @@ def main(argv=None):
             methods.remove('amg')
     if args.no_amg and 'amg' in methods:
         methods.remove('amg')
+    if 'cholmod' in methods:
+        from harmonic_field.laplace import _cvxopt_cholmod
+        if _cvxopt_cholmod() is None:
+            print('# cvxopt is not installed: the cholmod column is skipped', file=sys.stderr)
+            methods.remove('cholmod')
     args.out.mkdir(parents=True, exist_ok=True)
 
     print(f'# harmonic_field scaling benchmark  python {platform.python_version()}  numpy '
           f'{np.__version__}  cpus {os.cpu_count()}  {platform.machine()}')
     print('# both fields per run; solve s = wall time of both solves (two threads for direct, '
-          'grid_nd and sor; amg sequential); total s = compute_fields')
+          'grid_nd and sor where both fit in memory; cholmod and amg sequential); total s = compute_fields')
     header = (f'{"map":>9} {"N":>5} {"method":>8} {"free":>9} {"solve s":>8} {"total s":>8} '
               f'{"desc D":>8} {"desc N":>8} {"undfl":>6} {"min p":>9} {"RSS MB":>8}')
     print(header, flush=True)
@@ -306,7 +313,7 @@ def main(argv=None):
                               f'{args.sor_budget:.0f} s', flush=True)
                         sor_max = n - 1
                         continue
-            if method in ('grid_nd', 'sor', 'amg') and not Path(ref).is_file() and 'direct' in methods:
+            if method in ('cholmod', 'grid_nd', 'sor', 'amg') and not Path(ref).is_file() and 'direct' in methods:
                 continue                       # the direct run failed: nothing to compare against
             r = spawn(spec, args.timeout)
             results.append(r)
@@ -345,7 +352,7 @@ def main(argv=None):
                   f'{", ".join(str(r["size"]) for r in ok)}; between consecutive sizes '
                   f'{", ".join(f"{v:.2f}" for v in local[method])}')
     ok = [r for r in results + warehouse if 'error' not in r]
-    exact = [r for r in ok if r['method'] in ('direct', 'grid_nd')]
+    exact = [r for r in ok if r['method'] in ('direct', 'cholmod', 'grid_nd')]
     direct_1024 = [r for r in ok if r['method'] == 'direct' and r['size'] == 1024]
     all_descent = bool(exact) and all(r['descent_d'] == 1.0 and r['descent_n'] == 1.0 for r in exact)
 

@@ -144,8 +144,12 @@ def _warehouse_fields(lm):
     f = lm['field']
     sv = f['solve_s']
     parts = ', '.join(f'{k} {sv[k]:.1f} s' for k in ('dirichlet', 'neumann', 'stagnation_repair') if k in sv)
-    return (f'**{sv["both_wall"]:.1f} s** for both ({parts}; {f["free_cells"]:,} free cells)',
-            sv['both_wall'] < TARGETS['warehouse_both_fields_s'])
+    text = f'**{sv["both_wall"]:.1f} s** for both with {f.get("solver") or "superlu"} ({parts}; {f["free_cells"]:,} free cells)'
+    side = lm.get('solvers')
+    if side:
+        text += (f'; side by side without the repair: SuperLU {side["superlu"]["seconds"]["both_wall"]:.1f} s, '
+                 f'CHOLMOD {side["cholmod"]["seconds"]["both_wall"]:.1f} s ({side["superlu_over_cholmod"]}x)')
+    return text, sv['both_wall'] < TARGETS['warehouse_both_fields_s']
 
 
 def _large_maps(lm):
@@ -195,8 +199,11 @@ def _loop(executor):
 
 def _recorder(lp):
     rc = lp['recorder']
+    extra = (f'; {rc["steps_per_run"]:,} steps a run, the recorder process {rc["recorder_cpu_us_per_step"]:.0f} us CPU '
+             'per step' if 'recorder_cpu_us_per_step' in rc else '')
     return (f'best {rc["ratio"]:.2f}, median of pairs **{rc["median_ratio"]:.2f}** '
-            f'({", ".join(f"{r:.2f}" for r in rc["pairwise_ratios"])})', rc['median_ratio'] >= TARGETS['recorder_ratio'])
+            f'({", ".join(f"{r:.2f}" for r in rc["pairwise_ratios"])}){extra}',
+            rc['median_ratio'] >= TARGETS['recorder_ratio'])
 
 
 def _policy_step(ps):
