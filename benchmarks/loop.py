@@ -7,8 +7,13 @@ Usage: scripts/with_env.sh python benchmarks/loop.py [--env two_room] [--seconds
    nav_msgs/Odometry -> geometry_msgs/AccelStamped (each answer triggers the next odometry);
 2. ours: the harmonic_nav graph (field, sim, policy nodes in one executor) drives the pure Dirichlet
    controller from every star start (5 times over) in lockstep; rate = sim steps / wall time.
-3. recorder: ours again (EventsExecutor) with the rerun recorder node recording to an .rrd file; the
-   ratio with/without is the cost of watching (issue 5: at most 10%, i.e. ratio >= 0.90).
+3. recorder: ours again (EventsExecutor), with and without the rerun recorder node recording to an
+   .rrd file, back to back, in alternating order from repeat to repeat; the ratio with/without is the
+   cost of watching (issue 5: at most 10%, i.e. ratio >= 0.90). These runs are ``--recorder-starts``
+   rounds of the stars long (default 25, about 11,000 steps, 3-4 s): at 5 rounds (0.7 s) the recorder's
+   start-up (the map and fields it logs when they arrive) and the machine's noise decided the ratio.
+   The recorder process's CPU time per step while the loop runs (its start-up left out) is printed
+   beside it.
 Both with rclpy's SingleThreadedExecutor and with its EventsExecutor (the runner's default), measured
 alternately (``--repeat`` times, best of each) so that machine noise hits all of them.
 The last line is a JSON summary.
@@ -94,8 +99,17 @@ def ping_pong_rate(seconds: float, domain_id: int, executor: str) -> float:
         rclpy.try_shutdown(context=ctx)
 
 
+def process_cpu(pid: int) -> float:
+    """User + system CPU seconds of a running process so far (/proc/<pid>/stat)."""
+    with open(f'/proc/{pid}/stat') as fh:
+        fields = fh.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
 def graph_rate(env_name: str, domain_id: int, executor: str, repeat_starts: int = 5,
-               record_dir: str | None = None) -> tuple[float, int]:
+               record_dir: str | None = None) -> tuple[float, int, float | None]:
+    """(sim steps per second, sim steps, CPU seconds of the recorder process from the moment the graph
+    is up, its start-up done, until it has logged every trial; None without a recorder)."""
     from diagnostic_msgs.msg import DiagnosticStatus
     from hnav_ros import qos
     from harmonic_nav.envs import load_environment
@@ -111,16 +125,21 @@ def graph_rate(env_name: str, domain_id: int, executor: str, repeat_starts: int 
         DiagnosticStatus, qos.EPISODE_EVENT,
         lambda m: first_reset.append(time.perf_counter()) if m.message == 'reset' and not first_reset else None,
         qos.EVENTS)
+    proc = graph.recorder_proc
+    cpu0 = process_cpu(proc.pid) if proc is not None else None
+    cpu = None
     try:
         if not graph.spin_until(lambda: graph.collector.done, 120.0):
             raise RuntimeError('the graph did not finish')
         t1 = time.perf_counter()
         if recorder is not None and not graph.wait_recorder():
             raise RuntimeError('the recorder did not log every trial')
+        if cpu0 is not None:
+            cpu = process_cpu(proc.pid) - cpu0
         steps = sum(r['steps'] for r in graph.collector.trials)
     finally:
         graph.shutdown()
-    return steps / (t1 - first_reset[0]), steps
+    return steps / (t1 - first_reset[0]), steps, cpu
 
 
 def main() -> None:
@@ -128,48 +147,62 @@ def main() -> None:
     parser.add_argument('--env', default='two_room')
     parser.add_argument('--seconds', type=float, default=4.0, help='ping-pong measuring time per repeat')
     parser.add_argument('--repeat', type=int, default=3)
+    parser.add_argument('--recorder-starts', type=int, default=25,
+                        help='rounds of the stars in each run of the recorder pair (>= 1)')
     args = parser.parse_args()
+    if args.recorder_starts < 1 or args.repeat < 1:
+        parser.error('--repeat and --recorder-starts must be >= 1')
     best: dict[str, dict[str, float]] = {e: {'ping_pong': 0.0, 'loop': 0.0} for e in EXECUTORS}
     steps = 0
     domain = 60
-    recorded = 0.0
-    pairwise: list[float] = []          # recorder run / the events run just before it, per repeat
+    recorded = without = 0.0
+    pairwise: list[float] = []          # recorder run / the run without it beside it, per repeat
+    recorder_cpu: list[float] = []      # CPU seconds of the recorder process per step, per repeat
+    rec_steps = 0
     tmp = tempfile.mkdtemp(prefix='hnav-loop-')
     for i in range(args.repeat):
         for name in EXECUTORS:
             domain += 1
             pp = ping_pong_rate(args.seconds, domain, name)
             domain += 1
-            rate, steps = graph_rate(args.env, domain, name)
+            rate, steps, _ = graph_rate(args.env, domain, name)
             best[name]['ping_pong'] = max(best[name]['ping_pong'], pp)
-            if name == 'events':
-                last_events = rate
             best[name]['loop'] = max(best[name]['loop'], rate)
             print(f'repeat {i} {name:>6}: ping-pong {pp:7.0f} round trips/s, harmonic_nav lockstep {rate:7.0f} '
                   f'steps/s ({steps} steps), ratio {rate / pp:.2f}', file=sys.stderr)
-        domain += 1
-        rate, _ = graph_rate(args.env, domain, 'events', record_dir=tmp)
-        recorded = max(recorded, rate)
-        pairwise.append(rate / last_events)
-        print(f'repeat {i}  events: harmonic_nav lockstep with the rerun recorder {rate:7.0f} steps/s', file=sys.stderr)
+        pair = {}
+        for with_recorder in ((False, True) if i % 2 == 0 else (True, False)):
+            domain += 1
+            pair[with_recorder], rec_steps, cpu = graph_rate(args.env, domain, 'events',
+                                                             repeat_starts=args.recorder_starts,
+                                                             record_dir=tmp if with_recorder else None)
+            if with_recorder:
+                recorder_cpu.append(cpu / rec_steps)
+        recorded, without = max(recorded, pair[True]), max(without, pair[False])
+        pairwise.append(pair[True] / pair[False])
+        print(f'repeat {i}  events, {rec_steps} steps: without the recorder {pair[False]:7.0f} steps/s, with the rerun '
+              f'recorder {pair[True]:7.0f} steps/s (ratio {pairwise[-1]:.2f}; recorder CPU '
+              f'{recorder_cpu[-1] * 1e6:.0f} us per step)', file=sys.stderr)
     ceiling = max(b['ping_pong'] for b in best.values())
     ours = max(b['loop'] for b in best.values())
     for name, b in best.items():
         print(f'{name:>6} executor: ping-pong {b["ping_pong"]:6.0f}/s, lockstep loop {b["loop"]:6.0f}/s, '
               f'ratio {b["loop"] / b["ping_pong"]:.2f}')
     print(f'fastest loop vs fastest ping-pong: {ours:.0f} / {ceiling:.0f} = {ours / ceiling:.2f} (target >= 0.60)')
-    events = best['events']['loop']
     med = float(np.median(pairwise))
-    print(f'with the rerun recorder: best {recorded:.0f} / {events:.0f} = {recorded / events:.2f} of the rate without; '
-          f'per repeat {", ".join(f"{r:.2f}" for r in pairwise)}, median {med:.2f} (target >= 0.90)')
+    print(f'with the rerun recorder ({rec_steps} steps a run): best {recorded:.0f} / {without:.0f} = '
+          f'{recorded / without:.2f} of the rate without; per repeat {", ".join(f"{r:.2f}" for r in pairwise)}, '
+          f'median {med:.2f} (target >= 0.90); the recorder process {np.median(recorder_cpu) * 1e6:.0f} us CPU '
+          'per step (median)')
     shutil.rmtree(tmp, ignore_errors=True)
     print(json.dumps({'benchmark': 'loop', 'env': args.env, 'ratio': round(ours / ceiling, 3),
                       'ping_pong_hz': round(ceiling, 1), 'lockstep_hz': round(ours, 1),
                       'per_executor': {n: {'ping_pong_hz': round(b['ping_pong'], 1), 'lockstep_hz': round(b['loop'], 1),
                                            'ratio': round(b['loop'] / b['ping_pong'], 3)} for n, b in best.items()},
-                      'recorder': {'lockstep_hz': round(recorded, 1), 'ratio': round(recorded / events, 3),
+                      'recorder': {'lockstep_hz': round(recorded, 1), 'ratio': round(recorded / without, 3),
                                    'pairwise_ratios': [round(r, 3) for r in pairwise], 'median_ratio': round(med, 3),
-                                   'target_ratio': 0.9},
+                                   'target_ratio': 0.9, 'without_hz': round(without, 1), 'steps_per_run': rec_steps,
+                                   'recorder_cpu_us_per_step': round(float(np.median(recorder_cpu)) * 1e6, 1)},
                       'steps_per_run': steps, 'repeats': args.repeat, 'target_ratio': 0.6,
                       'machine': f'{os.cpu_count()} cores'}))
 

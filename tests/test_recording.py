@@ -474,3 +474,43 @@ def test_reports_that_overtake_their_rows_wait_for_them(tmp_path, domain_id):
     e = read_rrd(tmp_path / 'order.rrd')
     assert rows(e, '/world/robot', 'Points2D:positions') == 32
     assert [len(t['px']) for t in load_trials([tmp_path / 'order.rrd'])] == [26, 8]   # every row + the end point
+
+
+def _record_trials(path: Path, batched: bool) -> None:
+    """Two trials on a small map, each step by step (Recorder.step) or at once (Recorder.steps)."""
+    rec = Recorder.open('rrd', path, recording_id='same')
+    rec.set_map(np.zeros((20, 30), np.int8), 0.1, (-1.0, -0.5))
+    rng = np.random.default_rng(4)
+    for n, outcome in ((37, 'goal'), (61, 'crash')):
+        t = np.arange(n) * 0.05
+        xy = rng.random((n, 2)) * [2.9, 1.9] + [-1.0, -0.5]
+        k = rng.random(n)
+        k[::7] = np.nan                      # steps with no mixing coefficient
+        if batched:
+            rec.steps(t, xy, k)
+        else:
+            for i in range(n):
+                rec.step(float(t[i]), float(xy[i, 0]), float(xy[i, 1]), float(k[i]))
+        rec.trial_end('learn', outcome, xy[-1] + 0.01, time_to_goal=float(t[-1]), learn_trials=1, t=float(t[-1]))
+    rec.close()
+
+
+def test_a_trial_logged_at_once_records_what_its_steps_record(tmp_path):
+    """Recorder.steps (the recorder node logs each finished trial so) gives the same trials, positions,
+    k and per-step rows as one Recorder.step per row, in fewer sends."""
+    _record_trials(tmp_path / 'steps.rrd', batched=False)
+    _record_trials(tmp_path / 'batch.rrd', batched=True)
+    a, b = load_trials([tmp_path / 'steps.rrd']), load_trials([tmp_path / 'batch.rrd'])
+    assert len(a) == len(b) == 2
+    for ta, tb in zip(a, b):
+        assert (ta['type'], ta['outcome'], ta['time_to_goal']) == (tb['type'], tb['outcome'], tb['time_to_goal'])
+        assert np.array_equal(ta['px'], tb['px'])
+        assert np.array_equal(ta['k'], tb['k'], equal_nan=True)
+    ea, eb = read_rrd(tmp_path / 'steps.rrd'), read_rrd(tmp_path / 'batch.rrd')
+    assert rows(ea, '/world/robot', 'Points2D:positions') == rows(eb, '/world/robot', 'Points2D:positions') == 98
+    assert rows(ea, '/policy/k', 'Scalars:scalars') == rows(eb, '/policy/k', 'Scalars:scalars') == 98 - 6 - 9
+    assert len(eb['/world/robot']) < len(ea['/world/robot'])      # one send per trial, not one per 25 steps
+    rec = Recorder.open('rrd', tmp_path / 'bad.rrd')
+    with pytest.raises(ValueError, match='3 times, 2 positions and 3 k'):
+        rec.steps([0.0, 0.1, 0.2], [[0, 0], [1, 1]], [0.5, 0.5, 0.5])
+    rec.close()

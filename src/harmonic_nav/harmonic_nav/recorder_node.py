@@ -10,9 +10,11 @@ The runner starts it in its own process (``python -m harmonic_nav.recorder_node`
 and ``path``): in the graph's process its callbacks would cost the lockstep loop a third of its rate
 (benchmarks/loop.py). Tests build it in-process around a :class:`~harmonic_nav.recording.Recorder`.
 It reports ``hnav_recorder/status`` (trials and steps recorded) on /diagnostics every second and
-after each trial.
+after each trial (at most one per ``STATUS_MIN_INTERVAL``, 0.1 s: the last one follows within it).
 """
 from __future__ import annotations
+
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -30,6 +32,9 @@ from .recorder_params import PARAMS
 from .recording import Recorder, RecordingError
 
 
+
+#: seconds between two statuses at the least while trials are logged (the runner waits for the last)
+STATUS_MIN_INTERVAL = 0.1
 
 #: the latched grids the field node publishes for one goal; logged together once all are in
 GRIDS = ('dir_dirichlet', 'dir_neumann', 'pot_dirichlet', 'pot_neumann', 'clearance')
@@ -79,11 +84,28 @@ class RecorderNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS, qos.EVENTS)
         self.recorded = 0                  # trials logged
         self.steps_recorded = 0
-        self.status_timer = self.create_timer(1.0, self.publish_status)
+        self.status_due = False            # a trial was logged since the last status
+        self.status_at = 0.0               # monotonic time of the last status
+        self.status_timer = self.create_timer(STATUS_MIN_INTERVAL, self.status_tick)
         self.publish_status()
+
+    def status_tick(self) -> None:
+        """The status once a second, and within STATUS_MIN_INTERVAL of a logged trial."""
+        if self.status_due or time.monotonic() - self.status_at >= 1.0:
+            self.publish_status()
+
+    def trial_logged(self) -> None:
+        """After a trial: the status now, unless one went out less than STATUS_MIN_INTERVAL ago (then the
+        timer sends it): a status per trial cost the recorder a fifth of its CPU (benchmarks/loop.py)."""
+        if time.monotonic() - self.status_at >= STATUS_MIN_INTERVAL:
+            self.publish_status()
+        else:
+            self.status_due = True
 
     def publish_status(self) -> None:
         """'hnav_recorder/status' on /diagnostics: trials and steps recorded (the runner waits for them)."""
+        self.status_due = False
+        self.status_at = time.monotonic()
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         values = {'trials': self.recorded, 'steps': self.steps_recorded, 'lost_steps': self.lost_steps,
@@ -209,11 +231,12 @@ class RecorderNode(Node):
             del self.results[self.next_index]
             self.traces.pop(self.next_index, None)
             self.next_index += 1
-            self.publish_status()
+            self.trial_logged()
 
     def log_trial(self, rows: list, report: TrialReport) -> None:
-        for r in rows:
-            self.rec.step(float(r[1]), float(r[2]), float(r[3]), float(r[6]))
+        if rows:                           # the whole trial at once: one flush, not one per 25 steps
+            a = np.asarray(rows)
+            self.rec.steps(a[:, 1], a[:, 2:4], a[:, 6])
         end, t = (report.end, report.end_time) if report.end is not None and report.end_time is not None \
             else (None, None)
         self.rec.trial_end(report.kind, report.outcome, end, time_to_goal=report.time_to_goal,

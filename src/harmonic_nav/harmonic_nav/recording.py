@@ -396,6 +396,24 @@ class Recorder:
         if len(self._t) - self._sent >= self.flush_every:
             self.flush()
 
+    def steps(self, t, xy, k) -> None:
+        """A run of control steps at once (a finished trial, as the recorder node gets it): sim times
+        ``t`` (s), positions ``xy`` ((n, 2) m) and the ``k`` of each (NaN: none). The same rows as
+        :meth:`step` for each, sent in one flush instead of one every ``flush_every`` steps."""
+        t = np.asarray(t, np.float64)
+        xy = np.asarray(xy, np.float64).reshape(-1, 2)
+        k = np.asarray(k, np.float64)
+        if not (t.shape[0] == xy.shape[0] == k.shape[0]):
+            raise ValueError(f'steps: {t.shape[0]} times, {xy.shape[0]} positions and {k.shape[0]} k')
+        if t.shape[0] == 0:
+            return
+        self._t.extend(t.tolist())
+        self._xy.extend(map(tuple, xy.tolist()))
+        self._k.extend(k.tolist())
+        self.k = float(k[-1])
+        self.step_count += t.shape[0]
+        self.flush()
+
     def flush(self) -> None:
         """Send the buffered steps: robot position and k as columns, the trail so far."""
         import rerun as rr
