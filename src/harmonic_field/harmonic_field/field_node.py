@@ -208,6 +208,8 @@ class FieldNode(ManagedNode):
         else:
             fields = compute_fields(self.omap, goal_xy, goal_radius=self.p['goal_radius'],
                                     robot_radius=self.p['robot_radius'], method=self.p['solver'])
+            if fields.stats.get('solver') == 'cholmod':     # a large map, cvxopt installed
+                how = ' (CHOLMOD)'
         self.fields = fields
         if fields.cut_off_cells:
             self.get_logger().warning(f'{fields.cut_off_cells} free cells are not connected to the goal; '
