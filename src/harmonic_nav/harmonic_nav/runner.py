@@ -189,23 +189,39 @@ class Graph:
             self._lc_clients[key] = self.collector.create_client(srv_type, f'/{name}/{srv}')
         return self._lc_clients[key]
 
-    def _call(self, name: str, srv: str, request, timeout: float, attempt_s: float = 5.0):
-        """Call a lifecycle service, re-sending after ``attempt_s`` until ``timeout``.
+    def _call(self, name: str, srv: str, request, timeout: float):
+        """Call a lifecycle service, and call again whenever a new server of it appears, until ``timeout``.
 
         A node process that was just restarted is seen twice for a while: the dead one's service stays
-        in the DDS graph until its lease runs out, and a request that went to it is never answered.
+        in the DDS graph until its lease runs out, and a request sent before the new one was discovered
+        went to the dead one only and is never answered. So the request goes out again when the number
+        of servers rises above the least seen since it was sent. A live node that is merely busy (its
+        configure solves both fields: 20 s on the Nav2 warehouse) gets no copies: re-sending every 5 s
+        made it refuse each copy with an error in its log ('Unable to start transition 1 from current
+        state inactive').
         """
         client = self._client(name, srv)
+        full = f'/{name}/{srv}'
         deadline = time.monotonic() + timeout
         while True:
             if not self.spin_until(client.service_is_ready, max(deadline - time.monotonic(), 0.0)):
                 raise RunnerError(f'{name}: no /{name}/{srv} service within {timeout:.0f} s')
+            least = [self.collector.count_services(full)]
             future = client.call_async(request)
-            if self.spin_until(future.done, min(attempt_s, max(deadline - time.monotonic(), 0.0))):
-                return future.result()
-            client.remove_pending_request(future)
-            if time.monotonic() >= deadline:
+
+            def answered_or_new_server():
+                if future.done():
+                    return True
+                n = self.collector.count_services(full)
+                least[0] = min(least[0], n)
+                return n > least[0]
+
+            if not self.spin_until(answered_or_new_server, max(deadline - time.monotonic(), 0.0)):
+                client.remove_pending_request(future)
                 raise RunnerError(f'{name}: /{name}/{srv} did not answer within {timeout:.0f} s')
+            if future.done():
+                return future.result()
+            client.remove_pending_request(future)        # a new server: send the request again
 
     def state(self, name: str, timeout: float = 10.0) -> str:
         """The lifecycle state of a node (``unconfigured``, ``inactive``, ``active``, ...)."""
