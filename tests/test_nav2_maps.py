@@ -124,6 +124,27 @@ def test_linked_streamlines_agree_with_exact_ones_within_the_euler_steps_own_err
         assert (linked != exact).sum() <= max((fine != exact).sum(), 2), which
 
 
+@pytest.mark.parametrize('link_tol', [0.05, 0.0])
+def test_streamlines_traced_in_chunks_equal_one_pass_to_the_bit(monkeypatch, link_tol):
+    """trace_streamlines takes its first steps in chunks of streamlines (each streamline's steps depend on
+    its own position only): outcome and end cell equal a single pass over all of them, on a real map with
+    free-standing obstacles, linked and exact, with chunks too small for the map and a first phase of a
+    few steps (so that streamlines cross from the chunked phase into the joint one)."""
+    from harmonic_field import checks
+    path, _, _, _, goals, radius = CASES['turtlebot3_world']
+    f = compute_fields(load_map(path), goals[0], robot_radius=radius, stagnation_repair=False)
+    for which in ('dirichlet', 'neumann'):
+        monkeypatch.setattr(checks, 'FIRST_STEPS', 0)              # one pass
+        ref = checks.trace_streamlines(f.directions(which), f.free, f.goal, link_tol=link_tol)
+        for first, chunk in ((5, 97), (24, 1000), (10_000, 3000)):
+            monkeypatch.setattr(checks, 'FIRST_STEPS', first)
+            monkeypatch.setattr(checks, 'CHUNK', chunk)
+            got = checks.trace_streamlines(f.directions(which), f.free, f.goal, link_tol=link_tol)
+            np.testing.assert_array_equal(got[0], ref[0])
+            np.testing.assert_array_equal(got[1], ref[1])
+        assert (ref[0][f.free] == 1).mean() > 0.99
+
+
 def test_a_goal_notch_is_part_of_the_goal():
     """A free cell whose free 4-neighbours are all goal cells holds phi_N = 0 exactly (no descent): it is
     absorbed into the goal (TurtleBot3 world, goal (-1.5, 0.5): one cell)."""

@@ -147,6 +147,11 @@ def streamline_outcome(fields: HarmonicFields, which: str, *, step: float = 0.5,
     return outcome
 
 
+#: trace_streamlines takes the first FIRST_STEPS steps of its streamlines in chunks of CHUNK
+FIRST_STEPS = 24
+CHUNK = 16384
+
+
 def trace_streamlines(dirs, free, goal, *, step: float = 0.5, max_steps=None,
                       link_tol: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """The streamlines of :func:`streamline_outcome` on raw grids: ``(outcome, end)``.
@@ -198,11 +203,11 @@ def trace_streamlines(dirs, free, goal, *, step: float = 0.5, max_steps=None,
         hit = (ex * ex + ey * ey <= tol2) & (state[k] == 0)
         return np.where(hit, j, -1)
 
-    def advance(ids, x, y):
-        """Every streamline of ``ids`` (at ``x, y``) to its end; returns those still travelling after
-        ``max_steps``. The intermediate-cell and second link tests run on the segments that cross two
-        grid lines only (the same operations on each of them as on all, so the same outcome)."""
-        for _ in range(int(max_steps)):
+    def advance(ids, x, y, steps):
+        """Every streamline of ``ids`` (at ``x, y``) up to ``steps`` steps; returns those still travelling.
+        The intermediate-cell and second link tests run on the segments that cross two grid lines only
+        (the same operations on each of them as on all, so the same outcome)."""
+        for _ in range(int(steps)):
             if ids.size == 0:
                 break
             # bilinear sample over the four centres around (x, y), the free ones only, weights renormalised
@@ -262,7 +267,17 @@ def trace_streamlines(dirs, free, goal, *, step: float = 0.5, max_steps=None,
             ids, x, y = ids[keep], nx[keep], ny[keep]
         return ids, x, y
 
-    ids, x, y = advance(ids, x, y)
+    # Each streamline's steps depend on its own position only, so they may be taken in any grouping:
+    # the first FIRST_STEPS of every streamline in chunks of CHUNK (whose arrays stay in the cache,
+    # while nearly all of them are still travelling), then the rest together. The same outcome, faster.
+    first = min(int(max_steps), FIRST_STEPS)
+    if ids.size > CHUNK and first > 0:
+        parts = [advance(ids[i:i + CHUNK], x[i:i + CHUNK], y[i:i + CHUNK], first)
+                 for i in range(0, ids.size, CHUNK)]
+        ids, x, y = (np.concatenate([p[n] for p in parts]) for n in range(3))
+        ids, x, y = advance(ids, x, y, int(max_steps) - first)
+    else:
+        ids, x, y = advance(ids, x, y, max_steps)
     if ids.size:   # out of steps
         end_at[ids] = np.floor(y).astype(np.int64) * cols + np.floor(x).astype(np.int64)
     if link_tol > 0:
