@@ -136,6 +136,7 @@ def test_cholmod_fields_equal_superlus_on_the_warehouse(small_fields, small_yaml
     assert f.stats['dirichlet']['solver'] == 'superlu' and f.stats['solver'] == 'superlu'
     g = compute_fields(load_map(small_yaml), GOAL_XY, robot_radius=ROBOT_RADIUS, solver='cholmod')
     assert g.stats['dirichlet']['solver'] == g.stats['neumann']['solver'] == g.stats['solver'] == 'cholmod'
+    assert g.stats['neumann']['analysis_reused'] is True      # one analysis for both fields
     assert_array_equal(g.free, f.free)
     assert_allclose(g.p_dirichlet, f.p_dirichlet, rtol=1e-11, atol=0)
     assert_allclose(g.phi_neumann, f.phi_neumann, rtol=1e-9, atol=1e-300)

@@ -38,8 +38,8 @@ from scipy import ndimage
 from .checks import head_on_cells, trace_streamlines
 from .grid import (FOUR_CONNECTED, central_differences, connected_to, four_neighbours, geodesic_distance,
                    goal_region, inflate, shifted)
-from .laplace import (PERMC_SPECS, available_memory_bytes, default_neumann_source, direct_solver,
-                      grid_nested_dissection, solve_dirichlet, solve_memory_bytes, solve_neumann)
+from .laplace import (PERMC_SPECS, CholmodAnalysis, available_memory_bytes, default_neumann_source,
+                      direct_solver, grid_nested_dissection, solve_dirichlet, solve_memory_bytes, solve_neumann)
 from .maps import OccupancyMap, obstacle_mask
 
 __all__ = [
@@ -332,15 +332,18 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         order = grid_nested_dissection(free)      # one ordering for both fields
         seconds['ordering'] = time.perf_counter() - start
 
+    # CHOLMOD: one after the other (it holds the GIL), the Neumann solve reusing the Dirichlet analysis
+    analysis = CholmodAnalysis() if stats.get('solver') == 'cholmod' else None
+
     def timed(kind, solve, *masks):
         start = time.perf_counter()
         out = solve(*masks, method=method, stats=stats[kind], permc_spec=permc_spec, order=order,
-                    solver=solver)
+                    solver=solver, analysis=analysis)
         seconds[kind] = time.perf_counter() - start
         return out
 
     start = time.perf_counter() - seconds.get('ordering', 0.0)
-    if parallel and (os.cpu_count() or 1) > 1:
+    if parallel and analysis is None and (os.cpu_count() or 1) > 1:
         # SuperLU releases the GIL: the two factorisations run side by side
         with ThreadPoolExecutor(max_workers=2) as pool:
             p_job = pool.submit(timed, 'dirichlet', solve_dirichlet, free, goal)
@@ -350,6 +353,7 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         p = timed('dirichlet', solve_dirichlet, free, goal)
         phi = timed('neumann', solve_neumann, free, goal, source)
     seconds['both_wall'] = time.perf_counter() - start
+    analysis = None                               # its factor: the memory goes before the repair
     return finish_fields(omap, free, goal, source, p, phi, stats, seconds, (gx, gy), goal_radius, cut_off,
                          dead_ends, pockets, wall_slip=wall_slip, stagnation_repair=stagnation_repair, dist=dist)
 

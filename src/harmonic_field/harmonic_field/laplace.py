@@ -47,7 +47,8 @@ default; :func:`direct_solver`): both fields of the Nav2 warehouse solve 1.5-1.7
 SuperLU (benchmarks/large_maps.py), an open 2048 x 2048 floor 2.9x (benchmarks/scaling.py). The precision
 argument is the same (``L`` has non-positive off-diagonals under any symmetric ordering). Smaller solves
 keep SuperLU, so the fields of smaller maps stay the same to the bit; ``solver='superlu'`` or
-``'cholmod'`` chooses one at any size. cvxopt is GPL-3.0 licensed (this project is Apache-2.0): it is
+``'cholmod'`` chooses one at any size. The two fields of a map share one CHOLMOD analysis
+(:class:`CholmodAnalysis`). cvxopt is GPL-3.0 licensed (this project is Apache-2.0): it is
 an optional dependency, and without it every solve takes SuperLU.
 
 The one limit left is the float64 exponent: values below ~1e-300 lose digits
@@ -67,6 +68,7 @@ from scipy.sparse import linalg as splinalg
 from .grid import FOUR_CONNECTED, geodesic_distance
 
 __all__ = [
+    'CholmodAnalysis',
     'PERMC_SPECS',
     'SOLVERS',
     'UNDERFLOW_LEVEL',
@@ -76,6 +78,7 @@ __all__ = [
     'grid_nested_dissection',
     'laplacian_residual',
     'neumann_system',
+    'neumann_system_on',
     'optimal_omega',
     'solve_dirichlet',
     'solve_neumann',
@@ -190,6 +193,25 @@ def neumann_system(free, goal, source):
     return unknown, _assemble(unknown, diag, rhs)
 
 
+def neumann_system_on(free, goal, source):
+    """The Neumann system of :func:`neumann_system` posed on every free non-goal cell, the source cells
+    among them as identity rows (``phi_s = 1``; their couplings to the other cells kept as explicit
+    zeros, their pull moved into the right-hand side): the same solution, and the sparsity pattern of
+    :func:`dirichlet_system` on a map whose free cells all reach the goal, so that one CHOLMOD analysis
+    serves both (:class:`CholmodAnalysis`). Still a symmetric M-matrix with a non-negative right-hand
+    side."""
+    unknown = free & ~goal
+    held = source & unknown
+    diag = np.where(held, 1, _count_neighbours(unknown, free))
+    rhs = np.where(held, 1, _count_neighbours(unknown & ~source, source))
+    matrix, b, index = _assemble(unknown, diag, rhs)
+    src = held[unknown]                                  # per unknown, in their order
+    cols = np.repeat(np.arange(matrix.shape[0]), np.diff(matrix.indptr))
+    off = matrix.indices != cols
+    matrix.data[off & (src[matrix.indices] | src[cols])] = 0.0
+    return unknown, (matrix, b, index)
+
+
 # ----------------------------------------------------------------------------- solvers
 
 
@@ -262,30 +284,64 @@ def direct_solver(solver: str, unknowns: int, permc_spec: str = 'MMD_AT_PLUS_A')
     return 'superlu'
 
 
-def _cholmod_solve(matrix, rhs, perm, stats):
+class CholmodAnalysis:
+    """CHOLMOD's symbolic analysis (AMD ordering, elimination tree, supernodes) shared by the solves of
+    one map: a solve whose matrix has the sparsity pattern of the last one analysed factorises into the
+    same factor object instead of analysing again (1.1 s of 4 s per field on the Nav2 warehouse).
+    :func:`compute_fields` passes one to both fields: the Neumann system is then posed on the Dirichlet
+    unknowns, its source cells as identity rows (:func:`neumann_system_on`), so the two patterns agree.
+    Holds the last factor until it is dropped."""
+
+    def __init__(self):
+        self.unknown = None          # the cells of the last Dirichlet system (the pattern to pose Neumann on)
+        self._pattern = None         # (indptr, indices) of the matrix analysed
+        self._factor = None
+        self.reused = 0              # solves that took the factor of an earlier one
+
+    def factor_for(self, matrix, analyse):
+        """The symbolic factor for ``matrix``: the last one when the pattern is the same, else ``analyse()``."""
+        pattern = self._pattern
+        if (pattern is not None and np.array_equal(pattern[0], matrix.indptr)
+                and np.array_equal(pattern[1], matrix.indices)):
+            self.reused += 1
+            return self._factor, True
+        self._factor = analyse()
+        self._pattern = (matrix.indptr, matrix.indices)
+        return self._factor, False
+
+
+def _cholmod_solve(matrix, rhs, perm, stats, analysis=None):
     """``matrix x = rhs`` by CHOLMOD's Cholesky factorisation ``P A P^T = L L^T`` (``perm``: ``P``, or
-    None for CHOLMOD's AMD). The precision argument of the module holds: ``L`` of a symmetric
-    M-matrix has non-positive off-diagonals under any symmetric ordering, so both triangular solves
-    add non-negative terms only (tested against the closed form of a corridor, as SuperLU is)."""
+    None for CHOLMOD's AMD; ``analysis``: a :class:`CholmodAnalysis` to take the symbolic factor from).
+    The precision argument of the module holds: ``L`` of a symmetric M-matrix has non-positive
+    off-diagonals under any symmetric ordering, so both triangular solves add non-negative terms only
+    (tested against the closed form of a corridor, as SuperLU is)."""
     cholmod, cmatrix, spmatrix = _cvxopt_cholmod()
     start = time.perf_counter()
     lower = sparse.tril(matrix, format='coo')
     a = spmatrix(lower.data, lower.row.astype(np.int64), lower.col.astype(np.int64), matrix.shape)
     del lower
-    factor = (cholmod.symbolic(a) if perm is None
-              else cholmod.symbolic(a, p=cmatrix(np.asarray(perm, np.int64))))
+
+    def analyse(lower_matrix):
+        return (cholmod.symbolic(lower_matrix) if perm is None
+                else cholmod.symbolic(lower_matrix, p=cmatrix(np.asarray(perm, np.int64))))
+
+    if analysis is not None and perm is None:
+        factor, stats['analysis_reused'] = analysis.factor_for(matrix, lambda: analyse(a))
+    else:
+        factor = analyse(a)
     stats['analysis_seconds'] = time.perf_counter() - start
     try:
         cholmod.numeric(a, factor)
     except ArithmeticError as exc:      # cannot happen for these systems: reported, never hidden
         raise ValueError(f'CHOLMOD: the system is not positive definite ({exc})') from exc
-    del a
+    a = None                            # the lower triangle: no longer needed
     x = cmatrix(np.asarray(rhs, np.float64))
     cholmod.solve(factor, x)
     return np.asarray(x).ravel()
 
 
-def _direct(matrix, rhs, permc_spec, stats, unknown, free, order, solver='auto'):
+def _direct(matrix, rhs, permc_spec, stats, unknown, free, order, solver='auto', analysis=None):
     _check_permc(permc_spec)
     if order is not None and permc_spec != 'GRID_ND':
         raise ValueError("order is used with permc_spec='GRID_ND' only")
@@ -305,7 +361,7 @@ def _direct(matrix, rhs, permc_spec, stats, unknown, free, order, solver='auto')
         # Cholesky pivots on the diagonal by construction; CHOLMOD's factor size is not exposed by cvxopt
         stats.update(symmetric_pivots=True, factor_nnz=None, permc_spec=permc_spec, panel_size=None,
                      solver='cholmod')
-        return _cholmod_solve(matrix, rhs, perm, stats)
+        return _cholmod_solve(matrix, rhs, perm, stats, analysis)
     stats['solver'] = 'superlu'
     if perm is not None:
         inverse = np.empty_like(perm)
@@ -468,12 +524,12 @@ def _sor(matrix, rhs, unknown, x0, tol, maxiter, omega, residuals, stats):
 
 
 def _solve(kind, unknown, system, free, goal, *, fixed_one, method, tol, maxiter, omega,
-           residuals, stats, x0, permc_spec, order=None, solver='auto'):
+           residuals, stats, x0, permc_spec, order=None, solver='auto', analysis=None):
     matrix, rhs, index = system
     start = time.perf_counter()
     info = {'method': method, 'unknowns': int(matrix.shape[0])}
     if method == 'direct':
-        x = _direct(matrix, rhs, permc_spec, info, unknown, free, order, solver)
+        x = _direct(matrix, rhs, permc_spec, info, unknown, free, order, solver, analysis)
         info.update(iterations=0, converged=True)
     else:
         if maxiter is None:
@@ -515,7 +571,8 @@ def _connected_to_any(free, seeds):
 
 def solve_dirichlet(free, goal, *, method: str = 'direct', tol: float = 1e-8, maxiter=None,
                     omega=None, residuals=None, stats=None, x0=None,
-                    permc_spec: str = 'MMD_AT_PLUS_A', order=None, solver: str = 'auto') -> np.ndarray:
+                    permc_spec: str = 'MMD_AT_PLUS_A', order=None, solver: str = 'auto',
+                    analysis: 'CholmodAnalysis | None' = None) -> np.ndarray:
     """Harmonic potential ``p`` with p = 1 on the goal and p = 0 on obstacles and off the map.
 
     Parameters
@@ -556,6 +613,9 @@ def solve_dirichlet(free, goal, *, method: str = 'direct', tol: float = 1e-8, ma
         Direct only: the factorisation (:func:`direct_solver`). ``'auto'``: CHOLMOD's supernodal
         Cholesky for large solves when cvxopt is installed (the Nav2 warehouse: 1.5-1.7x faster
         than SuperLU, benchmarks/large_maps.py), SuperLU's LU with diagonal pivots otherwise.
+    analysis : CholmodAnalysis, optional
+        CHOLMOD only: shared with the Neumann solve of the same map, which then reuses this solve's
+        symbolic analysis (:class:`CholmodAnalysis`; :func:`compute_fields` passes one).
 
     Returns
     -------
@@ -587,14 +647,17 @@ def solve_dirichlet(free, goal, *, method: str = 'direct', tol: float = 1e-8, ma
     if (goal & ~free).any():
         raise ValueError(f'{int((goal & ~free).sum())} goal cells are not free')
     unknown, system = dirichlet_system(free, goal)
+    if analysis is not None:
+        analysis.unknown = unknown
     return _solve('dirichlet', unknown, system, free, goal, fixed_one=goal, method=method, tol=tol,
                   maxiter=maxiter, omega=omega, residuals=residuals, stats=stats, x0=x0,
-                  permc_spec=permc_spec, order=order, solver=solver)
+                  permc_spec=permc_spec, order=order, solver=solver, analysis=analysis)
 
 
 def solve_neumann(free, goal, source, *, method: str = 'direct', tol: float = 1e-8, maxiter=None,
                   omega=None, residuals=None, stats=None, x0=None,
-                  permc_spec: str = 'MMD_AT_PLUS_A', order=None, solver: str = 'auto') -> np.ndarray:
+                  permc_spec: str = 'MMD_AT_PLUS_A', order=None, solver: str = 'auto',
+                  analysis: 'CholmodAnalysis | None' = None) -> np.ndarray:
     """Harmonic potential ``phi`` with zero normal derivative at obstacles.
 
     ``phi = 0`` on ``goal``, ``phi = 1`` on ``source``; on every other free cell the
@@ -607,7 +670,7 @@ def solve_neumann(free, goal, source, *, method: str = 'direct', tol: float = 1e
         ``goal`` and ``source`` are non-empty, disjoint subsets of ``free``.
         Every free cell must be 4-connected to a goal or source cell, otherwise
         the problem is singular there and ``ValueError`` is raised.
-    method, tol, maxiter, omega, residuals, stats, x0, permc_spec, order, solver
+    method, tol, maxiter, omega, residuals, stats, x0, permc_spec, order, solver, analysis
         As in :func:`solve_dirichlet` (the SOR residual is of the Neumann system,
         diagonal = number of free neighbours).
 
@@ -646,10 +709,14 @@ def solve_neumann(free, goal, source, *, method: str = 'direct', tol: float = 1e
     if floating.any():
         raise ValueError(f'{int(floating.sum())} free cells are not connected to a goal or source '
                          'cell: the Neumann problem is singular there')
-    unknown, system = neumann_system(free, goal, source)
+    shared = analysis is not None and analysis.unknown is not None and method == 'direct'
+    if shared:
+        shared = (permc_spec == 'MMD_AT_PLUS_A' and np.array_equal(analysis.unknown, free & ~goal)
+                  and direct_solver(solver, int(analysis.unknown.sum()), permc_spec) == 'cholmod')
+    unknown, system = neumann_system_on(free, goal, source) if shared else neumann_system(free, goal, source)
     return _solve('neumann', unknown, system, free, goal, fixed_one=source, method=method, tol=tol,
                   maxiter=maxiter, omega=omega, residuals=residuals, stats=stats, x0=x0,
-                  permc_spec=permc_spec, order=order, solver=solver)
+                  permc_spec=permc_spec, order=order, solver=solver, analysis=analysis if shared else None)
 
 
 #: Peak bytes of one direct solve per ``n log2 n`` unknowns (n = free cells): SuperLU's L and U with

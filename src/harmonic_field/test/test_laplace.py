@@ -472,3 +472,67 @@ def test_solver_bad_input_is_refused_before_the_solve():
     m = OccupancyMap(np.zeros((10, 20), np.int8), 0.1, (0.0, 0.0))
     with pytest.raises(FieldError, match='solver must be one of'):
         compute_fields(m, (1.0, 0.5), robot_radius=0.0, solver='pardiso')
+
+
+def _room_with_source(seed, shape=(40, 56)):
+    from scipy import ndimage
+    rng = np.random.default_rng(seed)
+    free = rng.random(shape) > 0.25
+    r, c = shape[0] // 2, shape[1] // 2
+    free[r, c] = True
+    labels = ndimage.label(free)[0]
+    free = labels == labels[r, c]                      # one component: every free cell reaches the goal
+    goal = np.zeros_like(free)
+    goal[r, c] = True
+    return free, goal, default_neumann_source(free, goal)
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_neumann_on_the_dirichlet_cells_is_the_same_problem(seed):
+    """neumann_system_on (source cells as identity rows) has the pattern of the Dirichlet system and the
+    solution of the Neumann system: phi = 1 exactly on the source, the same phi elsewhere to rounding."""
+    from scipy.sparse import linalg as spla
+    from harmonic_field.laplace import dirichlet_system, neumann_system, neumann_system_on
+    free, goal, source = _room_with_source(seed)
+    _, (dm, _, _) = dirichlet_system(free, goal)
+    unknown, (m, b, _) = neumann_system_on(free, goal, source)
+    assert_array_equal(m.indptr, dm.indptr)
+    assert_array_equal(m.indices, dm.indices)
+    assert (m.data[m.indices == np.repeat(np.arange(m.shape[0]), np.diff(m.indptr))] > 0).all()
+    assert (m.data[m.indices != np.repeat(np.arange(m.shape[0]), np.diff(m.indptr))] <= 0).all()
+    x = spla.spsolve(m.tocsc(), b)
+    phi = np.zeros(free.shape)
+    phi[unknown] = x
+    assert_array_equal(phi[source], 1.0)
+    ref_unknown, (rm, rb, _) = neumann_system(free, goal, source)
+    ref = np.zeros(free.shape)
+    ref[ref_unknown] = spla.spsolve(rm.tocsc(), rb)
+    ref[source] = 1.0
+    assert_allclose(phi, ref, rtol=1e-12, atol=1e-15)
+
+
+@needs_cvxopt
+@pytest.mark.parametrize('seed', [0, 1])
+def test_a_shared_cholmod_analysis_serves_both_fields(seed):
+    """Dirichlet then Neumann with one CholmodAnalysis: the Neumann solve reuses the analysis and gives
+    the fields of separate analyses (and of SuperLU) to rounding; after a Dirichlet solve on other cells
+    (another goal) it analyses its own; a SuperLU solve ignores it."""
+    from harmonic_field.laplace import CholmodAnalysis
+    free, goal, source = _room_with_source(seed)
+    shared, st_d, st_n = CholmodAnalysis(), {}, {}
+    p = solve_dirichlet(free, goal, solver='cholmod', analysis=shared, stats=st_d)
+    phi = solve_neumann(free, goal, source, solver='cholmod', analysis=shared, stats=st_n)
+    assert st_d['analysis_reused'] is False and st_n['analysis_reused'] is True and shared.reused == 1
+    assert_array_equal(p, solve_dirichlet(free, goal, solver='cholmod'))
+    assert_allclose(phi, solve_neumann(free, goal, source, solver='cholmod'), rtol=1e-10, atol=1e-300)
+    assert_allclose(phi, solve_neumann(free, goal, source, solver='superlu'), rtol=1e-10, atol=1e-300)
+    assert_array_equal(phi[source], 1.0)
+    other, st_other = CholmodAnalysis(), {}
+    goal2 = np.zeros_like(goal)
+    goal2[tuple(np.argwhere(free & ~goal & ~source)[0])] = True      # another goal: other cells
+    solve_dirichlet(free, goal2, solver='cholmod', analysis=other)
+    phi2 = solve_neumann(free, goal, source, solver='cholmod', analysis=other, stats=st_other)
+    assert 'analysis_reused' not in st_other and other.reused == 0     # its own cells, its own analysis
+    assert_allclose(phi2, solve_neumann(free, goal, source, solver='superlu'), rtol=1e-10, atol=1e-300)
+    p2 = solve_dirichlet(free, goal, solver='superlu', analysis=CholmodAnalysis())   # SuperLU: ignored
+    assert_array_equal(p2, solve_dirichlet(free, goal, solver='superlu'))
