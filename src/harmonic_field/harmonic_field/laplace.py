@@ -43,7 +43,7 @@ and left out of the system.
 
 Large solves (estimated above ``LARGE_SOLVE_BYTES``, about 390,000 unknowns) factor with CHOLMOD's
 supernodal Cholesky ``P A P^T = L L^T`` through cvxopt when it is installed (``solver='auto'``, the
-default; :func:`direct_solver`): both fields of the Nav2 warehouse solve 1.5-1.7x faster than with
+default; :func:`direct_solver`): both fields of the Nav2 warehouse solve 1.5-2.4x faster than with
 SuperLU (benchmarks/large_maps.py), an open 2048 x 2048 floor 2.9x (benchmarks/scaling.py). The precision
 argument is the same (``L`` has non-positive off-diagonals under any symmetric ordering). Smaller solves
 keep SuperLU, so the fields of smaller maps stay the same to the bit; ``solver='superlu'`` or
@@ -611,7 +611,7 @@ def solve_dirichlet(free, goal, *, method: str = 'direct', tol: float = 1e-8, ma
         an order stays a valid nested dissection). Default: computed here.
     solver : {'auto', 'superlu', 'cholmod'}
         Direct only: the factorisation (:func:`direct_solver`). ``'auto'``: CHOLMOD's supernodal
-        Cholesky for large solves when cvxopt is installed (the Nav2 warehouse: 1.5-1.7x faster
+        Cholesky for large solves when cvxopt is installed (the Nav2 warehouse: 1.5-2.4x faster
         than SuperLU, benchmarks/large_maps.py), SuperLU's LU with diagonal pivots otherwise.
     analysis : CholmodAnalysis, optional
         CHOLMOD only: shared with the Neumann solve of the same map, which then reuses this solve's
