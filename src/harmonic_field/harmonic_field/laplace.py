@@ -298,15 +298,16 @@ class CholmodAnalysis:
         self._factor = None
         self.reused = 0              # solves that took the factor of an earlier one
 
-    def factor_for(self, matrix, analyse):
-        """The symbolic factor for ``matrix``: the last one when the pattern is the same, else ``analyse()``."""
+    def factor_for(self, matrix, entries: int, analyse):
+        """The symbolic factor for ``matrix`` (whose lower triangle as CHOLMOD gets it holds ``entries``
+        entries, explicit zeros included): the last one when the pattern is the same, else ``analyse()``."""
         pattern = self._pattern
-        if (pattern is not None and np.array_equal(pattern[0], matrix.indptr)
+        if (pattern is not None and pattern[2] == entries and np.array_equal(pattern[0], matrix.indptr)
                 and np.array_equal(pattern[1], matrix.indices)):
             self.reused += 1
             return self._factor, True
         self._factor = analyse()
-        self._pattern = (matrix.indptr, matrix.indices)
+        self._pattern = (matrix.indptr, matrix.indices, entries)
         return self._factor, False
 
 
@@ -327,7 +328,7 @@ def _cholmod_solve(matrix, rhs, perm, stats, analysis=None):
                 else cholmod.symbolic(lower_matrix, p=cmatrix(np.asarray(perm, np.int64))))
 
     if analysis is not None and perm is None:
-        factor, stats['analysis_reused'] = analysis.factor_for(matrix, lambda: analyse(a))
+        factor, stats['analysis_reused'] = analysis.factor_for(matrix, len(a), lambda: analyse(a))
     else:
         factor = analyse(a)
     stats['analysis_seconds'] = time.perf_counter() - start
