@@ -128,17 +128,19 @@ def test_linked_streamlines_agree_with_exact_ones_within_the_euler_steps_own_err
 def test_streamlines_traced_in_chunks_equal_one_pass_to_the_bit(monkeypatch, link_tol):
     """trace_streamlines takes its first steps in chunks of streamlines (each streamline's steps depend on
     its own position only): outcome and end cell equal a single pass over all of them, on a real map with
-    free-standing obstacles, linked and exact, with chunks too small for the map and a first phase of a
-    few steps (so that streamlines cross from the chunked phase into the joint one)."""
+    free-standing obstacles, linked and exact, with chunks too small for the map, phases of a few steps
+    (streamlines cross from phase to phase and into the joint one) and chunks to the end (live 0)."""
     from harmonic_field import checks
     path, _, _, _, goals, radius = CASES['turtlebot3_world']
     f = compute_fields(load_map(path), goals[0], robot_radius=radius, stagnation_repair=False)
+    assert f.free.sum() > 5000                                    # streamlines for many chunks
     for which in ('dirichlet', 'neumann'):
         monkeypatch.setattr(checks, 'FIRST_STEPS', 0)              # one pass
         ref = checks.trace_streamlines(f.directions(which), f.free, f.goal, link_tol=link_tol)
-        for first, chunk in ((5, 97), (24, 1000), (10_000, 3000)):
+        for first, chunk, live in ((5, 97, 97), (24, 1000, 5000), (10_000, 3000, 3000), (3, 500, 0)):
             monkeypatch.setattr(checks, 'FIRST_STEPS', first)
             monkeypatch.setattr(checks, 'CHUNK', chunk)
+            monkeypatch.setattr(checks, 'CHUNK_WHILE_LIVE', live)
             got = checks.trace_streamlines(f.directions(which), f.free, f.goal, link_tol=link_tol)
             np.testing.assert_array_equal(got[0], ref[0])
             np.testing.assert_array_equal(got[1], ref[1])

@@ -147,9 +147,11 @@ def streamline_outcome(fields: HarmonicFields, which: str, *, step: float = 0.5,
     return outcome
 
 
-#: trace_streamlines takes the first FIRST_STEPS steps of its streamlines in chunks of CHUNK
+#: trace_streamlines takes FIRST_STEPS steps at a time in chunks of CHUNK streamlines while more than
+#: CHUNK_WHILE_LIVE of them travel
 FIRST_STEPS = 24
 CHUNK = 16384
+CHUNK_WHILE_LIVE = 16384
 
 
 def trace_streamlines(dirs, free, goal, *, step: float = 0.5, max_steps=None,
@@ -268,16 +270,16 @@ def trace_streamlines(dirs, free, goal, *, step: float = 0.5, max_steps=None,
         return ids, x, y
 
     # Each streamline's steps depend on its own position only, so they may be taken in any grouping:
-    # the first FIRST_STEPS of every streamline in chunks of CHUNK (whose arrays stay in the cache,
-    # while nearly all of them are still travelling), then the rest together. The same outcome, faster.
-    first = min(int(max_steps), FIRST_STEPS)
-    if ids.size > CHUNK and first > 0:
-        parts = [advance(ids[i:i + CHUNK], x[i:i + CHUNK], y[i:i + CHUNK], first)
+    # FIRST_STEPS at a time in chunks of CHUNK streamlines (whose arrays stay in the cache) while more
+    # than CHUNK_WHILE_LIVE of them travel, then the rest together. The same outcome, faster.
+    left = int(max_steps)
+    while ids.size > CHUNK_WHILE_LIVE and left > 0 and FIRST_STEPS > 0:
+        steps = min(left, FIRST_STEPS)
+        parts = [advance(ids[i:i + CHUNK], x[i:i + CHUNK], y[i:i + CHUNK], steps)
                  for i in range(0, ids.size, CHUNK)]
         ids, x, y = (np.concatenate([p[n] for p in parts]) for n in range(3))
-        ids, x, y = advance(ids, x, y, int(max_steps) - first)
-    else:
-        ids, x, y = advance(ids, x, y, max_steps)
+        left -= steps
+    ids, x, y = advance(ids, x, y, left)
     if ids.size:   # out of steps
         end_at[ids] = np.floor(y).astype(np.int64) * cols + np.floor(x).astype(np.int64)
     if link_tol > 0:
