@@ -239,15 +239,19 @@ def _adjacency(free):
         return cached[2]
     rows, cols = free.shape
     n = rows * cols
-    idx = np.arange(n).reshape(rows, cols)
-    h = free[:, :-1] & free[:, 1:]
-    v = free[:-1, :] & free[1:, :]
-    a = np.concatenate([idx[:, :-1][h], idx[:-1, :][v]])
-    b = np.concatenate([idx[:, 1:][h], idx[1:, :][v]])
-    graph = sparse.csr_matrix((np.ones(2 * a.size, np.int8), (np.concatenate([a, b]), np.concatenate([b, a]))),
-                              shape=(n, n))
-    graph.sort_indices()
-    out = (graph.indptr.copy(), graph.indices.copy())
+    # written directly (no COO -> CSR sort, a third of the time and less fresh memory): in row-major
+    # numbering a cell's neighbours below (i - cols), left, right and above (i + cols) are in order
+    pad = np.zeros((rows + 2, cols + 2), bool)
+    pad[1:-1, 1:-1] = free
+    near = np.stack([pad[:-2, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:], pad[2:, 1:-1]], axis=-1)
+    near &= free[..., None]
+    near = near.reshape(n, 4)
+    nnz = int(near.sum())
+    idx = np.int32 if max(n, nnz) < np.iinfo(np.int32).max else np.int64   # scipy's choice
+    indptr = np.zeros(n + 1, idx)
+    np.cumsum(near.sum(axis=1), out=indptr[1:])
+    cells = np.arange(n, dtype=idx)[:, None] + np.array([-cols, -1, 1, cols], idx)
+    out = (indptr, cells[near])
     for array in out:
         array.flags.writeable = False
     _ADJACENCY_CACHE[:] = [(key[0], key[1], out)]

@@ -161,3 +161,33 @@ def test_geodesic_distance_large_grid_is_exact():
     via_high = np.abs(900 - 500) + 512 + np.abs(rr - 900) + (cc - 512)
     right = (cc > 512) & (rr >= 100) & (rr < 900)
     assert_array_equal(d[right], np.minimum(via_low, via_high)[right])
+
+
+def _adjacency_by_coo(free):
+    """The reference: pairs of 4-adjacent free cells as COO triplets, converted and sorted by scipy."""
+    from scipy import sparse
+    rows, cols = free.shape
+    n = rows * cols
+    idx = np.arange(n).reshape(rows, cols)
+    h = free[:, :-1] & free[:, 1:]
+    v = free[:-1, :] & free[1:, :]
+    a = np.concatenate([idx[:, :-1][h], idx[:-1, :][v]])
+    b = np.concatenate([idx[:, 1:][h], idx[1:, :][v]])
+    graph = sparse.csr_matrix((np.ones(2 * a.size, np.int8), (np.concatenate([a, b]), np.concatenate([b, a]))),
+                              shape=(n, n))
+    graph.sort_indices()
+    return graph.indptr, graph.indices
+
+
+@pytest.mark.parametrize('shape', [(1, 1), (1, 9), (9, 1), (2, 2), (37, 51), (120, 90)])
+@pytest.mark.parametrize('density', [0.0, 0.4, 0.9, 1.0])
+def test_adjacency_written_directly_equals_scipys_conversion(shape, density):
+    """The 4-neighbour CSR of the geodesic distance, written directly: the arrays (and index dtype) of
+    the COO -> CSR conversion it replaced, so the distances are unchanged."""
+    from harmonic_field import grid
+    free = np.random.default_rng([*shape, int(density * 10)]).random(shape) < density
+    grid._ADJACENCY_CACHE.clear()
+    got, ref = grid._adjacency(free), _adjacency_by_coo(free)
+    for g, r in zip(got, ref):
+        assert g.dtype == r.dtype
+        np.testing.assert_array_equal(g, r)
