@@ -323,7 +323,8 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         # warehouse solves in 16 s in parallel, 19 s one after the other) and doubles the peak (2.9 GB)
         parallel = parallel and 2 * need <= min(avail, PARALLEL_SOLVE_BYTES)
         stats['memory']['parallel'] = bool(parallel)
-        # CHOLMOD (cvxopt) holds the GIL: a second thread would only wait
+        # decided once here and passed to both solves, so that they and stats['solver'] agree (each
+        # solve's own count of unknowns, a goal region smaller, could fall on the other side of the rule)
         stats['solver'] = direct_solver(solver, n_free, permc_spec)
 
     order = None
@@ -332,13 +333,15 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         order = grid_nested_dissection(free)      # one ordering for both fields
         seconds['ordering'] = time.perf_counter() - start
 
-    # CHOLMOD: one after the other (it holds the GIL), the Neumann solve reusing the Dirichlet analysis
-    analysis = CholmodAnalysis() if stats.get('solver') == 'cholmod' else None
+    # CHOLMOD: one after the other (it holds the GIL: a second thread would only wait), the Neumann
+    # solve reusing the Dirichlet analysis
+    use = stats.get('solver', solver)
+    analysis = CholmodAnalysis() if use == 'cholmod' else None
 
     def timed(kind, solve, *masks):
         start = time.perf_counter()
         out = solve(*masks, method=method, stats=stats[kind], permc_spec=permc_spec, order=order,
-                    solver=solver, analysis=analysis)
+                    solver=use, analysis=analysis)
         seconds[kind] = time.perf_counter() - start
         return out
 

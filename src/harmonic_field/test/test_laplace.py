@@ -536,3 +536,21 @@ def test_a_shared_cholmod_analysis_serves_both_fields(seed):
     assert_allclose(phi2, solve_neumann(free, goal, source, solver='superlu'), rtol=1e-10, atol=1e-300)
     p2 = solve_dirichlet(free, goal, solver='superlu', analysis=CholmodAnalysis())   # SuperLU: ignored
     assert_array_equal(p2, solve_dirichlet(free, goal, solver='superlu'))
+
+
+@needs_cvxopt
+def test_compute_fields_solves_both_fields_with_the_solver_it_reports(monkeypatch):
+    """compute_fields decides the factorisation from its free cells and passes it down: with the rule's
+    bound between its free-cell count and a solve's unknowns (the goal cells fewer), both fields still
+    take the solver that stats['solver'] names."""
+    from harmonic_field import laplace
+    from harmonic_field.fields import compute_fields
+    from harmonic_field.maps import OccupancyMap
+    m = OccupancyMap(np.zeros((30, 40), np.int8), 0.1, (0.0, 0.0))
+    ref = compute_fields(m, (2.0, 1.5), robot_radius=0.0, goal_radius=0.3, stagnation_repair=False)
+    n_free, unknowns = int(ref.free.sum()), ref.stats['dirichlet']['unknowns']
+    assert unknowns < n_free
+    monkeypatch.setattr(laplace, 'LARGE_SOLVE_BYTES', laplace.solve_memory_bytes(unknowns))
+    f = compute_fields(m, (2.0, 1.5), robot_radius=0.0, goal_radius=0.3, stagnation_repair=False)
+    assert f.stats['solver'] == f.stats['dirichlet']['solver'] == f.stats['neumann']['solver'] == 'cholmod'
+    assert_allclose(f.p_dirichlet, ref.p_dirichlet, rtol=1e-11, atol=0)
