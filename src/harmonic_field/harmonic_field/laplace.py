@@ -323,14 +323,13 @@ def _cholmod_solve(matrix, rhs, perm, stats, analysis=None):
     a = spmatrix(lower.data, lower.row.astype(np.int64), lower.col.astype(np.int64), matrix.shape)
     del lower
 
-    def analyse(lower_matrix):
-        return (cholmod.symbolic(lower_matrix) if perm is None
-                else cholmod.symbolic(lower_matrix, p=cmatrix(np.asarray(perm, np.int64))))
+    def analyse():
+        return cholmod.symbolic(a) if perm is None else cholmod.symbolic(a, p=cmatrix(np.asarray(perm, np.int64)))
 
     if analysis is not None and perm is None:
-        factor, stats['analysis_reused'] = analysis.factor_for(matrix, len(a), lambda: analyse(a))
+        factor, stats['analysis_reused'] = analysis.factor_for(matrix, len(a), analyse)
     else:
-        factor = analyse(a)
+        factor = analyse()
     stats['analysis_seconds'] = time.perf_counter() - start
     try:
         cholmod.numeric(a, factor)
