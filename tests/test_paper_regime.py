@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 from conftest import hnav
-from harmonic_nav.envs import load_environment
+from harmonic_nav.envs import learner_config, load_environment
 from harmonic_nav.headless import build_world, evaluate
 from harmonic_nav.headroom import lower_bounds
 from mixing_policy.profile import field_streamline, optimal_profile_time, path_curvature
@@ -132,17 +132,33 @@ def test_cruise_parameters_file_reproduces_the_capped_setup():
         hnav('eval', '--env', 'two_room', '--headless', '--json').stdout)['mean_time_to_goal']
 
 
-def test_long_decisions_parameters_file_sets_the_learner_it_names(tmp_path):
-    """config/learner/long_decisions.yaml: 2 s decisions and lambda 1 reach the learner (run.json records
-    the hyperparameters the run used); the rest stays at the defaults."""
+def test_short_decisions_parameters_file_sets_the_learner_it_names(tmp_path):
+    """config/learner/short_decisions.yaml (the earlier defaults): 0.5 s decisions and lambda 0.7 reach the
+    learner (run.json records the hyperparameters the run used); the rest stays at the defaults."""
     from mixing_policy.learner_config import LearnerConfig
     out = tmp_path / 'run'
     res = hnav('run', '--env', 'two_room', '--headless', '--trials', '1', '--no-figures', '--rerun', 'off',
-               '--quiet', '--out', str(out), '--params-file', 'config/learner/long_decisions.yaml')
+               '--quiet', '--out', str(out), '--params-file', 'config/learner/short_decisions.yaml')
     assert res.returncode == 0, res.stderr
     used = json.loads((out / 'run.json').read_text())['hyperparameters']
-    expected = dict(LearnerConfig().as_dict(), decision_steps=20, lam=1.0)
+    expected = dict(LearnerConfig().as_dict(), decision_steps=5, lam=0.7)
+    assert (LearnerConfig().decision_steps, LearnerConfig().lam) != (5, 0.7)
     assert {k: used[k] for k in expected} == expected
+
+
+def test_the_primitive_learner_keeps_its_own_step_and_trace_defaults():
+    """The harmonic learner's 2 s decisions and lambda 1 do not reach the primitive baseline of `hnav
+    compare`: it acts every control step with lambda 0.7 unless a parameter says otherwise."""
+    env = load_environment('two_room')
+    harmonic, primitive = learner_config(env), learner_config(env, 'primitive')
+    assert (harmonic.decision_steps, harmonic.lam) == (20, 1.0)
+    assert (primitive.decision_steps, primitive.lam) == (1, 0.7)
+    assert {k: v for k, v in primitive.as_dict().items() if k not in ('decision_steps', 'lam')} == \
+        {k: v for k, v in harmonic.as_dict().items() if k not in ('decision_steps', 'lam')}
+    # what the environment file or an override names wins, for both learners
+    told = load_environment('two_room', {'mixing_policy': {'learner.decision_steps': 3}})
+    assert learner_config(told, 'primitive').decision_steps == learner_config(told).decision_steps == 3
+    assert learner_config(told, 'primitive').lam == 0.7
 
 
 # ------------------------------------------------------------------ the best k schedule (headroom --schedules)

@@ -57,6 +57,8 @@ class Environment:
     params_file: Path | None
     params: dict[str, dict[str, Any]]
     overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    explicit: dict[str, frozenset[str]] = field(default_factory=dict)
+    """Per node, the parameters given by the environment file or an override (the rest are defaults)."""
 
     @property
     def map_yaml(self) -> Path:
@@ -121,19 +123,22 @@ def resolve(params_file: Path | None, overrides: dict[str, dict[str, Any]], name
     from_file = read_params_file(params_file) if params_file else {}
     common = from_file.get('/**', {})
     params: dict[str, dict[str, Any]] = {}
+    explicit: dict[str, frozenset[str]] = {}
     for node in NODES:
         merged = dict(base[node])
-        merged.update({k: v for k, v in common.items() if k in base[node]})
-        merged.update(from_file.get(node, {}))
-        merged.update(overrides.get(node, {}))
+        given = {k: v for k, v in common.items() if k in base[node]}
+        given.update(from_file.get(node, {}))
+        given.update(overrides.get(node, {}))
+        merged.update(given)
         params[node] = merged
+        explicit[node] = frozenset(given)
     map_yaml = Path(params['harmonic_field']['map_yaml'])
     if not map_yaml.is_absolute() and params_file is not None:
         map_yaml = (params_file.parent / map_yaml).resolve()
     params['harmonic_field']['map_yaml'] = str(map_yaml)
     overrides = {n: dict(v) for n, v in overrides.items()}
     overrides.setdefault('harmonic_field', {})['map_yaml'] = str(map_yaml)
-    env = Environment(name=name, params_file=params_file, params=params, overrides=overrides)
+    env = Environment(name=name, params_file=params_file, params=params, overrides=overrides, explicit=explicit)
     _check(env)
     return env
 
@@ -199,14 +204,20 @@ def parse_starts(text: str) -> list[tuple[float, float]]:
     return [parse_xy(s, 'start') for s in items]
 
 
-#: The primitive learner acts every control step (the paper's baseline), unless told otherwise.
-PRIMITIVE_DEFAULTS = {'decision_steps': 1}
+#: The primitive learner acts every control step (the paper's baseline) with lambda 0.7, unless told
+#: otherwise: the harmonic learner's 2 s decisions and lambda 1 were chosen for k, not for accelerations.
+PRIMITIVE_DEFAULTS = {'decision_steps': 1, 'lam': 0.7}
 
 
 def learner_config(env: Environment, learner: str = 'harmonic') -> LearnerConfig:
-    """The learner hyperparameters of ``env`` (node parameters ``learner.*``, defaults from LearnerConfig)."""
+    """The learner hyperparameters of ``env`` (node parameters ``learner.*``, defaults from LearnerConfig;
+    for the primitive learner, :data:`PRIMITIVE_DEFAULTS` where the environment and overrides are silent)."""
     pp = env.params['mixing_policy']
-    fields = LearnerConfig.__dataclass_fields__
+    given = env.explicit.get('mixing_policy', frozenset())
     defaults = PRIMITIVE_DEFAULTS if learner == 'primitive' else {}
-    return LearnerConfig(**{name: pp.get(f'learner.{name}', defaults.get(name, f.default))
-                            for name, f in fields.items()})
+    out = {}
+    for name, f in LearnerConfig.__dataclass_fields__.items():
+        key = f'learner.{name}'
+        out[name] = pp[key] if key in given or (key in pp and name not in defaults) else \
+            defaults.get(name, pp.get(key, f.default))
+    return LearnerConfig(**out)

@@ -26,12 +26,14 @@ class LearnerConfig:
     """RBF centres along k (over [0, 1])."""
     width: float = setting(0.75, range=(0.01, 10.0))
     """Gaussian width in units of the centre spacing (same along every axis)."""
-    decision_steps: int = setting(5, range=_COUNT)
-    """Control steps per decision: k is held for decision_steps * dt seconds."""
+    decision_steps: int = setting(20, range=_COUNT)
+    """Control steps per decision: k is held for decision_steps * dt seconds (2 s: one k per 2 s moves the
+    trial time enough for Q to rank the k; docs/RESULTS.md compares 3-30 steps)."""
     alpha: float = setting(0.5, range=(0.001, 1.0))
     """Step size, divided by the squared norm of the hidden activation (normalised LMS)."""
-    lam: float = setting(0.7, range=(0.0, 1.0))
-    """Eligibility-trace decay (lambda); traces are cut after an exploratory decision (Watkins)."""
+    lam: float = setting(1.0, range=(0.0, 1.0))
+    """Eligibility-trace decay (lambda); traces are cut after an exploratory decision (Watkins), so 1 gives
+    Monte Carlo returns over each greedy stretch."""
     gamma: float = setting(1.0, range=(0.0, 1.0))
     """Discount per second of decision time (1: minimum time to the goal)."""
     epsilon_start: float = setting(0.3, range=(0.0, 1.0))
