@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The README's figures, made by the project's own commands: `hnav run` (through the ROS graph, recorded)
 # and `hnav experiment` (5 seeds) per environment, then `hnav figures` with the experiment's band.
-# Usage: tools/readme_figures.sh [ENV ...]   (default: two_room horseshoe; about 5 minutes per environment)
+# Usage: tools/readme_figures.sh [ENV ...]   (default: two_room horseshoe; about 1 minute per environment)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 envs=("${@:-two_room}")
