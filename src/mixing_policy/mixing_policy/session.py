@@ -12,8 +12,10 @@ a random velocity inside the braking envelope (the robot can always stop before 
 from __future__ import annotations
 
 import copy
+import io
 import math
 import os
+import pickle
 from dataclasses import asdict
 
 import numpy as np
@@ -131,6 +133,7 @@ class LearningSession(Schedule):
         self.learn_started = 0          # learning trials handed to a robot
         self.eval_points = 0
         self.records: list[dict] = []   # every finished trial
+        self._pickled = _RecordPickles()  # the records' pickles, each made once (the checkpoint's bulk)
         self.curve: list[dict] = []     # evaluation points
         self.baselines: dict[str, list[dict]] = {'dirichlet': [], 'neumann': []}
         self.learn_crashes = 0
@@ -391,7 +394,7 @@ class LearningSession(Schedule):
                                'rng': self.rng.bit_generator.state, 'queue': [asdict(t) for t in self.queue],
                                'learn_done': self.learn_done, 'learn_started': self.learn_started,
                                'robots': self.robots, 'eval_points': self.eval_points})
-        state.update({'records': list(self.records), 'curve': list(self.curve),
+        state.update({'records': self._pickled.snapshot(self.records), 'curve': list(self.curve),
                       'baselines': {k: list(v) for k, v in self.baselines.items()},
                       'learn_crashes': self.learn_crashes, 'learn_timeouts': self.learn_timeouts,
                       'eval_buffer': list(self._eval_buffer),
@@ -426,6 +429,7 @@ class LearningSession(Schedule):
         self.learn_started = int(state.get('learn_started', self.learn_done))
         self.eval_points = int(state['eval_points'])
         self.records = list(state['records'])
+        self._pickled = _RecordPickles()
         self.curve = list(state['curve'])
         self.baselines = {k: list(v) for k, v in state['baselines'].items()}
         self.learn_crashes = int(state['learn_crashes'])
@@ -447,6 +451,41 @@ class _Lane:
         self.k = 0.0
         self.prev = None
         self.exploratory = False
+
+
+class _RecordPickles:
+    """The session's records pickled once each, in order: a record never changes once added, so a
+    checkpoint after every trial pickles only the new ones. (torch.save pickled every record again,
+    through its Python-level persistent_id hook: 11 ms per checkpoint at 2,000 records, 1.5 ms at 100.)"""
+
+    def __init__(self):
+        self.blob = bytearray()
+        self.count = 0
+
+    def snapshot(self, records: list) -> 'RecordList':
+        for rec in records[self.count:]:
+            self.blob += pickle.dumps(rec, protocol=pickle.HIGHEST_PROTOCOL)
+        self.count = len(records)
+        return RecordList(records, bytes(self.blob))
+
+
+def _unpickle_records(blob: bytes) -> list:
+    buf, out = io.BytesIO(blob), []
+    while buf.tell() < len(blob):
+        out.append(pickle.load(buf))
+    return out
+
+
+class RecordList(list):
+    """A list of records that pickles as the concatenated pickles made by :class:`_RecordPickles` (one
+    bytes object for torch.save's pickler); it loads back as a plain list of equal records."""
+
+    def __init__(self, records, blob: bytes):
+        super().__init__(records)
+        self._blob = blob
+
+    def __reduce_ex__(self, protocol):
+        return _unpickle_records, (self._blob,)
 
 
 def atomic_save(obj, path: str) -> None:

@@ -616,6 +616,29 @@ def test_state_dict_is_a_snapshot(world):
     assert len(state['records']) == n
 
 
+def test_checkpoint_pickles_each_record_once_and_loads_them_back_equal(world, monkeypatch):
+    """The records (the checkpoint's bulk) are pickled once each: a checkpoint after every trial pickles
+    only the new ones, and torch.save/torch.load gives back equal plain lists, at every checkpoint."""
+    import pickle
+    from mixing_policy import session as session_mod
+    s = world.session(seed=0)
+    sim = world.sim()
+    dumped = []
+    real_dumps = pickle.dumps
+    monkeypatch.setattr(session_mod.pickle, 'dumps', lambda obj, **kw: dumped.append(obj) or real_dumps(obj, **kw))
+    for stop in (2, 1, 3):
+        drive(s, sim, stop_after=stop)
+        before = len(dumped)
+        state = torch_round_trip(s.state_dict())
+        assert len(dumped) - before == stop                 # only the trials since the last checkpoint
+        assert type(state['records']) is list and state['records'] == s.records
+        again = world.session(seed=0)
+        again.load_state_dict(state)
+        assert again.records == s.records
+        assert torch_round_trip(again.state_dict())['records'] == s.records   # re-pickled after a load
+    assert copy.deepcopy(s.state_dict())['records'] == s.records
+
+
 @pytest.mark.parametrize('seed', [0, 1, 2])
 def test_numpy_inversion_equals_the_autograd_reference_to_the_last_bit(seed):
     """greedy() ascends with the analytic dq/dk in numpy; greedy_autograd() with torch autograd: same (k, Q)."""
