@@ -284,15 +284,22 @@ def corridor_exact(width, length):
     return p
 
 
+needs_cvxopt = pytest.mark.skipif(
+    _cvxopt_cholmod() is None, reason='cvxopt (CHOLMOD) is not installed: every solve takes SuperLU')
+
+
+@pytest.mark.parametrize('solver', ['superlu', pytest.param('cholmod', marks=needs_cvxopt)])
 @pytest.mark.parametrize('permc_spec', ['MMD_AT_PLUS_A', 'GRID_ND'])
 @pytest.mark.parametrize('width, length', [(1, 400), (3, 300), (8, 720)])
-def test_dirichlet_keeps_relative_accuracy_in_long_corridors(width, length, permc_spec):
-    """The default ordering and the grid nested dissection both keep p relatively exact."""
+def test_dirichlet_keeps_relative_accuracy_in_long_corridors(width, length, permc_spec, solver):
+    """The default ordering and the grid nested dissection both keep p relatively exact, with SuperLU
+    and with CHOLMOD's Cholesky (its own AMD ordering, or ours), down to 1e-229."""
     free = np.ones((width, length + 1), bool)
     goal = np.zeros_like(free)
     goal[:, 0] = True
     stats = {}
-    p = solve_dirichlet(free, goal, stats=stats, permc_spec=permc_spec)
+    p = solve_dirichlet(free, goal, stats=stats, permc_spec=permc_spec, solver=solver)
+    assert stats['solver'] == solver and stats['symmetric_pivots'] is True
     exact = corridor_exact(width, length)
     assert exact.min() < 1e-96  # the decay spans ~100 orders of magnitude or more
     rel = np.abs(p - exact) / exact
@@ -377,28 +384,6 @@ def test_direct_csc_assembly_equals_scipys_conversion_to_the_bit(shape, density)
         assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=name)
     assert_array_equal(got_rhs, ref_rhs)
     assert_array_equal(got_index, ref_index)
-
-
-needs_cvxopt = pytest.mark.skipif(
-    _cvxopt_cholmod() is None, reason='cvxopt (CHOLMOD) is not installed: every solve takes SuperLU')
-
-
-@needs_cvxopt
-@pytest.mark.parametrize('permc_spec', ['MMD_AT_PLUS_A', 'GRID_ND'])
-@pytest.mark.parametrize('width, length', [(1, 400), (3, 300), (8, 720)])
-def test_cholmod_keeps_relative_accuracy_in_long_corridors(width, length, permc_spec):
-    """CHOLMOD's Cholesky (its own AMD ordering, or ours) keeps p relatively exact down to 1e-229."""
-    free = np.ones((width, length + 1), bool)
-    goal = np.zeros_like(free)
-    goal[:, 0] = True
-    stats = {}
-    p = solve_dirichlet(free, goal, stats=stats, permc_spec=permc_spec, solver='cholmod')
-    assert stats['solver'] == 'cholmod' and stats['symmetric_pivots'] is True
-    exact = corridor_exact(width, length)
-    assert exact.min() < 1e-96
-    rel = np.abs(p - exact) / exact
-    assert rel.max() < 1e-11, rel.max()
-    assert stats['underflow_cells'] == 0
 
 
 @needs_cvxopt

@@ -215,9 +215,6 @@ def learner_config(env: Environment, learner: str = 'harmonic') -> LearnerConfig
     pp = env.params['mixing_policy']
     given = env.explicit.get('mixing_policy', frozenset())
     defaults = PRIMITIVE_DEFAULTS if learner == 'primitive' else {}
-    out = {}
-    for name, f in LearnerConfig.__dataclass_fields__.items():
-        key = f'learner.{name}'
-        out[name] = pp[key] if key in given or (key in pp and name not in defaults) else \
-            defaults.get(name, pp.get(key, f.default))
-    return LearnerConfig(**out)
+    return LearnerConfig(**{name: defaults[name] if name in defaults and f'learner.{name}' not in given
+                            else pp.get(f'learner.{name}', f.default)
+                            for name, f in LearnerConfig.__dataclass_fields__.items()})
