@@ -4,7 +4,8 @@
 Usage: scripts/with_env.sh python benchmarks/large_maps.py [--skip-cli]
 
 1. `hnav field --json` on config/maps/nav2/warehouse.yaml (1674 x 1006 at 3 cm, 1.3M free cells), wall
-   time, streamline check included (target < 60 s), and `hnav eval --policy dirichlet --headless` there,
+   time, streamline check included (target < 60 s), and the time of both fields (target < 5 s), three
+   runs (`--repeats`) in fresh processes, the run of median both-field time reported, and `hnav eval --policy dirichlet --headless` there,
    peak RSS of the process (target < 1.5 GB). Each runs in its own process. Beside the CLI run (whose
    factorisation is the default, CHOLMOD where cvxopt is installed), both fields of the same map and goal
    with each factorisation, SuperLU and CHOLMOD, each in a child process of its own: their solve times
@@ -104,6 +105,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--skip-cli', action='store_true', help='leave out part 1 (the warehouse CLI runs)')
     parser.add_argument('--square', type=int, default=1024, help='side of the measured open square (cells)')
+    parser.add_argument('--repeats', type=int, default=3,
+                        help='runs of `hnav field` on the warehouse, each in a fresh process; the median counts')
     parser.add_argument('--child-square', type=int, help=argparse.SUPPRESS)
     parser.add_argument('--child-solver', nargs=2, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -120,13 +123,21 @@ def main() -> int:
     out = {'benchmark': 'large_maps'}
     hnav = [str(ROOT / 'hnav')]
     if not args.skip_cli:
-        wall, _, text = child(hnav + ['field', '--map', str(WAREHOUSE), f'--goal={GOAL}', '--json'])
-        doc = json.loads(text.strip().splitlines()[-1])
-        out['field'] = {'wall_s': round(wall, 1), 'free_cells': doc['free_cells'], 'solver': doc.get('solver'),
-                        'solve_s': doc['solve_seconds'], 'descent': doc['descent_reaches_goal'],
-                        'streamline': doc['streamline_reaches_goal'], 'stagnation_repair': doc['stagnation_repair']}
-        print(f'hnav field --json, warehouse ({doc["free_cells"]:,} free cells): {wall:.1f} s wall (target < 60 s); '
-              f'descent {doc["descent_reaches_goal"]}, streamline {doc["streamline_reaches_goal"]}', flush=True)
+        runs = []
+        for _ in range(args.repeats):             # each a fresh process, as a user runs it
+            wall, _, text = child(hnav + ['field', '--map', str(WAREHOUSE), f'--goal={GOAL}', '--json'])
+            doc = json.loads(text.strip().splitlines()[-1])
+            runs.append({'wall_s': round(wall, 1), 'free_cells': doc['free_cells'], 'solver': doc.get('solver'),
+                         'solve_s': doc['solve_seconds'], 'descent': doc['descent_reaches_goal'],
+                         'streamline': doc['streamline_reaches_goal'], 'stagnation_repair': doc['stagnation_repair']})
+            print(f'hnav field --json, warehouse ({doc["free_cells"]:,} free cells): {wall:.1f} s wall (target < 60 s), '
+                  f'both fields {doc["solve_seconds"]["both_wall"]:.2f} s; descent {doc["descent_reaches_goal"]}, '
+                  f'streamline {doc["streamline_reaches_goal"]}', flush=True)
+        # the run of median both-field time stands for them (a fresh process pays for every new page of
+        # memory, and that cost varies from run to run on a shared virtual machine)
+        runs_by_time = sorted(runs, key=lambda r: r['solve_s']['both_wall'])
+        out['field'] = dict(runs_by_time[len(runs) // 2],
+                            both_wall_runs_s=[round(r['solve_s']['both_wall'], 2) for r in runs])
         out['solvers'] = compare_solvers()
         with tempfile.TemporaryDirectory() as tmp:   # a fresh child, so its peak is its own
             script = Path(tmp) / 'peak.py'

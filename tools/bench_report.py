@@ -144,7 +144,10 @@ def _warehouse_fields(lm):
     f = lm['field']
     sv = f['solve_s']
     parts = ', '.join(f'{k} {sv[k]:.1f} s' for k in ('dirichlet', 'neumann', 'stagnation_repair') if k in sv)
-    text = f'**{sv["both_wall"]:.1f} s** for both with {f.get("solver") or "superlu"} ({parts}; {f["free_cells"]:,} free cells)'
+    runs = f.get('both_wall_runs_s')
+    median = f'median of {len(runs)} fresh processes ({", ".join(f"{r:.1f}" for r in runs)} s); ' if runs else ''
+    text = (f'**{sv["both_wall"]:.1f} s** for both with {f.get("solver") or "superlu"} ({median}{parts}; '
+            f'{f["free_cells"]:,} free cells)')
     side = lm.get('solvers')
     if side:
         text += (f'; side by side without the repair: SuperLU {side["superlu"]["seconds"]["both_wall"]:.1f} s, '

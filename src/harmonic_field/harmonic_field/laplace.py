@@ -144,10 +144,11 @@ def _count_neighbours(cells, of):
     return np.where(cells, total, 0)
 
 
-def _assemble(unknown, diag, rhs_count):
+def _assemble(unknown, diag, rhs_count, held=None):
     """Sparse system ``A x = b`` over the unknown cells (row-major order).
 
-    ``A`` has ``diag`` on the diagonal and -1 for each pair of 4-adjacent unknowns;
+    ``A`` has ``diag`` on the diagonal and -1 for each pair of 4-adjacent unknowns (an explicit 0
+    where either of the pair lies in ``held``, a mask of cells posed as identity rows);
     ``b`` is ``rhs_count`` (neighbours held at value 1).
 
     The CSC arrays are written directly: in row-major numbering the entries of column ``i`` lie in
@@ -156,22 +157,44 @@ def _assemble(unknown, diag, rhs_count):
     are those scipy's conversion gives, to the bit (tested).
     """
     rows, cols = unknown.shape
+    width = cols + 2
     n = int(unknown.sum())
-    index = np.full((rows + 2, cols + 2), -1, np.int64)
-    index[1:-1, 1:-1][unknown] = np.arange(n)
-    r, c = np.nonzero(unknown)                 # row-major: the order of the unknowns
-    entries = np.stack([index[r, c + 1], index[r + 1, c], np.arange(n),
-                        index[r + 1, c + 2], index[r + 2, c + 1]], axis=1)
+    # flat gathers over the padded grid (2-D fancy indexing took 0.5 s of 0.8 s on the Nav2 warehouse)
+    # and no (n, 5) float or int64 temporaries: on a fresh process every new page costs (docs/PERFORMANCE.md)
+    idx = np.int32 if 5 * n < np.iinfo(np.int32).max else np.int64
+    padded = np.zeros((rows + 2, width), bool)
+    padded[1:-1, 1:-1] = unknown
+    at = np.flatnonzero(padded)                # row-major: the order of the unknowns
+    del padded
+    index = np.full((rows + 2) * width, -1, idx)
+    index[at] = np.arange(n, dtype=idx)
+    entries = np.empty((n, 5), idx)
+    for k, step in enumerate((-width, -1, 0, 1, width)):
+        np.take(index, at + step, out=entries[:, k])
+    del at
     present = entries >= 0
-    values = np.full((n, 5), -1.0)
-    values[:, 2] = diag[unknown]
-    idx = np.int32 if max(n, int(present.sum())) < np.iinfo(np.int32).max else np.int64
+    per_column = present.sum(axis=1)
     indptr = np.zeros(n + 1, idx)
-    np.cumsum(present.sum(axis=1), out=indptr[1:])
-    matrix = sparse.csc_matrix((values[present], entries[present].astype(idx), indptr), shape=(n, n))
+    np.cumsum(per_column, out=indptr[1:])
+    del per_column
+    data = np.full(int(indptr[-1]), -1.0)
+    data[indptr[:-1] + present[:, 0] + present[:, 1]] = diag[unknown]
+    if held is not None:
+        mine = held[unknown]
+        cut = mine[np.maximum(entries, 0)]
+        cut |= mine[:, None]
+        cut[:, 2] = False
+        data[cut[present]] = 0.0
+        del mine, cut
+    indices = entries[present]
+    del entries, present
+    if idx is np.int64 and max(n, data.size) < np.iinfo(np.int32).max:   # scipy's choice of index dtype
+        indices, indptr = indices.astype(np.int32), indptr.astype(np.int32)
+    matrix = sparse.csc_matrix((data, indices, indptr), shape=(n, n))
     matrix.has_sorted_indices = True
     rhs = rhs_count[unknown].astype(np.float64)
-    return matrix, rhs, np.ascontiguousarray(index[1:-1, 1:-1])
+    index = index.reshape(rows + 2, width)[1:-1, 1:-1].astype(np.int64)
+    return matrix, rhs, index
 
 
 def dirichlet_system(free, goal):
@@ -204,12 +227,7 @@ def neumann_system_on(free, goal, source):
     held = source & unknown
     diag = np.where(held, 1, _count_neighbours(unknown, free))
     rhs = np.where(held, 1, _count_neighbours(unknown & ~source, source))
-    matrix, b, index = _assemble(unknown, diag, rhs)
-    src = held[unknown]                                  # per unknown, in their order
-    cols = np.repeat(np.arange(matrix.shape[0]), np.diff(matrix.indptr))
-    off = matrix.indices != cols
-    matrix.data[off & (src[matrix.indices] | src[cols])] = 0.0
-    return unknown, (matrix, b, index)
+    return unknown, _assemble(unknown, diag, rhs, held=held)
 
 
 # ----------------------------------------------------------------------------- solvers
@@ -287,28 +305,56 @@ def direct_solver(solver: str, unknowns: int, permc_spec: str = 'MMD_AT_PLUS_A')
 class CholmodAnalysis:
     """CHOLMOD's symbolic analysis (AMD ordering, elimination tree, supernodes) shared by the solves of
     one map: a solve whose matrix has the sparsity pattern of the last one analysed factorises into the
-    same factor object instead of analysing again (1.1 s of 4 s per field on the Nav2 warehouse).
+    same factor object instead of analysing again (1.1 s of 4 s per field on the Nav2 warehouse), and
+    writes its values into the same cvxopt matrix instead of converting the lower triangle again.
     :func:`compute_fields` passes one to both fields: the Neumann system is then posed on the Dirichlet
     unknowns, its source cells as identity rows (:func:`neumann_system_on`), so the two patterns agree.
     Holds the last factor until it is dropped."""
 
     def __init__(self):
         self.unknown = None          # the cells of the last Dirichlet system (the pattern to pose Neumann on)
-        self._pattern = None         # (indptr, indices) of the matrix analysed
+        self._pattern = None         # (indptr, indices, lower-triangle mask) of the matrix analysed
+        self._lower = None           # that matrix's lower triangle, as CHOLMOD gets it
         self._factor = None
         self.reused = 0              # solves that took the factor of an earlier one
 
-    def factor_for(self, matrix, entries: int, analyse):
-        """The symbolic factor for ``matrix`` (whose lower triangle as CHOLMOD gets it holds ``entries``
-        entries, explicit zeros included): the last one when the pattern is the same, else ``analyse()``."""
+    def prepare(self, matrix, analyse):
+        """``(lower, factor, reused)`` for ``matrix``: its lower triangle as a cvxopt matrix and the
+        symbolic factor, those of the last matrix (its values replaced) when the pattern is the same,
+        else new ones (``analyse(lower)``)."""
+        cmatrix = _cvxopt_cholmod()[1]
         pattern = self._pattern
-        if (pattern is not None and pattern[2] == entries and np.array_equal(pattern[0], matrix.indptr)
+        if (pattern is not None and np.array_equal(pattern[0], matrix.indptr)
                 and np.array_equal(pattern[1], matrix.indices)):
             self.reused += 1
-            return self._factor, True
-        self._factor = analyse()
-        self._pattern = (matrix.indptr, matrix.indices, entries)
-        return self._factor, False
+            self._lower.V = cmatrix(matrix.data[pattern[2]])
+            return self._lower, self._factor, True
+        self._lower, keep = _cholmod_lower(matrix)
+        self._factor = analyse(self._lower)
+        self._pattern = (matrix.indptr, matrix.indices, keep)
+        return self._lower, self._factor, False
+
+
+def _cholmod_lower(matrix):
+    """``(lower, keep)``: the lower triangle of a CSC ``matrix`` in canonical format (sorted indices, no
+    duplicates) as a cvxopt sparse matrix, and the mask of ``matrix.data`` it holds. cvxopt sorts the
+    triplets of each column by row and keeps explicit zeros, so ``lower.V`` is ``matrix.data[keep]`` in
+    this order (what :class:`CholmodAnalysis` relies on to put the next matrix's values in place;
+    tested). The triplets are written straight into cvxopt's arrays: on a fresh process every new page
+    costs (docs/PERFORMANCE.md), and the conversion of numpy copies doubled them."""
+    if not matrix.has_canonical_format:
+        raise ValueError('CHOLMOD: the matrix must have sorted indices and no duplicate entries')
+    _, cmatrix, spmatrix = _cvxopt_cholmod()
+    n = matrix.shape[0]
+    cols = np.repeat(np.arange(n, dtype=matrix.indices.dtype), np.diff(matrix.indptr))
+    keep = matrix.indices >= cols
+    size = (int(np.count_nonzero(keep)), 1)
+    rows_c, cols_c, values_c = cmatrix(0, size, 'i'), cmatrix(0, size, 'i'), cmatrix(0.0, size, 'd')
+    np.asarray(rows_c).reshape(-1)[:] = matrix.indices[keep]
+    np.asarray(cols_c).reshape(-1)[:] = cols[keep]
+    del cols
+    np.compress(keep, matrix.data, out=np.asarray(values_c).reshape(-1))
+    return spmatrix(values_c, rows_c, cols_c, matrix.shape), keep
 
 
 def _cholmod_solve(matrix, rhs, perm, stats, analysis=None):
@@ -317,25 +363,24 @@ def _cholmod_solve(matrix, rhs, perm, stats, analysis=None):
     The precision argument of the module holds: ``L`` of a symmetric M-matrix has non-positive
     off-diagonals under any symmetric ordering, so both triangular solves add non-negative terms only
     (tested against the closed form of a corridor, as SuperLU is)."""
-    cholmod, cmatrix, spmatrix = _cvxopt_cholmod()
+    cholmod, cmatrix, _ = _cvxopt_cholmod()
     start = time.perf_counter()
-    lower = sparse.tril(matrix, format='coo')
-    a = spmatrix(lower.data, lower.row.astype(np.int64), lower.col.astype(np.int64), matrix.shape)
-    del lower
 
-    def analyse():
-        return cholmod.symbolic(a) if perm is None else cholmod.symbolic(a, p=cmatrix(np.asarray(perm, np.int64)))
+    def analyse(lower):
+        return (cholmod.symbolic(lower) if perm is None
+                else cholmod.symbolic(lower, p=cmatrix(np.asarray(perm, np.int64))))
 
     if analysis is not None and perm is None:
-        factor, stats['analysis_reused'] = analysis.factor_for(matrix, len(a), analyse)
+        a, factor, stats['analysis_reused'] = analysis.prepare(matrix, analyse)
     else:
-        factor = analyse()
+        a = _cholmod_lower(matrix)[0]
+        factor = analyse(a)
     stats['analysis_seconds'] = time.perf_counter() - start
     try:
         cholmod.numeric(a, factor)
     except ArithmeticError as exc:      # cannot happen for these systems: reported, never hidden
         raise ValueError(f'CHOLMOD: the system is not positive definite ({exc})') from exc
-    a = None                            # the lower triangle: no longer needed
+    a = None                            # the lower triangle: no longer needed here
     x = cmatrix(np.asarray(rhs, np.float64))
     cholmod.solve(factor, x)
     return np.asarray(x).ravel()

@@ -498,6 +498,35 @@ def test_neumann_on_the_dirichlet_cells_is_the_same_problem(seed):
 
 @needs_cvxopt
 @pytest.mark.parametrize('seed', [0, 1])
+def test_cholmods_lower_triangle_is_stored_in_the_order_of_the_csc_matrix(seed):
+    """_cholmod_lower hands CHOLMOD the lower triangle with its explicit zeros (the source couplings of
+    neumann_system_on), and cvxopt stores it in scipy's CSC order: lower.V == matrix.data[keep], what a
+    shared analysis relies on when it writes the next matrix's values in place. A matrix that is not in
+    canonical format is refused."""
+    from scipy import sparse
+    from harmonic_field.laplace import _cholmod_lower, neumann_system_on
+    free, goal, source = _room_with_source(seed)
+    _, (m, _, _) = neumann_system_on(free, goal, source)
+    assert (m.data == 0).any()                                     # explicit zeros present
+    lower, keep = _cholmod_lower(m)
+    ref = sparse.tril(m, format='csc')
+    ref.sort_indices()
+    colptr, rowind, values = (np.asarray(a).ravel() for a in lower.CCS)
+    assert_array_equal(colptr, ref.indptr)
+    assert_array_equal(rowind, ref.indices)
+    assert_array_equal(values, ref.data)
+    assert_array_equal(values, m.data[keep])
+    shuffled = sparse.csc_matrix((m.data, m.indices, m.indptr), shape=m.shape)
+    j = int(np.flatnonzero(np.diff(m.indptr) >= 2)[0])             # reverse one column's entries
+    col = slice(shuffled.indptr[j], shuffled.indptr[j + 1])
+    shuffled.indices[col] = shuffled.indices[col][::-1].copy()
+    shuffled.data[col] = shuffled.data[col][::-1].copy()
+    with pytest.raises(ValueError, match='sorted indices'):
+        _cholmod_lower(shuffled)
+
+
+@needs_cvxopt
+@pytest.mark.parametrize('seed', [0, 1])
 def test_a_shared_cholmod_analysis_serves_both_fields(seed):
     """Dirichlet then Neumann with one CholmodAnalysis: the Neumann solve reuses the analysis and gives
     the fields of separate analyses (and of SuperLU) to rounding; after a Dirichlet solve on other cells
