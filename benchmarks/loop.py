@@ -8,8 +8,10 @@ Usage: scripts/with_env.sh python benchmarks/loop.py [--env two_room] [--seconds
 2. ours: the harmonic_nav graph (field, sim, policy nodes in one executor) drives the pure Dirichlet
    controller from every star start (5 times over) in lockstep; rate = sim steps / wall time.
 3. recorder: ours again (EventsExecutor), with and without the rerun recorder node recording to an
-   .rrd file, back to back, in alternating order from repeat to repeat; the ratio with/without is the
-   cost of watching (issue 5: at most 10%, i.e. ratio >= 0.90). These runs are ``--recorder-starts``
+   .rrd file, back to back, in alternating order from pair to pair (``--recorder-pairs``, default 6:
+   the machine's noise from run to run is larger than the cost); the median ratio with/without is the
+   cost of watching (issue 5: at most 10%, i.e. ratio >= 0.90). The runner starts the recorder at a
+   lower CPU priority (runner.RECORDER_NICE). These runs are ``--recorder-starts``
    rounds of the stars long (default 25, about 11,000 steps, 3-4 s): at 5 rounds (0.7 s) the recorder's
    start-up (the map and fields it logs when they arrive) and the machine's noise decided the ratio.
    The recorder process's CPU time per step while the loop runs (its start-up left out) is printed
@@ -147,17 +149,19 @@ def main() -> None:
     parser.add_argument('--env', default='two_room')
     parser.add_argument('--seconds', type=float, default=4.0, help='ping-pong measuring time per repeat')
     parser.add_argument('--repeat', type=int, default=3)
+    parser.add_argument('--recorder-pairs', type=int, default=6,
+                        help='pairs of runs with and without the recorder (>= 1; the median ratio counts)')
     parser.add_argument('--recorder-starts', type=int, default=25,
                         help='rounds of the stars in each run of the recorder pair (>= 1)')
     args = parser.parse_args()
-    if args.recorder_starts < 1 or args.repeat < 1:
-        parser.error('--repeat and --recorder-starts must be >= 1')
+    if args.recorder_starts < 1 or args.repeat < 1 or args.recorder_pairs < 1:
+        parser.error('--repeat, --recorder-pairs and --recorder-starts must be >= 1')
     best: dict[str, dict[str, float]] = {e: {'ping_pong': 0.0, 'loop': 0.0} for e in EXECUTORS}
     steps = 0
     domain = 60
     recorded = without = 0.0
-    pairwise: list[float] = []          # recorder run / the run without it beside it, per repeat
-    recorder_cpu: list[float] = []      # CPU seconds of the recorder process per step, per repeat
+    pairwise: list[float] = []          # recorder run / the run without it beside it, per pair
+    recorder_cpu: list[float] = []      # CPU seconds of the recorder process per step, per pair
     rec_steps = 0
     tmp = tempfile.mkdtemp(prefix='hnav-loop-')
     for i in range(args.repeat):
@@ -170,6 +174,7 @@ def main() -> None:
             best[name]['loop'] = max(best[name]['loop'], rate)
             print(f'repeat {i} {name:>6}: ping-pong {pp:7.0f} round trips/s, harmonic_nav lockstep {rate:7.0f} '
                   f'steps/s ({steps} steps), ratio {rate / pp:.2f}', file=sys.stderr)
+    for i in range(args.recorder_pairs):      # the recorder pairs: more of them, the noise is larger than the cost
         pair = {}
         for with_recorder in ((False, True) if i % 2 == 0 else (True, False)):
             domain += 1
@@ -180,7 +185,7 @@ def main() -> None:
                 recorder_cpu.append(cpu / rec_steps)
         recorded, without = max(recorded, pair[True]), max(without, pair[False])
         pairwise.append(pair[True] / pair[False])
-        print(f'repeat {i}  events, {rec_steps} steps: without the recorder {pair[False]:7.0f} steps/s, with the rerun '
+        print(f'pair {i}  events, {rec_steps} steps: without the recorder {pair[False]:7.0f} steps/s, with the rerun '
               f'recorder {pair[True]:7.0f} steps/s (ratio {pairwise[-1]:.2f}; recorder CPU '
               f'{recorder_cpu[-1] * 1e6:.0f} us per step)', file=sys.stderr)
     ceiling = max(b['ping_pong'] for b in best.values())
@@ -191,7 +196,7 @@ def main() -> None:
     print(f'fastest loop vs fastest ping-pong: {ours:.0f} / {ceiling:.0f} = {ours / ceiling:.2f} (target >= 0.60)')
     med = float(np.median(pairwise))
     print(f'with the rerun recorder ({rec_steps} steps a run): best {recorded:.0f} / {without:.0f} = '
-          f'{recorded / without:.2f} of the rate without; per repeat {", ".join(f"{r:.2f}" for r in pairwise)}, '
+          f'{recorded / without:.2f} of the rate without; per pair {", ".join(f"{r:.2f}" for r in pairwise)}, '
           f'median {med:.2f} (target >= 0.90); the recorder process {np.median(recorder_cpu) * 1e6:.0f} us CPU '
           'per step (median)')
     shutil.rmtree(tmp, ignore_errors=True)
@@ -203,7 +208,7 @@ def main() -> None:
                                    'pairwise_ratios': [round(r, 3) for r in pairwise], 'median_ratio': round(med, 3),
                                    'target_ratio': 0.9, 'without_hz': round(without, 1), 'steps_per_run': rec_steps,
                                    'recorder_cpu_us_per_step': round(float(np.median(recorder_cpu)) * 1e6, 1)},
-                      'steps_per_run': steps, 'repeats': args.repeat, 'target_ratio': 0.6,
+                      'steps_per_run': steps, 'repeats': args.repeat, 'recorder_pairs': args.recorder_pairs, 'target_ratio': 0.6,
                       'machine': f'{os.cpu_count()} cores'}))
 
 

@@ -93,9 +93,19 @@ def running(pid: int) -> bool:
 
 
 def test_no_child_outlives_a_killed_runner(tmp_path, domain_id):
-    """SIGKILL the runner of a --processes run with a recorder: its nodes and recorder end with it."""
+    """SIGKILL the runner of a --processes run with a recorder: its nodes and recorder end with it. While
+    they run, the recorder has a lower CPU priority than the nodes (RECORDER_NICE), the nodes the runner's."""
     import signal
     import time
+    from harmonic_nav.runner import RECORDER_NICE
+
+    def niceness(pid):
+        with open(f'/proc/{pid}/stat') as fh:
+            return int(fh.read().rsplit(')', 1)[1].split()[16])
+
+    def is_recorder(pid):
+        with open(f'/proc/{pid}/cmdline', 'rb') as fh:
+            return b'harmonic_nav.recorder_node' in fh.read()
     envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
     proc = subprocess.Popen([*HNAV, 'run', '--env', 'two_room', '--trials', '200',
                              '--processes', '--quiet', '--no-figures', '--out', str(tmp_path / 'run')], cwd=ROOT,
@@ -106,6 +116,9 @@ def test_no_child_outlives_a_killed_runner(tmp_path, domain_id):
             time.sleep(0.2)                               # field, sim, policy and the recorder
         kids = children(proc.pid)
         assert len(kids) >= 4, f'only {len(kids)} children came up'
+        base = niceness(proc.pid)
+        levels = sorted((is_recorder(k), niceness(k)) for k in kids)
+        assert levels == [(False, base)] * (len(kids) - 1) + [(True, min(base + RECORDER_NICE, 19))], levels
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()

@@ -55,6 +55,12 @@ MAX_RESTARTS = 3
 #: seconds the recorder process may take to come up (imports, discovery)
 RECORDER_START_TIMEOUT = 60.0
 
+#: niceness added to the recorder process: on a busy machine the control loop gets the CPU first and
+#: the recorder the time it leaves (benchmarks/loop.py: the loop's rate with the recorder against
+#: without it, median of six pairs, 0.90 at the same priority, 1.01 at nice 10; the recorder still
+#: logged the last trial within 0.1 s of the loop's end)
+RECORDER_NICE = 10
+
 
 def _die_with_parent() -> None:
     """In a child process: get SIGTERM when the runner dies (even by SIGKILL), so no node is orphaned."""
@@ -76,15 +82,19 @@ def stop_process(proc: subprocess.Popen, timeout: float, sig: int | None = None)
         proc.wait()
 
 
-def spawn(argv: list[str], env: dict | None, stdout=subprocess.DEVNULL) -> subprocess.Popen:
+def spawn(argv: list[str], env: dict | None, stdout=subprocess.DEVNULL, nice: int = 0) -> subprocess.Popen:
     """A child process of the runner: a node, the recorder or the bag (ends when the runner ends).
 
     In a process group of its own: Ctrl-C in a terminal reaches the runner only, which then brings the
     nodes down in order and stops them (:meth:`Graph.shutdown`), instead of every process stopping on
-    its own at once (and the runner restarting the nodes it sees end).
+    its own at once (and the runner restarting the nodes it sees end). ``nice``: added to its niceness
+    (a lower CPU priority).
     """
-    return subprocess.Popen(argv, env=env, stdout=stdout, stderr=None, preexec_fn=_die_with_parent,
-                            process_group=0)
+    def setup():
+        _die_with_parent()
+        if nice:
+            os.nice(nice)
+    return subprocess.Popen(argv, env=env, stdout=stdout, stderr=None, preexec_fn=setup, process_group=0)
 
 
 class ResultCollector(Node):
@@ -500,7 +510,7 @@ def _start_bag(graph: Graph, bag: str) -> None:
 def _start_recorder(graph: Graph, plan: _Plan) -> None:
     """The recorder node in its own process; one that does not come up leaves the run unrecorded."""
     graph.recorder_proc = spawn([sys.executable, '-m', 'harmonic_nav.recorder_node'] + plan.ros_args +
-                                plan.rec_args, graph.envvars)
+                                plan.rec_args, graph.envvars, nice=RECORDER_NICE)
     # the loop's topics are volatile: the recorder must listen before the first trial starts
     if not graph.spin_until(lambda: graph.collector.recorded >= 0 or graph.recorder_proc is None,
                             RECORDER_START_TIMEOUT):
