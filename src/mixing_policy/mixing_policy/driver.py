@@ -226,26 +226,31 @@ class TrialDriver:
 
     def run_round(self) -> list[Answer]:
         """Process the complete round in robot order: the answers, in robot order."""
+        return list(self.round_answers())
+
+    def round_answers(self):
+        """Process the complete round in robot order, yielding each robot's answer as soon as it is
+        computed: a node sends one robot its command while it computes the next one's, so that the
+        robots step while the round goes on. The same answers, in the same order, as :meth:`run_round`
+        (the round must be iterated to its end before the next input is put)."""
         if not self.ready():
             raise RuntimeError('the round is not complete')
         s = self.schedule
-        answers = []
         for lane, item in enumerate(self.inputs):
             if item is None:
                 continue
             self.inputs[lane] = None
             if item[0] == 'state':
                 acc, k = s.act(item[1], item[2], lane=lane)
-                answers.append(Answer(lane, acc, k))
+                yield Answer(lane, acc, k)
                 continue
             _, outcome, pos, vel, steps, time, end_time = item
             rec = s.end_trial(outcome, pos, vel, steps, time, lane=lane)
             self.trials[lane] = None
             self.finished += 1
             end = (float(pos[0]), float(pos[1]))
-            answers.append(Answer(lane, end=TrialEnd(lane, len(s.records) - 1, rec, end, float(time),
-                                                     float(time) if end_time is None else float(end_time))))
-        return answers
+            yield Answer(lane, end=TrialEnd(lane, len(s.records) - 1, rec, end, float(time),
+                                            float(time) if end_time is None else float(end_time)))
 
     def report(self, end: TrialEnd) -> dict:
         """The fields of ``end``'s trial report (``hnav_ros.trial_report.TrialReport`` fields but ``k``).

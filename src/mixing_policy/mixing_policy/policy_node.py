@@ -229,7 +229,7 @@ class PolicyNode(ManagedNode):
     def process_round(self) -> None:
         """The driver's round, once every robot with a trial has its input (at once with one robot)."""
         ends: list[TrialEnd] = []
-        for a in self.driver.run_round():
+        for a in self.driver.round_answers():      # each command sent as soon as it is computed
             link = self.links[a.lane]
             if a.end is None:
                 self.send_command(link, *link.odom, a.acc, a.k)

@@ -133,6 +133,33 @@ def test_a_round_waits_for_every_robot_with_a_trial_and_runs_in_robot_order():
     assert d.trials[0] is not None and d.trials[1] is None
 
 
+def test_round_answers_come_one_robot_at_a_time_and_equal_run_round():
+    """round_answers yields robot 0's answer before it computes robot 1's (a node sends each command as it
+    comes, so the robots step while the round goes on), and gives run_round's answers and calls."""
+    def started():
+        s = Script(3, trials(3))
+        d = TrialDriver(s)
+        d.assign()
+        d.put_state(0, [0.0, 0.0], [0.0, 0.0])
+        d.put_end(1, 'goal', np.ones(2), np.zeros(2), 4, 0.4)
+        d.put_state(2, [2.0, 0.0], [0.0, 0.0])
+        s.log.clear()
+        return s, d
+    s, d = started()
+    it = d.round_answers()
+    first = next(it)
+    assert first.lane == 0 and first.end is None and s.log == [('act', 0, (0.0, 0.0))]
+    rest = list(it)
+    s_ref, d_ref = started()
+    ref = d_ref.run_round()
+    assert s.log == s_ref.log
+    got = [first] + rest
+    assert [(a.lane, a.k, a.end is None) for a in got] == [(a.lane, a.k, a.end is None) for a in ref]
+    assert all(np.array_equal(a.acc, b.acc) for a, b in zip(got, ref) if a.end is None)
+    assert got[1].end.record == ref[1].end.record
+    assert d.ready() is d_ref.ready() and d.trials == d_ref.trials
+
+
 def test_inputs_out_of_turn_are_refused(bad_input):
     d = TrialDriver(Script(2, trials(1)))
     d.assign()
