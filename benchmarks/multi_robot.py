@@ -7,8 +7,9 @@ Usage: scripts/with_env.sh python benchmarks/multi_robot.py [--robots 1,2,4] [--
 For each seed and each N the graph is started (each node, and each robot's sim, in its own process;
 ``--in-process``: one executor) and learns on two_room until a greedy evaluation beats both pure
 policies (every star reached, mean time to goal below the better pure one: the session's
-``trials_to_beat_both``) or the trials run out. The wall time is measured from the end of the
-lifecycle bring-up to the report that closes that evaluation (as the runner receives it). Issue 8's
+``trials_to_beat_both``); the wall time is measured from the end of the lifecycle bring-up to the report
+that closes that evaluation (as the runner receives it). Every run goes on to ``--trials`` learning
+trials, so that the steps/s of all robots together are measured over the same trials for every N. Issue 8's
 target: 2 robots reach it in <= 0.65x the wall time of 1 robot. Printed per seed, then the ratio of
 the medians over seeds and the median of the per-seed ratios; the last line is a JSON summary.
 """
@@ -47,11 +48,14 @@ def one_run(env, robots: int, seed: int, trials: int, eval_every: int, processes
                 pure[t['kind']] = float(t['pure_mean'])
             if t.get('kind') == 'eval' and len(pure) == 2 and t.get('last_eval') not in (None, ''):
                 points = int(t['eval_points'])
-                if points > hit.get('points', 0) and float(t['last_eval']) < min(pure.values()):
+                if not hit and float(t['last_eval']) < min(pure.values()):      # the first evaluation to beat both
                     hit.update(points=points, wall=time.perf_counter() - t0, mean=float(t['last_eval']),
                                trials=int(t['trial']))
         seen[0] = len(trials_seen)
-        return bool(hit) or graph.collector.done or bool(graph.collector.failed)
+        # the run goes on to its last trial after the hit: the steps/s of every N are then measured
+        # over the same number of learning trials (runs that stopped at the hit lasted 2-14 s, and
+        # their rates moved with that length more than with N)
+        return graph.collector.done or bool(graph.collector.failed)
     try:
         graph.spin_until(beaten, 3600)
         if graph.collector.failed:
