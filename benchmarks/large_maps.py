@@ -5,11 +5,12 @@ Usage: scripts/with_env.sh python benchmarks/large_maps.py [--skip-cli]
 
 1. `hnav field --json` on config/maps/nav2/warehouse.yaml (1674 x 1006 at 3 cm, 1.3M free cells), wall
    time, streamline check included (target < 60 s), and the time of both fields (target < 5 s), three
-   runs (`--repeats`) in fresh processes, the run of median both-field time reported, and `hnav eval --policy dirichlet --headless` there,
-   peak RSS of the process (target < 1.5 GB). Each runs in its own process. Beside the CLI run (whose
-   factorisation is the default, CHOLMOD where cvxopt is installed), both fields of the same map and goal
-   with each factorisation, SuperLU and CHOLMOD, each in a child process of its own: their solve times
-   side by side (target: both fields < 5 s) and the largest difference between their potentials.
+   runs (`--repeats`) in fresh processes, the run of median both-field time reported; and `hnav eval
+   --policy dirichlet --headless` there, peak RSS of the process (target < 1.5 GB). Each runs in its own
+   process. Beside the CLI run (whose factorisation is the default, CHOLMOD where cvxopt is installed),
+   both fields of the same map and goal with each factorisation, SuperLU and CHOLMOD, each in a child
+   process of its own: their solve times side by side and the largest difference between their
+   potentials.
 2. The streamline check on the Nav2 depot (156k free cells): linked (the default, link_tol 0.05 cell)
    against exact (every streamline integrated to its end), time ratio and cells where they differ, and
    beside them the cells where the exact check changes when its Euler step is halved.
@@ -130,9 +131,9 @@ def main() -> int:
             runs.append({'wall_s': round(wall, 1), 'free_cells': doc['free_cells'], 'solver': doc.get('solver'),
                          'solve_s': doc['solve_seconds'], 'descent': doc['descent_reaches_goal'],
                          'streamline': doc['streamline_reaches_goal'], 'stagnation_repair': doc['stagnation_repair']})
-            print(f'hnav field --json, warehouse ({doc["free_cells"]:,} free cells): {wall:.1f} s wall (target < 60 s), '
-                  f'both fields {doc["solve_seconds"]["both_wall"]:.2f} s; descent {doc["descent_reaches_goal"]}, '
-                  f'streamline {doc["streamline_reaches_goal"]}', flush=True)
+            print(f'hnav field --json, warehouse ({doc["free_cells"]:,} free cells): {wall:.1f} s wall '
+                  f'(target < 60 s), both fields {doc["solve_seconds"]["both_wall"]:.2f} s; '
+                  f'descent {doc["descent_reaches_goal"]}, streamline {doc["streamline_reaches_goal"]}', flush=True)
         # the run of median both-field time stands for them (a fresh process pays for every new page of
         # memory, and that cost varies from run to run on a shared virtual machine)
         runs_by_time = sorted(runs, key=lambda r: r['solve_s']['both_wall'])

@@ -208,8 +208,8 @@ def main() -> None:
                                    'pairwise_ratios': [round(r, 3) for r in pairwise], 'median_ratio': round(med, 3),
                                    'target_ratio': 0.9, 'without_hz': round(without, 1), 'steps_per_run': rec_steps,
                                    'recorder_cpu_us_per_step': round(float(np.median(recorder_cpu)) * 1e6, 1)},
-                      'steps_per_run': steps, 'repeats': args.repeat, 'recorder_pairs': args.recorder_pairs, 'target_ratio': 0.6,
-                      'machine': f'{os.cpu_count()} cores'}))
+                      'steps_per_run': steps, 'repeats': args.repeat, 'recorder_pairs': args.recorder_pairs,
+                      'target_ratio': 0.6, 'machine': f'{os.cpu_count()} cores'}))
 
 
 if __name__ == '__main__':

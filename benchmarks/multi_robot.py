@@ -47,10 +47,8 @@ def one_run(env, robots: int, seed: int, trials: int, eval_every: int, processes
             if t.get('pure_mean') not in (None, '', 'None'):
                 pure[t['kind']] = float(t['pure_mean'])
             if t.get('kind') == 'eval' and len(pure) == 2 and t.get('last_eval') not in (None, ''):
-                points = int(t['eval_points'])
                 if not hit and float(t['last_eval']) < min(pure.values()):      # the first evaluation to beat both
-                    hit.update(points=points, wall=time.perf_counter() - t0, mean=float(t['last_eval']),
-                               trials=int(t['trial']))
+                    hit.update(wall=time.perf_counter() - t0, mean=float(t['last_eval']), trials=int(t['trial']))
         seen[0] = len(trials_seen)
         # the run goes on to its last trial after the hit: the steps/s of every N are then measured
         # over the same number of learning trials (runs that stopped at the hit lasted 2-14 s, and
