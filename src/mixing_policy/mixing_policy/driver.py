@@ -12,6 +12,11 @@ state after its last command) or the end of its trial. When every robot with a t
 the round is processed in robot order: a state gets a command (:meth:`Schedule.act`), an end is
 recorded (:meth:`Schedule.end_trial`). After a round in which a trial ended, robots without a trial
 get the next one, in robot order (:meth:`TrialDriver.assign`). With one robot a round is one input.
+
+A round need not wait for all its inputs: robot i is processed as soon as robots 0 .. i-1 of the round
+are and its own input is in (:meth:`TrialDriver.round_answers`). The schedule sees the same calls in the
+same order either way, so a node that processes each robot as it comes (the robots' round trips overlap)
+gives the records of one that waits for the whole round (the headless trainer).
 """
 from __future__ import annotations
 
@@ -172,6 +177,7 @@ class TrialDriver:
         self.inputs: list[tuple | None] = [None] * schedule.robots   # this round's input of each robot
         self.eval_points = schedule.eval_points                      # evaluations already announced
         self.finished = 0                                            # trials ended through this driver
+        self.cursor = 0                                              # the next robot of this round
 
     @property
     def busy(self) -> bool:
@@ -204,13 +210,14 @@ class TrialDriver:
         return self.trials[lane] is None or self.inputs[lane] is not None
 
     def put_state(self, lane: int, pos, vel) -> bool:
-        """Robot ``lane``'s state (its start, or after its last command); True when the round is complete."""
+        """Robot ``lane``'s state (its start, or after its last command); True when the round can go on
+        (:meth:`ready`)."""
         self._put(lane, ('state', pos, vel))
         return self.ready()
 
     def put_end(self, lane: int, outcome: str, pos, vel, steps: int, time: float,
                 end_time: float | None = None) -> bool:
-        """Robot ``lane``'s trial ended; True when the round is complete."""
+        """Robot ``lane``'s trial ended; True when the round can go on (:meth:`ready`)."""
         self._put(lane, ('end', outcome, pos, vel, steps, time, end_time))
         return self.ready()
 
@@ -220,26 +227,49 @@ class TrialDriver:
                                                     'a second input in one round'))
         self.inputs[lane] = item
 
+    def _next_lane(self) -> int | None:
+        """The first robot from the cursor on that has a trial (None: the round is over)."""
+        return next((lane for lane in range(self.cursor, len(self.trials)) if self.trials[lane] is not None),
+                    None)
+
     def ready(self) -> bool:
-        """Every robot with a trial has its input."""
-        return self.busy and all(t is None or i is not None for t, i in zip(self.trials, self.inputs))
+        """The round can go on: the next robot of the round (in robot order) has its input."""
+        lane = self._next_lane()
+        return lane is not None and self.inputs[lane] is not None
+
+    def complete(self) -> bool:
+        """Every robot of the round still to be processed has its input."""
+        return self.busy and self._next_lane() is not None and all(
+            t is None or i is not None for t, i in zip(self.trials[self.cursor:], self.inputs[self.cursor:]))
+
+    @property
+    def in_round(self) -> bool:
+        """Part of the round is processed and the rest waits for its inputs."""
+        return self.cursor > 0
 
     def run_round(self) -> list[Answer]:
-        """Process the complete round in robot order: the answers, in robot order."""
+        """Process the complete round (the rest of it) in robot order: the answers, in robot order."""
+        if not self.complete():
+            raise RuntimeError('the round is not complete')
         return list(self.round_answers())
 
     def round_answers(self):
-        """Process the complete round in robot order, yielding each robot's answer as soon as it is
-        computed: a node sends one robot its command while it computes the next one's, so that the
-        robots step while the round goes on. The same answers, in the same order, as :meth:`run_round`
-        (the round must be iterated to its end before the next input is put)."""
+        """Process the round in robot order for as long as the next robot's input is in, yielding each
+        robot's answer as soon as it is computed: a node sends one robot its command while it computes
+        the next one's, so that the robots step while the round goes on. It stops at the first robot
+        whose input is missing (:attr:`in_round`; put it and iterate again) or at the round's end. The
+        same answers, in the same order, as :meth:`run_round` over the whole round (iterate it to its
+        end before the next input is put)."""
         if not self.ready():
             raise RuntimeError('the round is not complete')
         s = self.schedule
-        for lane, item in enumerate(self.inputs):
-            if item is None:
-                continue
+        last = False
+        while not last and (item := self.inputs[lane := self._next_lane()]) is not None:
             self.inputs[lane] = None
+            self.cursor = lane + 1
+            last = self._next_lane() is None
+            if last:
+                self.cursor = 0         # the last robot of the round: its answer ends the round
             if item[0] == 'state':
                 acc, k = s.act(item[1], item[2], lane=lane)
                 yield Answer(lane, acc, k)
@@ -312,6 +342,7 @@ class TrialDriver:
     def _drop(self) -> None:
         self.trials = [None] * len(self.trials)
         self.inputs = [None] * len(self.inputs)
+        self.cursor = 0
 
 
 def write_json(path, obj) -> None:

@@ -160,6 +160,67 @@ def test_round_answers_come_one_robot_at_a_time_and_equal_run_round():
     assert d.ready() is d_ref.ready() and d.trials == d_ref.trials
 
 
+def test_a_robot_goes_on_as_soon_as_the_robots_before_it_did():
+    """round_answers stops at the first robot whose input is missing and goes on from there once it is
+    put; the next round's first robot may already be waiting."""
+    s = Script(3, trials(3))
+    d = TrialDriver(s)
+    d.assign()
+    assert d.put_state(0, [0.0, 0.0], [0.0, 0.0]) and not d.complete()
+    assert [a.lane for a in d.round_answers()] == [0] and d.in_round and not d.ready()
+    assert not d.put_state(0, [5.0, 0.0], [0.0, 0.0])      # robot 0's next state: it waits for robots 1, 2
+    assert not d.put_state(2, [2.0, 0.0], [0.0, 0.0])
+    with pytest.raises(RuntimeError, match='not complete'):
+        d.run_round()
+    assert d.put_state(1, [1.0, 0.0], [0.0, 0.0])
+    assert [a.lane for a in d.round_answers()] == [1, 2] and not d.in_round
+    assert d.ready() and [a.lane for a in d.round_answers()] == [0]
+    assert [e[2][0] for e in s.log if e[0] == 'act'] == [0.0, 1.0, 2.0, 5.0]
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_robot_by_robot_as_inputs_come_gives_the_rounds_of_drive_sims(seed):
+    """A node that processes each robot as soon as it may (the robots' answers arrive in any order, after
+    random delays) makes the schedule calls, and gets the records, of the headless round loop."""
+    steps = {i: 1 + (3 * i + seed) % 4 for i in range(7)}
+    ref = Script(3, trials(7))
+    drive_sims(TrialDriver(ref), [LineSim(steps) for _ in range(3)])
+    s = Script(3, trials(7))
+    d = TrialDriver(s)
+    sims = [LineSim(steps) for _ in range(3)]
+    rng = np.random.default_rng(seed)
+    pending = []                        # (arrival time, lane, input): the messages in flight
+    now, ends = 0.0, []
+
+    def send(lane, item):
+        pending.append((now + rng.exponential(1.0), lane, item))
+
+    def start(new):
+        for lane, trial in new:
+            sims[lane].reset(np.asarray(trial.pos, float), np.zeros(2))
+            send(lane, ('state', sims[lane].pos, sims[lane].vel))
+    start(d.assign())
+    while pending:
+        pending.sort(key=lambda p: p[0])
+        now, lane, item = pending.pop(0)
+        ready = d.put_state(lane, *item[1:]) if item[0] == 'state' else d.put_end(lane, *item[1:])
+        while ready:
+            for a in d.round_answers():
+                if a.end is not None:
+                    ends.append(a.end)
+                    continue
+                r = sims[a.lane].step(a.acc)
+                send(a.lane, ('state', r.pos, r.vel) if r.event is None else ('end', r.event, r.pos, r.vel,
+                                                                                r.steps, r.t))
+            if d.in_round:
+                break
+            if ends:
+                ends = []
+                start(d.assign())
+            ready = d.ready()
+    assert d.done and s.log == ref.log and s.records == ref.records
+
+
 def test_inputs_out_of_turn_are_refused(bad_input):
     d = TrialDriver(Script(2, trials(1)))
     d.assign()
