@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import rclpy
 from geometry_msgs.msg import AccelStamped, PoseStamped
-from hnav_ros.conversions import grid_to_msg, map_to_msg
+from hnav_ros.conversions import grid_to_msg, map_to_msg, ns_to_time
+from hnav_ros.wire import AccelWire, OdometryWire
 from harmonic_field.maps import OccupancyMap
 from harmonic_field.params import PARAMS as FIELD_PARAMS
 from harmonic_nav.envs import load_environment
@@ -46,7 +47,8 @@ def test_sim_command_handler(graph, bad_input):
     sim = nodes['robot_sim']
     start = load_environment('two_room').starts[0]
     sim.reset(start, (0.0, 0.0))
-    stamp = sim._odom_msg.header.stamp
+    stamp = ns_to_time(sim.last_odom_ns)
+    wire = AccelWire()
     for what, (ax, ay) in (('NaN', (math.nan, 0.0)), ('inf', (0.0, math.inf)), ('-inf, NaN', (-math.inf, math.nan))):
         with bad_input.case(f'/cmd_accel {what}'):
             before = sim.stats['rejected_commands'], sim.sim.steps, tuple(sim.sim.pos)
@@ -54,8 +56,13 @@ def test_sim_command_handler(graph, bad_input):
             msg.header.stamp = stamp
             msg.accel.linear.x, msg.accel.linear.y = ax, ay
             sim.cmd_callback(msg)
-            assert sim.stats['rejected_commands'] == before[0] + 1
+            sim.cmd_callback(wire.encode((stamp.sec, stamp.nanosec), 'map', ax, ay))    # as the wire brings it
+            assert sim.stats['rejected_commands'] == before[0] + 2
             assert (sim.sim.steps, tuple(sim.sim.pos)) == before[1:]
+    with bad_input.case('/cmd_accel bytes that are no AccelStamped (truncated)'):
+        before = sim.stats['rejected_commands'], sim.sim.steps
+        sim.cmd_callback(wire.encode((stamp.sec, stamp.nanosec), 'map', 0.5, 0.0)[:30])
+        assert (sim.stats['rejected_commands'], sim.sim.steps) == (before[0] + 1, before[1])
     with bad_input.case('/cmd_accel 1e300 (clamped to a_max)'):
         msg = AccelStamped()
         msg.header.stamp = stamp
@@ -153,13 +160,19 @@ def test_policy_grid_and_odometry_handlers(graph, bad_input):
                 msg.pose.pose.position.x, msg.pose.pose.position.y = x, y
                 msg.twist.twist.linear.x, msg.twist.twist.linear.y = vx, vy
                 policy.odom_callback(msg)
+                policy.odom_callback(OdometryWire('map', 'base_link').encode(12345 * 10**9, x, y, vx, vy))
                 assert not sent, 'a non-finite state was answered'
+        with bad_input.case('/odom bytes that are no Odometry (truncated)'):
+            policy.odom_callback(OdometryWire('map', 'base_link').encode(12345 * 10**9, 2.0, 2.0, 0.0, 0.0)[:100])
+            assert not sent, 'a truncated /odom was answered'
         with bad_input.case('/odom far off the map (a bounded command)'):
             msg = Odometry()
             msg.header.stamp.sec = 12346
             msg.pose.pose.position.x = 1e6
             policy.odom_callback(msg)
-            assert len(sent) == 1 and math.hypot(sent[0].accel.linear.x, sent[0].accel.linear.y) <= 1.0 + 1e-9
+            assert len(sent) == 1
+            stamp, _, (ax, ay) = AccelWire.decode(sent[0])
+            assert stamp == (12346, 0) and math.hypot(ax, ay) <= 1.0 + 1e-9
     finally:
         policy.cmd_pub.publish = real
     assert alive(g, nodes)

@@ -20,6 +20,7 @@ from hnav_ros.lifecycle import ManagedNode
 from hnav_ros.node_main import spin_node
 from hnav_ros.ros_params import declare_parameters
 from hnav_ros.trial_report import TrialReport, session_status, to_status
+from hnav_ros.wire import odometry_fields
 from nav_msgs.msg import OccupancyGrid, Odometry
 from std_msgs.msg import Float32MultiArray, Float64MultiArray, Header
 
@@ -83,6 +84,7 @@ class PolicyNode(ManagedNode):
         self.k_map_pub = self.create_publisher(Float32MultiArray, qos.K_MAP, qos.LATCHED)
         self.trace_pub = self.create_publisher(Float64MultiArray, qos.TRACE, qos.EVENTS)
         self._trace: list[tuple] = []
+        self._ends: list[TrialEnd] = []     # trial ends of the round in progress
         self._tracing = False           # someone subscribed to /mixing/trace when the trial began
         self._traced = 0                # rows of the running trial put on /mixing/trace (its report says so)
         grids = (('dirichlet', qos.GRADIENT['dirichlet']), ('neumann', qos.GRADIENT['neumann']),
@@ -107,6 +109,7 @@ class PolicyNode(ManagedNode):
         for link in self.links:
             link.reset()
         self._trace = []
+        self._ends: list[TrialEnd] = []     # trial ends of the round in progress
 
     def deactivate(self) -> None:
         if self.driver is not None and not self.driver.pause():
@@ -227,16 +230,23 @@ class PolicyNode(ManagedNode):
                 self.process_round()
 
     def process_round(self) -> None:
-        """The driver's round, once every robot with a trial has its input (at once with one robot)."""
-        ends: list[TrialEnd] = []
-        for a in self.driver.round_answers():      # each command sent as soon as it is computed
-            link = self.links[a.lane]
-            if a.end is None:
-                self.send_command(link, *link.odom, a.acc, a.k)
-                continue
-            link.in_trial = False
-            self.publish_trace()
-            ends.append(a.end)
+        """The driver's round, robot by robot as their inputs come in (in robot order: robot i waits for
+        robots 0 .. i-1 of its round); after the round's last robot, its trial ends are reported."""
+        while self.driver.ready():
+            for a in self.driver.round_answers():      # each command sent as soon as it is computed
+                link = self.links[a.lane]
+                if a.end is None:
+                    self.send_command(link, *link.odom, a.acc, a.k)
+                    continue
+                link.in_trial = False
+                self.publish_trace()
+                self._ends.append(a.end)
+            if self.driver.in_round:
+                return                  # the next robot's input is not in yet
+            ends, self._ends = self._ends, []
+            self.end_round(ends)
+
+    def end_round(self, ends: list[TrialEnd]) -> None:
         if ends and not self.done:
             # the checkpoint first, then the reports: a kill between the two loses a report (the checkpoint
             # holds the trial), never counts a trial twice; several robots: when all of them are idle
@@ -264,15 +274,19 @@ class PolicyNode(ManagedNode):
         self.k_map_pub.publish(grid_to_msg(np.array(s.k_map(), dtype=np.float32)))   # None -> NaN
 
     # -- control ------------------------------------------------------------------------------
-    def odom_callback(self, msg: Odometry, link: RobotLink | None = None) -> None:
+    def odom_callback(self, msg: bytes | Odometry, link: RobotLink | None = None) -> None:
+        """A robot's /odom: serialised (the subscription is raw: :mod:`hnav_ros.wire`) or a message."""
         link = link or self.links[0]
         if self.controller is None or not self.lc_active:
             return
-        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        try:
+            stamp, frame_id, pos, vel = odometry_fields(msg)
+        except ValueError as exc:
+            self.get_logger().error(f'/odom that is not a nav_msgs/Odometry rejected: {exc}', throttle_duration_sec=1.0)
+            return
         if link.repeat(stamp):
             return
-        pos = np.array([msg.pose.pose.position.x, msg.pose.pose.position.y])
-        vel = np.array([msg.twist.twist.linear.x, msg.twist.twist.linear.y])
+        pos, vel = np.array(pos), np.array(vel)
         if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
             self.get_logger().error(f'/odom with a non-finite state {pos.tolist()}, {vel.tolist()} rejected',
                                     throttle_duration_sec=1.0)
@@ -280,7 +294,7 @@ class PolicyNode(ManagedNode):
         link.last_odom_wall = time.monotonic()
         if self.p['mode'] == 'idle':
             acc, k_used = self.idle_agent.act(pos, vel)
-            self.send_command(link, msg, stamp, pos, vel, acc, k_used)
+            self.send_command(link, frame_id, stamp, pos, vel, acc, k_used)
             return
         if self.driver is None or self.driver.holds(link.index):
             return
@@ -289,12 +303,12 @@ class PolicyNode(ManagedNode):
             self._traced = 0
         elif not link.in_trial:
             return
-        link.odom = (msg, stamp, pos, vel)
+        link.odom = (frame_id, stamp, pos, vel)
         if self.driver.put_state(link.index, pos, vel):
             self.process_round()
 
-    def send_command(self, link: RobotLink, msg: Odometry, stamp, pos, vel, acc, k_used: float) -> None:
-        link.command(msg, stamp, acc)
+    def send_command(self, link: RobotLink, frame_id: str, stamp, pos, vel, acc, k_used: float) -> None:
+        link.command(frame_id, stamp, acc)
         if self._tracing and link.in_trial:
             self._trace.append((self.driver.next_index, stamp[0] + stamp[1] * 1e-9, pos[0], pos[1], vel[0], vel[1],
                                 k_used))

@@ -16,6 +16,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import AccelStamped
 from hnav_ros import qos
+from hnav_ros.wire import AccelWire
 from nav_msgs.msg import Odometry
 from std_msgs.msg import Float32
 
@@ -40,11 +41,13 @@ class RobotLink:
         self.cmd_pub = node.create_publisher(AccelStamped, t(qos.CMD_ACCEL), qos.RELIABLE)
         self.k_pub = node.create_publisher(Float32, t(qos.MIXING_K), qos.RELIABLE)
         self.start_pub = node.create_publisher(Odometry, t(qos.SET_STATE), qos.RELIABLE)
+        # /odom and /cmd_accel travel as bytes (hnav_ros.wire): the loop's hot path builds no message objects
         self.subs = [node.create_subscription(Odometry, t(qos.ODOM), lambda m: node.odom_callback(m, self),
-                                              qos.RELIABLE),
+                                              qos.RELIABLE, raw=True),
                      node.create_subscription(DiagnosticStatus, t(qos.EPISODE_EVENT),
                                               lambda m: node.event_callback(m, self), qos.EVENTS)]
-        self.cmd_msg = AccelStamped()
+        self.cmd_wire = AccelWire()
+        self.cmd_bytes = b''            # the last command sent, as published
         self.k_msg = Float32()
         self.reset()
         self.request_ns = 0             # stamp of the current start request
@@ -56,7 +59,7 @@ class RobotLink:
         self.last_answered = None       # stamp of the last /odom answered with a command
         self.last_odom_wall = 0.0       # when the last /odom of the running trial arrived
         self.k_sent = None              # the k last published on /mixing/k
-        self.odom = None                # (msg, stamp, pos, vel) of the /odom held for this round
+        self.odom = None                # (frame_id, stamp, pos, vel) of the /odom held for this round
 
     def destroy(self, node) -> None:
         for pub in (self.cmd_pub, self.k_pub, self.start_pub):
@@ -118,17 +121,15 @@ class RobotLink:
         if stamp != self.last_answered:
             return False
         self.last_odom_wall = time.monotonic()
-        self.cmd_pub.publish(self.cmd_msg)
+        self.cmd_pub.publish(self.cmd_bytes)
         return True
 
-    def command(self, msg: Odometry, stamp, acc) -> None:
-        """Answer the /odom ``msg`` (stamp ``stamp``) with the acceleration ``acc``."""
+    def command(self, frame_id: str, stamp: tuple[int, int], acc) -> None:
+        """Answer the /odom of stamp ``stamp`` (sec, nanosec) and frame ``frame_id`` with the acceleration
+        ``acc``, in that frame."""
         self.last_answered = stamp
-        cmd = self.cmd_msg              # preallocated and refilled: the hot path of the loop
-        cmd.header.stamp = msg.header.stamp
-        cmd.header.frame_id = msg.header.frame_id
-        cmd.accel.linear.x, cmd.accel.linear.y = float(acc[0]), float(acc[1])
-        self.cmd_pub.publish(cmd)
+        self.cmd_bytes = self.cmd_wire.encode(stamp, frame_id, float(acc[0]), float(acc[1]))
+        self.cmd_pub.publish(self.cmd_bytes)
 
     def publish_k(self, k: float) -> None:
         """/mixing/k on change only (k is held for decision_steps steps; constant in eval): a publish

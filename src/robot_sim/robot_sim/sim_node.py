@@ -28,6 +28,7 @@ from hnav_ros.conversions import msg_to_occupancy, ns_to_time, time_to_ns
 from hnav_ros.lifecycle import ManagedNode
 from hnav_ros.node_main import spin_node
 from hnav_ros.ros_params import declare_parameters
+from hnav_ros.wire import OdometryWire, accel_fields
 from harmonic_field.grid import inflate
 from harmonic_field.maps import OccupancyMap, obstacle_mask
 from nav_msgs.msg import OccupancyGrid, Odometry
@@ -70,10 +71,8 @@ class SimNode(ManagedNode):
 
     def configure(self) -> None:
         p = self.p
-        self._odom_msg = Odometry()
-        self._odom_msg.header.frame_id = p['frame_id']
-        self._odom_msg.child_frame_id = p['child_frame_id']
-        self._odom_msg.pose.pose.orientation.w = 1.0
+        # /odom and /cmd_accel travel as bytes (hnav_ros.wire): the loop's hot path builds no message objects
+        self._odom_wire = OdometryWire(p['frame_id'], p['child_frame_id'])
         self._clock_msg = Clock()
         # the robot's own topics are relative: in a namespace (hnav run --robots N) they become
         # /robot_i/odom, ...; /map, /harmonic/goal and /diagnostics are shared by every robot
@@ -85,7 +84,8 @@ class SimNode(ManagedNode):
         self.map_sub = self.create_subscription(OccupancyGrid, qos.MAP, self.map_callback, qos.LATCHED)
         self.goal_sub = self.create_subscription(PoseStamped, qos.ACTIVE_GOAL, self.goal_callback,
                                                  qos.LATCHED)
-        self.cmd_sub = self.create_subscription(AccelStamped, rel(qos.CMD_ACCEL), self.cmd_callback, qos.RELIABLE)
+        self.cmd_sub = self.create_subscription(AccelStamped, rel(qos.CMD_ACCEL), self.cmd_callback, qos.RELIABLE,
+                                                raw=True)
         self.initialpose_sub = self.create_subscription(PoseWithCovarianceStamped, rel(qos.INITIAL_POSE),
                                                         self.initialpose_callback, qos.RELIABLE)
         self.set_state_sub = self.create_subscription(Odometry, rel(qos.SET_STATE), self.set_state_callback,
@@ -174,8 +174,16 @@ class SimNode(ManagedNode):
             self.publish_odom()
         return False
 
-    def cmd_callback(self, msg: AccelStamped) -> None:
-        acc = np.array([msg.accel.linear.x, msg.accel.linear.y], dtype=float)
+    def cmd_callback(self, msg: bytes | AccelStamped) -> None:
+        """A /cmd_accel: serialised (the subscription is raw: :mod:`hnav_ros.wire`) or a message."""
+        try:
+            (sec, nanosec), _, acc = accel_fields(msg)
+        except ValueError as exc:
+            self.stats['rejected_commands'] += 1
+            self.get_logger().error(f'/cmd_accel that is not a geometry_msgs/AccelStamped rejected: {exc}',
+                                    throttle_duration_sec=1.0)
+            return
+        acc = np.array(acc, dtype=float)
         if not np.all(np.isfinite(acc)):
             self.stats['rejected_commands'] += 1
             self.get_logger().error(f'non-finite acceleration command {acc.tolist()} rejected',
@@ -185,7 +193,7 @@ class SimNode(ManagedNode):
             self.last_cmd = acc
             self.last_cmd_wall = time.monotonic()
             return
-        if not self.lc_active or not self.active or time_to_ns(msg.header.stamp) != self.last_odom_ns:
+        if not self.lc_active or not self.active or sec * 1_000_000_000 + nanosec != self.last_odom_ns:
             self.stats['stale_commands'] += 1
             return
         self.advance(acc)
@@ -260,14 +268,11 @@ class SimNode(ManagedNode):
         self.clock_pub.publish(msg)
 
     def publish_odom(self) -> None:
-        msg = self._odom_msg             # one preallocated message, refilled: the hot path of the loop
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.now_ns, 1_000_000_000)
         pos, vel = self.sim.pos, self.sim.vel
-        msg.pose.pose.position.x, msg.pose.pose.position.y = float(pos[0]), float(pos[1])
-        msg.twist.twist.linear.x, msg.twist.twist.linear.y = float(vel[0]), float(vel[1])
+        data = self._odom_wire.encode(self.now_ns, float(pos[0]), float(pos[1]), float(vel[0]), float(vel[1]))
         self.last_odom_ns = self.now_ns
         self.last_odom_wall = time.monotonic()
-        self.odom_pub.publish(msg)
+        self.odom_pub.publish(data)
 
     def publish_event(self, kind: str, reason: str = '') -> None:
         sim = self.sim
