@@ -4,7 +4,10 @@
 Usage: scripts/with_env.sh python benchmarks/loop.py [--env two_room] [--seconds 5] [--repeat 3]
 
 1. ceiling: two rclpy nodes in one process and one executor play ping-pong with
-   nav_msgs/Odometry -> geometry_msgs/AccelStamped (each answer triggers the next odometry);
+   nav_msgs/Odometry -> geometry_msgs/AccelStamped (each answer triggers the next odometry), once as
+   message objects ('typed') and once as serialised bytes ('raw': ``publish(bytes)`` and raw
+   subscriptions, the way the sim and the policy move these two messages, hnav_ros.wire). A loop's
+   ratio is to the faster of the two ceilings of its executor;
 2. ours: the harmonic_nav graph (field, sim, policy nodes in one executor) drives the pure Dirichlet
    controller from every star start (5 times over) in lockstep; rate = sim steps / wall time.
 3. recorder: ours again (EventsExecutor), with and without the rerun recorder node recording to an
@@ -40,19 +43,24 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
+from hnav_ros.wire import AccelWire, OdometryWire  # noqa: E402
 
 EXECUTORS = {'single': SingleThreadedExecutor, 'events': EventsExecutor}
 
 
 class Pinger(Node):
-    def __init__(self, **kw):
+    def __init__(self, raw=False, **kw):
         super().__init__('pinger', **kw)
         self.pub = self.create_publisher(Odometry, '/bench/odom', 10)
-        self.sub = self.create_subscription(AccelStamped, '/bench/cmd', self.on_cmd, 10)
+        self.sub = self.create_subscription(AccelStamped, '/bench/cmd', self.on_cmd, 10, raw=raw)
         self.count = 0
         self.msg = Odometry()
+        self.wire = OdometryWire('map', 'base_link') if raw else None
 
     def ping(self):
+        if self.wire is not None:
+            self.pub.publish(self.wire.encode(self.count % 1_000_000_000, 0.0, 0.0, 0.0, 0.0))
+            return
         self.msg.header.stamp.nanosec = self.count % 1_000_000_000
         self.pub.publish(self.msg)
 
@@ -62,23 +70,28 @@ class Pinger(Node):
 
 
 class Ponger(Node):
-    def __init__(self, **kw):
+    def __init__(self, raw=False, **kw):
         super().__init__('ponger', **kw)
         self.pub = self.create_publisher(AccelStamped, '/bench/cmd', 10)
-        self.sub = self.create_subscription(Odometry, '/bench/odom', self.on_odom, 10)
+        self.sub = self.create_subscription(Odometry, '/bench/odom', self.on_odom, 10, raw=raw)
+        self.wire = AccelWire() if raw else None
 
     def on_odom(self, msg):
+        if self.wire is not None:
+            stamp, frame_id, (x, _), _ = OdometryWire.decode(msg)
+            self.pub.publish(self.wire.encode(stamp, frame_id, x, 0.0))
+            return
         cmd = AccelStamped()
         cmd.header.stamp = msg.header.stamp
         cmd.accel.linear.x = msg.pose.pose.position.x
         self.pub.publish(cmd)
 
 
-def ping_pong_rate(seconds: float, domain_id: int, executor: str) -> float:
+def ping_pong_rate(seconds: float, domain_id: int, executor: str, raw: bool = False) -> float:
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
     ex = EXECUTORS[executor](context=ctx)
-    a, b = Pinger(context=ctx), Ponger(context=ctx)
+    a, b = Pinger(raw, context=ctx), Ponger(raw, context=ctx)
     ex.add_node(a)
     ex.add_node(b)
     try:
@@ -156,7 +169,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.recorder_starts < 1 or args.repeat < 1 or args.recorder_pairs < 1:
         parser.error('--repeat, --recorder-pairs and --recorder-starts must be >= 1')
-    best: dict[str, dict[str, float]] = {e: {'ping_pong': 0.0, 'loop': 0.0} for e in EXECUTORS}
+    best: dict[str, dict[str, float]] = {e: {'ping_pong': 0.0, 'ping_pong_raw': 0.0, 'loop': 0.0} for e in EXECUTORS}
     steps = 0
     domain = 60
     recorded = without = 0.0
@@ -169,11 +182,14 @@ def main() -> None:
             domain += 1
             pp = ping_pong_rate(args.seconds, domain, name)
             domain += 1
+            raw = ping_pong_rate(args.seconds, domain, name, raw=True)
+            domain += 1
             rate, steps, _ = graph_rate(args.env, domain, name)
             best[name]['ping_pong'] = max(best[name]['ping_pong'], pp)
+            best[name]['ping_pong_raw'] = max(best[name]['ping_pong_raw'], raw)
             best[name]['loop'] = max(best[name]['loop'], rate)
-            print(f'repeat {i} {name:>6}: ping-pong {pp:7.0f} round trips/s, harmonic_nav lockstep {rate:7.0f} '
-                  f'steps/s ({steps} steps), ratio {rate / pp:.2f}', file=sys.stderr)
+            print(f'repeat {i} {name:>6}: ping-pong {pp:7.0f} round trips/s typed, {raw:7.0f} raw; harmonic_nav '
+                  f'lockstep {rate:7.0f} steps/s ({steps} steps), ratio {rate / max(pp, raw):.2f}', file=sys.stderr)
     for i in range(args.recorder_pairs):      # the recorder pairs: more of them, the noise is larger than the cost
         pair = {}
         for with_recorder in ((False, True) if i % 2 == 0 else (True, False)):
@@ -188,11 +204,14 @@ def main() -> None:
         print(f'pair {i}  events, {rec_steps} steps: without the recorder {pair[False]:7.0f} steps/s, with the rerun '
               f'recorder {pair[True]:7.0f} steps/s (ratio {pairwise[-1]:.2f}; recorder CPU '
               f'{recorder_cpu[-1] * 1e6:.0f} us per step)', file=sys.stderr)
-    ceiling = max(b['ping_pong'] for b in best.values())
+    for b in best.values():
+        b['ceiling'] = max(b['ping_pong'], b['ping_pong_raw'])
+    ceiling = max(b['ceiling'] for b in best.values())
     ours = max(b['loop'] for b in best.values())
     for name, b in best.items():
-        print(f'{name:>6} executor: ping-pong {b["ping_pong"]:6.0f}/s, lockstep loop {b["loop"]:6.0f}/s, '
-              f'ratio {b["loop"] / b["ping_pong"]:.2f}')
+        print(f'{name:>6} executor: ping-pong {b["ping_pong"]:6.0f}/s typed, {b["ping_pong_raw"]:6.0f}/s raw, '
+              f'lockstep loop {b["loop"]:6.0f}/s, ratio {b["loop"] / b["ceiling"]:.2f} '
+              f'({b["loop"] / b["ping_pong"]:.2f} of the typed ping-pong)')
     print(f'fastest loop vs fastest ping-pong: {ours:.0f} / {ceiling:.0f} = {ours / ceiling:.2f} (target >= 0.60)')
     med = float(np.median(pairwise))
     print(f'with the rerun recorder ({rec_steps} steps a run): best {recorded:.0f} / {without:.0f} = '
@@ -202,8 +221,12 @@ def main() -> None:
     shutil.rmtree(tmp, ignore_errors=True)
     print(json.dumps({'benchmark': 'loop', 'env': args.env, 'ratio': round(ours / ceiling, 3),
                       'ping_pong_hz': round(ceiling, 1), 'lockstep_hz': round(ours, 1),
-                      'per_executor': {n: {'ping_pong_hz': round(b['ping_pong'], 1), 'lockstep_hz': round(b['loop'], 1),
-                                           'ratio': round(b['loop'] / b['ping_pong'], 3)} for n, b in best.items()},
+                      'per_executor': {n: {'ping_pong_hz': round(b['ceiling'], 1), 'lockstep_hz': round(b['loop'], 1),
+                                           'ratio': round(b['loop'] / b['ceiling'], 3),
+                                           'ping_pong_typed_hz': round(b['ping_pong'], 1),
+                                           'ping_pong_raw_hz': round(b['ping_pong_raw'], 1),
+                                           'ratio_typed': round(b['loop'] / b['ping_pong'], 3)}
+                                       for n, b in best.items()},
                       'recorder': {'lockstep_hz': round(recorded, 1), 'ratio': round(recorded / without, 3),
                                    'pairwise_ratios': [round(r, 3) for r in pairwise], 'median_ratio': round(med, 3),
                                    'target_ratio': 0.9, 'without_hz': round(without, 1), 'steps_per_run': rec_steps,

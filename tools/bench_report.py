@@ -195,8 +195,11 @@ def _beat(mr):
 def _loop(executor):
     def row(lp):
         b = lp['per_executor'][executor]
-        return (f'{fmt(b["lockstep_hz"], 0)} / {fmt(b["ping_pong_hz"], 0)} Hz = **{b["ratio"]:.2f}**',
-                b['ratio'] >= TARGETS['loop_ratio'])
+        text = f'{fmt(b["lockstep_hz"], 0)} / {fmt(b["ping_pong_hz"], 0)} Hz = **{b["ratio"]:.2f}**'
+        if 'ratio_typed' in b:      # the ceiling is the faster of the ping-pongs as objects and as bytes
+            text += (f' (ping-pong {fmt(b["ping_pong_typed_hz"], 0)} Hz as message objects, '
+                     f'{fmt(b["ping_pong_raw_hz"], 0)} Hz as bytes; {b["ratio_typed"]:.2f} of the first)')
+        return text, b['ratio'] >= TARGETS['loop_ratio']
     return row
 
 
