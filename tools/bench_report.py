@@ -271,7 +271,8 @@ ROWS = [
      f'2 robots >= {T["steps_2_vs_1"]}x, 4 robots >= {T["steps_4_vs_1"]}x of 1', _robots),
     ('multi_robot', 'Many robots, one learner: wall time to beat both pure policies, 2 robots vs 1',
      f'<= {T["beat_2_vs_1"]}x (median per-seed ratio)', _beat),
-    ('loop', 'Lockstep loop / rclpy ping-pong ceiling, single-threaded executor (benchmarks/loop.py)',
+    ('loop', 'Lockstep loop / rclpy ping-pong ceiling, single-threaded executor (benchmarks/loop.py; ceiling: '
+             'the faster ping-pong, message objects or bytes)',
      f'>= {T["loop_ratio"]:.2f}', _loop('single')),
     ('loop', 'Lockstep loop / rclpy ping-pong ceiling, events executor', f'>= {T["loop_ratio"]:.2f}', _loop('events')),
     ('learning', 'Learning wall time, ROS graph vs headless (benchmarks/learning.py)',
