@@ -140,3 +140,45 @@ def test_record_refuses_an_unwritable_file_before_running(tmp_path):
     blocker.write_text('x')
     out = hnav('run', '--env', 'two_room', '--trials', '2', '--record', str(blocker / 'run.mcap'), '--quiet')
     assert out.returncode == 2 and 'cannot write' in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.ros
+def test_a_stopped_bag_first_records_what_has_arrived(tmp_path, domain_id):
+    """SIGINT right after a burst the bag cannot keep up with: it goes on taking what has arrived before it
+    closes the file (the lockstep loop outruns it; the run ends with messages still queued for it)."""
+    import signal
+
+    import rclpy
+    from hnav_ros import qos
+    from hnav_ros.wire import OdometryWire
+    from harmonic_nav.runner import graph_environment, stop_process
+    from nav_msgs.msg import Odometry
+    from rclpy.context import Context
+    path = tmp_path / 'burst.mcap'
+    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.mcap_bag', '--ros-args', '-p', f'hnav_bag:path:={path}'],
+                            env=graph_environment(domain_id), stdout=subprocess.DEVNULL)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    node = rclpy.create_node('burst', context=ctx)
+    n = 800                                  # within the bag's reader history (1000): DDS itself drops none
+    try:
+        pub = node.create_publisher(Odometry, qos.ODOM, qos.STREAM)
+        deadline = time.monotonic() + 30
+        while pub.get_subscription_count() == 0:
+            assert time.monotonic() < deadline and proc.poll() is None, 'the bag did not subscribe to /odom'
+            time.sleep(0.05)
+        time.sleep(0.5)                      # discovery both ways: the bag's reader matched this writer
+        wire = OdometryWire('map', 'base_link')
+        for i in range(n):
+            pub.publish(wire.encode(i, float(i), 0.0, 0.0, 0.0))
+        stop_process(proc, timeout=30, sig=signal.SIGINT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    assert proc.returncode == 0
+    summary, messages = read_bag(path)
+    assert summary['counts'].get(qos.ODOM) == n
+    xs = [OdometryWire.decode(data)[2][0] for topic, _, _, data, _ in messages if topic == qos.ODOM]
+    assert xs == [float(i) for i in range(n)]

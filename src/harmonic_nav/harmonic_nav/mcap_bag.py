@@ -187,8 +187,10 @@ def bag_main(args=None) -> None:
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from hnav_ros import qos
     from hnav_ros.ros_params import ParamSpec, declare_parameters
+    from hnav_ros.stop_signals import StopSignals
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
 
     from .graph_tools import message_class
 
@@ -235,23 +237,49 @@ def bag_main(args=None) -> None:
                                                    KeyValue(key='messages', value=str(sum(self.bag.counts.values())))])]
             self.status_pub.publish(arr)
 
-    rclpy.init(args=args)
     node = None
-    try:
-        node = BagNode()
-        ex = SingleThreadedExecutor()     # rclpy's EventsExecutor busy-spins on raw subscriptions (checked)
-        ex.add_node(node)
-        ex.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (BagError, ValueError) as exc:
-        print(f'hnav_bag: error: {exc}', flush=True)
-        raise SystemExit(2)
-    finally:
-        if node is not None:
-            node.bag.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    with StopSignals(repeat=False) as stops:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            node = BagNode()
+            ex = SingleThreadedExecutor()     # rclpy's EventsExecutor busy-spins on raw subscriptions (checked)
+            ex.add_node(node)
+            try:
+                while rclpy.ok():
+                    stops.spin_once(ex, 0.05)
+            except KeyboardInterrupt:
+                drain(ex, lambda: sum(node.bag.counts.values()))
+        except ExternalShutdownException:
+            pass
+        except (BagError, ValueError) as exc:
+            print(f'hnav_bag: error: {exc}', flush=True)
+            raise SystemExit(2)
+        finally:
+            if node is not None:
+                node.bag.close()
+                node.destroy_node()
+            rclpy.try_shutdown()
+
+
+#: On a stop signal the bag goes on taking what has arrived until nothing has for DRAIN_QUIET_S seconds,
+#: at most DRAIN_MAX_S: a loop of several thousand steps a second outruns the bag, which then holds
+#: hundreds of messages when the run ends (a loaded CI machine lost 119 of 2,862 /cmd_accel that way).
+DRAIN_QUIET_S = 0.25
+DRAIN_MAX_S = 5.0
+
+
+def drain(executor, count, quiet: float = DRAIN_QUIET_S, longest: float = DRAIN_MAX_S) -> int:
+    """Spin ``executor`` until ``count()`` has not grown for ``quiet`` seconds (at most ``longest``);
+    the messages taken meanwhile."""
+    start = time.monotonic()
+    first = last = count()
+    still = time.monotonic()
+    while time.monotonic() - start < longest and time.monotonic() - still < quiet:
+        executor.spin_once(timeout_sec=0.05)
+        n = count()
+        if n != last:
+            last, still = n, time.monotonic()
+    return last - first
 
 
 def replay(path: Path | str, *, rate: float = 1.0, topics: list[str] | None = None, loop: bool = False,

@@ -7,6 +7,12 @@ LATCHED = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=Relia
 #: The control loop and commands: reliable, volatile.
 RELIABLE = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+#: The lockstep loop's writers (/odom, /cmd_accel, /clock): RELIABLE with a history deep enough that a
+#: slow extra reader (the MCAP bag, a topic echo) loses nothing while the loop runs at several thousand
+#: steps a second (with depth 10 the bag lost 119 of 2,862 commands on a loaded machine); the loop's own
+#: reader has one message in flight at a time.
+STREAM = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.VOLATILE)
 #: Episode events and per-trial results: nothing may be dropped while a subscriber is slow.
 EVENTS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.VOLATILE)
@@ -59,9 +65,9 @@ TOPICS = {
     POTENTIAL['neumann']: ('std_msgs/msg/Float64MultiArray', LATCHED),
     CLEARANCE: ('std_msgs/msg/Float32MultiArray', LATCHED),
     GOAL_POSE: ('geometry_msgs/msg/PoseStamped', RELIABLE),
-    ODOM: ('nav_msgs/msg/Odometry', RELIABLE),
-    CMD_ACCEL: ('geometry_msgs/msg/AccelStamped', RELIABLE),
-    CLOCK: ('rosgraph_msgs/msg/Clock', RELIABLE),
+    ODOM: ('nav_msgs/msg/Odometry', STREAM),
+    CMD_ACCEL: ('geometry_msgs/msg/AccelStamped', STREAM),
+    CLOCK: ('rosgraph_msgs/msg/Clock', STREAM),
     INITIAL_POSE: ('geometry_msgs/msg/PoseWithCovarianceStamped', RELIABLE),
     SET_STATE: ('nav_msgs/msg/Odometry', RELIABLE),
     EPISODE_EVENT: ('diagnostic_msgs/msg/DiagnosticStatus', EVENTS),

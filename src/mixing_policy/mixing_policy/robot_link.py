@@ -38,7 +38,7 @@ class RobotLink:
         self.index = index
         self.namespace = namespace
         t = lambda name: qos.robot_topic(name, namespace)  # noqa: E731
-        self.cmd_pub = node.create_publisher(AccelStamped, t(qos.CMD_ACCEL), qos.RELIABLE)
+        self.cmd_pub = node.create_publisher(AccelStamped, t(qos.CMD_ACCEL), qos.STREAM)
         self.k_pub = node.create_publisher(Float32, t(qos.MIXING_K), qos.RELIABLE)
         self.start_pub = node.create_publisher(Odometry, t(qos.SET_STATE), qos.RELIABLE)
         # /odom and /cmd_accel travel as bytes (hnav_ros.wire): the loop's hot path builds no message objects

@@ -77,8 +77,8 @@ class SimNode(ManagedNode):
         # the robot's own topics are relative: in a namespace (hnav run --robots N) they become
         # /robot_i/odom, ...; /map, /harmonic/goal and /diagnostics are shared by every robot
         rel = qos.relative
-        self.odom_pub = self.create_publisher(Odometry, rel(qos.ODOM), qos.RELIABLE)
-        self.clock_pub = self.create_publisher(Clock, rel(qos.CLOCK), qos.RELIABLE)
+        self.odom_pub = self.create_publisher(Odometry, rel(qos.ODOM), qos.STREAM)
+        self.clock_pub = self.create_publisher(Clock, rel(qos.CLOCK), qos.STREAM)
         self.event_pub = self.create_publisher(DiagnosticStatus, rel(qos.EPISODE_EVENT), qos.EVENTS)
         self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS, qos.RELIABLE)
         self.map_sub = self.create_subscription(OccupancyGrid, qos.MAP, self.map_callback, qos.LATCHED)
