@@ -94,7 +94,8 @@ def running(pid: int) -> bool:
 
 def test_no_child_outlives_a_killed_runner(tmp_path, domain_id):
     """SIGKILL the runner of a --processes run with a recorder: its nodes and recorder end with it. While
-    they run, the recorder has a lower CPU priority than the nodes (RECORDER_NICE), the nodes the runner's."""
+    they run, the recorder has a lower CPU priority than the nodes (RECORDER_NICE), the nodes the runner's;
+    the policy runs alone on one CPU and the sim on the others (runner.cpu_pins), field and recorder anywhere."""
     import signal
     import time
     from harmonic_nav.runner import RECORDER_NICE
@@ -119,6 +120,19 @@ def test_no_child_outlives_a_killed_runner(tmp_path, domain_id):
         base = niceness(proc.pid)
         levels = sorted((is_recorder(k), niceness(k)) for k in kids)
         assert levels == [(False, base)] * (len(kids) - 1) + [(True, min(base + RECORDER_NICE, 19))], levels
+        mine = os.sched_getaffinity(0)
+        cpus = {}
+        for k in kids:
+            with open(f'/proc/{k}/cmdline', 'rb') as fh:
+                cmd = fh.read()
+            key = next((n for n in ('policy', 'sim') if f'.{n}_node'.encode() in cmd), 'other')
+            cpus.setdefault(key, []).append(os.sched_getaffinity(k))
+        if len(mine) >= 2:
+            first = min(mine)
+            assert cpus['policy'] == [{first}] and cpus['sim'] == [mine - {first}], cpus
+            assert all(c == mine for c in cpus['other']), cpus
+        else:                                             # one CPU: nothing to pin
+            assert all(c == mine for c in cpus['policy'] + cpus['sim'] + cpus['other']), cpus
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()

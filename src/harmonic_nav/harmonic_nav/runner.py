@@ -82,18 +82,21 @@ def stop_process(proc: subprocess.Popen, timeout: float, sig: int | None = None)
         proc.wait()
 
 
-def spawn(argv: list[str], env: dict | None, stdout=subprocess.DEVNULL, nice: int = 0) -> subprocess.Popen:
+def spawn(argv: list[str], env: dict | None, stdout=subprocess.DEVNULL, nice: int = 0,
+          cpus: set[int] | None = None) -> subprocess.Popen:
     """A child process of the runner: a node, the recorder or the bag (ends when the runner ends).
 
     In a process group of its own: Ctrl-C in a terminal reaches the runner only, which then brings the
     nodes down in order and stops them (:meth:`Graph.shutdown`), instead of every process stopping on
     its own at once (and the runner restarting the nodes it sees end). ``nice``: added to its niceness
-    (a lower CPU priority).
+    (a lower CPU priority). ``cpus``: the CPUs it may run on (:func:`cpu_pins`; None: any).
     """
     def setup():
         _die_with_parent()
         if nice:
             os.nice(nice)
+        if cpus:
+            os.sched_setaffinity(0, cpus)
     return subprocess.Popen(argv, env=env, stdout=stdout, stderr=None, preexec_fn=setup, process_group=0)
 
 
@@ -155,6 +158,8 @@ class Graph:
     managed: list = field(default_factory=list)      # node names, in start-up order
     _lc_clients: dict = field(default_factory=dict)
     commands: list = field(default_factory=list)     # (node name, argv) of each entry of procs
+    pins: dict = field(default_factory=dict)         # 'policy' / 'sim' -> CPUs (cpu_pins; {}: not pinned)
+    cpus: dict = field(default_factory=dict)         # node name -> the CPUs its process runs on (None: any)
     supervise: bool = False                          # restart a node process that dies
     restarts: dict = field(default_factory=dict)     # node name -> restarts so far
     envvars: dict | None = None
@@ -271,7 +276,7 @@ class Graph:
             ckpt = next((a.split(':=', 1)[1] for a in argv if a.startswith('mixing_policy:checkpoint:=')), '')
             if ckpt and os.path.isfile(ckpt):
                 argv += ['-p', 'mixing_policy:resume:=true']
-        self.procs[i] = spawn(argv, self.envvars)
+        self.procs[i] = spawn(argv, self.envvars, cpus=self.cpus.get(name))
         for tr in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
             self.transition(name, tr)
 
@@ -521,8 +526,31 @@ def _start_recorder(graph: Graph, plan: _Plan) -> None:
         graph.recorder_proc = None
 
 
+def cpu_pins(nodes: tuple[str, ...], available: set[int] | None = None) -> dict[str, set[int]]:
+    """The CPUs of the policy and of the sims in processes mode: the policy alone on the first CPU this
+    process may use, the sims on the others (field, recorder and bag anywhere). {} with fewer than two
+    CPUs, or unless the policy and the sims both run here.
+
+    The policy is the critical path of the lockstep rounds. Unpinned, a sim woken by the policy's
+    /cmd_accel is often put on the policy's own CPU and runs before it: the policy then spends its time
+    in that publish (py-spy --gil: half of its GIL-held samples, one robot or two) instead of answering
+    the next robot. Measured, `benchmarks/multi_robot.py` seeds 0 and 1, five alternating pairs, median
+    steps/s unpinned / pinned: 1 robot 1,240 / 1,396, 2 robots 1,599 / 2,378, 4 robots 2,484 / 2,374.
+
+    >>> cpu_pins(('field', 'sim', 'policy'), {0, 1, 2})
+    {'policy': {0}, 'sim': {1, 2}}
+    >>> cpu_pins(('field', 'sim', 'policy'), {3}), cpu_pins(('sim',), {0, 1})
+    ({}, {})
+    """
+    cpus = sorted(os.sched_getaffinity(0) if available is None else available)
+    if len(cpus) < 2 or 'policy' not in nodes or 'sim' not in nodes:
+        return {}
+    return {'policy': {cpus[0]}, 'sim': set(cpus[1:])}
+
+
 def _spawn_nodes(graph: Graph, plan: _Plan, nodes: tuple[str, ...], sims_file: str | None) -> None:
-    """Processes mode: each node as ``python -m <module>`` with the graph's arguments and environment."""
+    """Processes mode: each node as ``python -m <module>`` with the graph's arguments and environment,
+    on the CPUs of :attr:`Graph.pins`."""
     for key, mod in zip(('field', 'sim', 'policy'), NODE_MODULES):
         if key not in nodes:
             continue
@@ -530,11 +558,13 @@ def _spawn_nodes(graph: Graph, plan: _Plan, nodes: tuple[str, ...], sims_file: s
             for ns, name in zip(plan.namespaces, plan.sim_names):
                 argv = [sys.executable, '-m', mod, '--ros-args', '-r', f'__ns:=/{ns}', '--params-file', sims_file]
                 graph.commands.append((name, argv))
-                graph.procs.append(spawn(argv, graph.envvars))
+                graph.cpus[name] = graph.pins.get('sim')
+                graph.procs.append(spawn(argv, graph.envvars, cpus=graph.cpus[name]))
             continue
         argv = [sys.executable, '-m', mod] + plan.ros_args
         graph.commands.append((NODE_NAMES[key], argv))
-        graph.procs.append(spawn(argv, graph.envvars))
+        graph.cpus[NODE_NAMES[key]] = graph.pins.get(key)
+        graph.procs.append(spawn(argv, graph.envvars, cpus=graph.cpus[NODE_NAMES[key]]))
 
 
 def _add_nodes(graph: Graph, plan: _Plan, nodes: tuple[str, ...], sims_file: str | None, classes: tuple) -> None:
@@ -558,7 +588,7 @@ def _add_nodes(graph: Graph, plan: _Plan, nodes: tuple[str, ...], sims_file: str
 def start_graph(env: Environment, extra_args: list[str] | None = None, *, processes: bool = False,
                 domain_id: int | None = None, executor: str = 'events',
                 nodes: tuple[str, ...] = ('field', 'sim', 'policy'), recorder=None,
-                bag: str | None = None, supervise: bool = True, robots: int = 1) -> Graph:
+                bag: str | None = None, supervise: bool = True, robots: int = 1, pin_cpus: bool = True) -> Graph:
     """Start the field, sim and policy nodes for ``env`` (plus ``-p`` style ``extra_args``).
 
     ``nodes`` picks a subset: tests drive the sim themselves without a policy node, and a graph split
@@ -569,6 +599,7 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
     process (see :mod:`harmonic_nav.recorder_node`); it may die without stopping the run.
     ``bag``: an MCAP file: every topic is recorded into it by :mod:`harmonic_nav.mcap_bag` (own process,
     started and listening before the nodes exist).
+    ``pin_cpus`` (processes mode): the policy alone on one CPU, the sims on the others (:func:`cpu_pins`).
     ``supervise`` (processes mode): a node process that dies is restarted (up to MAX_RESTARTS times)
     and brought up again; the policy resumes from its checkpoint and redoes the interrupted trial.
     ``robots``: N > 1 starts N sims in the namespaces robot_0 .. robot_{N-1} (each its own process in
@@ -592,6 +623,7 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
             _start_recorder(graph, plan)
         if processes:
             graph.supervise = supervise
+            graph.pins = cpu_pins(nodes) if pin_cpus else {}
             _spawn_nodes(graph, plan, nodes, sims_file)
         else:
             _add_nodes(graph, plan, nodes, sims_file, (FieldNode, SimNode, PolicyNode))
