@@ -92,10 +92,12 @@ def running(pid: int) -> bool:
         return False
 
 
-def test_no_child_outlives_a_killed_runner(tmp_path, domain_id):
+@pytest.mark.parametrize('pin', [True, False], ids=['pinned', 'no-pin'])
+def test_no_child_outlives_a_killed_runner(tmp_path, domain_id, pin):
     """SIGKILL the runner of a --processes run with a recorder: its nodes and recorder end with it. While
     they run, the recorder has a lower CPU priority than the nodes (RECORDER_NICE), the nodes the runner's;
-    the policy runs alone on one CPU and the sim on the others (runner.cpu_pins), field and recorder anywhere."""
+    the policy runs alone on one CPU and the sim on the others (runner.cpu_pins), field and recorder anywhere;
+    with --no-pin every process may run on every CPU."""
     import signal
     import time
     from harmonic_nav.runner import RECORDER_NICE
@@ -109,7 +111,8 @@ def test_no_child_outlives_a_killed_runner(tmp_path, domain_id):
             return b'harmonic_nav.recorder_node' in fh.read()
     envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
     proc = subprocess.Popen([*HNAV, 'run', '--env', 'two_room', '--trials', '200',
-                             '--processes', '--quiet', '--no-figures', '--out', str(tmp_path / 'run')], cwd=ROOT,
+                             '--processes', *([] if pin else ['--no-pin']), '--quiet', '--no-figures',
+                             '--out', str(tmp_path / 'run')], cwd=ROOT,
                             env=envvars, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 300
@@ -127,11 +130,11 @@ def test_no_child_outlives_a_killed_runner(tmp_path, domain_id):
                 cmd = fh.read()
             key = next((n for n in ('policy', 'sim') if f'.{n}_node'.encode() in cmd), 'other')
             cpus.setdefault(key, []).append(os.sched_getaffinity(k))
-        if len(mine) >= 2:
+        if len(mine) >= 2 and pin:
             first = min(mine)
             assert cpus['policy'] == [{first}] and cpus['sim'] == [mine - {first}], cpus
             assert all(c == mine for c in cpus['other']), cpus
-        else:                                             # one CPU: nothing to pin
+        else:                                             # one CPU, or --no-pin: nothing pinned
             assert all(c == mine for c in cpus['policy'] + cpus['sim'] + cpus['other']), cpus
     finally:
         proc.send_signal(signal.SIGKILL)

@@ -23,7 +23,7 @@ def cmd_eval(args) -> int:
         via = 'headless'
     else:
         from .runner import run_eval
-        results = run_eval(env, k, processes=args.processes)
+        results = run_eval(env, k, processes=args.processes, pin_cpus=not args.no_pin)
         via = 'ros'
     wall = time.perf_counter() - t0
     out = eval_summary(env.name, args.policy, via, k, results, args.seed, wall)

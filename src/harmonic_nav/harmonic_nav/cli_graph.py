@@ -30,7 +30,8 @@ def cmd_up(args) -> int:
     extra = ['-p', f'mixing_policy:mode:={args.mode}']
     if args.realtime:
         extra += ['-p', 'robot_sim:clock_mode:=realtime']
-    graph = start_graph(env, extra, processes=args.processes, nodes=nodes, robots=args.robots)
+    graph = start_graph(env, extra, processes=args.processes, nodes=nodes, robots=args.robots,
+                        pin_cpus=not args.no_pin)
     try:
         what = f'policy {args.mode}' if 'policy' in nodes else 'no policy'
         part = '' if nodes == parse_nodes(None) else f'; nodes {", ".join("/" + n for n in graph.managed)}'

@@ -97,6 +97,9 @@ def _learn_args(p) -> None:
 
 def _processes_arg(p) -> None:
     p.add_argument('--processes', action='store_true', help='each node in its own process')
+    p.add_argument('--no-pin', action='store_true',
+                   help='with --processes: leave the policy and the sims on every CPU (default: the policy '
+                        'alone on one CPU, the sims on the others)')
 
 
 def _nodes_arg(p) -> None:

@@ -636,13 +636,13 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
 
 
 def run_eval(env: Environment, k: float, *, processes: bool = False, domain_id: int | None = None,
-             timeout: float | None = None) -> list[dict]:
+             timeout: float | None = None, pin_cpus: bool = True) -> list[dict]:
     """One trial from each of the environment's starts through the ROS graph; returns the results."""
     n = len(env.starts)
     max_steps = int(env.params['robot_sim']['max_steps'])
     timeout = timeout if timeout is not None else 60.0 + n * max_steps * 0.01
     graph = start_graph(env, ['-p', f'mixing_policy:k:={float(k)!r}', '-p', 'mixing_policy:mode:=eval'],
-                        processes=processes, domain_id=domain_id)
+                        processes=processes, domain_id=domain_id, pin_cpus=pin_cpus)
     try:
         if not graph.spin_until(lambda: graph.collector.done or graph.collector.failed, timeout):
             raise RunnerError(f'the graph did not finish {n} trials within {timeout:.0f} s '

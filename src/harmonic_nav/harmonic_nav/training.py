@@ -133,7 +133,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
           processes: bool = False, resume: bool = False, quiet: bool = False,
           domain_id: int | None = None, k_map: bool = True, learner: str = 'harmonic',
           world: World | None = None, rerun: str = 'off', warn=None, record: str | None = None,
-          robots: int = 1, nodes: tuple[str, ...] = ('field', 'sim', 'policy')) -> dict:
+          robots: int = 1, nodes: tuple[str, ...] = ('field', 'sim', 'policy'), pin_cpus: bool = True) -> dict:
     """Run (or resume) a learning session; write run.json, checkpoint.pt and results.json; return results.
 
     ``world``: the solved ``build_world(env)`` when the caller has it already (solved once, not again).
@@ -197,7 +197,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
     else:
         recorder = None if sink == 'off' else {'sink': sink, 'path': str(rrd), 'recording_id': rec_id}
         session = _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder,
-                             record, robots, nodes)
+                             record, robots, nodes, pin_cpus)
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()
@@ -224,7 +224,7 @@ def recording_path(run_dir: Path) -> Path:
 
 
 def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder=None,
-               record=None, robots=1, nodes=('field', 'sim', 'policy')):
+               record=None, robots=1, nodes=('field', 'sim', 'policy'), pin_cpus=True):
     from .runner import RunnerError, robot_namespaces, start_graph
     ckpt = run_dir / 'checkpoint.pt'
     args = ['-p', 'mixing_policy:mode:=learn', '-p', f'mixing_policy:learner:={learner}',
@@ -237,7 +237,7 @@ def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, lear
         if getattr(lcfg, name) != getattr(defaults, name):
             args += ['-p', f'mixing_policy:learner.{name}:={yaml_value(getattr(lcfg, name))}']
     graph = start_graph(env, args, processes=processes, domain_id=domain_id, recorder=recorder, bag=record,
-                        robots=robots, nodes=nodes)
+                        robots=robots, nodes=nodes, pin_cpus=pin_cpus)
     if 'sim' not in nodes and bar is not None:
         sims = ', '.join(f'/{ns}/robot_sim' if ns else '/robot_sim' for ns in robot_namespaces(robots))
         print(f'hnav: the policy waits for {sims} (started elsewhere on ROS domain '
