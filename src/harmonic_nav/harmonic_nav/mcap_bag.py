@@ -263,7 +263,7 @@ def bag_main(args=None) -> None:
 
 #: On a stop signal the bag goes on taking what has arrived until nothing has for DRAIN_QUIET_S seconds,
 #: at most DRAIN_MAX_S: a loop of several thousand steps a second outruns the bag, which then holds
-#: hundreds of messages when the run ends (a loaded CI machine lost 119 of 2,862 /cmd_accel that way).
+#: hundreds of messages when the run ends (on a loaded CI machine a bag ended 119 of 2,862 short).
 DRAIN_QUIET_S = 0.25
 DRAIN_MAX_S = 5.0
 

@@ -8,9 +8,8 @@ LATCHED = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=Relia
 RELIABLE = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 #: The lockstep loop's writers (/odom, /cmd_accel, /clock): RELIABLE with a history deep enough that a
-#: slow extra reader (the MCAP bag, a topic echo) loses nothing while the loop runs at several thousand
-#: steps a second (with depth 10 the bag lost 119 of 2,862 commands on a loaded machine); the loop's own
-#: reader has one message in flight at a time.
+#: slow extra reader (the MCAP bag, a topic echo) may fall 1,000 messages behind a loop of several
+#: thousand steps a second and lose nothing; the loop's own reader has one message in flight at a time.
 STREAM = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.VOLATILE)
 #: Episode events and per-trial results: nothing may be dropped while a subscriber is slow.
