@@ -40,21 +40,32 @@ class WireError(ValueError):
     """Bytes that are not the message they claim to be."""
 
 
-def _strings(data, count: int) -> tuple[list[str], int]:
-    """The ``count`` strings after the stamp, and the offset (in the body) of the first double after them."""
-    pos = _STAMP.size
-    names = []
+def _align(offset: int, size: int) -> int:
+    """``offset`` rounded up to a multiple of ``size``, counted from the end of the encapsulation header."""
+    return _HEAD + ((offset - _HEAD + size - 1) & -size)
+
+
+def _string_spans(data, count: int) -> tuple[list[tuple[int, int, int]], int]:
+    """The ``count`` strings after the stamp, as (end of what came before, start of the string's bytes,
+    its length with the NUL) in absolute offsets, and the end of the last one."""
+    end = _HEAD + _STAMP.size
+    spans = []
     for _ in range(count):
-        pos = (pos + 3) & ~3
-        if _HEAD + pos + 4 > len(data):
+        start = _align(end, 4)
+        if start + 4 > len(data):
             raise WireError('truncated')
-        (n,) = _U32.unpack_from(data, _HEAD + pos)
-        start = _HEAD + pos + 4
-        if start + n > len(data):
+        (n,) = _U32.unpack_from(data, start)
+        if start + 4 + n > len(data):
             raise WireError('truncated string')
-        names.append(bytes(data[start:start + n]).rstrip(b'\x00').decode())
-        pos += 4 + n
-    return names, (pos + 7) & ~7
+        spans.append((end, start + 4, n))
+        end = start + 4 + n
+    return spans, end
+
+
+def _strings(data, count: int) -> tuple[list[str], int]:
+    """The ``count`` strings after the stamp, and the offset of the first double after them."""
+    spans, end = _string_spans(data, count)
+    return [bytes(data[s:s + n]).rstrip(b'\x00').decode() for _, s, n in spans], _align(end, 8)
 
 
 def _template(msg, strings: int, tail: int) -> tuple[bytearray, int]:
@@ -63,17 +74,14 @@ def _template(msg, strings: int, tail: int) -> tuple[bytearray, int]:
     buf = bytearray(serialize_message(msg))
     if buf[:2] != CDR_LE:
         raise WireError(f'{type(msg).__name__} serialises with encapsulation {bytes(buf[:4]).hex()}, not plain CDR')
-    pos = _STAMP.size
-    for _ in range(strings):
-        start = (pos + 3) & ~3
-        buf[_HEAD + pos:_HEAD + start] = bytes(start - pos)
-        (n,) = _U32.unpack_from(buf, _HEAD + start)
-        pos = start + 4 + n
-    doubles = (pos + 7) & ~7
-    buf[_HEAD + pos:_HEAD + doubles] = bytes(doubles - pos)
-    if len(buf) != _HEAD + doubles + tail:
+    spans, end = _string_spans(buf, strings)
+    doubles = _align(end, 8)
+    for before, start, _ in spans:               # the padding before each string's length
+        buf[before:start - 4] = bytes(start - 4 - before)
+    buf[end:doubles] = bytes(doubles - end)       # and before the first double
+    if len(buf) != doubles + tail:
         raise WireError(f'{type(msg).__name__} serialises with an unexpected layout ({len(buf)} bytes)')
-    return buf, _HEAD + doubles
+    return buf, doubles
 
 
 class OdometryWire:
@@ -107,8 +115,7 @@ class OdometryWire:
         if data[:2] != CDR_LE:
             from nav_msgs.msg import Odometry
             return odometry_fields(deserialize_message(data, Odometry))
-        (frame_id, _), body = _strings(data, 2)
-        base = _HEAD + body
+        (frame_id, _), base = _strings(data, 2)
         if base + _ODOM_END > len(data):
             raise WireError('truncated nav_msgs/Odometry')
         return (_STAMP.unpack_from(data, _HEAD), frame_id, _XY.unpack_from(data, base + _ODOM_POSE),
@@ -165,8 +172,7 @@ class AccelWire:
         if data[:2] != CDR_LE:
             from geometry_msgs.msg import AccelStamped
             return accel_fields(deserialize_message(data, AccelStamped))
-        (frame_id,), body = _strings(data, 1)
-        base = _HEAD + body
+        (frame_id,), base = _strings(data, 1)
         if base + _ACCEL_END > len(data):
             raise WireError('truncated geometry_msgs/AccelStamped')
         return _STAMP.unpack_from(data, _HEAD), frame_id, _XY.unpack_from(data, base)
