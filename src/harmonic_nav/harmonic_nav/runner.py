@@ -158,7 +158,6 @@ class Graph:
     managed: list = field(default_factory=list)      # node names, in start-up order
     _lc_clients: dict = field(default_factory=dict)
     commands: list = field(default_factory=list)     # (node name, argv) of each entry of procs
-    pins: dict = field(default_factory=dict)         # 'policy' / 'sim' -> CPUs (cpu_pins; {}: not pinned)
     cpus: dict = field(default_factory=dict)         # node name -> the CPUs its process runs on (None: any)
     supervise: bool = False                          # restart a node process that dies
     restarts: dict = field(default_factory=dict)     # node name -> restarts so far
@@ -311,8 +310,7 @@ class Graph:
                 p.send_signal(signal.SIGINT)
         for p in children + [p for p in (self.bag_proc,) if p is not None]:
             if p is self.bag_proc and p.poll() is None:
-                time.sleep(0.3)              # its last messages
-                p.send_signal(signal.SIGINT)
+                p.send_signal(signal.SIGINT)     # it takes what is still arriving first (mcap_bag.drain)
             stop_process(p, timeout=10)
         self.executor.shutdown()
         for n in self.nodes + [self.collector]:
@@ -548,9 +546,10 @@ def cpu_pins(nodes: tuple[str, ...], available: set[int] | None = None) -> dict[
     return {'policy': {cpus[0]}, 'sim': set(cpus[1:])}
 
 
-def _spawn_nodes(graph: Graph, plan: _Plan, nodes: tuple[str, ...], sims_file: str | None) -> None:
+def _spawn_nodes(graph: Graph, plan: _Plan, nodes: tuple[str, ...], sims_file: str | None,
+                 pins: dict[str, set[int]]) -> None:
     """Processes mode: each node as ``python -m <module>`` with the graph's arguments and environment,
-    on the CPUs of :attr:`Graph.pins`."""
+    on the CPUs ``pins`` gives its kind (:func:`cpu_pins`; any CPU when it gives none)."""
     for key, mod in zip(('field', 'sim', 'policy'), NODE_MODULES):
         if key not in nodes:
             continue
@@ -558,12 +557,12 @@ def _spawn_nodes(graph: Graph, plan: _Plan, nodes: tuple[str, ...], sims_file: s
             for ns, name in zip(plan.namespaces, plan.sim_names):
                 argv = [sys.executable, '-m', mod, '--ros-args', '-r', f'__ns:=/{ns}', '--params-file', sims_file]
                 graph.commands.append((name, argv))
-                graph.cpus[name] = graph.pins.get('sim')
+                graph.cpus[name] = pins.get('sim')
                 graph.procs.append(spawn(argv, graph.envvars, cpus=graph.cpus[name]))
             continue
         argv = [sys.executable, '-m', mod] + plan.ros_args
         graph.commands.append((NODE_NAMES[key], argv))
-        graph.cpus[NODE_NAMES[key]] = graph.pins.get(key)
+        graph.cpus[NODE_NAMES[key]] = pins.get(key)
         graph.procs.append(spawn(argv, graph.envvars, cpus=graph.cpus[NODE_NAMES[key]]))
 
 
@@ -623,8 +622,7 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
             _start_recorder(graph, plan)
         if processes:
             graph.supervise = supervise
-            graph.pins = cpu_pins(nodes) if pin_cpus else {}
-            _spawn_nodes(graph, plan, nodes, sims_file)
+            _spawn_nodes(graph, plan, nodes, sims_file, cpu_pins(nodes) if pin_cpus else {})
         else:
             _add_nodes(graph, plan, nodes, sims_file, (FieldNode, SimNode, PolicyNode))
         graph.managed = plan.managed
