@@ -279,6 +279,25 @@ def test_experiment_subprocesses_get_the_goal_of_a_shipped_environment_too():
     assert env_cli_args(ns)[:3] == ['--map', 'm.yaml', '--goal=1,2']
 
 
+def test_an_import_that_ctrl_c_broke_is_an_interruption(monkeypatch, capsys):
+    """Ctrl-C inside a C extension's import (numpy's multiarray) surfaces as an ImportError, not a
+    KeyboardInterrupt: once SIGINT came, any error is the one line of an interruption, exit 130; before it,
+    the error is the error."""
+    from harmonic_nav import cli
+
+    def broken(argv):
+        raise ImportError('PyCapsule_Import could not import module "datetime"')
+    monkeypatch.setattr(cli, '_main', broken)
+    monkeypatch.setattr(cli, '_interrupted', False)
+    with pytest.raises(ImportError):
+        cli.main([])
+    monkeypatch.setattr(cli, '_interrupted', True)
+    with pytest.raises(SystemExit) as exc:
+        cli.main([])
+    assert exc.value.code == 130
+    assert capsys.readouterr().err == 'hnav: error: interrupted\n'
+
+
 @pytest.mark.parametrize('after', [0.0, 0.3, 0.8])
 def test_ctrl_c_while_hnav_starts_is_one_line(after):
     """SIGINT once the command's modules load (numpy mapped in: hnav's own imports have begun), then

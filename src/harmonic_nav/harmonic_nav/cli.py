@@ -17,12 +17,29 @@ figures) and :mod:`.cli_graph` (up, topic, goal, node, param, replay, params), w
 from __future__ import annotations
 
 import os
+import signal
 import sys
+
+_interrupted = False
+
+
+def _on_sigint(signum, frame):
+    """Python's own Ctrl-C handler, which also remembers that Ctrl-C came: a C extension that is being
+    imported when it comes (numpy's multiarray) turns the KeyboardInterrupt into an ImportError."""
+    global _interrupted
+    _interrupted = True
+    raise KeyboardInterrupt
+
+
+if signal.getsignal(signal.SIGINT) is signal.default_int_handler:   # not where the shell ignores SIGINT
+    signal.signal(signal.SIGINT, _on_sigint)
 
 try:
     from .cli_common import K, die
     from .cli_parser import COORDINATE_OPTIONS, build_parser, join_negative_values  # noqa: F401  (re-exported)
-except KeyboardInterrupt:          # Ctrl-C while the modules load (numpy, scipy): one line, no traceback
+except BaseException as exc:       # Ctrl-C while the modules load (numpy, scipy): one line, no traceback
+    if not (isinstance(exc, KeyboardInterrupt) or _interrupted):
+        raise
     print('hnav: error: interrupted', file=sys.stderr)
     raise SystemExit(130) from None
 
@@ -33,6 +50,10 @@ def main(argv=None) -> int:
         return _main(argv)
     except KeyboardInterrupt:
         die('interrupted', code=130)
+    except Exception:
+        if _interrupted:              # an import that Ctrl-C broke (torch's, the ROS wheels')
+            die('interrupted', code=130)
+        raise
 
 
 def _main(argv) -> int:
@@ -60,6 +81,8 @@ def _main(argv) -> int:
         import importlib.util
         if importlib.util.find_spec('rclpy') is None:
             die(no_ros_message(f'hnav {args.command}'))
+    if _interrupted:                  # Ctrl-C that an import swallowed (a `try: import ... except ImportError`)
+        raise KeyboardInterrupt
     lo, hi = K.range
     if getattr(args, 'policy', None) == 'mix' and args.k is None:
         die(f'--policy mix needs --k K with K in [{lo:g}, {hi:g}]')
