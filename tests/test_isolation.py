@@ -106,9 +106,15 @@ def test_no_child_outlives_a_killed_runner(tmp_path, domain_id, pin):
         with open(f'/proc/{pid}/stat') as fh:
             return int(fh.read().rsplit(')', 1)[1].split()[16])
 
-    def is_recorder(pid):
-        with open(f'/proc/{pid}/cmdline', 'rb') as fh:
-            return b'harmonic_nav.recorder_node' in fh.read()
+    def role(pid):
+        """The node a child runs, from its command line; None until it has exec'd (a forked child still
+        shows the runner's command line while spawn's preexec sets its niceness and CPUs)."""
+        try:
+            with open(f'/proc/{pid}/cmdline', 'rb') as fh:
+                cmd = fh.read()
+        except OSError:
+            return None
+        return next((n for n in ('field', 'sim', 'policy', 'recorder') if f'.{n}_node'.encode() in cmd), None)
     envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
     proc = subprocess.Popen([*HNAV, 'run', '--env', 'two_room', '--trials', '200',
                              '--processes', *([] if pin else ['--no-pin']), '--quiet', '--no-figures',
@@ -116,19 +122,20 @@ def test_no_child_outlives_a_killed_runner(tmp_path, domain_id, pin):
                             env=envvars, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 300
-        while len(children(proc.pid)) < 4 and time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.2)                               # field, sim, policy and the recorder
-        kids = children(proc.pid)
-        assert len(kids) >= 4, f'only {len(kids)} children came up'
+        roles = {}
+        while sorted(roles.values()) != ['field', 'policy', 'recorder', 'sim'] and \
+                time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)                               # field, sim, policy and the recorder, each exec'd
+            roles = {k: role(k) for k in children(proc.pid)}
+        kids = set(roles)
+        assert sorted(roles.values()) == ['field', 'policy', 'recorder', 'sim'], roles
         base = niceness(proc.pid)
-        levels = sorted((is_recorder(k), niceness(k)) for k in kids)
+        levels = sorted((roles[k] == 'recorder', niceness(k)) for k in kids)
         assert levels == [(False, base)] * (len(kids) - 1) + [(True, min(base + RECORDER_NICE, 19))], levels
         mine = os.sched_getaffinity(0)
         cpus = {}
         for k in kids:
-            with open(f'/proc/{k}/cmdline', 'rb') as fh:
-                cmd = fh.read()
-            key = next((n for n in ('policy', 'sim') if f'.{n}_node'.encode() in cmd), 'other')
+            key = roles[k] if roles[k] in ('policy', 'sim') else 'other'
             cpus.setdefault(key, []).append(os.sched_getaffinity(k))
         if len(mine) >= 2 and pin:
             first = min(mine)
