@@ -49,6 +49,7 @@ def test_differences_sees_a_change():
 
 
 def test_sixty_trials_unchanged_in_every_environment():
+    """Each environment's run equals its main golden file or one of its CPU variants (tools/make_golden.py)."""
     # the three runs in parallel: about 20 s on two cores instead of 33
     with tempfile.TemporaryDirectory() as tmp:
         procs = {env: subprocess.Popen(make_golden.golden_command(env, Path(tmp) / env),
@@ -59,6 +60,18 @@ def test_sixty_trials_unchanged_in_every_environment():
             _, err = proc.communicate(timeout=600)
             assert proc.returncode == 0, f'{env}: {err[-2000:]}'
             got = make_golden.stable(json.loads((Path(tmp) / env / 'results.json').read_text()))
-            want = json.loads((ROOT / 'tests' / 'golden' / f'results_{make_golden.TRIALS}_{env}.json').read_text())
-            problems += [f'{env}: {d}' for d in differences(want, got)]
-    assert not problems, '\n'.join(problems[:20])
+            found = {p: list(differences(json.loads(p.read_text()), got)) for p in make_golden.goldens(env)}
+            if all(found.values()):
+                problems += [f'{env} vs {p.relative_to(ROOT)}: {d}' for p, ds in found.items() for d in ds[:10]]
+    assert not problems, '\n'.join(problems[:40])
+
+
+def test_a_cpu_variant_differs_from_the_main_golden_only_in_the_last_bits_of_learning():
+    """A variant is the same behaviour on another CPU: the same outcomes, times, pure baselines and settings;
+    only what a last-bit difference carried through learning can move (the k map). A variant that differed
+    more would hide a change of behaviour."""
+    variants = [p for env in make_golden.ENVS for p in make_golden.goldens(env)[1:]]
+    for path in variants:
+        main = json.loads((ROOT / 'tests' / 'golden' / path.name).read_text())
+        var = json.loads(path.read_text())
+        assert [d for d in differences(main, var) if not d.startswith('results.k_map')] == [], path

@@ -4,6 +4,14 @@ These files pin behaviour: tests/test_golden.py reruns the same command and comp
 them only on purpose (a change that is meant to change results), and say so in the commit.
 
     scripts/with_env.sh python tools/make_golden.py [ENV ...]
+    scripts/with_env.sh python tools/make_golden.py --variant NAME [ENV ...]
+
+One seed gives the same run on one machine, but not to the bit on every CPU: the BLAS kernel that
+OpenBLAS picks for the CPU (Haswell, SkylakeX, ...) sums in another order, and a learning run carries
+the last-bit difference on. A run on such a CPU is kept as a *variant*, tests/golden/NAME/, and the test
+accepts a run that equals the main golden or one variant. ``--variant`` writes only the environments
+whose run equals none of the files there. Without it the main files are rewritten and the variants of
+those environments are deleted: they pinned the behaviour that the change replaces.
 """
 import json
 import subprocess
@@ -34,10 +42,43 @@ def run_one(env: str) -> dict:
         return stable(json.loads((out / 'results.json').read_text()))
 
 
+GOLDEN = ROOT / 'tests' / 'golden'
+
+
+def goldens(env: str) -> list[Path]:
+    """The main golden file of ``env`` first, then its CPU variants (tests/golden/NAME/)."""
+    name = f'results_{TRIALS}_{env}.json'
+    return [GOLDEN / name] + sorted(GOLDEN.glob(f'*/{name}'))
+
+
 def main(argv: list[str]) -> int:
-    for env in argv or ENVS:
-        path = ROOT / 'tests' / 'golden' / f'results_{TRIALS}_{env}.json'
-        path.write_text(json.dumps(run_one(env), sort_keys=True) + '\n')
+    import argparse
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--variant', help='write tests/golden/VARIANT/ for a CPU whose runs differ in the last bits')
+    parser.add_argument('envs', nargs='*', metavar='ENV', help=f'some of {", ".join(ENVS)} (default: all)')
+    args = parser.parse_args(argv)
+    bad = [e for e in args.envs if e not in ENVS]
+    if bad:
+        parser.error(f'unknown environment {bad[0]!r}; choose from {", ".join(ENVS)}')
+    if args.variant is not None and (not args.variant.replace('-', '').replace('_', '').isalnum()):
+        parser.error(f'--variant must be a plain name (letters, digits, - and _), got {args.variant!r}')
+    sys.path.insert(0, str(ROOT / 'tests'))
+    from test_golden import differences
+    for env in args.envs or ENVS:
+        got = run_one(env)
+        if args.variant is None:
+            for old in goldens(env)[1:]:
+                old.unlink()
+                print(f'removed {old.relative_to(ROOT)} (it pinned the behaviour this run replaces)')
+            path = GOLDEN / f'results_{TRIALS}_{env}.json'
+        else:
+            same = [p for p in goldens(env) if p.exists() and not any(differences(json.loads(p.read_text()), got))]
+            if same:
+                print(f'{env}: equals {same[0].relative_to(ROOT)}; nothing written')
+                continue
+            path = GOLDEN / args.variant / f'results_{TRIALS}_{env}.json'
+            path.parent.mkdir(exist_ok=True)
+        path.write_text(json.dumps(got, sort_keys=True) + '\n')
         print(f'wrote {path.relative_to(ROOT)}')
     return 0
 
