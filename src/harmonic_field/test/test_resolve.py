@@ -99,12 +99,18 @@ def test_office_resolve_equals_direct(office, goal):
 
 def test_horseshoe_and_pin_inside_the_goal():
     """The Neumann operator is grounded at the first free cell (row-major, bottom left); a goal there
-    holds the ground, a goal elsewhere removes it with one more capacitance row: both as direct."""
+    holds the ground, a goal elsewhere removes it with one more capacitance row: both as direct.
+
+    The goal in the middle of the top arm leaves its left half a dead end, where phi_N falls by 2.7e-8 of
+    itself from cell to cell at the least. A goal half-way up the right side, (24.0, 6.5), leaves the whole
+    top arm (22 m) a dead end: at its far end phi_N is flat to the last bit, so whether the discrete
+    descent goes on there is decided by rounding, and the BLAS kernel of the CPU decides it (the direct
+    solve's own descent fails there on an AVX2 machine, not on an AVX-512 one)."""
     m = OccupancyMap(horseshoe_occupancy(64, 128, 14), 0.2, (0.0, 0.0))
     r = GoalResolver(m, (1.7, 11.1))
     first = tuple(int(v) for v in np.argwhere(r.free)[0])
     at_pin = m.center_of(*first)
-    for goal in (at_pin, (1.7, 11.1), (24.0, 6.5)):
+    for goal in (at_pin, (1.7, 11.1), (12.0, 11.1)):
         assert_matches_direct(r.solve(goal), compute_fields(m, goal))
 
 
