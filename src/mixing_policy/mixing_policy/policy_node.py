@@ -8,6 +8,7 @@ checkpointed after every trial; 'idle': fixed-k control of whatever trial someon
 from __future__ import annotations
 
 import gc
+import math
 import time
 from dataclasses import fields as dc_fields
 
@@ -286,11 +287,11 @@ class PolicyNode(ManagedNode):
             return
         if link.repeat(stamp):
             return
-        pos, vel = np.array(pos), np.array(vel)
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
-            self.get_logger().error(f'/odom with a non-finite state {pos.tolist()}, {vel.tolist()} rejected',
+        if not all(map(math.isfinite, (*pos, *vel))):      # math, not numpy: a few microseconds a step
+            self.get_logger().error(f'/odom with a non-finite state {list(pos)}, {list(vel)} rejected',
                                     throttle_duration_sec=1.0)
             return
+        pos, vel = np.array(pos), np.array(vel)
         link.last_odom_wall = time.monotonic()
         if self.p['mode'] == 'idle':
             acc, k_used = self.idle_agent.act(pos, vel)

@@ -183,12 +183,12 @@ class SimNode(ManagedNode):
             self.get_logger().error(f'/cmd_accel that is not a geometry_msgs/AccelStamped rejected: {exc}',
                                     throttle_duration_sec=1.0)
             return
-        acc = np.array(acc, dtype=float)
-        if not np.all(np.isfinite(acc)):
+        if not all(map(math.isfinite, acc)):               # math, not numpy: a few microseconds a step
             self.stats['rejected_commands'] += 1
-            self.get_logger().error(f'non-finite acceleration command {acc.tolist()} rejected',
+            self.get_logger().error(f'non-finite acceleration command {list(acc)} rejected',
                                     throttle_duration_sec=1.0)
             return
+        acc = np.array(acc, dtype=float)
         if self.p['clock_mode'] == 'realtime':
             self.last_cmd = acc
             self.last_cmd_wall = time.monotonic()
