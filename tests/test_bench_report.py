@@ -132,7 +132,10 @@ def test_from_json_renders_the_saved_files(br, tmp_path, monkeypatch, capsys):
 
 def test_the_readme_summary_has_every_row_with_its_bold_figures_and_verdict(br):
     res = {'soak': soak(1.06), 'loop': loop(0.3, 0.7)}
+    res['soak'].update(_machine='x86_64, 2 cores, AMD EPYC', _when='2026-12-17 08:45 UTC')
+    res['loop'].update(_machine='x86_64, 2 cores, AMD EPYC', _when='2026-12-17 09:00 UTC')
     text = br.render_summary(res)
+    assert 'Measured on x86_64, 2 cores, AMD EPYC; 2026-12-17 08:45 UTC to 2026-12-17 09:00 UTC.' in text
     lines = [ln for ln in text.splitlines() if ln.startswith('| ') and not ln.startswith('| measure')]
     assert len(lines) == len(br.ROWS)
     (drift,) = [ln for ln in lines if ln.startswith('| Soak: p50')]
