@@ -279,6 +279,29 @@ def test_experiment_subprocesses_get_the_goal_of_a_shipped_environment_too():
     assert env_cli_args(ns)[:3] == ['--map', 'm.yaml', '--goal=1,2']
 
 
+@pytest.mark.parametrize('argv, error', [
+    (['run', '--env', 'two_room', '--trials', '0'], '--trials must be a positive number of trials, got 0'),
+    (['run', '--env', 'two_room', '--robots', '0'], '--robots must be at least 1, got 0'),
+    (['experiment', '--env', 'two_room', '--seeds', 'a,b'], '--seeds must be comma-separated integers'),
+    (['compare', '--env', 'two_room', '--seeds', '1,1'], '--seeds must be distinct non-negative integers'),
+])
+def test_a_bad_option_is_refused_before_torch_is_imported(tmp_path, argv, error):
+    """The learning commands check their own options first: a mistyped one is an error in about a second,
+    not after torch's 2-3 s import. A torch that fails to import stands in for the real one here."""
+    import os
+    import sys
+    fake = tmp_path / 'torch'
+    fake.mkdir()
+    (fake / '__init__.py').write_text("raise ImportError('torch was imported')\n")
+    envvars = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), os.environ.get('PYTHONPATH', '')]))
+    proc = subprocess.run([sys.executable, '-m', 'harmonic_nav.cli', *argv], cwd=ROOT, env=envvars,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.startswith(f'hnav: error: {error}'), proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    ok = subprocess.run([sys.executable, '-c', 'import torch'], env=envvars, capture_output=True, text=True)
+    assert 'torch was imported' in ok.stderr                     # the stand-in is the torch they would get
+
+
 def test_an_import_that_ctrl_c_broke_is_an_interruption(monkeypatch, capsys):
     """Ctrl-C inside a C extension's import (numpy's multiarray) surfaces as an ImportError, not a
     KeyboardInterrupt: once SIGINT came, any error is the one line of an interruption, exit 130; before it,

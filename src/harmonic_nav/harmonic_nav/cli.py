@@ -61,14 +61,8 @@ def _main(argv) -> int:
     # contexts; runner.start_graph gives its graph the same default)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     args = build_parser().parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
-    # torch (180 MB) only where something learns: not the graph tools (they start fast), not the field
-    # check, not a headless evaluation of a constant k, not the headroom report
-    no_torch = args.command in ('topic', 'goal', 'node', 'param', 'params', 'figures', 'replay', 'field',
-                                'headroom') or \
-        (args.command == 'eval' and args.headless)
-    if not no_torch:
-        import torch
-        torch.set_num_threads(1)      # tiny tensors: threads only add overhead (and noise to timings)
+    # torch (180 MB, 2-3 s to import) only where something learns, and only once the command's own
+    # options are checked (`hnav run` imports it after them): a mistyped option is a fast one-line error
     from harmonic_field.fields import FieldError
     from harmonic_field.maps import MapError
 

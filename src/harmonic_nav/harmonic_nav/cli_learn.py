@@ -14,10 +14,12 @@ from .cli_common import (DEFAULT_SINK, DEFAULT_TRIALS, LEARNER, STARS, check_rob
 
 def cmd_run(args) -> int:
     """The main job: learn k(s) online through the ROS graph (or headless), then a comparison table."""
+    nodes = _check_run_args(args)           # before torch is imported: a bad option is a fast error
+    import torch
+    torch.set_num_threads(1)                # tiny tensors: threads only add overhead (and noise to timings)
     from mixing_policy.session import SessionConfig
 
     from .training import train
-    nodes = _check_run_args(args)
     if args.resume:
         take_resumed_settings(args)
     env, world = _run_world(args)
@@ -169,10 +171,9 @@ def _new_dir(path: Path, what: str) -> Path:
 def cmd_experiment(args) -> int:
     """Several seeds in parallel processes; mean and 95% interval of the learning curve."""
     from concurrent.futures import ThreadPoolExecutor
-
-    from .experiment import aggregate
     check_trials(args)
     seeds = parse_seeds(args.seeds)
+    from .experiment import aggregate       # scipy.stats: after the options' checks, which are instant
     env = environment(args)
     checked_world(env)                           # validate map, goal and stars before spawning anything
     out = _new_dir(Path(args.out or (Path('runs') / f'experiment-{env.name}-{time.strftime("%Y%m%d-%H%M%S")}')),
@@ -238,12 +239,12 @@ def _print_experiment(env_name: str, seeds: list[int], summary: dict, out: Path)
 
 def cmd_compare(args) -> int:
     """The paper's three-way comparison: harmonic learner vs primitive-acceleration Q-learning."""
-    from .compare import compare_learners, markdown
     if args.harmonic_trials < 1 or args.max_primitive_trials < 1:
         die('--harmonic-trials and --max-primitive-trials must be positive numbers of trials')
     if args.primitive_eval_every < 1:
         die(f'--primitive-eval-every must be >= 1, got {args.primitive_eval_every}')
     seeds = parse_seeds(args.seeds)
+    from .compare import compare_learners, markdown     # torch: after the options' checks
     env = environment(args)
     checked_world(env)
     out = _new_dir(Path(args.out or (Path('runs') / f'compare-{env.name}-{time.strftime("%Y%m%d-%H%M%S")}')),
