@@ -348,7 +348,7 @@ def _sim_params(env: Environment, ros_args: list[str]) -> dict:
     return values
 
 
-def namespace_in_use(collector: Node, namespaces: list[str], wait: float = 3.0, executor=None,
+def namespace_in_use(collector: Node, namespaces: list[str], wait: float = 5.0, executor=None,
                      topics: bool = True, settle: float = 1.0, longest: float = 10.0) -> str | None:
     """A node or topic already in one of ``namespaces`` on this ROS domain (polled while discovery runs).
 
@@ -358,6 +358,9 @@ def namespace_in_use(collector: Node, namespaces: list[str], wait: float = 3.0, 
     topics anywhere on the domain) still changed within the last ``settle`` s, up to ``longest`` s: on a
     loaded machine the other graph's names arrive late and one by one (a fixed 3 s wait missed a running
     graph's /robot_0 and /robot_1 in a CI run, and the second graph then drove the first one's sims).
+    ``wait`` is 5 s, more than Fast DDS's period of participant announcements (3 s, after a first burst of
+    five 100 ms apart): with a 3 s ``wait`` a loaded run saw nothing of the other graph at all, and
+    started beside it.
     """
     wanted = {f'/{ns}' for ns in namespaces if ns}
 
