@@ -70,8 +70,9 @@ def test_a_cpu_variant_differs_from_the_main_golden_only_in_the_last_bits_of_lea
     """A variant is the same behaviour on another CPU: the same outcomes, times, pure baselines and settings;
     only what a last-bit difference carried through learning can move (the k map). A variant that differed
     more would hide a change of behaviour."""
-    variants = [p for env in make_golden.ENVS for p in make_golden.goldens(env)[1:]]
-    for path in variants:
-        main = json.loads((ROOT / 'tests' / 'golden' / path.name).read_text())
-        var = json.loads(path.read_text())
-        assert [d for d in differences(main, var) if not d.startswith('results.k_map')] == [], path
+    for env in make_golden.ENVS:
+        main_file, *variants = make_golden.goldens(env)
+        main = json.loads(main_file.read_text())
+        for path in variants:
+            var = json.loads(path.read_text())
+            assert [d for d in differences(main, var) if not d.startswith('results.k_map')] == [], path

@@ -66,17 +66,19 @@ def main(argv: list[str]) -> int:
     from test_golden import differences
     for env in args.envs or ENVS:
         got = run_one(env)
+        main_file, *variants = goldens(env)
         if args.variant is None:
-            for old in goldens(env)[1:]:
+            for old in variants:
                 old.unlink()
                 print(f'removed {old.relative_to(ROOT)} (it pinned the behaviour this run replaces)')
-            path = GOLDEN / f'results_{TRIALS}_{env}.json'
+            path = main_file
         else:
-            same = [p for p in goldens(env) if p.exists() and not any(differences(json.loads(p.read_text()), got))]
+            same = [p for p in (main_file, *variants)
+                    if p.exists() and not any(differences(json.loads(p.read_text()), got))]
             if same:
                 print(f'{env}: equals {same[0].relative_to(ROOT)}; nothing written')
                 continue
-            path = GOLDEN / args.variant / f'results_{TRIALS}_{env}.json'
+            path = GOLDEN / args.variant / main_file.name
             path.parent.mkdir(exist_ok=True)
         path.write_text(json.dumps(got, sort_keys=True) + '\n')
         print(f'wrote {path.relative_to(ROOT)}')
