@@ -122,13 +122,12 @@ def test_no_child_outlives_a_killed_runner(tmp_path, domain_id, pin):
                             env=envvars, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 300
-        roles = {}
-        while sorted(roles.values()) != ['field', 'policy', 'recorder', 'sim'] and \
-                time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.2)                               # field, sim, policy and the recorder, each exec'd
+        want, roles = ['field', 'policy', 'recorder', 'sim'], {}   # each exec'd
+        while sorted(roles.values()) != want and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
             roles = {k: role(k) for k in children(proc.pid)}
         kids = set(roles)
-        assert sorted(roles.values()) == ['field', 'policy', 'recorder', 'sim'], roles
+        assert sorted(roles.values()) == want, roles
         base = niceness(proc.pid)
         levels = sorted((roles[k] == 'recorder', niceness(k)) for k in kids)
         assert levels == [(False, base)] * (len(kids) - 1) + [(True, min(base + RECORDER_NICE, 19))], levels
