@@ -123,11 +123,14 @@ def test_no_child_outlives_a_killed_runner(tmp_path, domain_id, pin):
     try:
         deadline = time.monotonic() + 300
         want, roles = ['field', 'policy', 'recorder', 'sim'], {}   # each exec'd
-        while sorted(roles.values()) != want and time.monotonic() < deadline and proc.poll() is None:
+
+        def seen():                                       # a child not yet exec'd is None: sorts as 'None'
+            return sorted(roles.values(), key=str)
+        while seen() != want and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.2)
             roles = {k: role(k) for k in children(proc.pid)}
         kids = set(roles)
-        assert sorted(roles.values()) == want, roles
+        assert seen() == want, roles
         base = niceness(proc.pid)
         levels = sorted((roles[k] == 'recorder', niceness(k)) for k in kids)
         assert levels == [(False, base)] * (len(kids) - 1) + [(True, min(base + RECORDER_NICE, 19))], levels
