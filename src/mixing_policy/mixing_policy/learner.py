@@ -122,11 +122,11 @@ class HarmonicLearner:
             self._cen[row, :len(cen)] = cen.numpy()
         self._wid = np.array([[net.sx], [net.sy], [net.sv], [net.sv]])
         self._a2 = np.ones((len(self._ck), 2))                          # [a, 1], a filled per inversion
-        # the ascent's working arrays, allocated once: per iteration it is a dozen ufunc calls on (S, n_k)
+        # the ascent's working arrays, allocated once: per iteration it is seven ufunc calls on (S, n_k)
         # arrays, where an allocation costs as much as the arithmetic (out= runs the same loops: same bits)
         S, nk = len(self._starts_np), len(self._ck)
         self._asc = {'d': np.empty((S, nk)), 'g': np.empty((S, nk)), 'gd': np.empty((S, nk)),
-                     'm1': np.empty((S, 2)), 'm2': np.empty((S, 2)), 't1': np.empty(S), 't2': np.empty(S)}
+                     'm1': np.empty((S, 2)), 'm2': np.empty((S, 2))}
         self.stats = {'updates': 0, 'inversion_disagreements': 0, 'inversions': 0}
         self._phi_cache: dict[tuple, torch.Tensor] = {}
 
@@ -220,11 +220,11 @@ class HarmonicLearner:
         a2[:, 0] = a_t.numpy()
         c, m = self._ck, self._gauss_m
         b = self._asc
-        d, g, gd, m1, m2, t1, t2 = b['d'], b['g'], b['gd'], b['m1'], b['m2'], b['t1'], b['t2']
-        m1a, m1g, m2a, m2g = m1[:, 0], m1[:, 1], m2[:, 0], m2[:, 1]
+        d, g, gd, m1, m2 = b['d'], b['g'], b['gd'], b['m1'], b['m2']
         sub, mul, mm = np.subtract, np.multiply, np.matmul
         k = self._starts_np.copy()
         kc = k[:, None]
+        ks = k.tolist()
         lr = self.cfg.inversion_lr
         for _ in range(self.cfg.inversion_iters):
             sub(kc, c, out=d)                                           # (S, n_k)
@@ -234,29 +234,30 @@ class HarmonicLearner:
             mm(g, a2, out=m1)                                           # (S, 2): sum a g, sum g
             mul(g, d, out=gd)
             mm(gd, a2, out=m2)                                          # (S, 2): sum a g d, sum g d
-            mul(m1a, m2g, out=t1)
-            mul(m2a, m1g, out=t2)
-            sub(t1, t2, out=t1)
-            np.sign(t1, out=t1)
-            mul(t1, lr, out=t1)
-            k += t1
-            np.maximum(k, 0.0, out=k)                                   # np.clip(k, 0, 1) for finite k
-            np.minimum(k, 1.0, out=k)
+            # the step per start in Python floats: the same IEEE operations as numpy's
+            # k = clip(k + lr * sign(m1a m2g - m2a m1g), 0, 1) (sign(+-0) = +0, NaN kept), cheaper than
+            # eight ufunc calls on S numbers each
+            for i, ((sag, sg), (sagd, sgd)) in enumerate(zip(m1.tolist(), m2.tolist())):
+                t = sag * sgd - sagd * sg
+                kn = ks[i] + (1.0 if t > 0.0 else -1.0 if t < 0.0 else 0.0 if t == t else t) * lr
+                ks[i] = (kn if kn < 1.0 or kn != kn else 1.0) if kn > 0.0 or kn != kn else 0.0
+            k[:] = ks
             lr *= 0.6
-        return self._best_of(torch.from_numpy(k), a_t, pos)
+        return self._best_of(k, a_t, pos)
 
-    def _best_of(self, k: torch.Tensor, a: torch.Tensor, pos) -> tuple[float, float]:
-        """The best ascent end point, cross-checked on the dense k grid: (k*, Q(s, k*)).
+    def _best_of(self, k: np.ndarray, a: torch.Tensor, pos) -> tuple[float, float]:
+        """The best ascent end point ``k`` (S,), cross-checked on the dense k grid: (k*, Q(s, k*)).
 
         The values come from the network's own torch features, so Q(s, k) is the same number, to the
-        last bit, wherever it is evaluated (update targets, tests, the k map).
+        last bit, wherever it is evaluated (update targets, tests, the k map); the argmax and the
+        indexing read those tensors' numpy views (the same first maximum as torch.argmax, without
+        torch's per-call cost; no tensor here needs autograd).
         """
-        with torch.no_grad():
-            q_asc = self._k_psi(k.numpy()) @ a
-            i = int(torch.argmax(q_asc))
-            k_asc, q_best = float(k[i]), float(q_asc[i])
-            q_dense = self._dense_psi @ a
-            j = int(torch.argmax(q_dense))
+        q_asc = (self._k_psi(k) @ a).numpy()
+        i = int(q_asc.argmax())
+        k_asc, q_best = float(k[i]), float(q_asc[i])
+        q_dense = (self._dense_psi @ a).numpy()
+        j = int(q_dense.argmax())
         self.stats['inversions'] += 1
         if float(q_dense[j]) > q_best + 1e-9:
             self.stats['inversion_disagreements'] += 1
@@ -276,7 +277,7 @@ class HarmonicLearner:
                 k += lr * torch.sign(grad)       # sign ascent with a halving step: bisects onto the peak
                 k.clamp_(0.0, 1.0)
             lr *= 0.6
-        return self._best_of(k.detach(), a, pos)
+        return self._best_of(k.detach().numpy(), a, pos)
 
     def greedy_batch(self, states: np.ndarray) -> np.ndarray:
         """Greedy k for many states at once, shape (N, 4) = x, y, vx, vy in metres and m/s (same method)."""
