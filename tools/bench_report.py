@@ -214,8 +214,13 @@ def _recorder(lp):
 
 def _policy_step(ps):
     d, a = ps['decision'], ps['all']
-    return (f'learning decisions p50 {d["p50_ms"]:.3f} ms, **p99 {d["p99_ms"]:.3f} ms** (n = {d["n"]:,}); '
-            f'every step p50 {a["p50_ms"]:.3f} ms, p99 {a["p99_ms"]:.3f} ms', d['p99_ms'] < TARGETS['policy_p99_ms'])
+    text = (f'learning decisions p50 {d["p50_ms"]:.3f} ms, **p99 {d["p99_ms"]:.3f} ms** (n = {d["n"]:,}); '
+            f'every step p50 {a["p50_ms"]:.3f} ms, p99 {a["p99_ms"]:.3f} ms')
+    if 'update' in ps:          # the TD update made after the command is sent (a JSON from before: no such key)
+        u, du = ps['update'], ps['decision_with_update']
+        text += (f'; the deferred TD update after a decision p50 {u["p50_ms"]:.3f} ms, p99 {u["p99_ms"]:.3f} ms; '
+                 f'decision and update together p50 {du["p50_ms"]:.3f} ms, p99 {du["p99_ms"]:.3f} ms')
+    return text, d['p99_ms'] < TARGETS['policy_p99_ms']
 
 
 def _learning(ln):
@@ -284,7 +289,8 @@ ROWS = [
     ('scaling', 'Solver scaling, both fields (benchmarks/scaling.py)',
      f'exponent <= {T["scaling_exponent"]}; 1024x1024 solved; descent from every free cell', _scaling),
     ('loop', 'Recorder overhead (loop with / without the rerun recorder)', f'>= {T["recorder_ratio"]:.2f}', _recorder),
-    ('policy_step', 'Policy step latency (inversion + update; benchmarks/policy_step.py)',
+    ('policy_step', 'Policy step latency: state in, command out (the inversion; the TD update follows the command; '
+                    'benchmarks/policy_step.py)',
      f'p99 < {T["policy_p99_ms"]:g} ms', _policy_step),
     ('envelope', 'Pure controllers / time-optimal profile along their streamline, no cap (benchmarks/envelope.py)',
      f'every star <= {T["envelope_ratio"]}; monotone', _envelope),

@@ -121,6 +121,10 @@ class Schedule(ABC):
     def use_controller(self, controller) -> None:
         """Act with ``controller`` (new fields: a new goal) from now on."""
 
+    def settle(self) -> None:
+        """Do the work that :meth:`act` left for after its command was sent (a learning session's TD
+        update of the previous decision); the next call into the schedule does it anyway."""
+
     def save(self, path: str) -> bool:
         """Write a checkpoint to ``path`` (between trials only); False: this schedule keeps none."""
         return False

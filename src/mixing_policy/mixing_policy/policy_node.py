@@ -242,6 +242,7 @@ class PolicyNode(ManagedNode):
                 link.in_trial = False
                 self.publish_trace()
                 self._ends.append(a.end)
+            self.driver.schedule.settle()    # the deferred TD update, while the robots step
             if self.driver.in_round:
                 return                  # the next robot's input is not in yet
             ends, self._ends = self._ends, []

@@ -119,8 +119,9 @@ class LearningSession(Schedule):
         self.rng = seed_everything(cfg.seed)
         if learner not in LEARNERS:
             raise ValueError(f'unknown learner {learner!r} (one of: {", ".join(LEARNERS)})')
-        self.learner = LEARNERS[learner](self.learner_cfg, grid.bounds, grid.v_scale, grid.baseline)
-        self.primitive = isinstance(self.learner, PrimitiveLearner)
+        self._learner = LEARNERS[learner](self.learner_cfg, grid.bounds, grid.v_scale, grid.baseline)
+        self._pending = None            # the last decision's TD update, deferred (see settle)
+        self.primitive = isinstance(self._learner, PrimitiveLearner)
         cp = controller.params
         # random starts: free, non-goal cells with some clearance; speed inside the braking envelope
         self.start_cells = np.argwhere(start_cell_mask(grid, cp.margin))
@@ -142,6 +143,29 @@ class LearningSession(Schedule):
         self._schedule_start()
         for i in range(self.robots):
             self._reset_decision(i)
+
+    # -- the learner and its deferred update ---------------------------------------------------
+    @property
+    def learner(self):
+        """The learner, with every update made so far applied (:meth:`settle` first)."""
+        if self._pending is not None:
+            self.settle()
+        return self._learner
+
+    def settle(self) -> None:
+        """Make the TD update that :meth:`act` deferred, if any.
+
+        On a decision step :meth:`act` picks the new k with the weights as they are and only then
+        learns from the previous decision, so that update does not change the command: :meth:`act`
+        returns the command first and leaves the update pending. It is made here, and every access to
+        the learner (the next :meth:`act`, :meth:`end_trial`, the k map, a checkpoint, the results)
+        makes it first, so the weights see the same updates in the same order as without the deferral,
+        to the bit. A node calls this after it has sent the command, while the robot steps.
+        """
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            lane, ppos, pvel, pk, duration, q_next, cut = pending
+            self._learner.update(ppos, pvel, pk, -duration, duration, q_next, cut, lane=lane)
 
     # -- robots (lanes) -----------------------------------------------------------------------
     @property
@@ -257,14 +281,16 @@ class LearningSession(Schedule):
         if trial.kind in ('dirichlet', 'neumann'):
             ln.k = 0.0 if trial.kind == 'dirichlet' else 1.0
         elif ln.step % self.learner_cfg.decision_steps == 0:
-            k_greedy, q_greedy = self.learner.greedy(pos, vel)
+            learner = self.learner          # settles an update still pending (another robot's)
+            k_greedy, q_greedy = learner.greedy(pos, vel)
             explore = trial.kind == 'learn' and self.rng.random() < self.epsilon()
             if self.primitive:       # the action is an index into PRIMITIVE_DIRECTIONS
                 k = int(self.rng.integers(PrimitiveLearner.n_actions)) if explore else k_greedy
             else:
                 k = float(self.rng.random()) if explore else k_greedy
             if trial.kind == 'learn' and ln.prev is not None:
-                self._learn_from_prev(lane, q_greedy, explore)
+                ppos, pvel, pk, pstep = ln.prev  # the update of the previous decision: after the command
+                self._pending = (lane, ppos, pvel, pk, (ln.step - pstep) * self.dt, q_greedy, explore)
             ln.k, ln.exploratory = k, explore
             if trial.kind == 'learn':
                 ln.prev = (pos.copy(), vel.copy(), k, ln.step)

@@ -666,3 +666,80 @@ def test_one_state_features_equal_the_network_features_to_the_last_bit(cfg):
         assert torch.equal(lrn._k_psi(ks), lrn.net.k_features(torch.from_numpy(ks)))
         k = float(rng.uniform())
         assert torch.equal(lrn._k_psi(np.array(k)), lrn.net.k_features(torch.tensor(k, dtype=torch.float64)))
+
+
+def _ascent_with_ufuncs(lrn, pos, vel):
+    """The ascent of greedy() as a dozen numpy ufunc calls per iteration (its form before the step per
+    start moved to Python floats): the reference the Python step must equal to the bit."""
+    with torch.no_grad():
+        a = lrn.phi(pos, vel) @ lrn.net.weight
+    a2 = np.ones((len(lrn._ck), 2))
+    a2[:, 0] = a.numpy()
+    c, m = lrn._ck, lrn._gauss_m
+    k = lrn._starts_np.copy()
+    lr = lrn.cfg.inversion_lr
+    for _ in range(lrn.cfg.inversion_iters):
+        d = k[:, None] - c
+        g = np.exp((d * d) * m)
+        m1, m2 = g @ a2, (g * d) @ a2
+        t = np.sign(m1[:, 0] * m2[:, 1] - m2[:, 0] * m1[:, 1]) * lr
+        k = np.minimum(np.maximum(k + t, 0.0), 1.0)
+        lr *= 0.6
+    return lrn._best_of(k, a, pos)
+
+
+@pytest.mark.parametrize('weights', ['random', 'zero', 'constant', 'one_nan'])
+def test_the_ascent_step_in_python_floats_equals_the_ufuncs_to_the_last_bit(weights):
+    """sign(+-0) = +0 (a flat q: zero and constant weights), NaN kept, the clip onto [0, 1]: the same
+    (k*, Q) as numpy's sign, maximum and minimum, bit for bit (NaN where they give NaN)."""
+    rng = np.random.default_rng(11)
+    lrn = learner(baseline=lambda x, y: -0.2 * y)
+    shape = tuple(lrn.net.weight.shape)
+    w = {'random': rng.normal(0.0, 3.0, shape), 'zero': np.zeros(shape), 'constant': np.full(shape, -2.5),
+         'one_nan': np.where(np.arange(np.prod(shape)).reshape(shape) == 7, np.nan, 1.0)}[weights]
+    set_weight(lrn, w)
+    for _ in range(100):
+        pos, vel = random_state(rng)
+        got, want = lrn.greedy(pos, vel), _ascent_with_ufuncs(lrn, pos, vel)
+        assert np.array_equal(np.array(got), np.array(want), equal_nan=True), (got, want)
+        assert [math.copysign(1.0, x) for x in got] == [math.copysign(1.0, x) for x in want]
+    if weights == 'one_nan':
+        assert math.isnan(got[1])
+
+
+def test_the_deferred_update_changes_nothing(world):
+    """act() leaves the TD update of the previous decision pending (after the command); settling it at
+    once after every act, or only where the learner is next used, gives the same run to the bit."""
+    runs = []
+    for settle_each_step in (False, True):
+        s, sim = world.session(seed=2), world.sim()
+        pending_seen = 0
+        log = []
+        while (trial := s.next_trial()) is not None:
+            sim.reset(np.asarray(trial.pos, float), np.asarray(trial.vel, float))
+            while True:
+                acc, k = s.act(sim.pos, sim.vel)
+                log.append((k, float(acc[0]), float(acc[1])))
+                pending_seen += s._pending is not None
+                if settle_each_step:
+                    s.settle()
+                    assert s._pending is None
+                r = sim.step(acc)
+                if r.event is not None:
+                    s.end_trial(r.event, r.pos, r.vel, r.steps, r.t)
+                    break
+        assert pending_seen > 0                              # decisions after the first did defer their update
+        runs.append((log, s.records, s.curve, s.learner.net.weight.detach().clone(), dict(s.learner.stats)))
+    (log_a, rec_a, curve_a, w_a, st_a), (log_b, rec_b, curve_b, w_b, st_b) = runs
+    assert log_a == log_b and rec_a == rec_b and curve_a == curve_b and st_a == st_b
+    assert torch.equal(w_a, w_b)
+    s = world.session(seed=2)
+    s.next_trial()
+    while s.current.kind != 'learn':                          # to the first learning trial
+        s.end_trial('goal', (0.0, 0.0), (0.0, 0.0), 1, 0.1)
+        s.next_trial()
+    for _ in range(s.learner_cfg.decision_steps + 1):         # a second decision: the first one's update waits
+        s.act((1.0, 1.0), (0.0, 0.0))
+    assert s._pending is not None
+    updates = s._learner.stats['updates']
+    assert s.learner.stats['updates'] == updates + 1 and s._pending is None   # any use of the learner settles it
