@@ -284,6 +284,8 @@ def test_experiment_subprocesses_get_the_goal_of_a_shipped_environment_too():
     (['run', '--env', 'two_room', '--robots', '0'], '--robots must be at least 1, got 0'),
     (['experiment', '--env', 'two_room', '--seeds', 'a,b'], '--seeds must be comma-separated integers'),
     (['compare', '--env', 'two_room', '--seeds', '1,1'], '--seeds must be distinct non-negative integers'),
+    (['run', '--resume', 'runs/no_such_run_dir'], 'resume directory runs/no_such_run_dir does not exist'),
+    (['figures', 'runs/no_such_run_dir'], 'run directory runs/no_such_run_dir does not exist'),
 ])
 def test_a_bad_option_is_refused_before_torch_is_imported(tmp_path, argv, error):
     """The learning commands check their own options first: a mistyped one is an error in about a second,

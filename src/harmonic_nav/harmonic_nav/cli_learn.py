@@ -58,6 +58,8 @@ def cmd_run(args) -> int:
 def _check_run_args(args) -> tuple[str, ...]:
     """The checks of ``hnav run``'s own options, before anything is read or solved; the nodes to start."""
     check_trials(args)
+    if args.resume and not Path(args.resume).is_dir():      # as training.check_resume says it, only sooner
+        die(f'resume directory {args.resume} does not exist')
     if args.learner not in LEARNER.choices:
         die(f'unknown learner {args.learner!r} ({" or ".join(LEARNER.choices)})')
     check_robots(args.robots)

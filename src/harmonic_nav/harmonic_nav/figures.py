@@ -54,11 +54,11 @@ def _read_json(path: Path, what: str) -> dict:
 
 def load_results(run_dir: Path) -> tuple[dict, dict]:
     """run.json and results.json of a run, checked against this version's format."""
-    from mixing_policy.session import FORMAT_VERSION
     if not run_dir.is_dir():
         raise FigureError(f'run directory {run_dir} does not exist')
     spec = _read_json(run_dir / 'run.json', 'run.json')
     results = _read_json(run_dir / 'results.json', 'results.json')
+    from mixing_policy.session import FORMAT_VERSION    # torch: after the checks that need nothing
     if results.get('format_version') != FORMAT_VERSION:
         raise FigureError(f'{run_dir / "results.json"} has format {results.get("format_version")!r}, this hnav reads '
                           f'{FORMAT_VERSION}: re-run it (hnav run --resume cannot convert it)')
@@ -155,10 +155,6 @@ def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[i
     ``run_dir`` may also be an ``hnav experiment`` directory: its first seed's run is drawn and the
     learning curve shows the experiment's mean and band.
     """
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
     run_dir = Path(run_dir)
     if (run_dir / 'experiment.json').is_file() and not (run_dir / 'results.json').is_file():
         seeds_dir = seeds_dir or run_dir
@@ -176,6 +172,9 @@ def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[i
     except OSError as exc:
         raise FigureError(f'cannot write figures to {out}: {exc.strerror}') from None
     omap, geo = _geometry(spec, results)
+    import matplotlib                   # after the run's files are checked: a bad directory is a fast error
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
     names = NAMES.get(spec.get('env'), DEFAULT_NAMES)
     radius = float(results.get('goal_radius', 0.4))
     written = []
