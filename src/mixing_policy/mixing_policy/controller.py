@@ -623,18 +623,42 @@ class MixedController:
         x, y, dx, dy = px, py, ux, uy
         sigma = 0.0
         step = smp._slide_step
+        sample = smp._sample_xy
+        # the usual case of smp._slide_step, smp._in_goal_xy and _mix_xy written out in the loop (the
+        # same operations, so the same bits; a call costs as much as its arithmetic here): the step lands
+        # on a free point, and the mix is long enough
+        ox, oy, inv, rows, cols = smp._ox, smp._oy, smp._inv_res, smp._rows, smp._cols
+        free_m, goal_m = smp._free_m, smp._goal_m
+        floor, hypot = math.floor, math.hypot
         for _ in range(n):
-            nxt = step(x, y, dx, dy, h)
-            if nxt is None:                     # a wall it cannot slide along: stop before it
-                return math.sqrt(min(s2, bfa2 * max(sigma - margin, 0.0)))
-            nx_, ny_ = nxt
-            if smp._in_goal_xy(nx_, ny_):      # the trial ends in the goal: no limit from there on
-                break
+            nx_ = x + h * dx
+            ny_ = y + h * dy
+            c = floor((nx_ - ox) * inv)
+            r = floor((ny_ - oy) * inv)
+            if 0 <= r < rows and 0 <= c < cols and free_m[r * cols + c] != 0:
+                if goal_m[r * cols + c] != 0:  # the trial ends in the goal: no limit from there on
+                    break
+            else:
+                nxt = step(x, y, dx, dy, h)
+                if nxt is None:                 # a wall it cannot slide along: stop before it
+                    return math.sqrt(min(s2, bfa2 * max(sigma - margin, 0.0)))
+                nx_, ny_ = nxt
+                if smp._in_goal_xy(nx_, ny_):
+                    break
             sigma += h
-            ddx, ddy, dnx, dny, _ = smp._sample_xy(nx_, ny_)
-            ex, ey, _k = _mix_xy(ddx, ddy, dnx, dny, k, MIN_MIX_NORM)
-            if ex == 0.0 and ey == 0.0:         # a free point with no direction (a goal cell's corner)
-                break
+            ddx, ddy, dnx, dny, _ = sample(nx_, ny_)
+            if ddx == 0.0 and ddy == 0.0 and dnx == 0.0 and dny == 0.0:
+                break                           # a free point with no direction (a goal cell's corner)
+            ex = ddx + k * (dnx - ddx)
+            ey = ddy + k * (dny - ddy)
+            norm = hypot(ex, ey)
+            if norm < MIN_MIX_NORM:             # the Appendix B fix of a vanishing mix
+                ex, ey, _k = _mix_xy(ddx, ddy, dnx, dny, k, MIN_MIX_NORM)
+                if ex == 0.0 and ey == 0.0:
+                    break
+            else:
+                ex = ex / norm
+                ey = ey / norm
             cosang = dx * ex + dy * ey
             if cosang < 1.0:
                 ang = math.acos(max(cosang, -1.0))

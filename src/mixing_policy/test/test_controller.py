@@ -488,3 +488,81 @@ def test_directional_gets_past_a_door_jamb(start_y, case):
     r, _ = run_episode(ctl, sim, [1.997, start_y], steps=300)
     assert r.event == 'goal', (case, r)
     assert r.t < 3.0, case
+
+
+def _streamline_speed_plain(ctl, px, py, ux, uy, k, speed, lead):
+    """MixedController._streamline_speed with its loop through the sampler's own methods and _mix_xy
+    (its form before they were written out in the loop): the reference it must equal to the bit."""
+    from mixing_policy.controller import _mix_xy
+    p, smp = ctl._params, ctl._sampler
+    bfa2, alat, margin = ctl._bfa2, ctl._alat, p.margin + lead
+    s_hi = min(ctl._cap, speed + ctl._probe)
+    s2 = s_hi * s_hi
+    reach = s2 / bfa2 + margin + smp._res
+    n = p.lookahead_points
+    h = max(0.5 * smp._res, reach / n)
+    x, y, dx, dy, sigma = px, py, ux, uy, 0.0
+    for _ in range(n):
+        nxt = smp._slide_step(x, y, dx, dy, h)
+        if nxt is None:
+            return math.sqrt(min(s2, bfa2 * max(sigma - margin, 0.0)))
+        nx_, ny_ = nxt
+        if smp._in_goal_xy(nx_, ny_):
+            break
+        sigma += h
+        ex, ey, _k = _mix_xy(*smp._sample_xy(nx_, ny_)[:4], k, MIN_MIX_NORM)
+        if ex == 0.0 and ey == 0.0:
+            break
+        cosang = dx * ex + dy * ey
+        if cosang < 1.0:
+            ang = math.acos(max(cosang, -1.0))
+            if ang > 1e-6:
+                lim2 = alat * h / ang + bfa2 * max(sigma - h - lead, 0.0)
+                if lim2 < s2:
+                    s2 = lim2
+        if bfa2 * (sigma - lead) >= s2:
+            break
+        x, y, dx, dy = nx_, ny_, ex, ey
+    return math.sqrt(s2)
+
+
+def test_streamline_envelope_loop_gives_the_bits_of_the_plain_loop():
+    """The look-ahead with the slide step, the goal test and the mix written out in its loop: the same
+    limit, bit for bit, as the plain loop, on random walls, a goal, opposing fields (vanishing mixes)
+    and every speed, including steps that slide along a face and stop at a wall."""
+    from mixing_policy.controller import _mix_xy
+    rng = np.random.default_rng(21)
+    res, rows, cols = 0.2, 30, 30
+    free = np.ones((rows, cols), bool)
+    for _ in range(14):
+        r0, c0 = rng.integers(0, rows - 2), rng.integers(0, cols - 2)
+        free[r0:r0 + rng.integers(1, 6), c0:c0 + rng.integers(1, 6)] = False
+    dd = rng.normal(size=(rows, cols, 2))
+    dd /= np.linalg.norm(dd, axis=-1, keepdims=True)
+    dn = -dd + 0.05 * rng.normal(size=(rows, cols, 2))      # nearly opposite: mixes near k = 0.5 vanish
+    dn /= np.linalg.norm(dn, axis=-1, keepdims=True)
+    goal = np.zeros((rows, cols), bool)
+    goal[12:15, 12:15] = True
+    free[goal] = True
+    dd[~free | goal] = 0
+    dn[~free | goal] = 0
+    s = FieldSampler(dd, dn, clearance_of(free, res), res, (-2.0, 1.0))
+    ctl = MixedController(s, ControllerParams())
+    outcomes = {'vanishing': 0, 'near_stop': 0}
+    for _ in range(3000):
+        px, py = rng.uniform([-2.0, 1.0], [-2.0 + cols * res, 1.0 + rows * res])
+        if not s._is_free_xy(px, py):
+            continue
+        k = float(rng.choice([0.0, 1.0, 0.5, rng.uniform()]))
+        ddx, ddy, dnx, dny, _ = s._sample_xy(px, py)
+        ux, uy, k_used = _mix_xy(ddx, ddy, dnx, dny, k, MIN_MIX_NORM)
+        if ux == 0.0 and uy == 0.0:
+            continue
+        outcomes['vanishing'] += k_used != k
+        speed = float(rng.uniform(0.0, 6.0))
+        lead = speed * ctl._params.dt
+        got = ctl._streamline_speed(px, py, ux, uy, k_used, speed, lead)
+        want = _streamline_speed_plain(ctl, px, py, ux, uy, k_used, speed, lead)
+        assert got == want, (px, py, k, speed, got, want)
+        outcomes['near_stop'] += got < 0.3                  # a wall (or the mix) stops it within reach
+    assert outcomes['vanishing'] > 50 and outcomes['near_stop'] > 50, outcomes
