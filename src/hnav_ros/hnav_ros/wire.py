@@ -68,6 +68,28 @@ def _strings(data, count: int) -> tuple[list[str], int]:
     return [bytes(data[s:s + n]).rstrip(b'\x00').decode() for _, s, n in spans], _align(end, 8)
 
 
+#: the headers last parsed, per string count: (message length, the bytes from the stamp's end to the first
+#: double, the strings, that offset); a publisher's messages repeat their frame ids, so their strings are
+#: parsed once, not on every take (a few robots' publishers: a few entries)
+_SEEN: dict[int, list[tuple[int, bytes, list[str], int]]] = {1: [], 2: []}
+_SEEN_MAX = 16
+
+
+def _header_strings(data, count: int) -> tuple[list[str], int]:
+    """:func:`_strings` of ``data``, from :data:`_SEEN` where its header bytes and length are one seen
+    before (the same bytes parse to the same strings and offset)."""
+    seen = _SEEN[count]
+    size = len(data)
+    for length, region, strings, base in seen:
+        if length == size and data[_HEAD + _STAMP.size:base] == region:
+            return strings, base
+    strings, base = _strings(data, count)
+    if len(seen) >= _SEEN_MAX:
+        del seen[0]
+    seen.append((size, bytes(data[_HEAD + _STAMP.size:base]), strings, base))
+    return strings, base
+
+
 def _template(msg, strings: int, tail: int) -> tuple[bytearray, int]:
     """rclpy's serialisation of ``msg`` with its alignment padding zeroed (the serialiser leaves whatever
     was in memory there), and the offset in it of the first double after the header's ``strings``."""
@@ -115,7 +137,7 @@ class OdometryWire:
         if data[:2] != CDR_LE:
             from nav_msgs.msg import Odometry
             return odometry_fields(deserialize_message(data, Odometry))
-        (frame_id, _), base = _strings(data, 2)
+        (frame_id, _), base = _header_strings(data, 2)
         if base + _ODOM_END > len(data):
             raise WireError('truncated nav_msgs/Odometry')
         return (_STAMP.unpack_from(data, _HEAD), frame_id, _XY.unpack_from(data, base + _ODOM_POSE),
@@ -172,7 +194,7 @@ class AccelWire:
         if data[:2] != CDR_LE:
             from geometry_msgs.msg import AccelStamped
             return accel_fields(deserialize_message(data, AccelStamped))
-        (frame_id,), base = _strings(data, 1)
+        (frame_id,), base = _header_strings(data, 1)
         if base + _ACCEL_END > len(data):
             raise WireError('truncated geometry_msgs/AccelStamped')
         return _STAMP.unpack_from(data, _HEAD), frame_id, _XY.unpack_from(data, base)

@@ -100,3 +100,28 @@ def test_truncated_bytes_are_refused(bad_input):
     with bad_input.case('wire: a truncated geometry_msgs/AccelStamped'):
         with pytest.raises(WireError, match='truncated'):
             AccelWire.decode(accel[:-8])
+
+
+def test_decoding_from_remembered_headers_equals_rclpy():
+    """decode remembers the headers it parsed: messages of many publishers interleaved (more than it
+    keeps), frame ids of one length that differ in one byte, and a truncated message after a good one of
+    the same header decode as rclpy's deserialiser says, or are refused."""
+    from hnav_ros import wire as wire_mod
+    rng = np.random.default_rng(3)
+    frames = [f'r{i}/odom' for i in range(wire_mod._SEEN_MAX + 4)] + ['mop', 'map', 'mbp']
+    wires = {f: OdometryWire('map', f) for f in frames}
+    for _ in range(400):
+        f = frames[int(rng.integers(len(frames)))]
+        x, y, vx, vy = (float(v) for v in rng.normal(size=4))
+        data = wires[f].encode(int(rng.integers(0, 2**40)), x, y, vx, vy)
+        got = OdometryWire.decode(data)
+        m = deserialize_message(data, Odometry)
+        assert got == ((m.header.stamp.sec, m.header.stamp.nanosec), 'map', (x, y), (vx, vy))
+        assert m.child_frame_id == f
+    good = wires['map'].encode(5, 1.0, 2.0, 3.0, 4.0)
+    assert OdometryWire.decode(good)[2] == (1.0, 2.0)
+    with pytest.raises(WireError, match='truncated'):
+        OdometryWire.decode(good[:-300])
+    for f in FRAMES:                                      # the accel header too, frame ids of every length
+        a = AccelWire().encode((1, 2), f, 0.5, -0.25)
+        assert AccelWire.decode(a) == ((1, 2), f, (0.5, -0.25)) == AccelWire.decode(bytes(a))

@@ -233,8 +233,11 @@ class TrialDriver:
 
     def _next_lane(self) -> int | None:
         """The first robot from the cursor on that has a trial (None: the round is over)."""
-        return next((lane for lane in range(self.cursor, len(self.trials)) if self.trials[lane] is not None),
-                    None)
+        trials = self.trials                # a plain loop: called several times a step, a generator costs more
+        for lane in range(self.cursor, len(trials)):
+            if trials[lane] is not None:
+                return lane
+        return None
 
     def ready(self) -> bool:
         """The round can go on: the next robot of the round (in robot order) has its input."""
