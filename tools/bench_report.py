@@ -224,8 +224,11 @@ def _policy_step(ps):
 
 
 def _learning(ln):
+    reps = ln.get('repeat', 1)
+    med = f' (medians of {reps} alternating runs; pairs {", ".join(f"{p:.2f}" for p in ln["pair_ratios"])})' \
+        if reps > 1 and 'pair_ratios' in ln else ''
     return (f'{ln["trials"]} trials: headless {ln["headless_s"]:.1f} s, ROS {ln["ros_s"]:.1f} s = '
-            f'**{ln["ros_over_headless"]:.2f}x**; same curve: {ln["same_curve"]}',
+            f'**{ln["ros_over_headless"]:.2f}x**{med}; same curve: {ln["same_curve"]}',
             ln['ros_over_headless'] <= TARGETS['ros_over_headless'])
 
 
