@@ -47,7 +47,7 @@ def test_every_topic_is_recorded_and_the_counts_add_up(bag):
                     steps += int({kv.key: kv.value for kv in decoded.values}['steps'])
             else:
                 assert (decoded.info.width, decoded.info.height) == (128, 64)
-    assert trace_rows == steps == c['/cmd_accel'] == c['/odom']   # one command per odometry, nothing lost
+    assert trace_rows == steps == c["/cmd_accel"] == c["/odom"], (trace_rows, steps, c["/cmd_accel"], c["/odom"])   # one command per odometry, nothing lost
 
 
 @pytest.mark.ros

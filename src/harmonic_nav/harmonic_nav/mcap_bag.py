@@ -207,6 +207,8 @@ def bag_main(args=None) -> None:
             self.status_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS, qos.EVENTS)
             self.create_timer(self.p['discover_every'], self.discover)
             self.create_timer(1.0, self.publish_status)
+            self._matched = -1
+            self.create_timer(0.05, self.publish_if_matched_changed)
             self.publish_status()
 
         def subscribe(self, topic, type_name, q):
@@ -230,11 +232,24 @@ def bag_main(args=None) -> None:
                     self.subs[topic] = None
                     self.get_logger().warning(f'not recording {topic}: {exc}')
 
+        def loop_publishers(self) -> int:
+            """Publishers of the lockstep loop's topics (any robot's /odom and /cmd_accel) that this
+            bag's subscriptions have matched: the runner starts the loop once they are (volatile topics:
+            what goes out before the match is not recorded)."""
+            return sum(sub.get_publisher_count() for topic, sub in self.subs.items()
+                       if sub is not None and topic.endswith(LOOP_TOPICS))
+
+        def publish_if_matched_changed(self):
+            if self.loop_publishers() != self._matched:
+                self.publish_status()
+
         def publish_status(self):
+            self._matched = self.loop_publishers()
             arr = DiagnosticArray()
             arr.status = [DiagnosticStatus(name='hnav_bag/status', message='recording', hardware_id='hnav_bag',
                                            values=[KeyValue(key='topics', value=str(len(self.bag.channels))),
-                                                   KeyValue(key='messages', value=str(sum(self.bag.counts.values())))])]
+                                                   KeyValue(key='messages', value=str(sum(self.bag.counts.values()))),
+                                                   KeyValue(key='loop_publishers', value=str(self._matched))])]
             self.status_pub.publish(arr)
 
     node = None
@@ -260,6 +275,10 @@ def bag_main(args=None) -> None:
                 node.destroy_node()
             rclpy.try_shutdown()
 
+
+#: the lockstep loop's topics (their ends: every robot's namespace): volatile and fast, the ones a bag that
+#: matched their writers late would miss the start of
+LOOP_TOPICS = ('/odom', '/cmd_accel')
 
 #: On a stop signal the bag goes on taking what has arrived until nothing has for DRAIN_QUIET_S seconds,
 #: at most DRAIN_MAX_S: a loop of several thousand steps a second outruns the bag, which then holds

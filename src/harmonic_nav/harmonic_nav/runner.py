@@ -55,6 +55,8 @@ MAX_RESTARTS = 3
 #: seconds the recorder process may take to come up (imports, discovery)
 RECORDER_START_TIMEOUT = 60.0
 
+#: seconds the runner waits for the MCAP bag to match the loop's writers before the loop starts
+BAG_MATCH_TIMEOUT = 10.0
 #: niceness added to the recorder process: on a busy machine the control loop gets the CPU first and
 #: the recorder the time it leaves (benchmarks/loop.py: the loop's rate with the recorder against
 #: without it, median of six pairs, 0.90 at the same priority, 1.01 at nice 10; the recorder still
@@ -116,6 +118,7 @@ class ResultCollector(Node):
         self.recorded = -1              # trials the recorder node has logged (-1: no status yet)
         self.recorder_lost = 0          # steps the recorder logged no row for (its status says)
         self.bag_messages = -1          # messages the MCAP bag has written (-1: no status yet)
+        self.bag_loop_publishers = -1   # loop publishers (/odom, /cmd_accel) the bag has matched
         self.sub = self.create_subscription(DiagnosticArray, qos.DIAGNOSTICS, self.callback, qos.EVENTS)
 
     def callback(self, msg: DiagnosticArray) -> None:
@@ -134,6 +137,7 @@ class ResultCollector(Node):
             v = {kv.key: kv.value for kv in st.values}
             if st.name == 'hnav_bag/status':
                 self.bag_messages = int(v.get('messages', 0))
+                self.bag_loop_publishers = int(v.get('loop_publishers', -1))
             elif st.name == 'hnav_recorder/status':
                 self.recorded = int(v.get('trials', 0))
                 self.recorder_lost = int(v.get('lost_steps', 0))
@@ -280,10 +284,32 @@ class Graph:
             self.transition(name, tr)
 
     def bring_up(self) -> None:
-        """configure every managed node, then activate every one (Nav2's order)."""
+        """configure every managed node, then activate every one (Nav2's order). With an MCAP bag, the
+        loop starts once the bag has matched every /odom and /cmd_accel writer (:meth:`wait_bag`)."""
         for tr in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+            if tr == Transition.TRANSITION_ACTIVATE and self.bag_proc is not None:
+                self.wait_bag()
             for name in self.managed:
                 self.transition(name, tr)
+
+    def wait_bag(self, timeout: float = BAG_MATCH_TIMEOUT) -> bool:
+        """Wait until the bag's subscriptions have matched every writer of the loop's topics that this
+        graph sees (the nodes are configured: their writers exist). /odom and /cmd_accel are volatile, so
+        steps taken before the match would be missing from the bag; on a loaded machine the match can
+        trail the nodes' start by a second. False (and a warning) after ``timeout``: the run goes on."""
+        from .mcap_bag import LOOP_TOPICS
+        c = self.collector
+
+        def writers() -> int:
+            return sum(c.count_publishers(t) for t, _ in c.get_topic_names_and_types() if t.endswith(LOOP_TOPICS))
+
+        # a graph with a sim or a policy of its own has loop writers: wait until this node sees them too
+        local = any(name.rsplit('/', 1)[-1] in (NODE_NAMES['sim'], NODE_NAMES['policy']) for name in self.managed)
+        if self.spin_until(lambda: ((n := writers()) > 0 or not local) and c.bag_loop_publishers >= n, timeout):
+            return True
+        print(f'hnav: warning: the MCAP bag matched {max(c.bag_loop_publishers, 0)} of {writers()} /odom and '
+              f'/cmd_accel writers within {timeout:.0f} s; it may miss the first steps', file=sys.stderr)
+        return False
 
     def bring_down(self, timeout: float = 10.0) -> None:
         """deactivate (the policy saves its checkpoint) and clean up, in reverse order; best effort."""
