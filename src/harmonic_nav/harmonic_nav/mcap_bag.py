@@ -171,9 +171,16 @@ def _qos_of(profile) -> dict:
             'durability': 'transient_local' if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL else 'volatile'}
 
 
-def _profile(q: dict):
+#: the bag's reader queue on the loop's topics: DDS's own threads put what arrives there and acknowledge
+#: it, the bag's Python takes it from there; a KEEP_LAST queue drops its oldest once it is full. With
+#: 1,000 a loaded machine's bag lost 27 and 19 steps of two trials in the middle of a 2,862-step run (CI):
+#: its Python fell that far behind the loop's two writers for a moment
+LOOP_READER_DEPTH = 100_000
+
+
+def _profile(q: dict, depth: int = 1000):
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    return QoSProfile(depth=max(int(q.get('depth', 10)), 1000 if q.get('durability') != 'transient_local' else 1),
+    return QoSProfile(depth=max(int(q.get('depth', 10)), depth if q.get('durability') != 'transient_local' else 1),
                       history=HistoryPolicy.KEEP_LAST,
                       reliability=ReliabilityPolicy.RELIABLE if q.get('reliability', 'reliable') == 'reliable'
                       else ReliabilityPolicy.BEST_EFFORT,
@@ -215,8 +222,9 @@ def bag_main(args=None) -> None:
             cls = message_class(type_name)
             self.bag.add_channel(topic, type_name, q)
             write = self.bag.write
+            depth = LOOP_READER_DEPTH if topic.endswith(LOOP_TOPICS) else 1000
             self.subs[topic] = self.create_subscription(cls, topic, lambda data, t=topic: write(t, data),
-                                                        _profile(q), raw=True)
+                                                        _profile(q, depth), raw=True)
 
         def discover(self):
             for topic, types in self.get_topic_names_and_types():
