@@ -36,6 +36,15 @@ def distance_to_nonfree(p, free, res):
     return d
 
 
+def random_blocks(rng, rows, cols, count, longest):
+    """A free (rows, cols) grid with ``count`` random rectangles of 1..``longest`` cells a side blocked."""
+    free = np.ones((rows, cols), bool)
+    for _ in range(count):
+        r0, c0 = rng.integers(0, rows - 2), rng.integers(0, cols - 2)
+        free[r0:r0 + rng.integers(1, longest + 1), c0:c0 + rng.integers(1, longest + 1)] = False
+    return free
+
+
 def uniform_field(free, direction):
     f = np.zeros(free.shape + (2,), np.float32)
     f[free] = np.asarray(direction, np.float32)
@@ -411,10 +420,7 @@ def test_directional_filter_never_crashes_on_adversarial_fields():
     the safety filter keeps every episode crash-free; the unguarded controller crashes."""
     rng = np.random.default_rng(5)
     res, rows, cols = 0.2, 24, 24
-    free = np.ones((rows, cols), bool)
-    for _ in range(10):
-        r0, c0 = rng.integers(0, rows - 2), rng.integers(0, cols - 2)
-        free[r0:r0 + rng.integers(1, 5), c0:c0 + rng.integers(1, 5)] = False
+    free = random_blocks(rng, rows, cols, 10, 4)
     dd = rng.normal(size=(rows, cols, 2))
     dn = rng.normal(size=(rows, cols, 2))
     dd /= np.linalg.norm(dd, axis=-1, keepdims=True)
@@ -533,10 +539,7 @@ def test_streamline_envelope_loop_gives_the_bits_of_the_plain_loop():
     from mixing_policy.controller import _mix_xy
     rng = np.random.default_rng(21)
     res, rows, cols = 0.2, 30, 30
-    free = np.ones((rows, cols), bool)
-    for _ in range(14):
-        r0, c0 = rng.integers(0, rows - 2), rng.integers(0, cols - 2)
-        free[r0:r0 + rng.integers(1, 6), c0:c0 + rng.integers(1, 6)] = False
+    free = random_blocks(rng, rows, cols, 14, 5)
     dd = rng.normal(size=(rows, cols, 2))
     dd /= np.linalg.norm(dd, axis=-1, keepdims=True)
     dn = -dd + 0.05 * rng.normal(size=(rows, cols, 2))      # nearly opposite: mixes near k = 0.5 vanish
