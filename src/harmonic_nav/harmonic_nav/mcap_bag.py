@@ -222,9 +222,9 @@ def bag_main(args=None) -> None:
             cls = message_class(type_name)
             self.bag.add_channel(topic, type_name, q)
             write = self.bag.write
-            depth = LOOP_READER_DEPTH if topic.endswith(LOOP_TOPICS) else 1000
+            profile = _profile(q, LOOP_READER_DEPTH) if topic.endswith(LOOP_TOPICS) else _profile(q)
             self.subs[topic] = self.create_subscription(cls, topic, lambda data, t=topic: write(t, data),
-                                                        _profile(q, depth), raw=True)
+                                                        profile, raw=True)
 
         def discover(self):
             for topic, types in self.get_topic_names_and_types():
