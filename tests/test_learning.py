@@ -6,9 +6,11 @@ import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from conftest import HNAV, hnav
+from harmonic_nav.figures import load_trials
 from harmonic_nav.envs import load_environment
 from harmonic_nav.headless import build_session, build_world
 from harmonic_nav.training import train
@@ -65,15 +67,24 @@ def test_killed_run_resumes_without_losing_or_repeating_a_trial(tmp_path, domain
     finally:
         proc.send_signal(signal.SIGKILL)     # the policy node dies mid-trial, with the whole process
         proc.wait()
+    first = len(learn_records(run_dir))     # trials (learning and evaluation) the checkpoint holds
     resumed = hnav('run', '--resume', str(run_dir), '--quiet', '--json', '--no-k-map', domain_id=domain_id, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
+    assert 'hnav: error' not in resumed.stderr, resumed.stderr
     res = json.loads(resumed.stdout)
     assert res['resumed'] and res['trials'] == 16
     ref = train(load_environment('two_room'), tmp_path / 'ref', SessionConfig(trials=16, eval_every=8, seed=1),
-                headless=True, quiet=True, k_map=False)
+                headless=True, quiet=True, k_map=False, rerun='rrd')
     assert res['curve'] == ref['curve'], 'the resumed curve must equal an uninterrupted run'
     learn = [r['index'] for r in learn_records(run_dir) if r['kind'] == 'learn']
     assert learn == list(range(16)), 'every learning trial exactly once'
+    # the resumed run's own recording holds every trial after the checkpoint, as the uninterrupted run drove it
+    assert res['recordings'] == ['recording.1.rrd', 'recording.rrd'], res['recordings']
+    whole, tail = load_trials([tmp_path / 'ref' / 'recording.rrd']), load_trials([run_dir / 'recording.1.rrd'])
+    assert 0 < first < len(whole) and len(tail) == len(whole) - first, (first, len(whole), len(tail))
+    for a, b in zip(whole[first:], tail):
+        assert (a['type'], a['outcome']) == (b['type'], b['outcome'])
+        assert np.array_equal(a['px'], b['px'])
 
 
 def test_bad_learning_input_is_a_one_line_error_and_overwrites_nothing(tmp_path):

@@ -61,7 +61,7 @@ class RecorderNode(Node):
         self.fields_logged = False
         self.traces: dict[int, list] = {}  # trial index -> its steps (rows of /mixing/trace) so far
         self.results: dict[int, TrialReport] = {}  # trial index -> the policy's report, until logged
-        self.next_index = 0                # trials are logged in order
+        self.next_index = p['first_trial']  # trials are logged in order, from the first of this run
         self.lost_steps = 0
         self.pure_logged: set[str] = set()
         self.eval_points = 0

@@ -196,6 +196,9 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
                 recorder.close()
     else:
         recorder = None if sink == 'off' else {'sink': sink, 'path': str(rrd), 'recording_id': rec_id}
+        if recorder is not None and resume and ckpt.exists():
+            # the resumed trials' indices go on from the checkpoint's: the recorder logs from there
+            recorder['first_trial'] = len(torch.load(ckpt, weights_only=False)['records'])
         session = _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder,
                              record, robots, nodes, pin_cpus)
     wall = time.perf_counter() - t0
