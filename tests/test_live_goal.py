@@ -6,7 +6,9 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from hnav_ros import qos
+from hnav_ros.conversions import msg_to_grid
 from nav_msgs.msg import Odometry
+from std_msgs.msg import Float32MultiArray
 
 from harmonic_field.field_node import FieldNode
 from harmonic_nav.envs import load_environment
@@ -24,6 +26,9 @@ def test_robot_heads_to_a_goal_given_while_it_drives(domain_id):
     node.create_subscription(DiagnosticStatus, qos.EPISODE_EVENT, events.append, qos.EVENTS)
     goals = []
     node.create_subscription(PoseStamped, qos.ACTIVE_GOAL, goals.append, qos.LATCHED)
+    sent = {'dirichlet': [], 'clearance': []}  # what the field node publishes on two of its latched topics
+    node.create_subscription(Float32MultiArray, qos.GRADIENT['dirichlet'], sent['dirichlet'].append, qos.LATCHED)
+    node.create_subscription(Float32MultiArray, qos.CLEARANCE, sent['clearance'].append, qos.LATCHED)
     odom = []                                    # the sim publishes /odom only in a trial, from its reset on
     node.create_subscription(Odometry, qos.ODOM, odom.append, qos.RELIABLE)
     start_pub = node.create_publisher(PoseWithCovarianceStamped, qos.INITIAL_POSE, qos.RELIABLE)
@@ -61,5 +66,10 @@ def test_robot_heads_to_a_goal_given_while_it_drives(domain_id):
         assert end.message == 'goal', v
         assert np.hypot(float(v['x']) - 4.0, float(v['y']) - 10.0) <= 0.4 + 1e-6
         assert solve_s < 5.0
+        # the new goal's Dirichlet directions were sent; the clearance of the same map was not sent again,
+        # and the one latched at start-up is the new fields' own
+        assert len(sent['dirichlet']) == 2 and len(sent['clearance']) == 1, {k: len(v) for k, v in sent.items()}
+        np.testing.assert_array_equal(msg_to_grid(sent['dirichlet'][-1]), field.fields.dir_dirichlet)
+        np.testing.assert_array_equal(msg_to_grid(sent['clearance'][0]), field.fields.clearance)
     finally:
         graph.shutdown()

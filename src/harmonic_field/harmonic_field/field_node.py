@@ -7,7 +7,8 @@ Publishes (all latched, TRANSIENT_LOCAL):
   p = 1 - phi_D, 1 on the goal and 0 at walls, and phi_N, 0 on the goal; 0 outside the free space),
   /harmonic/clearance (Float32MultiArray, metres to the nearest configuration-space obstacle),
   /harmonic/goal (geometry_msgs/PoseStamped, the goal the grids were solved for).
-Subscribes: /goal_pose (geometry_msgs/PoseStamped): re-solves and republishes; a goal off the map or
+Subscribes: /goal_pose (geometry_msgs/PoseStamped): re-solves and republishes the grids that changed (the
+  clearance of the same map is not sent again) and the goal; a goal off the map or
   in a wall, or in a frame other than frame_id (there is no tf), is rejected with a log line and the
   current goal is kept.
 """
@@ -15,6 +16,8 @@ from __future__ import annotations
 
 import threading
 import time
+
+import numpy as np
 
 from geometry_msgs.msg import PoseStamped
 from hnav_ros import qos
@@ -57,6 +60,7 @@ class FieldNode(ManagedNode):
         self._finish = None             # the deferred streamline check of the fields just solved
         self._finishing = None          # (fields, thread, result box) of the one running
         self._finish_timer = None
+        self._published = {}            # the grid last published on each topic (publish_fields)
         self.autostart(self.p['autostart'])
 
     def configure(self) -> None:
@@ -116,6 +120,7 @@ class FieldNode(ManagedNode):
         self.destroy_subscription(self.goal_sub)
         self._stop_finishing()
         self._take_resolver()
+        self._published = {}
         self.fields = None
         self.omap = None
         self.resolver = None
@@ -135,7 +140,7 @@ class FieldNode(ManagedNode):
         except FieldError as exc:
             self.get_logger().error(f'goal rejected, keeping the current one: {exc}')
             return
-        self.publish_fields()
+        self.publish_fields(changed_only=True)
         if self._finish is not None:
             self._start_finishing()
 
@@ -187,7 +192,7 @@ class FieldNode(ManagedNode):
         self.get_logger().warning(f'goal {fields.goal_xy}: the streamline check grew the stagnation repair to '
                                   f'{info["stagnation_radius"]} cells; republishing the Neumann directions')
         if self.lc_active:
-            self.publish_fields()
+            self.publish_fields(changed_only=True)
 
     def solve(self, goal_xy: tuple[float, float], live: bool = False) -> None:
         t0 = time.perf_counter()
@@ -217,13 +222,24 @@ class FieldNode(ManagedNode):
         self.get_logger().info(f'fields solved for goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) in '
                                f'{time.perf_counter() - t0:.3f} s{how}')
 
-    def publish_fields(self) -> None:
+    def publish_fields(self, changed_only: bool = False) -> None:
+        """Publish the grids and the goal (latched). ``changed_only``: leave out a grid equal to the one
+        last published on its topic (a new goal on the same map keeps the clearance; a repair after
+        publishing changes only the Neumann directions): every topic's latched message stays current,
+        and the policy gets the grids it needs sooner."""
         fields = self.fields
-        self.grid_pubs['dirichlet'].publish(grid_to_msg(fields.dir_dirichlet))
-        self.grid_pubs['neumann'].publish(grid_to_msg(fields.dir_neumann))
-        self.clearance_pub.publish(grid_to_msg(fields.clearance))
-        self.potential_pubs['dirichlet'].publish(grid_to_msg(fields.p_dirichlet, double=True))
-        self.potential_pubs['neumann'].publish(grid_to_msg(fields.phi_neumann, double=True))
+        last = self._published if changed_only else {}
+        for name, pub, grid, double in (
+                ('dirichlet', self.grid_pubs['dirichlet'], fields.dir_dirichlet, False),
+                ('neumann', self.grid_pubs['neumann'], fields.dir_neumann, False),
+                ('clearance', self.clearance_pub, fields.clearance, False),
+                ('p_dirichlet', self.potential_pubs['dirichlet'], fields.p_dirichlet, True),
+                ('phi_neumann', self.potential_pubs['neumann'], fields.phi_neumann, True)):
+            old = last.get(name)
+            if old is not None and (old is grid or (old.shape == grid.shape and np.array_equal(old, grid))):
+                continue
+            pub.publish(grid_to_msg(grid, double=double))
+            self._published[name] = grid          # the fields' grids are read-only: kept, not copied
         goal = PoseStamped()
         goal.header.frame_id = self.p['frame_id']
         goal.header.stamp = self.get_clock().now().to_msg()

@@ -251,7 +251,7 @@ class GoalResolver:
             raise _Fallback(f'{kind}: non-positive or underflowing values')
         stats = {'method': 'capacitance', 'unknowns': int(u_idx.size), 'capacitance_cells': int(prob.cells.size),
                  'iterations': 0, 'converged': True,
-                 'min_positive': float(xu.min(initial=math.nan)) if xu.size else math.nan,
+                 'min_positive': float(xu.min()) if xu.size else math.nan,     # every one is > 0 (above)
                  'min_value': float(xu.min()) if xu.size else math.nan,
                  'max_value': float(xu.max()) if xu.size else math.nan}
         if kind == 'dirichlet':

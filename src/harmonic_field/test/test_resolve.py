@@ -44,6 +44,12 @@ def assert_matches_direct(fast, direct):
     assert_array_equal(fast.phi_neumann[~inner], direct.phi_neumann[~inner])
     # Dirichlet directions come from log p: as good as p itself
     assert float(np.abs(fast.dir_dirichlet - direct.dir_dirichlet).max()) <= 1e-5
+    # the published directions are those of the re-solved potentials, to the bit
+    assert_array_equal(fast.dir_dirichlet, descent_directions(fast.p_dirichlet, fast.free, fast.goal, 'dirichlet'))
+    for kind in ('dirichlet', 'neumann'):
+        assert {'zero_direction_cells', 'wall_slip_cells', 'min_gradient_norm'} <= fast.stats[kind].keys(), kind
+        want = direct.stats[kind]['min_positive']
+        assert abs(fast.stats[kind]['min_positive'] - want) <= REL_TOL * want, kind
     for which in ('dirichlet', 'neumann'):
         assert_array_equal(descent_outcome(fast, which), fast.free)
 
@@ -95,6 +101,18 @@ def test_office_resolve_equals_direct(office, goal):
     # the stagnation repair ran on the re-solved field as on the direct one
     assert fast.stats['neumann']['streamline_reaches_goal'] == 1.0
     assert fast.stats['neumann']['stagnation_radius'] == direct.stats['neumann']['stagnation_radius']
+
+
+def test_one_thread_gives_the_fields_of_two(two_room):
+    """The two fields' potentials and checks in one thread or in two: the same grids and stats, to the bit
+    (the stats' min_positive was NaN, unequal to itself, before it was computed without initial=nan)."""
+    m, r = two_room
+    serial = GoalResolver(m, (19.0, 4.5), parallel=False)
+    for goal in [(3.0, 8.0), (24.2, 10.2)]:
+        a, b = r.solve(goal), serial.solve(goal)
+        for name in ('p_dirichlet', 'phi_neumann', 'dir_dirichlet', 'dir_neumann', 'free', 'goal', 'source'):
+            assert_array_equal(getattr(a, name), getattr(b, name))
+        assert a.stats == b.stats
 
 
 def test_horseshoe_and_pin_inside_the_goal():

@@ -261,7 +261,8 @@ class FieldSampler:
         blk[:-1, :-1] = f[:-1, :-1] & f[:-1, 1:] & f[1:, :-1] & f[1:, 1:]
         self._blk = blk
         # the goal cells: free, and zero in both direction grids (compute_fields zeroes exactly those)
-        self._goal = self._free & ~dd.any(-1) & ~dn.any(-1)
+        # (both components compared: ndarray.any over a last axis of length 2 takes ten times as long)
+        self._goal = self._free & (dd[..., 0] == 0) & (dd[..., 1] == 0) & (dn[..., 0] == 0) & (dn[..., 1] == 0)
         self._goal.setflags(write=False)
         self._res = float(resolution)
         self._inv_res = 1.0 / self._res

@@ -294,6 +294,21 @@ def test_mixed_direction_nearly_opposite_and_one_zero():
 
 
 # --------------------------------------------------------------------------- controller law
+def test_goal_cells_are_the_free_cells_with_both_directions_zero():
+    """The sampler's goal mask: free, and every component of both directions zero (-0.0 is zero; one zero
+    component is not enough), as ``ndarray.any`` over the components would say."""
+    rng = np.random.default_rng(4)
+    shape = (12, 17)
+    dd = rng.choice(np.array([0.0, -0.0, 0.6, -1.0], np.float32), shape + (2,))
+    dn = rng.choice(np.array([0.0, -0.0, 0.8], np.float32), shape + (2,))
+    dd[:3], dn[:3] = 0.0, -0.0                     # whole rows of goal-like cells
+    clearance = rng.choice(np.array([0.0, 0.3], np.float32), shape)
+    s = FieldSampler(dd, dn, clearance, 0.1, (-1.0, 2.0))
+    want = (clearance > 0) & ~dd.any(-1) & ~dn.any(-1)
+    assert want.any() and (~want & (clearance > 0)).any()
+    np.testing.assert_array_equal(s._goal, want)
+
+
 def test_pd_law_in_open_space_and_in_the_goal():
     free = np.ones((20, 20), bool)
     field = uniform_field(free, [1.0, 0.0])
