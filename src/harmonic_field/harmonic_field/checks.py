@@ -81,16 +81,19 @@ def descent_outcome(fields: HarmonicFields, which: str) -> np.ndarray:
     n = rows * cols
     flat = np.arange(n).reshape(rows, cols)
     best = score.copy()
-    nxt = flat.copy()
-
-    for dr, dc in _MOVES:
+    move = np.zeros((rows, cols), np.int8)          # 0: stay; m: the m-th move of _MOVES
+    better = np.empty((rows, cols), bool)
+    # in place, the same comparisons in the same order as best = where(cand > best, cand, best) per move
+    for m, (dr, dc) in enumerate(_MOVES, start=1):
         cand = shifted(sp, dr, dc)
+        np.greater(cand, best, out=better)
         if dr and dc:
-            cand = np.where(shifted(fp, dr, 0) & shifted(fp, 0, dc), cand, -np.inf)
-        better = cand > best
-        best = np.where(better, cand, best)
-        nxt = np.where(better, flat + dr * cols + dc, nxt)
-    nxt = np.where(free & ~goal, nxt, flat).ravel()
+            better &= shifted(fp, dr, 0)
+            better &= shifted(fp, 0, dc)
+        np.copyto(best, cand, where=better)
+        np.copyto(move, m, where=better)
+    offsets = np.array([0] + [dr * cols + dc for dr, dc in _MOVES])
+    nxt = np.where(free & ~goal, flat + offsets[move], flat).ravel()
     while True:
         jumped = nxt[nxt]
         if np.array_equal(jumped, nxt):

@@ -221,6 +221,48 @@ def test_streamlines_reach_goal_from_every_free_cell(name, which, two_room, hors
     assert streamline_reaches_goal(f, which) == 1.0
 
 
+def _descent_outcome_reference(values, free, goal, which):
+    """The descent check as first written: one ``np.where`` per move (the reference of the in-place one)."""
+    from harmonic_field.checks import _MOVES
+    from harmonic_field.grid import shifted
+    rows, cols = free.shape
+    score = np.where(free, values if which == 'dirichlet' else -values, -np.inf)
+    sp, fp = np.pad(score, 1, constant_values=-np.inf), np.pad(free, 1)
+    flat = np.arange(rows * cols).reshape(rows, cols)
+    best, nxt = score.copy(), flat.copy()
+    for dr, dc in _MOVES:
+        cand = shifted(sp, dr, dc)
+        if dr and dc:
+            cand = np.where(shifted(fp, dr, 0) & shifted(fp, 0, dc), cand, -np.inf)
+        better = cand > best
+        best = np.where(better, cand, best)
+        nxt = np.where(better, flat + dr * cols + dc, nxt)
+    nxt = np.where(free & ~goal, nxt, flat).ravel()
+    while not np.array_equal(nxt[nxt], nxt):
+        nxt = nxt[nxt]
+    return free & goal.ravel()[nxt].reshape(rows, cols)
+
+
+def test_descent_outcome_equals_the_per_move_reference(two_room):
+    """Random potentials on random walls, with ties between neighbours (values on a coarse lattice) and
+    plateaus, both kinds: the same cells reach the goal as with the reference loop."""
+    import dataclasses
+    rng = np.random.default_rng(11)
+    for trial in range(40):
+        shape = (int(rng.integers(3, 30)), int(rng.integers(3, 30)))
+        free = rng.random(shape) > 0.25
+        goal = free & (rng.random(shape) > 0.9)
+        values = np.round(rng.random(shape) * rng.choice([3, 20, 1000]), 0) / 7.0
+        values[goal] = 1.0 if trial % 2 else 0.0
+        which = 'dirichlet' if trial % 2 else 'neumann'
+        f = dataclasses.replace(two_room, free=free, goal=goal, p_dirichlet=values, phi_neumann=values)
+        got = descent_outcome(f, which)
+        assert_array_equal(got, _descent_outcome_reference(values, free, goal, which))
+    for which in ('dirichlet', 'neumann'):
+        assert_array_equal(descent_outcome(two_room, which),
+                           _descent_outcome_reference(two_room.potential(which), two_room.free, two_room.goal, which))
+
+
 def test_descent_detects_a_broken_field(two_room):
     """The acceptance checks can fail: a potential with a plateau traps the descent."""
     import dataclasses
