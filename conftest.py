@@ -184,3 +184,23 @@ def clearance_of(free, res) -> np.ndarray:
         ddy = np.maximum(np.abs(Y[..., None] - (rr + 0.5) * res) - res / 2, 0.0)
         d = np.minimum(d, np.hypot(ddx, ddy).min(axis=-1))
     return np.where(free, d, 0.0).astype(np.float32)
+
+
+def read_rrd(path: Path) -> dict[str, list]:
+    """entity path -> list of record batches (one per chunk), read back from a rerun recording."""
+    from rerun.chunk import RrdReader
+    out: dict[str, list] = {}
+    for ch in RrdReader(path).stream().to_chunks():
+        out.setdefault(ch.entity_path, []).append(ch.to_record_batch())
+    return out
+
+
+def rows(entities: dict, path: str, column: str | None = None) -> int:
+    """Rows of ``path`` in :func:`read_rrd`'s entities (with ``column``: rows where it holds a value)."""
+    n = 0
+    for rb in entities.get(path, []):
+        if column is None:
+            n += rb.num_rows
+        elif column in rb.schema.names:
+            n += sum(v is not None for v in rb.column(column).to_pylist())
+    return n

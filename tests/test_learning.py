@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import HNAV, hnav
+from conftest import HNAV, hnav, read_rrd, rows
 from harmonic_nav.figures import load_trials
 from harmonic_nav.envs import load_environment
 from harmonic_nav.headless import build_session, build_world
@@ -85,6 +85,9 @@ def test_killed_run_resumes_without_losing_or_repeating_a_trial(tmp_path, domain
     for a, b in zip(whole[first:], tail):
         assert (a['type'], a['outcome']) == (b['type'], b['outcome'])
         assert np.array_equal(a['px'], b['px'])
+    # its learning curve has both pure lines, though the baselines ran before the kill
+    e = read_rrd(run_dir / 'recording.1.rrd')
+    assert rows(e, '/learning/dirichlet') >= 1 and rows(e, '/learning/neumann') >= 1
 
 
 def test_bad_learning_input_is_a_one_line_error_and_overwrites_nothing(tmp_path):

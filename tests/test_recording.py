@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from conftest import hnav
+from conftest import hnav, read_rrd, rows
 from harmonic_nav.envs import load_environment
 from harmonic_nav.figures import FigureError, expected_size, load_trials, make_figures
 from harmonic_nav.recording import (MapGeometry, Recorder, RecordingError, parse_sink, resolve_sink)
@@ -17,25 +17,6 @@ from harmonic_nav.training import train
 from mixing_policy.session import SessionConfig
 
 CFG = SessionConfig(trials=4, eval_every=2, seed=3)
-
-
-def read_rrd(path: Path) -> dict[str, list]:
-    """entity path -> list of record batches (one per chunk), read back from the file."""
-    from rerun.chunk import RrdReader
-    out: dict[str, list] = {}
-    for ch in RrdReader(path).stream().to_chunks():
-        out.setdefault(ch.entity_path, []).append(ch.to_record_batch())
-    return out
-
-
-def rows(entities: dict, path: str, column: str | None = None) -> int:
-    n = 0
-    for rb in entities.get(path, []):
-        if column is None:
-            n += rb.num_rows
-        elif column in rb.schema.names:
-            n += sum(v is not None for v in rb.column(column).to_pylist())
-    return n
 
 
 def trial_entities(entities: dict) -> dict[str, str]:
@@ -474,6 +455,29 @@ def test_reports_that_overtake_their_rows_wait_for_them(tmp_path, domain_id):
     e = read_rrd(tmp_path / 'order.rrd')
     assert rows(e, '/world/robot', 'Points2D:positions') == 32
     assert [len(t['px']) for t in load_trials([tmp_path / 'order.rrd'])] == [26, 8]   # every row + the end point
+
+
+@pytest.mark.ros
+def test_a_resumed_runs_reports_draw_both_pure_lines(tmp_path, domain_id):
+    """A resumed run runs no baseline trial: its learning reports carry both pure means, and the recorder
+    draws the two lines from them (the learning curve of recording.1.rrd has its references)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from hnav_ros.conversions import grid_to_msg, map_to_msg
+    from hnav_ros.trial_report import TrialReport, to_status
+    from harmonic_field.maps import load_map
+
+    env = load_environment('two_room')
+    with recorder_node(tmp_path / 'resumed.rrd', domain_id) as (_ctx, rec, node):
+        node.next_index = 40                                  # as first_trial sets it for a resumed run
+        node.map_callback(map_to_msg(load_map(env.map_yaml)))
+        node.trace_callback(grid_to_msg(np.array([[40, 0.1 * j, 2.0 + 0.1 * j, 11.0, 1.0, 0.0, 0.5]
+                                                  for j in range(5)]), double=True))
+        node.diagnostics_callback(DiagnosticArray(status=[to_status(TrialReport(
+            index=40, kind='learn', outcome='goal', steps=5, end=(2.5, 11.0), end_time=0.5, time_to_goal=0.5,
+            traced=5, trial=31, eval_points=2, last_eval=7.5, pure_dirichlet=7.47, pure_neumann=11.37))]))
+        assert rec.n_trials == 1 and rec.pure == {'dirichlet': 7.47, 'neumann': 11.37}
+    e = read_rrd(tmp_path / 'resumed.rrd')
+    assert rows(e, '/learning/dirichlet') >= 1 and rows(e, '/learning/neumann') >= 1
 
 
 def _record_trials(path: Path, batched: bool) -> None:

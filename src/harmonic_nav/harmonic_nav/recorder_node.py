@@ -247,6 +247,9 @@ class RecorderNode(Node):
         kind = report.kind
         if kind in ('dirichlet', 'neumann') and report.pure_mean is not None and kind not in self.rec.pure:
             self.rec.pure_line(kind, report.pure_mean)
+        for name, mean in (('dirichlet', report.pure_dirichlet), ('neumann', report.pure_neumann)):
+            if mean is not None and name not in self.rec.pure:    # a resumed run: its baselines ran before
+                self.rec.pure_line(name, mean)
         points = report.eval_points or 0
         if points > self.rec.eval_points:
             self.rec.eval_points = points

@@ -541,10 +541,9 @@ def record_session_trial(recorder: Recorder, session, rec: dict, final_xy, t: fl
     """A finished trial of a headless learning session: the same calls the node makes from the policy's results."""
     recorder.trial_end(rec['kind'], rec['outcome'], final_xy, time_to_goal=rec['time_to_goal'],
                        learn_trials=session.learn_done, t=t)
-    if rec['kind'] in ('dirichlet', 'neumann'):
-        mean = session.pure_means()[rec['kind']]
-        if mean is not None and rec['kind'] not in recorder.pure:
-            recorder.pure_line(rec['kind'], mean)
+    for kind, mean in session.pure_means().items():   # a resumed session has its baselines already
+        if mean is not None and kind not in recorder.pure:
+            recorder.pure_line(kind, mean)
     if session.eval_points > recorder.eval_points:
         recorder.eval_points = session.eval_points
         point = session.curve[-1]

@@ -24,6 +24,8 @@ crash has no ``time_to_goal``). The keys:
 ``eval_points``   greedy evaluations so far
 ``last_eval``     the mean time to goal of the last greedy evaluation (s)
 ``pure_mean``     baselines: the pure policy's mean time to goal, once every star has run
+``pure_dirichlet`` learning: pure Dirichlet's mean time to goal, once known (so is ``pure_neumann``):
+                  a resumed run, which runs no baseline, still draws both lines
 ``traced``        rows of /mixing/trace the policy published for this trial before this report
 ================  =========================================================================
 """
@@ -62,6 +64,8 @@ class TrialReport:
     last_eval: float | None = None
     pure_mean: float | None = None
     traced: int | None = None
+    pure_dirichlet: float | None = None
+    pure_neumann: float | None = None
 
     def as_dict(self) -> dict:
         """The fields as a plain dict, coordinates as [x, y] lists (None where absent)."""

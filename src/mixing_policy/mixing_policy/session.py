@@ -372,8 +372,10 @@ class LearningSession(Schedule):
         """Learning progress for the report of ``record``'s trial (read when the report goes out)."""
         out = dict(trial=self.learn_done, epsilon=round(self.epsilon(), 4), crashes=self.learn_crashes,
                    eval_points=len(self.curve), last_eval=self.curve[-1]['mean_time_to_goal'] if self.curve else None)
+        pure = self.pure_means()
         if record['kind'] in ('dirichlet', 'neumann'):
-            out['pure_mean'] = self.pure_means()[record['kind']]
+            out['pure_mean'] = pure[record['kind']]
+        out.update({f'pure_{kind}': mean for kind, mean in pure.items() if mean is not None})
         return out
 
     def pure_means(self) -> dict[str, float | None]:
