@@ -32,6 +32,31 @@ def test_robots_through_ros_equal_headless(tmp_path, domain_id, robots, processe
     assert sorted(r['index'] for r in recs if r['kind'] == 'learn') == list(range(cfg.trials))
 
 
+def test_two_robots_are_recorded_as_the_headless_trainer_records_them(tmp_path, domain_id):
+    """Both robots' trials in the rerun recording, in the order of their indices: the recorder node (the
+    policy's /mixing/trace rows carry the robot) and the headless trainer log the same trials, steps and
+    positions, and each trial has a row per step, from its record's start."""
+    import numpy as np
+    from harmonic_field.maps import load_map
+    from harmonic_nav.figures import load_trials
+    from harmonic_nav.recording import MapGeometry
+    env = load_environment('two_room')
+    cfg = SessionConfig(trials=6, eval_every=3, seed=4)
+    train(env, tmp_path / 'ros', cfg, quiet=True, domain_id=domain_id, robots=2, k_map=False, rerun='rrd')
+    train(env, tmp_path / 'headless', cfg, headless=True, quiet=True, robots=2, k_map=False, rerun='rrd')
+    a, b = (load_trials([tmp_path / via / 'recording.rrd']) for via in ('ros', 'headless'))
+    recs = records(tmp_path / 'ros')
+    assert len(a) == len(b) == len(recs), (len(a), len(b), len(recs))
+    omap = load_map(env.map_yaml)
+    geo = MapGeometry(omap.shape[0], omap.shape[1], omap.resolution, omap.origin)
+    for ta, tb, rec in zip(a, b, recs):                 # the records are in the order the trials ended
+        assert (ta['type'], ta['outcome']) == (tb['type'], tb['outcome'])
+        assert ta['outcome'] == rec['outcome']
+        assert np.array_equal(ta['px'], tb['px'])
+        assert len(ta['px']) == rec['steps'] + 1            # every step and the end point
+        assert np.allclose(geo.to_m(ta['px'])[0], rec['start'], atol=1e-9)
+
+
 def test_robots_live_in_their_namespaces(domain_id):
     env = load_environment('two_room')
     graph = start_graph(env, ['-p', 'robot_sim:max_steps:=777'], domain_id=domain_id, nodes=('field', 'sim'),
@@ -70,8 +95,7 @@ def test_bad_robot_counts_are_one_line_errors(tmp_path, bad_input, domain_id):
                         ('more robots than the policy node takes', ['--robots', '257']),
                         ('a million robots', ['--robots', '1000000']),
                         ('more robots than start cells', ['--map', str(small_room(tmp_path)), '--goal', '0.9,0.9',
-                                                          '--robots', '200']),
-                        ('--robots with a rerun sink', ['--robots', '2', '--rerun', 'rrd'])):
+                                                          '--robots', '200'])):
         with bad_input.case(f'hnav run {what}'):
             out = tmp_path / what.replace(' ', '_')
             where = [] if '--map' in extra else ['--env', 'two_room']

@@ -36,7 +36,7 @@ LEARNER: ParamSpec = policy_param('learner')
 K: ParamSpec = policy_param('k')
 """``--k``: the range it must lie in."""
 DEFAULT_SINK: str = recorder_param('sink').default
-"""``--rerun`` when not given (and not turned off for a primitive or multi-robot run)."""
+"""``--rerun`` when not given (and not turned off for a primitive run)."""
 
 STARS = 5
 """Star starts drawn at random free cells on a --map without --starts."""

@@ -63,8 +63,6 @@ def _check_run_args(args) -> tuple[str, ...]:
     if args.learner not in LEARNER.choices:
         die(f'unknown learner {args.learner!r} ({" or ".join(LEARNER.choices)})')
     check_robots(args.robots)
-    if args.robots > 1 and args.rerun not in (None, 'off'):
-        die('--rerun records one robot: with --robots > 1 use --rerun off (the default then)')
     nodes = parse_nodes(args.nodes)
     if args.nodes is not None and args.headless:
         die('--nodes picks nodes of the ROS graph: not with --headless')
@@ -114,7 +112,7 @@ def _check_recording_args(args) -> None:
         from .mcap_bag import BagWriter
         BagWriter(args.record).close()          # refuse an unwritable file now, not after the run
     if args.rerun is None:   # a primitive run is tens of thousands of trials: gigabytes of recording
-        args.rerun = 'off' if args.learner == 'primitive' or args.robots > 1 else DEFAULT_SINK
+        args.rerun = 'off' if args.learner == 'primitive' else DEFAULT_SINK
     parse_sink(args.rerun)
 
 

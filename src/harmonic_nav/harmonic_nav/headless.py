@@ -158,22 +158,29 @@ def run_session(world: World, session: LearningSession, *, on_trial=None, stop_a
     ``on_trial(record)``: after each trial. ``stop_after``: stop after that many finished trials, at the
     first moment no robot runs a trial (tests of checkpoint and resume).
     ``recorder``: a :class:`harmonic_nav.recording.Recorder` that logs every step and trial (as the
-    recorder node does for the ROS graph; one robot only).
+    recorder node does for the ROS graph). One robot: step by step. Several: each trial at once when it
+    ends, in the order of their indices (the order they end in), as the recorder node logs them.
     """
-    if session.robots > 1 and recorder is not None:
-        raise ValueError('recording several robots is not supported (use --rerun off)')
-    clock = [0.0]                   # the recording's sim_time: monotone over trials, as the sim node's clock
+    clock = [0.0] * session.robots  # each sim's clock, the recording's sim_time: monotone over its trials
     on_step = None
+    steps: list[list] = [[] for _ in range(session.robots)]     # several robots: each one's running trial
     if recorder is not None:
         from .recording import record_session_trial
 
         def on_step(lane, pos, t, k):  # one row per state the policy acted in, with the k it chose there
-            recorder.step(clock[0] + t, float(pos[0]), float(pos[1]), k)
+            if session.robots == 1:
+                recorder.step(clock[0] + t, float(pos[0]), float(pos[1]), k)
+            else:
+                steps[lane].append((clock[lane] + t, float(pos[0]), float(pos[1]), k))
 
     def ended(end) -> None:
         if recorder is not None:
-            record_session_trial(recorder, session, end.record, end.end, clock[0] + end.time)
-            clock[0] += end.time
+            rows, steps[end.lane] = steps[end.lane], []
+            if rows:
+                a = np.asarray(rows, np.float64)
+                recorder.steps(a[:, 0], a[:, 1:3], a[:, 3])
+            record_session_trial(recorder, session, end.record, end.end, clock[end.lane] + end.time)
+            clock[end.lane] += end.time
         if on_trial is not None:
             on_trial(end.record)
 

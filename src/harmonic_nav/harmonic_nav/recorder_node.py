@@ -60,6 +60,7 @@ class RecorderNode(Node):
         self.goal_logged = None
         self.fields_logged = False
         self.traces: dict[int, list] = {}  # trial index -> its steps (rows of /mixing/trace) so far
+        self.robot_rows: dict[int, list] = {}   # several robots: robot -> its rows not yet logged, in order
         self.results: dict[int, TrialReport] = {}  # trial index -> the policy's report, until logged
         self.next_index = p['first_trial']  # trials are logged in order, from the first of this run
         self.lost_steps = 0
@@ -184,13 +185,16 @@ class RecorderNode(Node):
     def trace_callback(self, msg: Float64MultiArray) -> None:
         try:
             rows = msg_to_grid(msg)
-            if rows.ndim != 2 or rows.shape[1] != 7:
-                raise ValueError(f'expected rows x 7, got {rows.shape}')
+            if rows.ndim != 2 or rows.shape[1] not in (7, 8):
+                raise ValueError(f'expected rows x 8 (trial, t, x, y, vx, vy, k, robot), got {rows.shape}')
         except ValueError as exc:
             self.get_logger().error(f'/mixing/trace rejected: {exc}')
             return
         for row in rows:
-            self.traces.setdefault(int(row[0]), []).append(row)
+            if row[0] >= 0:                # one robot: the row names its trial
+                self.traces.setdefault(int(row[0]), []).append(row)
+            else:                          # several: its robot's next report says which trial it was
+                self.robot_rows.setdefault(int(row[7]), []).append(row)
         self.steps_recorded += len(rows)
         self.finish_ready()
 
@@ -211,6 +215,14 @@ class RecorderNode(Node):
             return
         while self.next_index in self.results:
             report = self.results[self.next_index]
+            if report.robot is not None and self.next_index not in self.traces:
+                # several robots: the first `traced` rows of its robot not yet logged are this trial's
+                pending = self.robot_rows.get(report.robot, [])
+                if len(pending) < (report.traced or 0):
+                    return                 # its last steps are still on their way
+                n = report.traced or 0
+                self.traces[self.next_index] = pending[:n]
+                del pending[:n]
             rows = self.traces.get(self.next_index, [])
             # /mixing/trace and /diagnostics are two topics, with no order between them: a report can
             # overtake the trial's last rows (and the next trial's report too, on a busy machine). The

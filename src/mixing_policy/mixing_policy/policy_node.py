@@ -86,8 +86,6 @@ class PolicyNode(ManagedNode):
         self.trace_pub = self.create_publisher(Float64MultiArray, qos.TRACE, qos.EVENTS)
         self._trace: list[tuple] = []
         self._ends: list[TrialEnd] = []     # trial ends of the round in progress
-        self._tracing = False           # someone subscribed to /mixing/trace when the trial began
-        self._traced = 0                # rows of the running trial put on /mixing/trace (its report says so)
         grids = (('dirichlet', qos.GRADIENT['dirichlet']), ('neumann', qos.GRADIENT['neumann']),
                  ('clearance', qos.CLEARANCE))
         self.subs = [self.create_subscription(Float32MultiArray, topic, lambda m, n=name: self.grid_callback(n, m),
@@ -254,8 +252,8 @@ class PolicyNode(ManagedNode):
             # holds the trial), never counts a trial twice; several robots: when all of them are idle
             self.driver.checkpoint()
             for end in ends:       # traced: the recorder waits for that many rows (another topic: no order)
-                traced = self._traced if len(self.links) == 1 else 0
-                self.publish(to_status(TrialReport(k=float(self.p['k']), traced=traced, **self.driver.report(end))))
+                self.publish(to_status(TrialReport(k=float(self.p['k']), traced=self.links[end.lane].traced,
+                                                   **self.driver.report(end))))
             if self.driver.new_eval_point():
                 self.publish_k_map()
             self.assign()
@@ -263,7 +261,11 @@ class PolicyNode(ManagedNode):
     def publish(self, st: DiagnosticStatus) -> None:
         self.diag_pub.publish(DiagnosticArray(header=Header(stamp=self.get_clock().now().to_msg()), status=[st]))
 
-    def publish_trace(self) -> None:            # columns: trial, t, x, y, vx, vy, k
+    def publish_trace(self) -> None:
+        """/mixing/trace, columns: trial, t, x, y, vx, vy, k, robot. One robot: ``trial`` is the index its
+        running trial will have (``robot`` -1). Several: a trial's index is known only when it ends, so
+        ``trial`` is -1 and ``robot`` says whose step it is; the report's ``traced`` says how many of that
+        robot's rows belong to the trial it reports (they arrive in order, on this one topic)."""
         if self._trace:
             self.trace_pub.publish(grid_to_msg(np.array(self._trace, dtype=np.float64), double=True))
             self._trace = []
@@ -301,8 +303,8 @@ class PolicyNode(ManagedNode):
         if self.driver is None or self.driver.holds(link.index):
             return
         if link.begins_trial(pos, vel):
-            self._tracing = len(self.links) == 1 and self.trace_pub.get_subscription_count() > 0
-            self._traced = 0
+            link.tracing = self.trace_pub.get_subscription_count() > 0
+            link.traced = 0
         elif not link.in_trial:
             return
         link.odom = (frame_id, stamp, pos, vel)
@@ -311,10 +313,11 @@ class PolicyNode(ManagedNode):
 
     def send_command(self, link: RobotLink, frame_id: str, stamp, pos, vel, acc, k_used: float) -> None:
         link.command(frame_id, stamp, acc)
-        if self._tracing and link.in_trial:
-            self._trace.append((self.driver.next_index, stamp[0] + stamp[1] * 1e-9, pos[0], pos[1], vel[0], vel[1],
-                                k_used))
-            self._traced += 1
+        if link.tracing and link.in_trial:
+            one = len(self.links) == 1
+            self._trace.append((self.driver.next_index if one else -1, stamp[0] + stamp[1] * 1e-9, pos[0], pos[1],
+                                vel[0], vel[1], k_used, -1 if one else link.index))
+            link.traced += 1
             if len(self._trace) >= self.p['trace_every']:
                 self.publish_trace()
         link.publish_k(k_used)

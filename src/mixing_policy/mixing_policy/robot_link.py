@@ -56,6 +56,8 @@ class RobotLink:
         self.requested = None           # the Trial we asked the sim for, until it answers
         self.requested_at = 0.0
         self.in_trial = False
+        self.tracing = False            # someone subscribed to /mixing/trace when its trial began
+        self.traced = 0                 # rows of its running trial put on /mixing/trace (the report says so)
         self.last_answered = None       # stamp of the last /odom answered with a command
         self.last_odom_wall = 0.0       # when the last /odom of the running trial arrived
         self.k_sent = None              # the k last published on /mixing/k
