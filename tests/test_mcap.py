@@ -51,6 +51,25 @@ def test_every_topic_is_recorded_and_the_counts_add_up(bag):
 
 
 @pytest.mark.ros
+def test_two_robots_namespaced_topics_are_recorded_every_step(tmp_path, domain_id):
+    """With --robots 2 the bag finds /robot_0/... and /robot_1/... and holds every robot's every step
+    (the loop starts once it has matched each robot's /odom and /cmd_accel writer)."""
+    import collections
+
+    import torch
+    out = hnav('run', '--env', 'two_room', '--robots', '2', '--trials', '4', '--eval-every', '4', '--out',
+               str(tmp_path / 'run'), '--quiet', '--rerun', 'off', '--no-figures', '--record',
+               str(tmp_path / 'run.mcap'), domain_id=domain_id)
+    assert out.returncode == 0, out.stderr
+    steps = collections.Counter()
+    for r in torch.load(tmp_path / 'run' / 'checkpoint.pt', weights_only=False)['records']:
+        steps[r['robot']] += r['steps']
+    c = read_bag(tmp_path / 'run.mcap')[0]['counts']
+    for robot in (0, 1):
+        assert c[f'/robot_{robot}/odom'] == c[f'/robot_{robot}/cmd_accel'] == steps[robot] > 0, (robot, c, steps)
+
+
+@pytest.mark.ros
 def test_rerun_reads_the_file(bag):
     path, _ = bag
     summary, _ = read_bag(path)
