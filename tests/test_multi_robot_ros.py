@@ -3,7 +3,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import hnav
+from conftest import hnav, read_rrd
 from harmonic_nav.envs import load_environment
 from harmonic_nav.runner import RunnerError, start_graph
 from harmonic_nav.training import train
@@ -55,6 +55,20 @@ def test_two_robots_are_recorded_as_the_headless_trainer_records_them(tmp_path, 
         assert np.array_equal(ta['px'], tb['px'])
         assert len(ta['px']) == rec['steps'] + 1            # every step and the end point
         assert np.allclose(geo.to_m(ta['px'])[0], rec['start'], atol=1e-9)
+
+    # entity -> its rows' (step, trial) timeline values (sim_time differs by a nanosecond here and there: the
+    # sims' stamps against the trainer's float clock). The trial timeline could differ for the first of two
+    # learning trials that end in one round (the report reads the count after the round); not in this run.
+    def timelines(path):
+        out = {}
+        for entity, batches in read_rrd(path).items():
+            for rb in batches:
+                if 'trial' in rb.schema.names:
+                    out.setdefault(entity, []).extend(zip(rb.column('step').to_pylist(),
+                                                          rb.column('trial').to_pylist()))
+        return {entity: sorted(v) for entity, v in out.items()}
+    ta, tb = (timelines(tmp_path / via / 'recording.rrd') for via in ('ros', 'headless'))
+    assert ta == tb and any(e.startswith('/world/trials/') for e in ta) and '/learning/learned' in ta
 
 
 def test_robots_live_in_their_namespaces(domain_id):
