@@ -236,7 +236,7 @@ class FieldNode(ManagedNode):
                 ('p_dirichlet', self.potential_pubs['dirichlet'], fields.p_dirichlet, True),
                 ('phi_neumann', self.potential_pubs['neumann'], fields.phi_neumann, True)):
             old = last.get(name)
-            if old is not None and (old is grid or (old.shape == grid.shape and np.array_equal(old, grid))):
+            if old is not None and (old is grid or np.array_equal(old, grid)):
                 continue
             pub.publish(grid_to_msg(grid, double=double))
             self._published[name] = grid          # the fields' grids are read-only: kept, not copied

@@ -64,7 +64,6 @@ class RecorderNode(Node):
         self.results: dict[int, TrialReport] = {}  # trial index -> the policy's report, until logged
         self.next_index = p['first_trial']  # trials are logged in order, from the first of this run
         self.lost_steps = 0
-        self.pure_logged: set[str] = set()
         self.eval_points = 0
         self.k_map_pending = None
         self.trials = 0                    # learning trials done, as the policy reports them
@@ -256,11 +255,9 @@ class RecorderNode(Node):
         self.recorded += 1
         if report.trial is not None:
             self.trials = report.trial
-        kind = report.kind
-        if kind in ('dirichlet', 'neumann') and report.pure_mean is not None and kind not in self.rec.pure:
-            self.rec.pure_line(kind, report.pure_mean)
+        # every learning report carries the pure means once known (a resumed run has run its baselines before)
         for name, mean in (('dirichlet', report.pure_dirichlet), ('neumann', report.pure_neumann)):
-            if mean is not None and name not in self.rec.pure:    # a resumed run: its baselines ran before
+            if mean is not None and name not in self.rec.pure:
                 self.rec.pure_line(name, mean)
         points = report.eval_points or 0
         if points > self.rec.eval_points:
