@@ -70,3 +70,24 @@ def test_a_failed_configure_is_a_one_line_runner_error(tmp_path, domain_id):
     with pytest.raises(RunnerError, match='harmonic_field: configure failed.*does not exist') as info:
         start_graph(env, ['-p', 'mixing_policy:mode:=idle'], domain_id=domain_id)
     assert '\n' not in str(info.value) and time.monotonic() - t0 < 60
+
+
+def test_a_trial_is_reported_only_once_the_checkpoint_that_holds_it_is_on_disk(tmp_path, domain_id):
+    """The policy writes its checkpoints in a thread: the reports wait for them, so that a report never
+    names a trial that a kill at that moment would lose (checked after every message the runner takes)."""
+    env = load_environment('two_room')
+    ckpt = tmp_path / 'checkpoint.pt'
+    graph = start_graph(env, learn_args(ckpt, trials=8, eval_every=4), domain_id=domain_id)
+    col, seen = graph.collector, []
+
+    def check():
+        if len(col.trials) > len(seen):
+            on_disk = len(torch.load(ckpt, weights_only=False)['records']) if ckpt.exists() else 0
+            seen.append((max(t['index'] for t in col.trials) + 1, on_disk))
+        return col.done
+    try:
+        assert graph.spin_until(check, 120)
+    finally:
+        graph.shutdown()
+    assert len(seen) >= 5 and all(reported <= on_disk for reported, on_disk in seen), seen
+    assert len(torch.load(ckpt, weights_only=False)['records']) == len(col.trials) == max(r for r, _ in seen)

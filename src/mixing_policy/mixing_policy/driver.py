@@ -129,6 +129,11 @@ class Schedule(ABC):
         """Write a checkpoint to ``path`` (between trials only); False: this schedule keeps none."""
         return False
 
+    def checkpoint_bytes(self) -> bytes | None:
+        """What :meth:`save` would write, as a snapshot in bytes (between trials only), for a writer in
+        another thread; None: write with :meth:`save` (or keep none)."""
+        return None
+
     def load(self, path: str) -> bool:
         """Go back to the checkpoint in ``path``; False: this schedule keeps none."""
         return False
@@ -171,12 +176,16 @@ class TrialDriver:
     """Drives a :class:`Schedule` in rounds (see the module docstring).
 
     ``checkpoint``: the schedule's checkpoint file ('' for none), written by :meth:`checkpoint` and
-    :meth:`pause`, reloaded by :meth:`rewind`.
+    :meth:`pause`, reloaded by :meth:`rewind`. ``writer``: a :class:`mixing_policy.durable.DurableWriter`
+    that writes the checkpoints in its thread (None: :meth:`checkpoint` writes them itself); either way
+    :meth:`durable` says which checkpoints are on disk.
     """
 
-    def __init__(self, schedule: Schedule, checkpoint: str = ''):
+    def __init__(self, schedule: Schedule, checkpoint: str = '', writer=None):
         self.schedule = schedule
         self.checkpoint_path = checkpoint
+        self.writer = writer
+        self._written: list = []                                     # tokens of checkpoints written here
         self.trials: list[Trial | None] = [None] * schedule.robots   # handed to each robot, not yet ended
         self.inputs: list[tuple | None] = [None] * schedule.robots   # this round's input of each robot
         self.eval_points = schedule.eval_points                      # evaluations already announced
@@ -316,20 +325,53 @@ class TrialDriver:
         return True
 
     # -- checkpoints, stalls and pauses -----------------------------------------------------------
-    def checkpoint(self) -> bool:
-        """Write the checkpoint if there is a file for it and no trial runs (several robots: all idle)."""
-        s = self.schedule
-        return bool(self.checkpoint_path) and not s.running() and s.save(self.checkpoint_path)
+    def checkpoint(self, token=None) -> bool:
+        """Write the checkpoint if there is a file for it and no trial runs (several robots: all idle).
+
+        With a writer it is queued (a snapshot: the trials go on meanwhile). ``token``: anything, handed
+        back by :meth:`durable` once this checkpoint is on disk. False: no checkpoint (no file, a trial
+        runs, or the schedule keeps none); the token is not kept.
+        """
+        s, path = self.schedule, self.checkpoint_path
+        if not path or s.running():
+            return False
+        data = s.checkpoint_bytes() if self.writer is not None else None
+        if data is None:
+            if not s.save(path):
+                return False
+            self._written.append(token)
+            return True
+        self.writer.submit(path, data, token)
+        return True
+
+    def durable(self) -> list:
+        """The tokens of the checkpoints on disk since the last call, in the order they were written."""
+        out, self._written = self._written, []
+        if self.writer is not None and self.writer.pending:
+            out = out + self.writer.durable()
+        return out
+
+    def flush(self) -> list:
+        """Wait until every queued checkpoint is on disk; then :meth:`durable`."""
+        self.flush_writer()
+        return self.durable()
 
     def pause(self) -> bool:
-        """Stop driving: the checkpoint is written (between trials) and the running trials are dropped
-        (:meth:`rewind` redoes them). False when a learning trial runs and there is no checkpoint file,
-        so that it cannot be redone exactly."""
+        """Stop driving: the checkpoint is written (between trials; on disk when this returns) and the
+        running trials are dropped (:meth:`rewind` redoes them). False when a learning trial runs and
+        there is no checkpoint file, so that it cannot be redone exactly."""
         self._drop()
         if not self.schedule.running():
             self.checkpoint()
+        self.flush_writer()             # the checkpoints queued before, the one just made
+        if not self.schedule.running():
             return True
         return bool(self.checkpoint_path) or not self.schedule.learns
+
+    def flush_writer(self) -> None:
+        """Wait for the queued checkpoints; their tokens stay for :meth:`durable`."""
+        if self.writer is not None:
+            self._written += self.writer.flush()
 
     def rewind(self) -> bool:
         """Back to the state after the last finished trial: the checkpoint, else the running trials' starts.
@@ -339,6 +381,7 @@ class TrialDriver:
         The robots get their trials again from :meth:`assign`. True when a checkpoint was reloaded.
         """
         self._drop()
+        self.flush_writer()             # the newest checkpoint, not the one on disk before it
         s, path = self.schedule, self.checkpoint_path
         if path and os.path.isfile(path) and s.load(path):
             self.eval_points = s.eval_points

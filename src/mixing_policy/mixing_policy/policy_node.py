@@ -3,7 +3,8 @@ docs/ARCHITECTURE.md). Grids -> :class:`MixedController`; /odom and /sim/episode
 inputs; its answers -> /cmd_accel, /sim/set_state, /mixing/k, /mixing/trace, /mixing/k_map and
 /diagnostics (an :mod:`hnav_ros.trial_report` per trial). mode 'eval': one fixed-k trial from every start
 in ``starts`` (flat [x0, y0, x1, y1, ...]); 'learn': a :class:`mixing_policy.session.LearningSession`,
-checkpointed after every trial; 'idle': fixed-k control of whatever trial someone else starts.
+checkpointed after every trial (written by a :class:`mixing_policy.durable.DurableWriter` thread; a
+trial's report goes out once the checkpoint that holds it is on disk); 'idle': fixed-k control of whatever trial someone else starts.
 """
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ from std_msgs.msg import Float32MultiArray, Float64MultiArray, Header
 from .agent import FixedMixAgent, FixedSchedule
 from .controller import ControllerParams, FieldSampler, MixedController
 from .driver import TrialDriver, TrialEnd, release_heap, settle_heap
+from .durable import DurableWriter
 from .learner import LearnerConfig
 from .params import PARAMS
 from .robot_link import RobotLink, robot_namespaces
@@ -73,6 +75,7 @@ class PolicyNode(ManagedNode):
     cmd_pub = property(lambda self: self.links[0].cmd_pub)   # one robot: its /cmd_accel publisher
 
     def destroy_node(self) -> None:
+        self.close_writer()
         # settle_heap froze the heap: the collector must reach the rclpy objects again (some go only with a
         # collection), or their Fast DDS shared-memory segments can outlive a normal exit
         release_heap()
@@ -102,7 +105,11 @@ class PolicyNode(ManagedNode):
     def rewind(self) -> bool:
         """Back to the last finished trial (:meth:`TrialDriver.rewind`); True when a checkpoint was reloaded."""
         self.reset_links()
-        return self.driver is not None and self.driver.rewind()
+        if self.driver is None:
+            return False
+        back = self.driver.rewind()
+        self.publish_durable()          # the reports of the checkpoints it waited for
+        return back
 
     def reset_links(self) -> None:
         for link in self.links:
@@ -114,10 +121,12 @@ class PolicyNode(ManagedNode):
         if self.driver is not None and not self.driver.pause():
             self.get_logger().warning('deactivated mid-trial without a checkpoint file: the trial cannot be '
                                       'redone exactly')
+        self.publish_durable()
         self._paused = self.driver is not None
         self.reset_links()
 
     def cleanup(self) -> None:
+        self.close_writer()
         release_heap()
         self.destroy_timer(self.driver_timer)
         for link in self.links:
@@ -183,7 +192,7 @@ class PolicyNode(ManagedNode):
                 return
             if p['resume'] and session.load(p['checkpoint']):
                 self.get_logger().info(f'resumed from {p["checkpoint"]} after {session.learn_done} trials')
-            self.driver = TrialDriver(session, p['checkpoint'])
+            self.driver = TrialDriver(session, p['checkpoint'], writer=DurableWriter())
         if self.driver is not None:
             settle_heap()           # before the first trial: the collector leaves the built world alone
 
@@ -200,7 +209,10 @@ class PolicyNode(ManagedNode):
             self.get_logger().warning(f'no /odom for {self.p["stall_timeout"]} s during a trial (robot {names}: the sim '
                                       'died or restarted?): the trial is abandoned and redone from the last checkpoint')
             self.rewind()
-        if self.driver is None or self.done:
+        if self.driver is None:
+            return
+        self.publish_durable()
+        if self.done:
             return
         for link in self.links:
             if link.resend_due(now, self.p['resend_timeout']):
@@ -214,6 +226,8 @@ class PolicyNode(ManagedNode):
             self.links[lane].request(trial, self.p['frame_id'])
         if self.driver.done:
             self.done = True
+            self.driver.flush_writer()      # every report before the results and 'done'
+            self.publish_durable()
             self.driver.write_results(self.p['results'])
             self.publish(session_status('done', trials=self.driver.finished))
 
@@ -231,6 +245,8 @@ class PolicyNode(ManagedNode):
     def process_round(self) -> None:
         """The driver's round, robot by robot as their inputs come in (in robot order: robot i waits for
         robots 0 .. i-1 of its round); after the round's last robot, its trial ends are reported."""
+        if self.driver.writer is not None and self.driver.writer.pending:
+            self.publish_durable()
         while self.driver.ready():
             for a in self.driver.round_answers():      # each command sent as soon as it is computed
                 link = self.links[a.lane]
@@ -248,18 +264,50 @@ class PolicyNode(ManagedNode):
 
     def end_round(self, ends: list[TrialEnd]) -> None:
         if ends and not self.done:
-            # the checkpoint first, then the reports: a kill between the two loses a report (the checkpoint
-            # holds the trial), never counts a trial twice; several robots: when all of them are idle
-            self.driver.checkpoint()
-            for end in ends:       # traced: the recorder waits for that many rows (another topic: no order)
-                self.publish(to_status(TrialReport(k=float(self.p['k']), traced=self.links[end.lane].traced,
-                                                   **self.driver.report(end))))
-            if self.driver.new_eval_point():
-                self.publish_k_map()
+            # the checkpoint first, then the reports (made now, sent once the checkpoint is on disk): a
+            # kill between the two loses a report (the checkpoint holds the trial), never counts a trial
+            # twice; several robots: when all of them are idle
+            # traced: the recorder waits for that many rows (another topic: no order)
+            # the k map of a new evaluation point goes out after the reports (as the headless trainer records
+            # them), made now: the learner goes on meanwhile
+            out = [self.diag_msg(to_status(TrialReport(k=float(self.p['k']), traced=self.links[end.lane].traced,
+                                                       **self.driver.report(end)))) for end in ends]
+            if self.driver.new_eval_point() and (k_map := self.k_map_msg()) is not None:
+                out.append(k_map)
+            if not self.driver.checkpoint(out):
+                self.publish_all(out)
+            self.publish_durable()
             self.assign()
 
+    def publish_durable(self) -> None:
+        """The reports of the trials whose checkpoint is on disk now."""
+        if self.driver is None:
+            return
+        for out in self.driver.durable():
+            self.publish_all(out)
+
+    def publish_all(self, out: list) -> None:
+        """Publish each message of ``out`` on its topic: trial reports on /diagnostics, a k map."""
+        for msg in out:
+            (self.diag_pub if isinstance(msg, DiagnosticArray) else self.k_map_pub).publish(msg)
+
+    def close_writer(self) -> None:
+        """Every queued checkpoint on disk (and its reports sent, while the publisher exists); the writer's
+        thread ends."""
+        writer = self.driver.writer if self.driver is not None else None
+        if writer is None:
+            return
+        self.driver.flush_writer()
+        if getattr(self, 'diag_pub', None) is not None and self.links:
+            self.publish_durable()
+        writer.close()
+        self.driver.writer = None
+
     def publish(self, st: DiagnosticStatus) -> None:
-        self.diag_pub.publish(DiagnosticArray(header=Header(stamp=self.get_clock().now().to_msg()), status=[st]))
+        self.diag_pub.publish(self.diag_msg(st))
+
+    def diag_msg(self, st: DiagnosticStatus) -> DiagnosticArray:
+        return DiagnosticArray(header=Header(stamp=self.get_clock().now().to_msg()), status=[st])
 
     def publish_trace(self) -> None:
         """/mixing/trace, columns: trial, t, x, y, vx, vy, k, robot. One robot: ``trial`` is the index its
@@ -270,12 +318,12 @@ class PolicyNode(ManagedNode):
             self.trace_pub.publish(grid_to_msg(np.array(self._trace, dtype=np.float64), double=True))
             self._trace = []
 
-    def publish_k_map(self) -> None:
-        """The zero-velocity greedy k map (paper Fig. 2D/3C), for viewers: computed only when subscribed."""
+    def k_map_msg(self) -> Float32MultiArray | None:
+        """The zero-velocity greedy k map (paper Fig. 2D/3C), for viewers: made only when subscribed."""
         s = self.driver.schedule
         if not s.maps_k or not self.k_map_pub.get_subscription_count():
-            return
-        self.k_map_pub.publish(grid_to_msg(np.array(s.k_map(), dtype=np.float32)))   # None -> NaN
+            return None
+        return grid_to_msg(np.array(s.k_map(), dtype=np.float32))   # None -> NaN
 
     # -- control ------------------------------------------------------------------------------
     def odom_callback(self, msg: bytes | Odometry, link: RobotLink | None = None) -> None:

@@ -14,7 +14,6 @@ from __future__ import annotations
 import copy
 import io
 import math
-import os
 import pickle
 from dataclasses import asdict
 
@@ -25,6 +24,7 @@ from robot_sim.dynamics import max_start_speed
 
 from .controller import MixedController, speed_cap
 from .driver import Schedule, Trial
+from .durable import atomic_write
 from .profile import min_time_lower_bound
 from .learner import LEARNERS, LearnerConfig, PrimitiveLearner, linear_schedule, seed_everything
 from .learner_config import SessionConfig  # noqa: F401  (re-exported: the session's schedule)
@@ -434,6 +434,10 @@ class LearningSession(Schedule):
         atomic_save(self.state_dict(), path)
         return True
 
+    def checkpoint_bytes(self) -> bytes:
+        """The bytes :meth:`save` writes (for a writer in another thread: they are a snapshot)."""
+        return torch_bytes(self.state_dict())
+
     def load(self, path: str) -> bool:
         """:meth:`load_state_dict` from the checkpoint file ``path``."""
         self.load_state_dict(torch.load(path, weights_only=False))
@@ -518,29 +522,14 @@ class RecordList(list):
 
 def atomic_save(obj, path: str) -> None:
     """torch.save to ``path`` via a temporary file and a rename: a torn checkpoint is never seen."""
-    tmp = f'{path}.tmp'
-    try:
-        with open(tmp, 'wb') as fh:
-            torch.save(obj, fh)
-            fh.flush()
-            os.fsync(fh.fileno())      # the bytes are on disk before the name points at them
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    try:
-        dir_fd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(dir_fd)               # and the rename itself survives a power cut
-    except OSError:
-        pass
-    finally:
-        os.close(dir_fd)
+    atomic_write(path, torch_bytes(obj))
+
+
+def torch_bytes(obj) -> bytes:
+    """What ``torch.save(obj, file)`` writes to a file, as bytes."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
 
 
 def _star_mean(recs: list[dict], fail_time: float) -> float | None:
