@@ -175,3 +175,19 @@ def test_a_resent_start_of_the_running_trial_changes_nothing(driver):
     state_pub.publish(stale)
     assert graph.spin_until(lambda: sim.stats['stale_requests'] == 1, 5)
     assert sim.trial == 1 and sim.sim.steps == 1 and len(odoms) == 3
+
+
+def test_a_sim_timer_event_taken_before_cleanup_publishes_nothing_after_it(context):
+    """The executor can take a timer's event and run its callback after a cleanup in between destroyed the
+    timer and the publishers (seen at a graph's shutdown: InvalidHandle from the diagnostics timer)."""
+    from robot_sim.sim_node import SimNode
+    node = SimNode(context=context)
+    try:
+        node.publish_diagnostics()              # configured and active: it publishes
+        node.trigger_deactivate()
+        node.trigger_cleanup()
+        node.publish_diagnostics()              # the late timer callbacks: no destroyed handle is used
+        node.realtime_tick()
+        node.resend_tick()
+    finally:
+        node.destroy_node()

@@ -67,6 +67,7 @@ class SimNode(ManagedNode):
         self.last_odom_wall = -math.inf  # when the unanswered /odom went out (lockstep resend rule)
         self.last_cmd = np.zeros(2)
         self.last_cmd_wall = -math.inf
+        self.configured = False         # the topics and timers exist (configure .. cleanup)
         self.autostart(p['autostart'])
 
     def configure(self) -> None:
@@ -96,11 +97,15 @@ class SimNode(ManagedNode):
             self.step_timer = self.create_timer(p['dt'] / p['real_time_factor'], self.realtime_tick)
         else:
             self.step_timer = self.create_timer(min(0.1, p['odom_resend_timeout'] / 2), self.resend_tick)
+        self.configured = True
 
     def activate(self) -> None:
         self.publish_clock()
 
     def cleanup(self) -> None:
+        # a timer's event the executor took before the timer was destroyed still runs its callback, after
+        # the publishers are gone: the timer callbacks return at once from here on
+        self.configured = False
         for t in (self.diag_timer, self.step_timer):
             if t is not None:
                 self.destroy_timer(t)
@@ -242,6 +247,8 @@ class SimNode(ManagedNode):
             self.publish_odom()
 
     def realtime_tick(self) -> None:
+        if not self.configured:
+            return
         if not self.lc_active or not self.active or self.sim is None:
             self.publish_clock()
             return
@@ -287,6 +294,8 @@ class SimNode(ManagedNode):
         self.event_pub.publish(status)
 
     def publish_diagnostics(self) -> None:
+        if not self.configured:         # a timer event taken before cleanup (see cleanup)
+            return
         arr = DiagnosticArray()
         arr.header.stamp = ns_to_time(self.now_ns)
         values = dict(self.stats, trial=self.trial, active=self.active, sim_time=self.now_ns / 1e9,
