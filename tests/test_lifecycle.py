@@ -1,4 +1,5 @@
 """Managed nodes: the runner's transitions, and the policy's checkpoint on deactivate / reload on activate."""
+import io
 import time
 
 import pytest
@@ -91,3 +92,20 @@ def test_a_trial_is_reported_only_once_the_checkpoint_that_holds_it_is_on_disk(t
         graph.shutdown()
     assert len(seen) >= 5 and all(reported <= on_disk for reported, on_disk in seen), seen
     assert len(torch.load(ckpt, weights_only=False)['records']) == len(col.trials) == max(r for r, _ in seen)
+
+
+def test_deactivate_after_the_last_trial_succeeds_and_keeps_the_final_checkpoint(tmp_path, domain_id):
+    """Between trials deactivate writes a checkpoint of its own (the soak's shutdown found it failing)."""
+    env = load_environment('two_room')
+    ckpt = tmp_path / 'checkpoint.pt'
+    graph = start_graph(env, learn_args(ckpt, trials=2, eval_every=2), domain_id=domain_id)
+    try:
+        assert graph.spin_until(lambda: graph.collector.done, 120)
+        final = ckpt.read_bytes()
+        graph.transition(POLICY, Transition.TRANSITION_DEACTIVATE)     # a failure is a RunnerError
+        assert graph.state(POLICY) == 'inactive'
+        n = len(graph.collector.trials)
+        assert len(torch.load(ckpt, weights_only=False)['records']) == n
+        assert torch.load(ckpt, weights_only=False)['records'] == torch.load(io.BytesIO(final), weights_only=False)['records']
+    finally:
+        graph.shutdown()

@@ -328,9 +328,9 @@ class TrialDriver:
     def checkpoint(self, token=None) -> bool:
         """Write the checkpoint if there is a file for it and no trial runs (several robots: all idle).
 
-        With a writer it is queued (a snapshot: the trials go on meanwhile). ``token``: anything, handed
-        back by :meth:`durable` once this checkpoint is on disk. False: no checkpoint (no file, a trial
-        runs, or the schedule keeps none); the token is not kept.
+        With a writer it is queued (a snapshot: the trials go on meanwhile). ``token``: anything but None,
+        handed back by :meth:`durable` once this checkpoint is on disk (None: nothing is handed back).
+        False: no checkpoint (no file, a trial runs, or the schedule keeps none); the token is not kept.
         """
         s, path = self.schedule, self.checkpoint_path
         if not path or s.running():
@@ -339,7 +339,8 @@ class TrialDriver:
         if data is None:
             if not s.save(path):
                 return False
-            self._written.append(token)
+            if token is not None:
+                self._written.append(token)
             return True
         self.writer.submit(path, data, token)
         return True
@@ -348,7 +349,7 @@ class TrialDriver:
         """The tokens of the checkpoints on disk since the last call, in the order they were written."""
         out, self._written = self._written, []
         if self.writer is not None and self.writer.pending:
-            out = out + self.writer.durable()
+            out = out + [t for t in self.writer.durable() if t is not None]
         return out
 
     def flush(self) -> list:
@@ -371,7 +372,7 @@ class TrialDriver:
     def flush_writer(self) -> None:
         """Wait for the queued checkpoints; their tokens stay for :meth:`durable`."""
         if self.writer is not None:
-            self._written += self.writer.flush()
+            self._written += [t for t in self.writer.flush() if t is not None]
 
     def rewind(self) -> bool:
         """Back to the state after the last finished trial: the checkpoint, else the running trials' starts.

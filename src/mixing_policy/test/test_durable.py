@@ -170,7 +170,7 @@ def test_the_driver_hands_back_each_checkpoints_token_once_it_is_on_disk(tmp_pat
 def test_rewind_and_pause_wait_for_the_queued_checkpoint(tmp_path, held):
     gate, calls = held
     path = tmp_path / 'ckpt'
-    s = Snapshots(4)
+    s = Snapshots(6)
     d = TrialDriver(s, str(path), writer=DurableWriter())
     finish_one(d)
     d.checkpoint('one')
@@ -182,3 +182,13 @@ def test_rewind_and_pause_wait_for_the_queued_checkpoint(tmp_path, held):
     d.checkpoint('two')
     d.assign()
     assert d.pause() and path.read_bytes() == b'2' and d.durable() == ['two']
+    d.rewind()
+    finish_one(d)
+    assert d.pause() and path.read_bytes() == b'3' and d.durable() == []  # its own checkpoint: no token
+
+
+@pytest.mark.parametrize('background', [False, True])
+def test_a_checkpoint_without_a_token_hands_nothing_back(tmp_path, background):
+    d = TrialDriver(Snapshots(2), str(tmp_path / 'ckpt'), writer=DurableWriter() if background else None)
+    finish_one(d)
+    assert d.checkpoint() and d.flush() == [] and (tmp_path / 'ckpt').read_bytes() == b'1'
