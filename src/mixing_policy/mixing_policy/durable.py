@@ -12,6 +12,7 @@ disk, as it did when it wrote that checkpoint itself, and drives the next trial 
 """
 from __future__ import annotations
 
+import mmap
 import os
 import threading
 
@@ -52,6 +53,10 @@ def fsync_directory(path: str) -> None:
         os.close(dir_fd)
 
 
+MMAP_COPY_BYTES = 64 * 1024
+"""Data from this size on is queued as a copy in an anonymous memory map (see :meth:`DurableWriter.submit`)."""
+
+
 class DurableWriter:
     """:func:`atomic_write` in a background thread, in the order of submission.
 
@@ -88,6 +93,16 @@ class DurableWriter:
         return bool(self._queue or self._busy or self._durable)
 
     def submit(self, path: str, data: bytes, token=None) -> None:
+        """Queue ``data`` for ``path``. Data of ``MMAP_COPY_BYTES`` or more is copied into an anonymous
+        memory map that the thread unmaps once written, so the caller's bytes can be freed at once."""
+        if len(data) >= MMAP_COPY_BYTES:
+            # freed in the caller's thread before it allocates anything else, the caller's bytes leave
+            # no hole in its heap, as when it wrote them itself; kept alive during the write instead,
+            # small allocations landed beyond them and each larger checkpoint grew the heap (the policy
+            # node: +3-5 MB over 2,000 trials)
+            copy = mmap.mmap(-1, len(data))
+            copy.write(data)
+            data = copy
         with self._cv:
             self._raise()
             if self._closing:
@@ -139,18 +154,28 @@ class DurableWriter:
                     return
                 batch, self._queue = self._queue, []
                 self._busy = True
-            newest = {path: data for path, data, _ in batch}      # insertion order: each path's first
-            try:
-                for path, data in newest.items():
-                    atomic_write(path, data)
-                    self.writes += 1
-            except BaseException as exc:   # raised in the caller's thread; this batch is not durable
-                with self._cv:
-                    self._error = exc
-                    self._busy = False
-                    self._cv.notify_all()
-                continue
+            tokens = self._write(batch)
+            batch = None                # the last reference to its data
             with self._cv:
-                self._durable.extend(token for *_, token in batch)
+                if tokens is not None:
+                    self._durable.extend(tokens)
                 self._busy = False
                 self._cv.notify_all()
+
+    def _write(self, batch: list) -> list | None:
+        """Write the newest bytes of each path of ``batch``: its tokens, or None when a write failed (the
+        error is kept for the caller's thread)."""
+        newest = {path: data for path, data, _ in batch}      # insertion order: each path's first
+        try:
+            for path, data in newest.items():
+                atomic_write(path, data)
+                self.writes += 1
+        except BaseException as exc:   # raised in the caller's thread; this batch is not durable
+            with self._cv:
+                self._error = exc
+            return None
+        finally:
+            for _, data, _ in batch:
+                if isinstance(data, mmap.mmap):
+                    data.close()
+        return [token for *_, token in batch]

@@ -192,3 +192,21 @@ def test_a_checkpoint_without_a_token_hands_nothing_back(tmp_path, background):
     d = TrialDriver(Snapshots(2), str(tmp_path / 'ckpt'), writer=DurableWriter() if background else None)
     finish_one(d)
     assert d.checkpoint() and d.flush() == [] and (tmp_path / 'ckpt').read_bytes() == b'1'
+
+
+def test_large_data_is_written_from_a_copy_that_the_writer_unmaps(tmp_path, held):
+    """Data of MMAP_COPY_BYTES or more is queued as a copy in an anonymous map: what reaches the disk is
+    the caller's bytes, a superseded copy is unmapped too, and the caller's object is not held."""
+    import os
+    import sys
+    gate, calls = held
+    path = str(tmp_path / 'ckpt')
+    big = [os.urandom(durable.MMAP_COPY_BYTES + i) for i in (0, 1, 2)]
+    refs = [sys.getrefcount(b) for b in big]
+    w = DurableWriter()
+    for i in range(3):
+        w.submit(path, big[i], i)
+    assert [sys.getrefcount(b) for b in big] == refs          # the queue holds copies
+    gate.set()
+    assert w.close() == [0, 1, 2] and Path(path).read_bytes() == big[-1]
+    assert all(isinstance(d, durable.mmap.mmap) and d.closed for _, d in calls)
