@@ -109,3 +109,30 @@ def test_deactivate_after_the_last_trial_succeeds_and_keeps_the_final_checkpoint
         assert torch.load(ckpt, weights_only=False)['records'] == torch.load(io.BytesIO(final), weights_only=False)['records']
     finally:
         graph.shutdown()
+
+
+def test_a_lost_answer_to_a_transition_request_is_found_in_the_nodes_state(domain_id, monkeypatch):
+    """A node can carry out a transition and lose its answer (its writer of the answer not yet matched:
+    'failed to send response (timeout)'); the runner sees the new state and goes on."""
+    from harmonic_nav import runner
+    from rclpy.task import Future
+    monkeypatch.setattr(runner, 'STATE_CHECK_S', 0.5)
+    env = load_environment('two_room')
+    graph = start_graph(env, ['-p', 'mixing_policy:mode:=idle'], domain_id=domain_id)
+    try:
+        policy = next(n for n in graph.nodes if n.get_name() == POLICY)
+        client = graph._client(POLICY, 'change_state')
+        lost = []
+
+        def carried_out_answer_lost(request):
+            lost.append(policy.trigger_deactivate())
+            return Future()                                 # never done
+        monkeypatch.setattr(client, 'call_async', carried_out_answer_lost)
+        t0 = time.monotonic()
+        graph.transition(POLICY, Transition.TRANSITION_DEACTIVATE, timeout=30)
+        assert lost and time.monotonic() - t0 < 10 and graph.state(POLICY) == 'inactive'
+        monkeypatch.undo()
+        graph.transition(POLICY, Transition.TRANSITION_ACTIVATE)
+        assert graph.state(POLICY) == 'active'
+    finally:
+        graph.shutdown()

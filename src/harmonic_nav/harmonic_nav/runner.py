@@ -48,6 +48,8 @@ NODE_NAMES = {'field': 'harmonic_field', 'sim': 'robot_sim', 'policy': 'mixing_p
 
 #: seconds a node may take to answer a lifecycle transition (configure solves both fields)
 TRANSITION_TIMEOUT = 120.0
+#: seconds between two looks at a node's state while its answer to a transition request is awaited
+STATE_CHECK_S = 5.0
 #: times the runner restarts one node process that died (processes mode) before it gives up
 MAX_RESTARTS = 3
 
@@ -207,7 +209,7 @@ class Graph:
             self._lc_clients[key] = self.collector.create_client(srv_type, f'/{name}/{srv}')
         return self._lc_clients[key]
 
-    def _call(self, name: str, srv: str, request, timeout: float):
+    def _call(self, name: str, srv: str, request, timeout: float, reached=None):
         """Call a lifecycle service, and call again whenever a new server of it appears, until ``timeout``.
 
         A node process that was just restarted is seen twice for a while: the dead one's service stays
@@ -217,6 +219,11 @@ class Graph:
         configure solves both fields: 20 s on the Nav2 warehouse) gets no copies: re-sending every 5 s
         made it refuse each copy with an error in its log ('Unable to start transition 1 from current
         state inactive').
+
+        An answer can also be lost: a node whose DDS writer of the answer has not matched this process's
+        reader yet drops it after a while ('failed to send response (timeout)' in its log; seen with four
+        sims starting at once). ``reached``: called every STATE_CHECK_S seconds while no answer came; when
+        it returns True the request is taken as carried out, and None is returned.
         """
         client = self._client(name, srv)
         full = f'/{name}/{srv}'
@@ -226,20 +233,36 @@ class Graph:
                 raise RunnerError(f'{name}: no /{name}/{srv} service within {timeout:.0f} s')
             least = [self.collector.count_services(full)]
             future = client.call_async(request)
+            looked, carried_out = [time.monotonic()], [False]
 
             def answered_or_new_server():
                 if future.done():
                     return True
                 n = self.collector.count_services(full)
                 least[0] = min(least[0], n)
-                return n > least[0]
+                if n > least[0]:
+                    return True
+                if reached is not None and time.monotonic() - looked[0] >= STATE_CHECK_S:
+                    carried_out[0] = reached()
+                    looked[0] = time.monotonic()
+                return carried_out[0]
 
             if not self.spin_until(answered_or_new_server, max(deadline - time.monotonic(), 0.0)):
                 client.remove_pending_request(future)
                 raise RunnerError(f'{name}: /{name}/{srv} did not answer within {timeout:.0f} s')
             if future.done():
                 return future.result()
+            if carried_out[0]:
+                client.remove_pending_request(future)
+                return None
             client.remove_pending_request(future)        # a new server: send the request again
+
+    def _state_now(self, name: str) -> str | None:
+        """The node's lifecycle state, or None when it does not answer within STATE_CHECK_S / 2 seconds."""
+        try:
+            return self.state(name, timeout=STATE_CHECK_S / 2)
+        except RunnerError:
+            return None
 
     def state(self, name: str, timeout: float = 10.0) -> str:
         """The lifecycle state of a node (``unconfigured``, ``inactive``, ``active``, ...)."""
@@ -260,7 +283,9 @@ class Graph:
         label, target = self.TRANSITIONS.get(transition, (str(transition), None))
         req = ChangeState.Request()
         req.transition = Transition(id=transition)
-        if self._call(name, 'change_state', req, timeout).success:
+        answer = self._call(name, 'change_state', req, timeout,
+                            reached=None if target is None else lambda: self._state_now(name) == target)
+        if answer is None or answer.success:      # None: its state shows it done, the answer was lost
             return
         if target is not None and self.state(name) == target:
             return
