@@ -349,13 +349,8 @@ class TrialDriver:
         """The tokens of the checkpoints on disk since the last call, in the order they were written."""
         out, self._written = self._written, []
         if self.writer is not None and self.writer.pending:
-            out = out + [t for t in self.writer.durable() if t is not None]
+            out = out + self.writer.durable()
         return out
-
-    def flush(self) -> list:
-        """Wait until every queued checkpoint is on disk; then :meth:`durable`."""
-        self.flush_writer()
-        return self.durable()
 
     def pause(self) -> bool:
         """Stop driving: the checkpoint is written (between trials; on disk when this returns) and the
@@ -372,7 +367,7 @@ class TrialDriver:
     def flush_writer(self) -> None:
         """Wait for the queued checkpoints; their tokens stay for :meth:`durable`."""
         if self.writer is not None:
-            self._written += [t for t in self.writer.flush() if t is not None]
+            self._written += self.writer.flush()
 
     def rewind(self) -> bool:
         """Back to the state after the last finished trial: the checkpoint, else the running trials' starts.

@@ -93,7 +93,7 @@ class DurableWriter:
         return bool(self._queue or self._busy or self._durable)
 
     def submit(self, path: str, data: bytes, token=None) -> None:
-        """Queue ``data`` for ``path``. Data of ``MMAP_COPY_BYTES`` or more is copied into an anonymous
+        """Queue ``data`` for ``path``; ``token`` (None: none) comes back from :meth:`durable`. Data of ``MMAP_COPY_BYTES`` or more is copied into an anonymous
         memory map that the thread unmaps once written, so the caller's bytes can be freed at once."""
         if len(data) >= MMAP_COPY_BYTES:
             # freed in the caller's thread before it allocates anything else, the caller's bytes leave
@@ -178,4 +178,4 @@ class DurableWriter:
             for _, data, _ in batch:
                 if isinstance(data, mmap.mmap):
                     data.close()
-        return [token for *_, token in batch]
+        return [token for *_, token in batch if token is not None]

@@ -298,8 +298,7 @@ class PolicyNode(ManagedNode):
         if writer is None:
             return
         self.driver.flush_writer()
-        if getattr(self, 'diag_pub', None) is not None and self.links:
-            self.publish_durable()
+        self.publish_durable()          # a driver exists only between configure and cleanup: so do the topics
         writer.close()
         self.driver.writer = None
 

@@ -164,7 +164,9 @@ def test_the_driver_hands_back_each_checkpoints_token_once_it_is_on_disk(tmp_pat
     else:
         d.assign()
     assert path.read_bytes() == b'1' and d.durable() == ['report 0'] and d.durable() == []
-    assert not d.checkpoint('mid-trial') and d.flush() == []     # a trial runs: no checkpoint, token dropped
+    assert not d.checkpoint('mid-trial')                        # a trial runs: no checkpoint, token dropped
+    d.flush_writer()
+    assert d.durable() == []
 
 
 def test_rewind_and_pause_wait_for_the_queued_checkpoint(tmp_path, held):
@@ -191,7 +193,9 @@ def test_rewind_and_pause_wait_for_the_queued_checkpoint(tmp_path, held):
 def test_a_checkpoint_without_a_token_hands_nothing_back(tmp_path, background):
     d = TrialDriver(Snapshots(2), str(tmp_path / 'ckpt'), writer=DurableWriter() if background else None)
     finish_one(d)
-    assert d.checkpoint() and d.flush() == [] and (tmp_path / 'ckpt').read_bytes() == b'1'
+    assert d.checkpoint()
+    d.flush_writer()
+    assert d.durable() == [] and (tmp_path / 'ckpt').read_bytes() == b'1'
 
 
 def test_large_data_is_written_from_a_copy_that_the_writer_unmaps(tmp_path, held):
