@@ -217,9 +217,9 @@ class RecorderNode(Node):
             if report.robot is not None and self.next_index not in self.traces:
                 # several robots: the first `traced` rows of its robot not yet logged are this trial's
                 pending = self.robot_rows.get(report.robot, [])
-                if len(pending) < (report.traced or 0):
-                    return                 # its last steps are still on their way
                 n = report.traced or 0
+                if len(pending) < n:
+                    return                 # its last steps are still on their way
                 self.traces[self.next_index] = pending[:n]
                 del pending[:n]
             rows = self.traces.get(self.next_index, [])
@@ -256,9 +256,7 @@ class RecorderNode(Node):
         if report.trial is not None:
             self.trials = report.trial
         # every learning report carries the pure means once known (a resumed run has run its baselines before)
-        for name, mean in (('dirichlet', report.pure_dirichlet), ('neumann', report.pure_neumann)):
-            if mean is not None and name not in self.rec.pure:
-                self.rec.pure_line(name, mean)
+        self.rec.pure_lines((('dirichlet', report.pure_dirichlet), ('neumann', report.pure_neumann)))
         points = report.eval_points or 0
         if points > self.rec.eval_points:
             self.rec.eval_points = points

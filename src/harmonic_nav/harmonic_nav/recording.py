@@ -485,6 +485,13 @@ class Recorder:
         self.pure[kind] = float(mean_time_to_goal)
         self._log_pure()
 
+    def pure_lines(self, means) -> None:
+        """:meth:`pure_line` for each ``(kind, mean)`` of ``means`` whose mean is known (not None) and whose
+        line is not drawn yet (a resumed run's first report brings both)."""
+        for kind, mean in means:
+            if mean is not None and kind not in self.pure:
+                self.pure_line(kind, mean)
+
     def _log_pure(self) -> None:
         import rerun as rr
         self._set_time()
@@ -541,9 +548,7 @@ def record_session_trial(recorder: Recorder, session, rec: dict, final_xy, t: fl
     """A finished trial of a headless learning session: the same calls the node makes from the policy's results."""
     recorder.trial_end(rec['kind'], rec['outcome'], final_xy, time_to_goal=rec['time_to_goal'],
                        learn_trials=session.learn_done, t=t)
-    for kind, mean in session.pure_means().items():   # a resumed session has its baselines already
-        if mean is not None and kind not in recorder.pure:
-            recorder.pure_line(kind, mean)
+    recorder.pure_lines(session.pure_means().items())   # a resumed session has its baselines already
     if session.eval_points > recorder.eval_points:
         recorder.eval_points = session.eval_points
         point = session.curve[-1]
