@@ -426,15 +426,21 @@ def goal_domain(omap: OccupancyMap, goal_xy, goal_radius: float, robot_radius: f
 
 
 def finish_fields(omap, free, goal, source, p, phi, stats, seconds, goal_xy, goal_radius, cut_off, dead_ends,
-                  pockets, *, wall_slip=True, stagnation_repair=True, clearance=None, dist=None) -> HarmonicFields:
+                  pockets, *, wall_slip=True, stagnation_repair=True, clearance=None, dist=None,
+                  directions=None) -> HarmonicFields:
     """The last steps of :func:`compute_fields` on solved potentials: directions, the stagnation repair,
-    the clearance (``clearance``: the grid of this ``free``, computed here when None) and the dataclass."""
+    the clearance (``clearance``: the grid of this ``free``, computed here when None) and the dataclass.
+    ``directions``: ``{kind: (grid, info)}``, :func:`descent_directions` of both potentials computed
+    already (with this ``wall_slip``), else computed here."""
     gx, gy = goal_xy
-    dir_info = {'dirichlet': {}, 'neumann': {}}
-    dir_d = descent_directions(p, free, goal, 'dirichlet', wall_slip=wall_slip,
-                               info=dir_info['dirichlet'])
-    dir_n = descent_directions(phi, free, goal, 'neumann', wall_slip=wall_slip,
-                               info=dir_info['neumann'])
+    if directions is None:
+        directions = {}
+        for kind, values in (('dirichlet', p), ('neumann', phi)):
+            info = {}
+            directions[kind] = (descent_directions(values, free, goal, kind, wall_slip=wall_slip, info=info),
+                                info)
+    dir_d, dir_n = directions['dirichlet'][0], directions['neumann'][0]
+    dir_info = {kind: directions[kind][1] for kind in _KINDS}
     for kind in _KINDS:
         stats[kind].update(dir_info[kind])
     stats['goal_pocket_cells'] = pockets
@@ -561,12 +567,14 @@ def _stagnation_blend(dir_n, dir_d):
 
 
 def stagnation_candidate(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, goal: np.ndarray,
-                         phi_n: np.ndarray, *, radius: int = 4) -> np.ndarray:
+                         phi_n: np.ndarray, *, radius: int = 4, seeds: np.ndarray | None = None) -> np.ndarray:
     """What :func:`repair_stagnation` returns when the streamlines of its first candidate all reach the
     goal, without tracing them: ``dir_n`` itself when no cell meets an obstacle head-on, else the blend
     within ``radius`` (its first radius) of those cells. The live-goal path publishes it at once and runs
-    :func:`repair_stagnation` after (see :meth:`harmonic_field.resolve.GoalResolver.solve_deferred`)."""
-    seeds = head_on_cells(phi_n, free, goal)
+    :func:`repair_stagnation` after (see :meth:`harmonic_field.resolve.GoalResolver.solve_deferred`).
+    ``seeds``: ``head_on_cells(phi_n, free, goal)`` when computed already."""
+    if seeds is None:
+        seeds = head_on_cells(phi_n, free, goal)
     if not seeds.any():
         return dir_n
     zone = ndimage.binary_dilation(seeds, FOUR_CONNECTED, iterations=int(radius)) & free & ~goal

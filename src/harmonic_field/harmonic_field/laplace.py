@@ -59,6 +59,7 @@ The one limit left is the float64 exponent: values below ~1e-300 lose digits
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import numpy as np
@@ -270,6 +271,11 @@ def _restrict_order(order, free, unknown):
 SOLVERS = ('auto', 'superlu', 'cholmod')
 
 
+#: held while a call reads cvxopt's module-wide ``cholmod.options`` (a symbolic analysis): the live-goal
+#: re-solver asks for a simplicial factor there, the direct solves for CHOLMOD's default
+CHOLMOD_OPTIONS_LOCK = threading.Lock()
+
+
 def _cvxopt_cholmod():
     """cvxopt's CHOLMOD bindings ``(cholmod, matrix, spmatrix)``, or None where cvxopt is not installed."""
     try:
@@ -367,8 +373,9 @@ def _cholmod_solve(matrix, rhs, perm, stats, analysis=None):
     start = time.perf_counter()
 
     def analyse(lower):
-        return (cholmod.symbolic(lower) if perm is None
-                else cholmod.symbolic(lower, p=cmatrix(np.asarray(perm, np.int64))))
+        with CHOLMOD_OPTIONS_LOCK:
+            return (cholmod.symbolic(lower) if perm is None
+                    else cholmod.symbolic(lower, p=cmatrix(np.asarray(perm, np.int64))))
 
     if analysis is not None and perm is None:
         a, factor, stats['analysis_reused'] = analysis.prepare(matrix, analyse)

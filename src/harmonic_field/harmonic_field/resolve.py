@@ -46,14 +46,14 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import linalg as splinalg
 
-from .checks import descent_outcome
-from .fields import (FieldError, HarmonicFields, _clearance, check_goal, compute_fields, finish_fields,
-                     goal_domain, prune_dead_ends, repair_stagnation, stagnation_candidate)
-from .grid import connected_to, four_neighbours, inflate
-from .laplace import UNDERFLOW_LEVEL, _assemble
+from .checks import descent_outcome, head_on_cells
+from .fields import (FieldError, HarmonicFields, _clearance, check_goal, compute_fields, descent_directions,
+                     finish_fields, goal_domain, prune_dead_ends, repair_stagnation, stagnation_candidate)
+from .grid import connected_to, four_neighbours, inflate, shifted
+from .laplace import CHOLMOD_OPTIONS_LOCK, UNDERFLOW_LEVEL, _assemble, _cholmod_lower, _cvxopt_cholmod
 from .maps import OccupancyMap, obstacle_mask
 
-__all__ = ['GoalResolver', 'CapacitanceOperator', 'RESOLVE_TOL']
+__all__ = ['GoalResolver', 'CapacitanceOperator', 'RESOLVE_TOL', 'CHOLMOD_MAX_CELLS', 'operator_backend']
 
 #: Componentwise relative error bound a re-solve must certify on every unknown cell.
 RESOLVE_TOL = 1e-9
@@ -64,34 +64,111 @@ _EPS = float(np.finfo(_WIDE).eps)
 _GAMMA5 = 5 * _EPS / (1 - 5 * _EPS)     # rounding of a 5-term stencil sum
 
 
-class CapacitanceOperator:
-    """One goal-independent symmetric M-matrix over a set of cells, factorised once.
+#: The operators factorise with CHOLMOD's simplicial ``L D L^T`` (cvxopt) up to this many cells, when
+#: cvxopt is installed: its solve takes about half of SuperLU's (office map: 5.1 vs 9.2 ms), and the
+#: solve of held charges is its backward half only. cvxopt holds the GIL while it factorises (office:
+#: 0.2 s for both operators, on the thread that prepares the resolver); above this size SuperLU, which
+#: releases it, factorises instead (CHOLMOD would stall the process for seconds).
+CHOLMOD_MAX_CELLS = 100_000
+BACKENDS = ('auto', 'cholmod', 'superlu')
 
-    ``matrix`` (CSC, cells numbered row-major over ``cells``) is factorised by SuperLU with diagonal
-    pivots on the symmetric ``MMD_AT_PLUS_A`` ordering, as the direct solves are.
+
+def operator_backend(backend: str, n: int) -> str:
+    """The factorisation of an operator of ``n`` cells: ``'cholmod'`` or ``'superlu'`` (see
+    :data:`CHOLMOD_MAX_CELLS`); ``'cholmod'`` without cvxopt raises ``ValueError``."""
+    if backend not in BACKENDS:
+        raise ValueError(f'backend must be one of {BACKENDS}, got {backend!r}')
+    have = _cvxopt_cholmod() is not None
+    if backend == 'cholmod' and not have:
+        raise ValueError("backend='cholmod' needs cvxopt (pip install cvxopt==1.3.3), which is not installed")
+    if backend == 'auto':
+        return 'cholmod' if have and n <= CHOLMOD_MAX_CELLS else 'superlu'
+    return backend
+
+
+class CapacitanceOperator:
+    """One goal-independent symmetric M-matrix over a set of cells, factorised once as
+    ``P A P^T = L D L^T`` (``L`` unit lower triangular, ``D`` diagonal).
+
+    ``matrix`` (CSC, cells numbered row-major over ``cells``) is factorised by CHOLMOD's simplicial
+    ``L D L^T`` or by SuperLU with diagonal pivots on the symmetric ``MMD_AT_PLUS_A`` ordering, as the
+    direct solves are (``backend``, :func:`operator_backend`). Either way ``low`` is ``L`` (CSC, its unit
+    diagonal stored first in each column), ``diag`` is ``D`` and cell ``i`` sits at position ``perm[i]``.
+    ``L`` of a symmetric M-matrix has non-positive off-diagonals under any symmetric ordering, so
+    ``L^{-1}``, ``L^{-T}`` and ``D^{-1}`` are non-negative.
     """
 
-    def __init__(self, matrix, pin: int | None = None):
+    def __init__(self, matrix, pin: int | None = None, backend: str = 'auto'):
         self.n = matrix.shape[0]
         self.pin = pin
-        lu = splinalg.splu(matrix, permc_spec='MMD_AT_PLUS_A', diag_pivot_thresh=0.0,
-                           options={'SymmetricMode': True})
-        if not np.array_equal(lu.perm_r, lu.perm_c):
-            raise FieldError('capacitance operator: SuperLU did not keep the pivots on the diagonal')
-        self.lu = lu
-        self.perm = lu.perm_c                  # cell i sits at position perm[i] of the factor
-        low = lu.L.tocsc()
-        low.sort_indices()
+        self.backend = operator_backend(backend, self.n)
+        self.lu = self.factor = None
+        if self.backend == 'cholmod':
+            low, self.diag, self.perm = self._cholmod(matrix)
+        else:
+            lu = splinalg.splu(matrix, permc_spec='MMD_AT_PLUS_A', diag_pivot_thresh=0.0,
+                               options={'SymmetricMode': True})
+            if not np.array_equal(lu.perm_r, lu.perm_c):
+                raise FieldError('capacitance operator: SuperLU did not keep the pivots on the diagonal')
+            self.lu = lu
+            self.perm = lu.perm_c                  # cell i sits at position perm[i] of the factor
+            low = lu.L.tocsc()
+            low.sort_indices()
+            self.diag = lu.U.diagonal()
         self.low = low
-        self.diag = lu.U.diagonal()
         ptr, ind = low.indptr, low.indices
         if not np.array_equal(ind[ptr[:-1]], np.arange(self.n)):
             raise FieldError('capacitance operator: L does not store its diagonal first')
         has = np.diff(ptr) > 1
         self.parent = np.where(has, ind[np.minimum(ptr[:-1] + 1, ind.size - 1)], -1)   # elimination tree
 
-    def capacitance(self, cells: np.ndarray) -> np.ndarray:
-        """``S = E^T A^{-1} E`` for the given cell indices, from forward solves on their reach only."""
+    def _cholmod(self, matrix):
+        """``(L, D, perm)`` of CHOLMOD's simplicial factorisation; ``self.factor`` keeps it for solves."""
+        cholmod, cmatrix, _ = _cvxopt_cholmod()
+        if not matrix.has_canonical_format:
+            matrix = matrix.copy()
+            matrix.sum_duplicates()
+        lower = _cholmod_lower(matrix)[0]
+        with CHOLMOD_OPTIONS_LOCK:
+            had = cholmod.options.get('supernodal', _UNSET)
+            cholmod.options['supernodal'] = 0      # simplicial: L D L^T, whose solves are the fastest here
+            try:
+                factor = cholmod.symbolic(lower)
+            finally:
+                if had is _UNSET:
+                    del cholmod.options['supernodal']
+                else:
+                    cholmod.options['supernodal'] = had
+        try:
+            cholmod.numeric(lower, factor)
+            # getfactor hands L out and leaves the factor symbolic: a second numeric factorisation makes
+            # it ready to solve again (cheaper than a second analysis)
+            packed = cholmod.getfactor(factor)
+            cholmod.numeric(lower, factor)
+        except ArithmeticError as exc:      # cannot happen for these operators: reported, never hidden
+            raise FieldError(f'capacitance operator: CHOLMOD found the matrix not positive definite ({exc})') \
+                from exc
+        rows = np.asarray(packed.I).ravel()
+        cols = np.asarray(packed.J).ravel()
+        values = np.asarray(packed.V).ravel()
+        low = sparse.csc_matrix((values, (rows, cols)), shape=(self.n, self.n))
+        low.sort_indices()
+        diag = low.diagonal().copy()       # the simplicial factor stores D on L's diagonal
+        low.setdiag(1.0)
+        if not (diag > 0).all():
+            raise FieldError('capacitance operator: CHOLMOD returned a non-positive pivot')
+        # P x = x[order] (CHOLMOD's permutation, read back from the factor): cell order[j] sits at j
+        order = cmatrix(np.arange(self.n, dtype=np.float64))
+        cholmod.solve(factor, order, sys=7)
+        order = np.asarray(order).ravel().astype(np.int64)
+        perm = np.empty(self.n, np.int64)
+        perm[order] = np.arange(self.n)
+        self.factor = factor
+        return low, diag, perm
+
+    def reach_solve(self, cells: np.ndarray):
+        """``(reach, W)``: ``W = L^{-1} P E`` for the given cell indices, on the positions it can be nonzero
+        on (the ancestors of the cells in the elimination tree, ``reach``), from forward solves there."""
         pos = self.perm[cells]
         mark = np.zeros(self.n, bool)
         parent = self.parent
@@ -106,10 +183,39 @@ class CapacitanceOperator:
         w = splinalg.spsolve_triangular(sub, unit, lower=True, unit_diagonal=True)
         if w.ndim == 1:
             w = w[:, None]
+        return reach, w
+
+    def capacitance(self, cells: np.ndarray) -> np.ndarray:
+        """``S = E^T A^{-1} E`` for the given cell indices, from forward solves on their reach only."""
+        reach, w = self.reach_solve(cells)
         return w.T @ (w / self.diag[reach][:, None])
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        return self.lu.solve(rhs)
+        """``A^{-1} rhs``."""
+        if self.factor is None:
+            return self.lu.solve(rhs)
+        cholmod, cmatrix, _ = _cvxopt_cholmod()
+        x = cmatrix(np.asarray(rhs, np.float64))
+        cholmod.solve(self.factor, x)
+        return np.asarray(x).ravel()
+
+    def solve_charges(self, reach: np.ndarray, w: np.ndarray, cells: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``A^{-1} E y`` for charges ``y`` on ``cells``, whose ``(reach, W)`` are :meth:`reach_solve`'s:
+        ``P^T L^{-T} D^{-1} W y``, the backward half of a solve only (CHOLMOD); SuperLU cannot solve by
+        halves, and solves in full. Every term is non-negative when ``y`` is."""
+        if self.factor is None:
+            b = np.zeros(self.n)
+            b[cells] = y
+            return self.lu.solve(b)
+        cholmod, cmatrix, _ = _cvxopt_cholmod()
+        u = np.zeros(self.n)
+        u[reach] = (w @ y) / self.diag[reach]
+        x = cmatrix(u)
+        cholmod.solve(self.factor, x, sys=5)       # L^T x = u
+        return np.asarray(x).ravel()[self.perm]   # P^T: cell i from position perm[i]
+
+
+_UNSET = object()
 
 
 class _Problem:
@@ -126,7 +232,8 @@ class _Problem:
             self.pin_row = cells.size - 1
         self.cells = cells
         self.targets = targets
-        m = op.capacitance(cells)
+        self.reach, self.w = op.reach_solve(cells)
+        m = self.w.T @ (self.w / op.diag[self.reach][:, None])
         if self.pin_row is not None:
             m[self.pin_row, self.pin_row] -= 1.0
         self.m = m
@@ -154,31 +261,23 @@ class _Problem:
         self.loose = upper_bound and v is not None and bool((y <= 0).all())
         if self.loose:
             return v                # the charges that pull the held cells down to 0 are all <= 0
-        b = np.zeros(op.n)
-        b[self.cells] = y
-        x = op.solve(b)
+        x = op.solve_charges(self.reach, self.w, self.cells, y)
         return x if v is None else x + v
-
-
-def _stencil(values, free):
-    """Sum of the free 4-neighbours' values per cell (in the dtype of ``values``)."""
-    pv = np.pad(np.where(free, values, 0), 1)
-    total = pv[2:, 1:-1] + pv[:-2, 1:-1] + pv[1:-1, 2:] + pv[1:-1, :-2]
-    return total
 
 
 class GoalResolver:
     """Re-solves both fields of one map for new goals (see the module docstring).
 
     Built from the map and the field parameters (the same as :func:`compute_fields` gets); the two
-    operators are factorised in the constructor (two threads), about one direct solve's time.
+    operators are factorised in the constructor (SuperLU: in two threads), about one direct solve's time;
+    ``backend`` chooses their factorisation (:func:`operator_backend`; ``self.backend`` says which).
     :meth:`solve` returns a :class:`HarmonicFields` like :func:`compute_fields` (``solve_seconds['method']``
     ``stats['resolve']``: ``{'method': 'capacitance' | 'direct', 'fallback': None | reason, ...}``).
     """
 
     def __init__(self, omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4, robot_radius: float = 0.2,
                  tol: float = RESOLVE_TOL, wall_slip: bool = True, stagnation_repair: bool = True,
-                 parallel: bool = True):
+                 parallel: bool = True, backend: str = 'auto'):
         gx, gy, goal_radius, robot_radius = check_goal(omap, goal_xy, goal_radius, robot_radius)
         self.omap = omap
         self.goal_radius, self.robot_radius, self.tol = goal_radius, robot_radius, float(tol)
@@ -207,15 +306,24 @@ class GoalResolver:
         matrix_d, _, _ = _assemble(base, np.where(base, 4, 0), zeros)
         matrix_n, _, _ = _assemble(base, n_free, zeros)
         self.neighbours = n_free
+        # each cell's 4 neighbours (below, above, right, left: the residual's sum, in this order) as cell
+        # indices, n where the neighbour is not a cell
+        ext = np.pad(self.index, 1, constant_values=-1)
+        nbr = np.stack([shifted(ext, dr, dc)[base] for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1))])
+        nbr[nbr < 0] = self.n
+        self._stencil_cells = nbr
+        self._diag_wide = {'dirichlet': np.full(self.n, 4, _WIDE), 'neumann': n_free[base].astype(_WIDE)}
         pin = 0
         matrix_n = (matrix_n + sparse.csc_matrix(([1.0], ([pin], [pin])), shape=matrix_n.shape)).tocsc()
-        if parallel:
+        self.backend = operator_backend(backend, self.n)
+        if parallel and self.backend == 'superlu':     # SuperLU releases the GIL, cvxopt does not
             with ThreadPoolExecutor(max_workers=2) as pool:
-                jd = pool.submit(CapacitanceOperator, matrix_d)
-                jn = pool.submit(CapacitanceOperator, matrix_n, pin)
+                jd = pool.submit(CapacitanceOperator, matrix_d, None, self.backend)
+                jn = pool.submit(CapacitanceOperator, matrix_n, pin, self.backend)
                 self.op_d, self.op_n = jd.result(), jn.result()
         else:
-            self.op_d, self.op_n = CapacitanceOperator(matrix_d), CapacitanceOperator(matrix_n, pin)
+            self.op_d = CapacitanceOperator(matrix_d, None, self.backend)
+            self.op_n = CapacitanceOperator(matrix_n, pin, self.backend)
         self.clearance = _clearance(base, omap.resolution)
         self.clearance.flags.writeable = False
         self.setup_seconds = time.perf_counter() - start
@@ -229,12 +337,10 @@ class GoalResolver:
             unknown = free & ~goal
             held_one, held_zero = goal, np.zeros_like(goal)
             op = self.op_d
-            diag = np.where(free, 4.0, 0.0)
         else:
             unknown = free & ~goal & ~source
             held_one, held_zero = source, goal
             op = self.op_n
-            diag = self.neighbours.astype(np.float64)
         touch = four_neighbours(unknown) > 0
         ring_one = held_one & touch
         ring_zero = held_zero & touch
@@ -258,21 +364,24 @@ class GoalResolver:
             stats['underflow_cells'] = 0
 
         def certify():
-            # |x - x*| <= A_UU^{-1} (|r| + gamma5 (|A||x| + |b|)), A_UU^{-1} >= 0: one more capacitance solve
-            wide = values.astype(_WIDE)
-            nb = _stencil(wide, free)
-            resid = np.abs(diag.astype(_WIDE) * wide - nb)
-            scale = diag.astype(_WIDE) * wide + nb
-            v = (np.where(unknown, resid + _GAMMA5 * scale, 0).astype(np.float64)
-                 * (1 + 4 * np.finfo(np.float64).eps))
-            rhs = np.zeros(self.n)
-            rhs[idx[free]] = v[free]
+            # |x - x*| <= A_UU^{-1} (|r| + gamma5 (|A||x| + |b|)), A_UU^{-1} >= 0: one more capacitance solve;
+            # evaluated over the cells, numbered as the operator's
+            wide = np.zeros(self.n + 1, _WIDE)
+            wide[:-1] = values[free]
+            nbr = self._stencil_cells
+            nb = wide[nbr[0]] + wide[nbr[1]] + wide[nbr[2]] + wide[nbr[3]]
+            centre = self._diag_wide[kind] * wide[:-1]
+            resid = np.abs(centre - nb)
+            on = unknown[free]
+            rhs = (np.where(on, resid + _GAMMA5 * (centre + nb), 0).astype(np.float64)
+                   * (1 + 4 * np.finfo(np.float64).eps))
+            resid = resid[on]
             z = prob.solve(rhs, np.zeros(held.size), upper_bound=True)
             worst = float((1.01 * np.abs(z[u_idx]) / xu).max(initial=0.0))
             if not worst <= self.tol and prob.loose:        # too loose (a goal in a doorway): the exact one
                 z = prob.solve(rhs, np.zeros(held.size))
                 worst = float((1.01 * np.abs(z[u_idx]) / xu).max(initial=0.0))
-            stats.update(error_bound=worst, residual=float(resid[unknown].max(initial=0)))
+            stats.update(error_bound=worst, residual=float(resid.max(initial=0)))
             if not worst <= self.tol:
                 raise _Fallback(f'{kind}: certified relative error {worst:.1e} > {self.tol:.0e}')
             return worst
@@ -328,24 +437,30 @@ class GoalResolver:
             return bool(np.array_equal(descent_outcome(view, which), free))
 
         def one(kind, src):
-            """One field, in its own thread: the potential, its certificate, its descent check."""
+            """One field, in its own thread: the potential, its certificate, its descent check, and its
+            descent directions (and the Neumann flow's head-on cells), so that both threads share the work."""
             start = time.perf_counter()
             values, info, certify = self._field(kind, goal, src)
             seconds[kind] = time.perf_counter() - start
             bound = certify()                   # raises _Fallback
             ok = reaches(values, kind)
             seconds[f'{kind}_checks'] = time.perf_counter() - start - seconds[kind]
-            return values, info, bound, ok
+            if not ok:
+                return values, info, bound, ok, None, None
+            dir_info = {}
+            direction = descent_directions(values, free, goal, kind, wall_slip=self.wall_slip, info=dir_info)
+            seeds = head_on_cells(values, free, goal) if kind == 'neumann' and self.stagnation_repair else None
+            return values, info, bound, ok, (direction, dir_info), seeds
 
         start = time.perf_counter()
         if self.parallel:
             with ThreadPoolExecutor(max_workers=2) as pool:
                 jd = pool.submit(one, 'dirichlet', None)
                 jn = pool.submit(one, 'neumann', source)
-                (p, sd, bound_d, ok_d), (phi, sn, bound_n, ok_n) = jd.result(), jn.result()
+                (p, sd, bound_d, ok_d, dirs_d, _), (phi, sn, bound_n, ok_n, dirs_n, seeds) = jd.result(), jn.result()
         else:
-            p, sd, bound_d, ok_d = one('dirichlet', None)
-            phi, sn, bound_n, ok_n = one('neumann', source)
+            p, sd, bound_d, ok_d, dirs_d, _ = one('dirichlet', None)
+            phi, sn, bound_n, ok_n, dirs_n, seeds = one('neumann', source)
         seconds['both_wall'] = time.perf_counter() - start
         if not (ok_d and ok_n):
             return None
@@ -354,10 +469,12 @@ class GoalResolver:
         stats['neumann'].update(sn)
         fields = finish_fields(self.omap, free, goal, source, p, phi, stats, seconds, goal_xy,
                                self.goal_radius, cut_off, dead_ends, pockets, wall_slip=self.wall_slip,
-                               stagnation_repair=False, clearance=self.clearance, dist=dist)
+                               stagnation_repair=False, clearance=self.clearance, dist=dist,
+                               directions={'dirichlet': dirs_d, 'neumann': dirs_n})
         raw_n = fields.dir_neumann
         if self.stagnation_repair:
-            fields = replace(fields, dir_neumann=stagnation_candidate(raw_n, fields.dir_dirichlet, free, goal, phi))
+            fields = replace(fields, dir_neumann=stagnation_candidate(raw_n, fields.dir_dirichlet, free, goal, phi,
+                                                                      seeds=seeds))
         seconds['finish'] = time.perf_counter() - start
         stats['resolve'] = {'method': 'capacitance', 'fallback': None, 'error_bound': max(bound_d, bound_n)}
         seconds['total'] = time.perf_counter() - t0

@@ -71,16 +71,24 @@ def corridor_map():
     return OccupancyMap(data, 0.1, (0.0, 0.0))
 
 
-@pytest.fixture(scope='module')
-def two_room():
+HAVE_CVXOPT = resolve._cvxopt_cholmod() is not None
+needs_cvxopt = pytest.mark.skipif(not HAVE_CVXOPT, reason='cvxopt (CHOLMOD) is not installed')
+#: both factorisations of the operators (CHOLMOD's where cvxopt is installed)
+BACKENDS = ['superlu', pytest.param('cholmod', marks=needs_cvxopt)]
+
+
+@pytest.fixture(scope='module', params=BACKENDS)
+def two_room(request):
     m = two_room_map()
-    return m, GoalResolver(m, (19.0, 4.5))
+    r = GoalResolver(m, (19.0, 4.5), backend=request.param)
+    assert r.backend == r.op_d.backend == r.op_n.backend == request.param
+    return m, r
 
 
-@pytest.fixture(scope='module')
-def office():
+@pytest.fixture(scope='module', params=BACKENDS)
+def office(request):
     m = load_map(ROOT / 'config' / 'maps' / 'office.yaml')
-    return m, GoalResolver(m, (16.0, 4.0))
+    return m, GoalResolver(m, (16.0, 4.0), backend=request.param)
 
 
 @pytest.mark.parametrize('goal', [(19.0, 4.5), (3.0, 8.0), (-0.5, -1.5), (11.9, 4.4), (24.2, 10.2)])
@@ -107,7 +115,7 @@ def test_one_thread_gives_the_fields_of_two(two_room):
     """The two fields' potentials and checks in one thread or in two: the same grids and stats, to the bit
     (the stats' min_positive was NaN, unequal to itself, before it was computed without initial=nan)."""
     m, r = two_room
-    serial = GoalResolver(m, (19.0, 4.5), parallel=False)
+    serial = GoalResolver(m, (19.0, 4.5), parallel=False, backend=r.backend)
     for goal in [(3.0, 8.0), (24.2, 10.2)]:
         a, b = r.solve(goal), serial.solve(goal)
         for name in ('p_dirichlet', 'phi_neumann', 'dir_dirichlet', 'dir_neumann', 'free', 'goal', 'source'):
@@ -115,7 +123,8 @@ def test_one_thread_gives_the_fields_of_two(two_room):
         assert a.stats == b.stats
 
 
-def test_horseshoe_and_pin_inside_the_goal():
+@pytest.mark.parametrize('backend', BACKENDS)
+def test_horseshoe_and_pin_inside_the_goal(backend):
     """The Neumann operator is grounded at the first free cell (row-major, bottom left); a goal there
     holds the ground, a goal elsewhere removes it with one more capacitance row: both as direct.
 
@@ -125,16 +134,17 @@ def test_horseshoe_and_pin_inside_the_goal():
     descent goes on there is decided by rounding, and the BLAS kernel of the CPU decides it (the direct
     solve's own descent fails there on an AVX2 machine, not on an AVX-512 one)."""
     m = OccupancyMap(horseshoe_occupancy(64, 128, 14), 0.2, (0.0, 0.0))
-    r = GoalResolver(m, (1.7, 11.1))
+    r = GoalResolver(m, (1.7, 11.1), backend=backend)
     first = tuple(int(v) for v in np.argwhere(r.free)[0])
     at_pin = m.center_of(*first)
     for goal in (at_pin, (1.7, 11.1), (12.0, 11.1)):
         assert_matches_direct(r.solve(goal), compute_fields(m, goal))
 
 
-def test_tiny_potentials_keep_their_relative_accuracy():
+@pytest.mark.parametrize('backend', BACKENDS)
+def test_tiny_potentials_keep_their_relative_accuracy(backend):
     m = corridor_map()
-    r = GoalResolver(m, (20.0, 0.45))
+    r = GoalResolver(m, (20.0, 0.45), backend=backend)
     goal = (0.35, 0.45)
     fast, direct = r.solve(goal), compute_fields(m, goal)
     inner = direct.free & ~direct.goal
@@ -193,6 +203,56 @@ def test_capacitance_matrix_is_the_inverse_restricted(two_room):
     cells = np.array([5, 700, 3000, 3001])
     full = np.stack([op.solve(np.eye(op.n)[c]) for c in cells], axis=1)[cells]
     assert np.allclose(op.capacitance(cells), full, rtol=1e-12, atol=0)
+
+
+def test_charges_solve_equals_the_full_solve(two_room):
+    """A^{-1} E y by the backward half (CHOLMOD) or a full solve (SuperLU) equals the full solve of E y,
+    for both operators (the Neumann one grounded at its pin)."""
+    _, r = two_room
+    rng = np.random.default_rng(3)
+    for op in (r.op_d, r.op_n):
+        cells = np.array([0, 5, 700, 3000, 3001, op.n - 1])
+        y = rng.uniform(-1.0, 1.0, cells.size)
+        reach, w = op.reach_solve(cells)
+        b = np.zeros(op.n)
+        b[cells] = y
+        want = op.solve(b)
+        got = op.solve_charges(reach, w, cells, y)
+        assert np.allclose(got, want, rtol=1e-12, atol=1e-14 * np.abs(want).max())
+
+
+@needs_cvxopt
+def test_cholmod_operator_is_the_factorisation_it_describes(two_room):
+    """P A P^T = L D L^T with the perm, L (unit diagonal first, off-diagonals <= 0) and D the operator
+    exposes, and the module-wide cvxopt options are left as they were."""
+    from scipy import sparse
+
+    from harmonic_field.laplace import _assemble
+    m, _ = two_room
+    r = GoalResolver(m, (19.0, 4.5), backend='cholmod')
+    cholmod = resolve._cvxopt_cholmod()[0]
+    assert 'supernodal' not in cholmod.options
+    op = r.op_d
+    matrix, _, _ = _assemble(r.free, np.where(r.free, 4, 0), np.zeros(r.free.shape))
+    order = np.argsort(op.perm)                  # position -> cell
+    permuted = matrix.tocsc()[order][:, order]
+    low = op.low
+    assert_array_equal(low.diagonal(), np.ones(op.n))
+    assert (low - sparse.eye(op.n)).max() <= 0
+    assert (op.diag > 0).all()
+    assert abs(permuted - low @ sparse.diags(op.diag) @ low.T).max() <= 1e-12
+
+
+def test_operator_backend_rules(monkeypatch):
+    assert resolve.operator_backend('superlu', 10) == 'superlu'
+    assert resolve.operator_backend('auto', resolve.CHOLMOD_MAX_CELLS + 1) == 'superlu'
+    assert resolve.operator_backend('auto', 10) == ('cholmod' if HAVE_CVXOPT else 'superlu')
+    with pytest.raises(ValueError, match='backend must be one of'):
+        resolve.operator_backend('umfpack', 10)
+    monkeypatch.setattr(resolve, '_cvxopt_cholmod', lambda: None)
+    assert resolve.operator_backend('auto', 10) == 'superlu'
+    with pytest.raises(ValueError, match=r'needs cvxopt'):
+        resolve.operator_backend('cholmod', 10)
 
 
 @pytest.mark.parametrize('goal', [(22.0, 17.0), (12.8, 12.8)])
