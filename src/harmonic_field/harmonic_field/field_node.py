@@ -79,8 +79,10 @@ class FieldNode(ManagedNode):
         self.prepare_resolver()
 
     def prepare_resolver(self) -> None:
-        """Factorise the goal-independent operators for live goals in a background thread (SuperLU
-        releases the GIL); the first goal change waits for it. The start-up fields are not touched."""
+        """Factorise the goal-independent operators for live goals in a background thread; the first goal
+        change waits for it. The start-up fields are not touched. SuperLU releases the GIL while it
+        factorises; CHOLMOD (cvxopt, maps up to ``resolve.CHOLMOD_MAX_CELLS``) holds it: about 0.2 s on
+        the office map, once per map."""
         self.resolver, self._resolver_job = None, None
         if (self.p['live_goal_solver'] == 'direct' or self.p['solver'] != 'direct'
                 or int(self.fields.free.sum()) > RESOLVER_MAX_CELLS):
