@@ -37,8 +37,10 @@ the resolver is for goal changes on a live graph.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import replace
 from types import SimpleNamespace
 
@@ -218,6 +220,43 @@ class CapacitanceOperator:
 _UNSET = object()
 
 
+_BLAS = {'lock': threading.Lock(), 'depth': 0, 'limiter': None, 'controller': None}
+
+
+def _blas_controller():
+    """threadpoolctl's controller of the BLAS libraries loaded now (None without threadpoolctl)."""
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:                      # optional: without it the BLAS keeps its own threads
+        return None
+    return ThreadpoolController()
+
+
+@contextmanager
+def one_blas_thread(controller):
+    """The BLAS libraries of ``controller`` run one thread inside (process-wide; nested and concurrent
+    uses share one limit, restored when the last leaves). A re-solve's products are small (about
+    1,000 x 20): OpenBLAS splits them over both cores anyway, and its threads then spin for a while
+    after each call, taking the core from the other field's thread (office map: 110 -> 94 ms a goal,
+    CPU 185 -> 115 ms)."""
+    if controller is None:
+        yield
+        return
+    state = _BLAS
+    with state['lock']:
+        if state['depth'] == 0:
+            state['limiter'] = controller.limit(limits=1, user_api='blas')
+        state['depth'] += 1
+    try:
+        yield
+    finally:
+        with state['lock']:
+            state['depth'] -= 1
+            if state['depth'] == 0:
+                state['limiter'].restore_original_limits()
+                state['limiter'] = None
+
+
 class _Problem:
     """One goal's system on one operator: the held cells next to unknowns and the capacitance matrix."""
 
@@ -326,6 +365,7 @@ class GoalResolver:
             self.op_n = CapacitanceOperator(matrix_n, pin, self.backend)
         self.clearance = _clearance(base, omap.resolution)
         self.clearance.flags.writeable = False
+        self._blas = _blas_controller()          # after the factorisations: every BLAS is loaded
         self.setup_seconds = time.perf_counter() - start
 
     # ------------------------------------------------------------------ one field
@@ -414,7 +454,9 @@ class GoalResolver:
             reason = 'the free cells differ from the factorised map (another component or a spur)'
         else:
             try:
-                out = self._fast(free, goal, source, cut_off, dead_ends, pockets, dist, (gx, gy), t0, t_domain)
+                with one_blas_thread(self._blas):
+                    out = self._fast(free, goal, source, cut_off, dead_ends, pockets, dist, (gx, gy), t0,
+                                     t_domain)
                 if out is not None:
                     return out
                 reason = 'the discrete descent does not reach the goal from every free cell'

@@ -291,3 +291,57 @@ def test_deferred_direct_fallback_has_nothing_to_finish(two_room):
     r = GoalResolver(m, (19.0, 4.5), tol=1e-30)
     fields, finish = r.solve_deferred((3.0, 8.0))
     assert finish is None and fields.stats['resolve']['method'] == 'direct'
+
+
+class _FakeBlas:
+    """A threadpoolctl controller stand-in: counts the limits set and restored."""
+
+    def __init__(self):
+        self.limits, self.restored = [], 0
+
+    def limit(self, *, limits, user_api):
+        self.limits.append((limits, user_api))
+        fake = self
+
+        class Limiter:
+            def restore_original_limits(self):
+                fake.restored += 1
+        return Limiter()
+
+
+def test_one_blas_thread_nests_and_restores_once():
+    blas = _FakeBlas()
+    with resolve.one_blas_thread(blas):
+        with resolve.one_blas_thread(blas):
+            assert blas.limits == [(1, 'blas')] and blas.restored == 0
+        assert blas.restored == 0                    # the outer use still holds the limit
+    assert blas.restored == 1
+    with pytest.raises(RuntimeError):
+        with resolve.one_blas_thread(blas):
+            raise RuntimeError('a failed re-solve')
+    assert blas.limits == [(1, 'blas')] * 2 and blas.restored == 2
+    with resolve.one_blas_thread(None):              # no threadpoolctl: nothing to limit
+        pass
+
+
+def test_a_resolve_runs_with_one_blas_thread_and_restores_the_threads(two_room, monkeypatch):
+    threadpoolctl = pytest.importorskip('threadpoolctl')
+    m, r = two_room
+    if r._blas is None or not r._blas.select(user_api='blas').lib_controllers:
+        pytest.skip('no BLAS library seen by threadpoolctl')
+
+    def blas_threads():
+        return sorted(i['num_threads'] for i in threadpoolctl.threadpool_info() if i['user_api'] == 'blas')
+
+    before = blas_threads()
+    seen = []
+    fast = r._fast
+
+    def watched(*args):
+        seen.append(blas_threads())
+        return fast(*args)
+
+    monkeypatch.setattr(r, '_fast', watched)
+    assert r.solve((3.0, 8.0)).stats['resolve']['method'] == 'capacitance'
+    assert seen == [[1] * len(before)]
+    assert blas_threads() == before
