@@ -36,16 +36,10 @@ __all__ = [
 _MOVES = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
 
 
-def head_on_cells(phi: np.ndarray, free: np.ndarray, goal: np.ndarray, cos_min: float = 0.9) -> np.ndarray:
-    """Free cells next to an obstacle where the Neumann flow meets it head-on (front stagnation points).
-
-    The raw descent direction of ``phi`` (central differences, blocked neighbours mirrored, before
-    the wall slip) is compared with the outward normal of the obstacle (the sum of the offsets from
-    the cell's blocked 8-neighbours, normalised): a cell where the flow points into the obstacle
-    within ``acos(cos_min)`` of the normal is head-on. Along a wall the flow is parallel (cosine 0).
-    """
-    gx, gy = central_differences(phi, free, mirror=True)
-    ux, uy = -gx, -gy
+def obstacle_normals(free: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(nx, ny, norm)``: per cell, the sum of the offsets from its blocked (or off-map) 8-neighbours,
+    pointing away from them, and its length: the outward normal of the obstacle :func:`head_on_cells`
+    compares the flow with (it depends on ``free`` only)."""
     pf = np.pad(free, 1, constant_values=False)
     nx = np.zeros(free.shape)
     ny = np.zeros(free.shape)
@@ -53,8 +47,23 @@ def head_on_cells(phi: np.ndarray, free: np.ndarray, goal: np.ndarray, cos_min: 
         blocked = ~shifted(pf, dr, dc)
         nx -= dc * blocked        # away from the blocked neighbour
         ny -= dr * blocked
+    return nx, ny, np.hypot(nx, ny)
+
+
+def head_on_cells(phi: np.ndarray, free: np.ndarray, goal: np.ndarray, cos_min: float = 0.9, *,
+                  normals=None) -> np.ndarray:
+    """Free cells next to an obstacle where the Neumann flow meets it head-on (front stagnation points).
+
+    The raw descent direction of ``phi`` (central differences, blocked neighbours mirrored, before
+    the wall slip) is compared with the outward normal of the obstacle (the sum of the offsets from
+    the cell's blocked 8-neighbours, normalised): a cell where the flow points into the obstacle
+    within ``acos(cos_min)`` of the normal is head-on. Along a wall the flow is parallel (cosine 0).
+    ``normals``: ``obstacle_normals(free)`` when computed already (a re-solver keeps its map's).
+    """
+    gx, gy = central_differences(phi, free, mirror=True)
+    ux, uy = -gx, -gy
+    nx, ny, nn = obstacle_normals(free) if normals is None else normals
     un = np.hypot(ux, uy)
-    nn = np.hypot(nx, ny)
     ok = free & ~goal & (un > 0) & (nn > 0)
     with np.errstate(invalid='ignore', divide='ignore'):
         into = -(ux * nx + uy * ny) / (un * nn)

@@ -48,7 +48,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import linalg as splinalg
 
-from .checks import descent_outcome, head_on_cells
+from .checks import descent_outcome, head_on_cells, obstacle_normals
 from .fields import (FieldError, HarmonicFields, _clearance, check_goal, compute_fields, descent_directions,
                      finish_fields, goal_domain, prune_dead_ends, repair_stagnation, stagnation_candidate)
 from .grid import connected_to, four_neighbours, inflate, shifted
@@ -365,6 +365,9 @@ class GoalResolver:
             self.op_n = CapacitanceOperator(matrix_n, pin, self.backend)
         self.clearance = _clearance(base, omap.resolution)
         self.clearance.flags.writeable = False
+        self._normals = obstacle_normals(base)     # the stagnation candidate's, goal-independent
+        for array in self._normals:
+            array.flags.writeable = False
         self._blas = _blas_controller()          # after the factorisations: every BLAS is loaded
         self.setup_seconds = time.perf_counter() - start
 
@@ -491,7 +494,8 @@ class GoalResolver:
                 return values, info, bound, ok, None, None
             dir_info = {}
             direction = descent_directions(values, free, goal, kind, wall_slip=self.wall_slip, info=dir_info)
-            seeds = head_on_cells(values, free, goal) if kind == 'neumann' and self.stagnation_repair else None
+            seeds = (head_on_cells(values, free, goal, normals=self._normals)
+                     if kind == 'neumann' and self.stagnation_repair else None)
             return values, info, bound, ok, (direction, dir_info), seeds
 
         start = time.perf_counter()
