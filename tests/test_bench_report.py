@@ -143,3 +143,14 @@ def test_the_readme_summary_has_every_row_with_its_bold_figures_and_verdict(br):
     (single,) = [ln for ln in lines if 'single-threaded' in ln]
     assert '0.30' in single and single.endswith('| **not met** |')
     assert text.startswith(br.SUMMARY_BEGIN) and text.endswith(br.SUMMARY_END)
+
+
+def test_the_live_goal_median_is_shown_to_the_tenth_the_verdict_reads(br):
+    """A median of 99.9 ms meets < 100 ms; shown rounded to 100 ms it would read as a contradiction."""
+    lg = {'results': [{'env': 'office', 'grid': [256, 256], 'goals': 5, 'latency_ms': {'median': 99.9, 'max': 107.4},
+                       'solve_ms': {'median': 68.7}, 'transport_ms_median': 31.2}]}
+    text, ok = br._live_goal(lg)
+    assert ok is True
+    assert 'median **99.9 ms**, max 107.4 ms' in text
+    lg['results'][0]['latency_ms']['median'] = 100.0
+    assert br._live_goal(lg)[1] is False

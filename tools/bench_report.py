@@ -135,7 +135,8 @@ def _live_goal(lg):
     lat = office['latency_ms']
     others = '; '.join(f'{r["env"]} {r["grid"][0]}x{r["grid"][1]} median {r["latency_ms"]["median"]:.0f} ms'
                        for r in lg['results'] if r is not office)
-    return (f'median **{lat["median"]:.0f} ms**, max {lat["max"]:.0f} ms over {office["goals"]} goals; field solve '
+    # one decimal: the verdict is on the median to the 0.1 ms the benchmark keeps (99.9 is < 100)
+    return (f'median **{lat["median"]:.1f} ms**, max {lat["max"]:.1f} ms over {office["goals"]} goals; field solve '
             f'{office["solve_ms"]["median"]:.0f} ms, the rest (transport, rebuild) {office["transport_ms_median"]:.0f} ms'
             + (f'; {others}' if others else ''), lat['median'] < TARGETS['live_goal_ms'])
 
