@@ -85,10 +85,12 @@ def two_room(request):
     return m, r
 
 
-@pytest.fixture(scope='module', params=BACKENDS)
-def office(request):
+@pytest.fixture(scope='module')
+def office():
+    """The office with the default factorisation (CHOLMOD where cvxopt is installed); SuperLU's is tested on
+    the smaller maps (each office goal's direct solve, the reference, takes a second)."""
     m = load_map(ROOT / 'config' / 'maps' / 'office.yaml')
-    return m, GoalResolver(m, (16.0, 4.0), backend=request.param)
+    return m, GoalResolver(m, (16.0, 4.0))
 
 
 @pytest.mark.parametrize('goal', [(19.0, 4.5), (3.0, 8.0), (-0.5, -1.5), (11.9, 4.4), (24.2, 10.2)])
