@@ -347,3 +347,27 @@ def test_a_resolve_runs_with_one_blas_thread_and_restores_the_threads(two_room, 
     assert r.solve((3.0, 8.0)).stats['resolve']['method'] == 'capacitance'
     assert seen == [[1] * len(before)]
     assert blas_threads() == before
+
+
+def _spread_goals(resolver, omap, count, seed):
+    """``count`` goals at cell centres of the resolver's free cells at least 6 cells from a wall."""
+    from scipy import ndimage
+    cand = np.argwhere(ndimage.distance_transform_edt(resolver.free) >= 6)
+    picks = np.random.default_rng(seed).choice(len(cand), count, replace=False)
+    return [tuple(float(v) for v in omap.center_of(*cand[i])) for i in picks]
+
+
+@pytest.mark.parametrize('name, first, count, backend', [
+    # the TurtleBot3 SLAM map: nine free-standing pillars, unknown space all around, origin (-10, -10);
+    # small enough for CHOLMOD
+    ('turtlebot3_world', (-1.975, 0.025), 3, 'cholmod'),
+    # the depot: shelves and free-standing obstacles, 156,387 cells in the component: SuperLU by the rule
+    ('depot', (4.625, 7.725), 1, 'superlu')])
+def test_nav2_maps_resolve_equals_direct(name, first, count, backend):
+    if backend == 'cholmod' and not HAVE_CVXOPT:
+        pytest.skip('cvxopt (CHOLMOD) is not installed')
+    m = load_map(ROOT / 'config' / 'maps' / 'nav2' / f'{name}.yaml')
+    r = GoalResolver(m, first)
+    assert r.backend == backend                          # the default rule picked it
+    for goal in _spread_goals(r, m, count, seed=1):
+        assert_matches_direct(r.solve(goal), compute_fields(m, goal))
