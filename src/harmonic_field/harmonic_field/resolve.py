@@ -17,7 +17,8 @@ Neumann goal, 1 on its source), the solution is ``x = A^{-1} E_C y`` with ``S y 
 unknown. ``S`` needs only *forward* solves of unit vectors, whose nonzeros are the ancestors of the
 cells in the elimination tree (about 500 of 56,000 on the office map): ``S = W^T D^{-1} W`` with
 ``W = L^{-1} P E_C`` on that reach (the factor is ``L D L^T``: diagonal pivots on a symmetric
-ordering of a symmetric matrix). Then one full solve gives ``x``. For the Dirichlet field ``y >= 0``
+ordering of a symmetric matrix). Then ``x = P^T L^{-T} D^{-1} W y``: with CHOLMOD's factor the backward
+half of a solve only, with SuperLU's (which solves only in full) one full solve. For the Dirichlet field ``y >= 0``
 (the flux out of the goal), so ``x`` is a sum of non-negative terms computed without cancellation
 and keeps componentwise relative accuracy however small ``p`` is, as the direct solve does.
 
