@@ -74,6 +74,7 @@ _GAMMA5 = 5 * _EPS / (1 - 5 * _EPS)     # rounding of a 5-term stencil sum
 #: releases it, factorises instead (CHOLMOD would stall the process for seconds).
 CHOLMOD_MAX_CELLS = 100_000
 BACKENDS = ('auto', 'cholmod', 'superlu')
+_UNSET = object()                 # an option cvxopt's cholmod.options did not hold
 
 
 def operator_backend(backend: str, n: int) -> str:
@@ -190,7 +191,10 @@ class CapacitanceOperator:
 
     def capacitance(self, cells: np.ndarray) -> np.ndarray:
         """``S = E^T A^{-1} E`` for the given cell indices, from forward solves on their reach only."""
-        reach, w = self.reach_solve(cells)
+        return self.gram(*self.reach_solve(cells))
+
+    def gram(self, reach: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """``W^T D^{-1} W`` for :meth:`reach_solve`'s ``(reach, W)``: the capacitance matrix."""
         return w.T @ (w / self.diag[reach][:, None])
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
@@ -218,10 +222,7 @@ class CapacitanceOperator:
         return np.asarray(x).ravel()[self.perm]   # P^T: cell i from position perm[i]
 
 
-_UNSET = object()
-
-
-_BLAS = {'lock': threading.Lock(), 'depth': 0, 'limiter': None, 'controller': None}
+_BLAS = {'lock': threading.Lock(), 'depth': 0, 'limiter': None}
 
 
 def _blas_controller():
@@ -273,7 +274,7 @@ class _Problem:
         self.cells = cells
         self.targets = targets
         self.reach, self.w = op.reach_solve(cells)
-        m = self.w.T @ (self.w / op.diag[self.reach][:, None])
+        m = op.gram(self.reach, self.w)
         if self.pin_row is not None:
             m[self.pin_row, self.pin_row] -= 1.0
         self.m = m
@@ -345,7 +346,6 @@ class GoalResolver:
         zeros = np.zeros(base.shape)
         matrix_d, _, _ = _assemble(base, np.where(base, 4, 0), zeros)
         matrix_n, _, _ = _assemble(base, n_free, zeros)
-        self.neighbours = n_free
         # each cell's 4 neighbours (below, above, right, left: the residual's sum, in this order) as cell
         # indices, n where the neighbour is not a cell
         ext = np.pad(self.index, 1, constant_values=-1)
