@@ -629,13 +629,15 @@ class MixedController:
         # same operations, so the same bits; a call costs as much as its arithmetic here): the step lands
         # on a free point, and the mix is long enough
         ox, oy, inv, rows, cols = smp._ox, smp._oy, smp._inv_res, smp._rows, smp._cols
-        free_m, goal_m = smp._free_m, smp._goal_m
-        floor, hypot = math.floor, math.hypot
+        free_m, goal_m, blk_m, dd, dn = smp._free_m, smp._goal_m, smp._blk_m, smp._dd_m, smp._dn_m
+        floor, hypot, acos = math.floor, math.hypot, math.acos
         for _ in range(n):
             nx_ = x + h * dx
             ny_ = y + h * dy
-            c = floor((nx_ - ox) * inv)
-            r = floor((ny_ - oy) * inv)
+            tx = (nx_ - ox) * inv               # the point in cells: its cell, and below its sample
+            ty = (ny_ - oy) * inv
+            c = floor(tx)
+            r = floor(ty)
             if 0 <= r < rows and 0 <= c < cols and free_m[r * cols + c] != 0:
                 if goal_m[r * cols + c] != 0:  # the trial ends in the goal: no limit from there on
                     break
@@ -646,8 +648,49 @@ class MixedController:
                 nx_, ny_ = nxt
                 if smp._in_goal_xy(nx_, ny_):
                     break
+                tx = (nx_ - ox) * inv
+                ty = (ny_ - oy) * inv
             sigma += h
-            ddx, ddy, dnx, dny, _ = sample(nx_, ny_)
+            # smp._sample_xy's path for a 2 x 2 block of free cells, written out too (the same operations
+            # in the same order; the clearance, unused here, left out); any other point through the call
+            gx = tx - 0.5
+            gy = ty - 0.5
+            c0 = floor(gx)
+            r0 = floor(gy)
+            i = r0 * cols + c0
+            if 0 <= r0 < rows and 0 <= c0 < cols and blk_m[i]:
+                fx = gx - c0
+                fy = gy - r0
+                gx = 1.0 - fx
+                gy = 1.0 - fy
+                w0 = gx * gy
+                w1 = fx * gy
+                w2 = gx * fy
+                w3 = fx * fy
+                sw = 0.0 + w0 + w1 + w2 + w3
+            else:
+                sw = 0.0
+            if sw > 1e-12:
+                iw = 1.0 / sw
+                j = i + cols
+                i2 = i + i
+                j2 = j + j
+                a0 = 0.0 + w0 * dd[i2] + w1 * dd[i2 + 2] + w2 * dd[j2] + w3 * dd[j2 + 2]
+                a1 = 0.0 + w0 * dd[i2 + 1] + w1 * dd[i2 + 3] + w2 * dd[j2 + 1] + w3 * dd[j2 + 3]
+                a2 = 0.0 + w0 * dn[i2] + w1 * dn[i2 + 2] + w2 * dn[j2] + w3 * dn[j2 + 2]
+                a3 = 0.0 + w0 * dn[i2 + 1] + w1 * dn[i2 + 3] + w2 * dn[j2 + 1] + w3 * dn[j2 + 3]
+                nd = hypot(a0, a1)
+                nn = hypot(a2, a3)
+                if nd * iw > ZERO_DIR:
+                    ddx, ddy = a0 / nd, a1 / nd
+                else:
+                    ddx = ddy = 0.0
+                if nn * iw > ZERO_DIR:
+                    dnx, dny = a2 / nn, a3 / nn
+                else:
+                    dnx = dny = 0.0
+            else:
+                ddx, ddy, dnx, dny, _ = sample(nx_, ny_)
             if ddx == 0.0 and ddy == 0.0 and dnx == 0.0 and dny == 0.0:
                 break                           # a free point with no direction (a goal cell's corner)
             ex = ddx + k * (dnx - ddx)
@@ -662,10 +705,12 @@ class MixedController:
                 ey = ey / norm
             cosang = dx * ex + dy * ey
             if cosang < 1.0:
-                ang = math.acos(max(cosang, -1.0))
+                # max(c, -1.0) and max(t, 0.0) written as the comparisons max makes (NaN and -0.0 alike)
+                ang = acos(-1.0 if cosang < -1.0 else cosang)
                 if ang > 1e-6:
                     # the turn happens over the step just taken: its limit holds from sigma - h on
-                    lim2 = alat * h / ang + bfa2 * max(sigma - h - lead, 0.0)
+                    back = sigma - h - lead
+                    lim2 = alat * h / ang + bfa2 * (0.0 if back < 0.0 else back)
                     if lim2 < s2:
                         s2 = lim2
             if bfa2 * (sigma - lead) >= s2:
