@@ -173,3 +173,29 @@ def test_primitive_learner_through_ros_equals_headless(tmp_path, domain_id):
     headless = train(env, tmp_path / 'hl', cfg, headless=True, quiet=True, learner='primitive')
     assert ros['learner'] == 'primitive' and ros['curve'] == headless['curve']
     assert learn_records(tmp_path / 'ros') == learn_records(tmp_path / 'hl')
+
+
+def test_the_progress_bar_never_moves_back_when_reports_arrive_out_of_order():
+    """Several robots: a report held until its checkpoint is on disk can arrive after the reports of a later
+    round (seen in a 2-robot run: 191, 194, 193, 195). The bar shows the most trials any report carried."""
+    from harmonic_nav.training import advance_bar
+
+    class Bar:
+        def __init__(self):
+            self.n, self.shown, self.postfix = 0, [], None
+
+        def set_postfix(self, refresh=True, **kw):
+            self.postfix = kw
+
+        def refresh(self):
+            self.shown.append(self.n)
+
+    def report(trial, kind='learn', last_eval=None):
+        return {'kind': kind, 'trial': trial, 'crashes': 0, 'last_eval': last_eval}
+
+    bar = Bar()
+    for batch in ([report(0, 'dirichlet')], [report(191)], [report(194, last_eval=7.5)], [report(193)],
+                  [report(195), report(196, 'eval')], [report(197), report(196)]):
+        advance_bar(bar, batch)
+    assert bar.shown == [191, 194, 195, 197]
+    assert bar.postfix == {'eval': '7.50s', 'crashes': 0}

@@ -129,6 +129,22 @@ def _progress(total: int, quiet: bool):
     return tqdm(total=total, desc='trials', unit='trial', file=sys.stderr, dynamic_ncols=True)
 
 
+def advance_bar(bar, reports: list[dict]) -> None:
+    """Move the progress ``bar`` to the learning trials done that the newest ``reports`` (trial reports, in
+    arrival order) carry, with the last evaluation and the crashes. Never back: with several robots a report
+    held until its checkpoint is on disk arrives after the reports of later rounds."""
+    learn = [r for r in reports if r.get('kind') == 'learn']
+    if not learn:
+        return
+    newest = max(learn, key=lambda r: int(r['trial']))
+    if int(newest['trial']) <= bar.n:
+        return
+    bar.n = int(newest['trial'])
+    if newest.get('last_eval'):
+        bar.set_postfix(eval=f'{float(newest["last_eval"]):.2f}s', crashes=newest['crashes'], refresh=False)
+    bar.refresh()
+
+
 def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool = False,
           processes: bool = False, resume: bool = False, quiet: bool = False,
           domain_id: int | None = None, k_map: bool = True, learner: str = 'harmonic',
@@ -252,14 +268,8 @@ def _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, lear
         def progress():
             trials = graph.collector.trials
             if bar is not None and len(trials) > seen[0]:
+                advance_bar(bar, trials[seen[0]:])
                 seen[0] = len(trials)
-                learn = [t for t in trials[-3:] if t.get('kind') == 'learn']
-                if learn and int(learn[-1]['trial']) != bar.n:
-                    bar.n = int(learn[-1]['trial'])
-                    if learn[-1].get('last_eval'):
-                        bar.set_postfix(eval=f'{float(learn[-1]["last_eval"]):.2f}s', crashes=learn[-1]['crashes'],
-                                        refresh=False)
-                    bar.refresh()
             return graph.collector.done or bool(graph.collector.failed)
 
         budget = 600.0 + cfg.trials * env.params['robot_sim']['max_steps'] * 0.01
