@@ -203,6 +203,8 @@ class ControlInfo(NamedTuple):
 
 
 def _check_k(k):
+    if type(k) is float and 0.0 <= k <= 1.0:        # the usual case, quickly
+        return k
     if isinstance(k, bool) or not isinstance(k, numbers.Real) or not (0.0 <= k <= 1.0):
         raise ValueError(f'mixing coefficient k = {k!r} is out of range; allowed: 0 <= k <= 1')
     return float(k)

@@ -109,6 +109,10 @@ def finite_xy(x, name):
     >>> finite_xy([1, 2.5], 'pos')
     (1.0, 2.5)
     """
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (2,):   # the usual case, quickly
+        a, b = x.tolist()
+        if math.isfinite(a) and math.isfinite(b):
+            return a, b
     a = finite_vec2(x, name)
     return float(a[0]), float(a[1])
 
