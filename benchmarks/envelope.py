@@ -9,7 +9,9 @@ speed cap (0 = no cap) with the default streamline envelope and, side by side, w
 the star (mixing_policy.profile: forward-backward pass over arc length, |a| <= a_max shared between the
 tangential part and v^2 kappa, from rest, no stop at the goal). Targets (issue 12): every ratio <= 1.15
 (below 1 is fine: the robot cut a corner), and the time non-increasing in the cap (2% or one step of slack).
-Also the safety filter's share of the steps. The last line is a JSON summary.
+Also the safety filter's share of the steps, and per star the length of the executed path (sampled
+every control step) over the streamline's (``path_ratio``: above 1 where the robot went the longer way
+round a curve). The last line is a JSON summary.
 """
 from __future__ import annotations
 
@@ -39,13 +41,17 @@ def main() -> int:
                 for cap in caps:
                     world = build_world(load_environment(name, {'mixing_policy': {'v_max': cap, 'governor': gov}}))
                     ctl, sim, smp = world.controller(), world.sim(), world.sampler()
-                    times, ratios, modes = [], [], collections.Counter()
+                    times, ratios, paths, modes = [], [], [], collections.Counter()
                     for star in world.env.starts:
                         sim.reset(np.asarray(star, float), np.zeros(2))
+                        length, last = 0.0, np.array(sim.pos, float)
                         while True:
                             acc, info = ctl.command(sim.pos, sim.vel, k)
                             modes[info.mode] += 1
                             r = sim.step(acc)
+                            here = np.array(r.pos, float)
+                            length += float(np.hypot(*(here - last)))
+                            last = here
                             if r.event:
                                 break
                         t = float(r.t) if r.event == 'goal' else None
@@ -54,12 +60,16 @@ def main() -> int:
                         opt = optimal_profile_time(s, kap, world.sim_params.a_max, world.controller_params.speed_cap)
                         times.append(t)
                         ratios.append(None if t is None else round(t / opt, 3))
+                        # the executed path (sampled every step) against the streamline: where the PD lags
+                        # through a curve the robot drives the longer way round
+                        paths.append(None if t is None else round(length / float(s[-1]), 3))
                     n = sum(modes.values())
-                    rows[cap] = {'times': times, 'ratio': ratios, 'filter_share': round(1 - modes['track'] / n, 4)}
+                    rows[cap] = {'times': times, 'ratio': ratios, 'path_ratio': paths,
+                                 'filter_share': round(1 - modes['track'] / n, 4)}
                     ok = [x for x in ratios if x is not None]
                     print(f'{name:>10} {gov:>11} {pol:>9} cap {cap or "none":>4}: ratio per star '
                           f'{ratios} mean {np.mean(ok):.2f} max {max(ok):.2f}; filter {100 * rows[cap]["filter_share"]:.1f}%'
-                          f' of steps', flush=True)
+                          f' of steps; path / streamline {paths}', flush=True)
                 mono = True
                 for lo, hi in zip(caps, caps[1:]):
                     for a, b in zip(rows[lo]['times'], rows[hi]['times']):
