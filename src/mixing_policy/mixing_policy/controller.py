@@ -327,7 +327,9 @@ class FieldSampler:
         inv = 0.0                      # 1 / (sum of the weights), set by whichever path sums them
         if 0 <= r0 < rows and 0 <= c0 < cols and self._blk_m[r0 * cols + c0]:
             # all four cells free (most samples): the loop below with its branches unrolled, the same
-            # operations in the same order, so the same bits (the sums start from 0.0 there too)
+            # operations in the same order, so the same bits (the sums start from 0.0 there too);
+            # MixedController._streamline_speed writes this path out once more in its look-ahead, without
+            # the clearance: change both (test_streamline_envelope_loop_gives_the_bits_of_the_plain_loop)
             gx = 1.0 - fx
             gy = 1.0 - fy
             w0 = gx * gy
