@@ -348,3 +348,20 @@ def test_ctrl_c_while_hnav_starts_is_one_line(after):
     assert proc.returncode in (130, -signal.SIGINT), (proc.returncode, err)
     assert 'Traceback' not in err and err.strip().splitlines()[-1] == 'hnav: error: interrupted', err
     assert out == ''
+
+
+def test_the_run_table_says_never_when_the_learner_did_not_beat_both(capsys, tmp_path):
+    """`hnav run`'s summary line names the trial that first beat both, or says that none did (not 'None')."""
+    from types import SimpleNamespace
+
+    from harmonic_nav.cli_learn import _print_run
+    env = SimpleNamespace(name='box', starts=[(1.0, 2.0)])
+    world = SimpleNamespace(sim_params=SimpleNamespace(max_steps=100, dt=0.1))
+    args = SimpleNamespace(learner='harmonic', seed=0, robots=1)
+    res = {'trials': 60, 'via': 'headless', 'crashes_during_learning': 0, 'wall_s': 5.0,
+           'pure': {'dirichlet_times': [2.0], 'neumann_times': [3.0], 'dirichlet': 2.0, 'neumann': 3.0},
+           'learned': {'times': [2.2], 'mean_time_to_goal': 2.2}}
+    for beat, said in ((None, 'never beat both within 60 trials'), (17, 'first beat both after 17 trials')):
+        _print_run(args, env, world, dict(res, trials_to_beat_both=beat), tmp_path, [])
+        line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith('learned vs'))
+        assert said in line and 'None' not in line, line

@@ -136,9 +136,10 @@ def _print_run(args, env, world, res: dict, run_dir: Path, figures: list) -> Non
               f'{world.sim_params.max_steps * world.sim_params.dt:g} s, in its mean)')
     best = min(pure['dirichlet'], pure['neumann'])
     gain = 100 * (best - learned['mean_time_to_goal']) / best
-    print(f'learned vs better pure policy: {gain:+.1f}%; first beat both after '
-          f'{res["trials_to_beat_both"]} trials; {res["crashes_during_learning"]} crashes during learning; '
-          f'{res["wall_s"]:.0f} s')
+    beat = res['trials_to_beat_both']
+    beat = f'first beat both after {beat} trials' if beat is not None else f'never beat both within {res["trials"]} trials'
+    print(f'learned vs better pure policy: {gain:+.1f}%; {beat}; {res["crashes_during_learning"]} crashes during '
+          f'learning; {res["wall_s"]:.0f} s')
     files = ', '.join(['results.json', 'checkpoint.pt', 'run.json'] + res.get('recordings', [])[-1:])
     print(f'run directory: {run_dir} ({files})')
     if figures:
