@@ -193,6 +193,31 @@ def test_fuzz_range_checks(bad_input, spec, value):
         assert (reason is None) == (lo <= value <= hi)
 
 
+def test_a_node_or_parameter_no_node_has_is_refused_not_ignored(tmp_path, bad_input):
+    """ROS ignores an override of a parameter nobody declared: a typo must not silently run the defaults."""
+    for overrides, said in (({'mixing_polcy': {'kp': 2.0}}, "unknown node 'mixing_polcy'"),
+                            ({'mixing_policy': {'kpp': 2.0}}, "mixing_policy has no parameter 'kpp'"),
+                            ({'robot_sim': {'kp': 2.0}}, "robot_sim has no parameter 'kp'")):
+        with bad_input.case(f'override: {overrides}'), pytest.raises(EnvError) as err:
+            load_environment('two_room', overrides)
+        assert said in str(err.value) and one_line(err.value), err.value
+    for doc, said in (('/**:\n  ros__parameters:\n    a_max: 1.0\n    bogus: 2\n', "parameter 'bogus' of its /**"),
+                      ('harmonic_feld:\n  ros__parameters:\n    solver: direct\n', "unknown node 'harmonic_feld'"),
+                      ('mixing_policy:\n  ros__parameters:\n    learner.lamda: 0.5\n', "no parameter 'learner.lamda'")):
+        path = tmp_path / 'p.yaml'
+        path.write_text(doc)
+        with bad_input.case(f'parameters file: {said}'):
+            proc = hnav('eval', '--env', 'two_room', '--headless', '--params-file', str(path))
+            err = proc.stderr.strip()
+            assert proc.returncode == 2 and said in err and str(path) in err and '\n' not in err, proc.stderr
+    # what every node has, and a /** parameter some node has, still pass; the latter reaches only those nodes
+    env = load_environment('two_room', {'mixing_policy': {'use_sim_time': True, 'kp': 2.0}})
+    assert env.params['mixing_policy']['kp'] == 2.0
+    from harmonic_nav.cli_common import _file_overrides
+    path.write_text('/**:\n  ros__parameters:\n    a_max: 2.0\n')
+    assert _file_overrides([str(path)]) == {'robot_sim': {'a_max': 2.0}, 'mixing_policy': {'a_max': 2.0}}
+
+
 # ------------------------------------------------------------------------------- goals, starts, fields
 @pytest.fixture(scope='module')
 def two_room():

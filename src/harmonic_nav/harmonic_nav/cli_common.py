@@ -66,13 +66,20 @@ def _parse_overrides(items: list[str]) -> dict[str, dict]:
 
 def _file_overrides(paths: list[str]) -> dict[str, dict]:
     """``--params-file`` files as {node: {name: value}} (a ``/**`` section applies to every node)."""
-    from .envs import NODES, read_params_file
+    from .envs import NODES, ROS_BUILTIN, check_params_doc, node_defaults, read_params_file
+    base = node_defaults()
     out: dict[str, dict] = {}
     for path in paths or []:
         doc = read_params_file(Path(path))
+        check_params_doc(doc, f'parameters file {path}', base)
         for section, values in doc.items():
-            for node in (NODES if section == '/**' else (section.lstrip('/'),)):
-                out.setdefault(node, {}).update(values)
+            if section == '/**':        # each parameter to the nodes that have it
+                for node in NODES:
+                    mine = {k: v for k, v in values.items() if k in base[node] or k in ROS_BUILTIN}
+                    if mine:
+                        out.setdefault(node, {}).update(mine)
+            else:
+                out.setdefault(section.lstrip('/'), {}).update(values)
     return out
 
 

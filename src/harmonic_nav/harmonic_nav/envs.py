@@ -121,6 +121,7 @@ def read_params_file(path: Path) -> dict[str, dict[str, Any]]:
 def resolve(params_file: Path | None, overrides: dict[str, dict[str, Any]], name: str) -> Environment:
     base = node_defaults()
     from_file = read_params_file(params_file) if params_file else {}
+    _check_names(base, from_file, params_file, overrides)
     common = from_file.get('/**', {})
     params: dict[str, dict[str, Any]] = {}
     explicit: dict[str, frozenset[str]] = {}
@@ -141,6 +142,44 @@ def resolve(params_file: Path | None, overrides: dict[str, dict[str, Any]], name
     env = Environment(name=name, params_file=params_file, params=params, overrides=overrides, explicit=explicit)
     _check(env)
     return env
+
+
+ROS_BUILTIN = frozenset({'use_sim_time', 'start_type_description_service'})
+"""Parameters every rclpy node declares itself: a parameters file may set them."""
+
+
+def check_params_doc(doc: dict[str, dict], where: str, base: dict[str, dict] | None = None) -> None:
+    """Refuse a node or a parameter of a parameters file (``where``) that no node of the graph has: ROS
+    would ignore it without a word. A ``/**`` section's parameter must belong to some node; any other
+    section must name one of :data:`NODES`, and each of its parameters one of that node's."""
+    base = node_defaults() if base is None else base
+    for section, values in doc.items():
+        if section == '/**':
+            anywhere = set().union(*(base[n] for n in NODES)) | ROS_BUILTIN
+            bad = sorted(str(n) for n in values if n not in anywhere)
+            if bad:
+                raise EnvError(f'{where}: no node has the parameter {", ".join(map(repr, bad))} of its /** '
+                               f'section (the parameters: hnav params)')
+        elif section.lstrip('/') not in base:
+            raise EnvError(f'{where}: unknown node {section!r} (the nodes: {", ".join(NODES)})')
+        else:
+            _check_param_names(base, section.lstrip('/'), values, where)
+
+
+def _check_param_names(base: dict[str, dict], node: str, names, where: str) -> None:
+    bad = sorted(str(n) for n in names if n not in base[node] and n not in ROS_BUILTIN)
+    if bad:
+        raise EnvError(f'{where}: {node} has no parameter {", ".join(map(repr, bad))} (its parameters: hnav params)')
+
+
+def _check_names(base: dict[str, dict], from_file: dict[str, dict], params_file: Path | None,
+                 overrides: dict[str, dict]) -> None:
+    """The checks of :func:`check_params_doc` on the environment file and on every override."""
+    check_params_doc(from_file, f'parameters file {params_file}', base)
+    for node, values in overrides.items():
+        if node not in base:
+            raise EnvError(f'parameter override for unknown node {node!r} (the nodes: {", ".join(NODES)})')
+        _check_param_names(base, node, values, 'parameter override')
 
 
 def _check(env: Environment) -> None:
