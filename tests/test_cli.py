@@ -365,3 +365,22 @@ def test_the_run_table_says_never_when_the_learner_did_not_beat_both(capsys, tmp
         _print_run(args, env, world, dict(res, trials_to_beat_both=beat), tmp_path, [])
         line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith('learned vs'))
         assert said in line and 'None' not in line, line
+
+
+@pytest.mark.ros
+def test_up_learning_on_a_nav2_map_draws_its_stars(domain_id):
+    """`hnav up --map --mode learn` without --starts draws the stars as `hnav run` does (it used to stop with
+    a traceback: the policy's refusal, then its half-built node's teardown)."""
+    proc = hnav('up', '--map', TB3, '--goal', TB3_GOAL, '--mode', 'learn', '--duration', '3', domain_id=domain_id)
+    assert proc.returncode == 0 and 'graph up' in proc.stderr and 'Traceback' not in proc.stderr, proc.stderr
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('processes', [False, True], ids=['in-process', 'processes'])
+def test_a_node_that_refuses_its_parameters_says_why_and_is_not_restarted(processes, domain_id):
+    proc = hnav('up', '--env', 'two_room', '-p', 'mixing_policy:resume:=true', '--duration', '3',
+                *(['--processes'] if processes else []), domain_id=domain_id)
+    assert proc.returncode != 0 and 'resume needs a checkpoint file' in proc.stderr, proc.stderr
+    assert 'Traceback' not in proc.stderr and 'restarting' not in proc.stderr, proc.stderr
+    if not processes:
+        one_line_error(proc, 'resume needs a checkpoint file')

@@ -376,9 +376,9 @@ def check_goal(omap: OccupancyMap, goal_xy, goal_radius, robot_radius):
     if not (math.isfinite(robot_radius) and robot_radius >= 0):
         raise FieldError(f'robot_radius must be finite and >= 0, got {robot_radius}')
     if not omap.contains(gx, gy):
-        raise FieldError(f'goal ({gx}, {gy}) lies outside the map (x in [{omap.origin[0]}, '
-                         f'{omap.origin[0] + omap.width_m}), y in [{omap.origin[1]}, '
-                         f'{omap.origin[1] + omap.height_m}))')
+        x0, y0 = omap.origin[0], omap.origin[1]    # the bounds to 6 digits: float32 metadata reads 9.2000003
+        raise FieldError(f'goal ({gx}, {gy}) lies outside the map (x in [{x0:.6g}, {x0 + omap.width_m:.6g}), '
+                         f'y in [{y0:.6g}, {y0 + omap.height_m:.6g}))')
     return gx, gy, goal_radius, robot_radius
 
 

@@ -8,7 +8,7 @@ import math
 import os
 import sys
 
-from .cli_common import check_robots, checked_world, die, environment, parse_nodes, warn
+from .cli_common import check_robots, checked_world, die, environment, parse_nodes, stars, warn
 
 MATCH_WAIT_S = 10.0
 """Seconds ``topic pub`` and ``goal`` wait for a subscriber to match before they give up, nothing published."""
@@ -26,7 +26,10 @@ def cmd_up(args) -> int:
     if args.robots > 1 and 'policy' in nodes and args.mode != 'learn':
         die(f'--robots {args.robots} with the policy node needs --mode learn (eval and idle drive one robot)')
     env = environment(args)
-    checked_world(env)
+    world = checked_world(env)
+    if 'policy' in nodes and args.mode != 'idle' and (not env.starts or (args.map and not args.starts)):
+        stars(args, world)       # any Nav2 map: stars at random free cells (seeded), as hnav run draws them
+        env = world.env
     extra = ['-p', f'mixing_policy:mode:={args.mode}']
     if args.realtime:
         extra += ['-p', 'robot_sim:clock_mode:=realtime']

@@ -52,6 +52,8 @@ TRANSITION_TIMEOUT = 120.0
 STATE_CHECK_S = 5.0
 #: times the runner restarts one node process that died (processes mode) before it gives up
 MAX_RESTARTS = 3
+#: a node process's exit code for a configuration it refuses (hnav_ros.node_main): never restarted
+CONFIG_ERROR_EXIT = 2
 
 
 #: seconds the recorder process may take to come up (imports, discovery)
@@ -183,6 +185,9 @@ class Graph:
             for i, p in enumerate(self.procs):
                 if p.poll() is not None:
                     name = self.commands[i][0] if i < len(self.commands) else p.args[2]
+                    if p.returncode == CONFIG_ERROR_EXIT:     # it would refuse the same again: no restart
+                        raise RunnerError(f'{p.args[2]} refused its configuration (exit code {p.returncode}; '
+                                          f'its one-line error is above)')
                     if not self.supervise or self.restarts.get(name, 0) >= MAX_RESTARTS:
                         raise RunnerError(f'{p.args[2]} exited with code {p.returncode}')
                     self.restart(i)

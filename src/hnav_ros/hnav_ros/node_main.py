@@ -13,6 +13,8 @@ terminal and again from the runner) does not interrupt that shutdown.
 """
 from __future__ import annotations
 
+import sys
+
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException
@@ -45,7 +47,8 @@ def spin_node(factory, name: str, args=None, errors: tuple = (ValueError,)) -> N
             if rclpy.ok():
                 raise
         except errors as exc:
-            print(f'{name}: error: {exc}', flush=True)
+            text = str(exc).removeprefix(f'{name}: ')      # the nodes' own messages name them already
+            print(f'{name}: error: {text}', file=sys.stderr, flush=True)   # the runner keeps stdout quiet
             raise SystemExit(2)
         finally:
             if executor is not None:

@@ -294,7 +294,8 @@ class PolicyNode(ManagedNode):
     def close_writer(self) -> None:
         """Every queued checkpoint on disk (and its reports sent, while the publisher exists); the writer's
         thread ends."""
-        writer = self.driver.writer if self.driver is not None else None
+        driver = getattr(self, 'driver', None)      # None too where __init__ refused a parameter before it
+        writer = driver.writer if driver is not None else None
         if writer is None:
             return
         self.driver.flush_writer()
