@@ -142,6 +142,20 @@ def test_a_corrupt_or_missing_mcap_is_one_line(tmp_path, bag):
             read_bag(f)
 
 
+@pytest.mark.ros
+def test_replay_of_some_topics_counts_those_and_refuses_one_it_lacks(bag, domain_id):
+    path, _ = bag
+    summary, _ = read_bag(path)
+    out = hnav('replay', str(path), '--rate', '0', '--topics', '/clock,/sim/episode_event', domain_id=domain_id)
+    assert out.returncode == 0, out.stderr
+    n = summary['counts']['/clock'] + summary['counts']['/sim/episode_event']
+    assert f'replaying {n} messages on 2 topics' in out.stderr, out.stderr
+    assert json.loads(out.stdout)['sent'] == {t: summary['counts'][t] for t in ('/clock', '/sim/episode_event')}
+    out = hnav('replay', str(path), '--topics', '/clock,/odm', domain_id=domain_id)
+    assert out.returncode == 2 and out.stderr.strip().splitlines() == [
+        f'hnav: error: {path} has no topic /odm (hnav replay --info lists its topics)'], out.stderr
+
+
 @pytest.mark.ros  # the .msg files ship in the ros-* wheels
 def test_schema_text_has_every_dependency_once():
     text = message_definition('nav_msgs/msg/Odometry')

@@ -155,7 +155,12 @@ def cmd_replay(args) -> int:
     if args.rate < 0:
         die(f'--rate must be >= 0 (0: as fast as possible), got {args.rate}')
     topics = [t for t in args.topics.split(',') if t] if args.topics else None
-    print(f'hnav: replaying {summary["messages"]} messages on {len(summary["channels"])} topics from {args.file}',
+    missing = [t for t in topics or [] if t not in summary['channels']]
+    if missing:
+        die(f'{args.file} has no topic {", ".join(missing)} (hnav replay --info lists its topics)')
+    chosen = [t for t in summary['channels'] if topics is None or t in topics]
+    count = sum(summary['counts'].get(t, 0) for t in chosen)
+    print(f'hnav: replaying {count} messages on {len(chosen)} topic{"s" * (len(chosen) != 1)} from {args.file}',
           file=sys.stderr)
     sent = replay(args.file, rate=args.rate, topics=topics, loop=args.loop, delay=max(args.delay, 0.0))
     print(json.dumps({'sent': sent}))
