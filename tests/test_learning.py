@@ -151,7 +151,8 @@ def test_compare_json_shape_on_a_tiny_budget(tmp_path):
     prim = s['primitive']['curve']
     assert prim[0]['cumulative_crashes'] == [0] and prim[-1]['cumulative_crashes'] == [s['primitive_crashes']]
     assert s['harmonic_crashes'] == 0
-    assert (tmp_path / 'cmp' / 'compare.md').read_text().count('|') > 20
+    md = (tmp_path / 'cmp' / 'compare.md').read_text()
+    assert md.count('|') > 20 and '(1 seed, headless' in md and 'None' not in md, md
 
 
 @pytest.mark.parametrize('args', [['--max-primitive-trials', '0'], ['--harmonic-trials', '-1'],

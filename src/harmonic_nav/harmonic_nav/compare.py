@@ -82,14 +82,15 @@ def markdown(s: dict) -> str:
     n = len(s['seeds'])
     match = s['primitive_trials_to_match']
     rows = [
-        f'Comparison on {s["env"]} ({n} seeds, headless; harmonic {s["harmonic"]["trials"]} trials, primitive '
+        f'Comparison on {s["env"]} ({n} seed{"s" * (n != 1)}, headless; harmonic {s["harmonic"]["trials"]} trials, primitive '
         f'up to {s["primitive"]["trials"]} trials)',
         '',
         '| figure | measured (mean over seeds; per seed) | paper |',
         '|---|---|---|',
         f'| primitive trials to reach the harmonic level at {s["harmonic"]["trials"]} trials | '
         f'{match if match is not None else "not reached within the budget"}; '
-        f'{s["primitive_trials_to_match_per_seed"]} | {PAPER["primitive_trials_to_match"]} |',
+        f'[{", ".join("not reached" if m is None else str(m) for m in s["primitive_trials_to_match_per_seed"])}] '
+        f'| {PAPER["primitive_trials_to_match"]} |',
         f'| primitive crashes during learning | {s["primitive_crashes"]:.0f}; '
         f'{[r["primitive_crashes"] for r in s["per_seed"]]} | {PAPER["primitive_crashes"]} |',
         f'| harmonic crashes during learning | {s["harmonic_crashes"]:.0f}; '
