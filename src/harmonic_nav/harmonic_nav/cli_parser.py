@@ -73,7 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
 # ---------------------------------------------------------------------- argument groups several commands share
 def _env_args(p, starts: bool = True) -> None:
     """The environment of a command (shipped or a Nav2 map), its parameters, --seed and --json."""
-    p.add_argument('--env', help='shipped environment: two_room or horseshoe (config/<env>.yaml)')
+    from .envs import known_environments
+    p.add_argument('--env', help=f'shipped environment: {", ".join(known_environments())} (config/<env>.yaml)')
     p.add_argument('--map', help='any Nav2 map_server YAML file (needs --goal)')
     p.add_argument('--goal', help='goal X,Y in metres (map frame)')
     if starts:
