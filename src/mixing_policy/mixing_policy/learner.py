@@ -279,10 +279,25 @@ class HarmonicLearner:
             lr *= 0.6
         return self._best_of(k.detach().numpy(), a, pos)
 
+    BATCH_ROWS = 1024
+    """States per block of :meth:`greedy_batch`: its features are (rows, n_state) float64 (1,800 columns by
+    default), 2.2 GB for the 156,000 cells of the Nav2 depot at once (the k map: 4.7 GB peak, 6.3 s) and
+    19 GB for the warehouse. A block is 15 MB (the depot's k map: 3.0 s, nothing above the process's
+    own memory; 4,096 rows took 3.6 s, 256 rows 4.4 s), and every row comes out the same to the bit
+    whatever the block (tested)."""
+
     def greedy_batch(self, states: np.ndarray) -> np.ndarray:
-        """Greedy k for many states at once, shape (N, 4) = x, y, vx, vy in metres and m/s (same method)."""
+        """Greedy k for many states at once, shape (N, 4) = x, y, vx, vy in metres and m/s (same method),
+        :attr:`BATCH_ROWS` states at a time."""
+        states = np.asarray(states, float)
+        if len(states) <= self.BATCH_ROWS:
+            return self._greedy_block(states)
+        return np.concatenate([self._greedy_block(states[i:i + self.BATCH_ROWS])
+                               for i in range(0, len(states), self.BATCH_ROWS)])
+
+    def _greedy_block(self, states: np.ndarray) -> np.ndarray:
         x0, y0, w, h = self.bounds
-        st = torch.as_tensor(np.asarray(states, float))
+        st = torch.as_tensor(states)
         norm = torch.stack([(st[:, 0] - x0) / w, (st[:, 1] - y0) / h, st[:, 2] / self.v_max, st[:, 3] / self.v_max], 1)
         with torch.no_grad():
             a = self.net.state_features(norm) @ self.net.weight                          # (N, n_k)
@@ -393,9 +408,10 @@ class PrimitiveLearner(HarmonicLearner):
         i = int(np.argmax(q))
         return i, float(q[i])
 
-    def greedy_batch(self, states: np.ndarray) -> np.ndarray:
+    def _greedy_block(self, states: np.ndarray) -> np.ndarray:
+        """The greedy action of each state (the blocks of :meth:`HarmonicLearner.greedy_batch`)."""
         x0, y0, w, h = self.bounds
-        st = torch.as_tensor(np.asarray(states, float))
+        st = torch.as_tensor(states)
         norm = torch.stack([(st[:, 0] - x0) / w, (st[:, 1] - y0) / h, st[:, 2] / self.v_max, st[:, 3] / self.v_max], 1)
         with torch.no_grad():
             return (self.net.state_features(norm) @ self.net.weight).argmax(1).numpy()

@@ -361,12 +361,13 @@ class LearningSession(Schedule):
         g = self.grid
         cells = np.argwhere(g.free & ~g.goal)
         states = np.zeros((len(cells), 4))
-        for i, (r, c) in enumerate(cells):
-            states[i, :2] = g.center(int(r), int(c))
+        # g.center of every cell: the same float operations, in numpy
+        states[:, 0] = g.origin[0] + (cells[:, 1] + 0.5) * g.resolution
+        states[:, 1] = g.origin[1] + (cells[:, 0] + 0.5) * g.resolution
         ks = self.learner.greedy_batch(states)
         kmap = np.full(g.shape, np.nan)
         kmap[cells[:, 0], cells[:, 1]] = np.round(ks, 4)
-        return [[None if np.isnan(v) else float(v) for v in row] for row in kmap]
+        return [[None if v != v else v for v in row] for row in kmap.tolist()]
 
     def report(self, record: dict) -> dict:
         """Learning progress for the report of ``record``'s trial (read when the report goes out)."""

@@ -226,6 +226,23 @@ def test_greedy_batch_equals_greedy():
                     atol=1e-6)
 
 
+@pytest.mark.parametrize('kind', ['harmonic', 'primitive'])
+def test_greedy_batch_in_blocks_gives_every_state_the_bits_of_one_block(kind, monkeypatch):
+    """The k map of a large map goes through greedy_batch in blocks of BATCH_ROWS states (the features of
+    all states at once were 2.2 GB on the Nav2 depot): every state's result is that of one call on all."""
+    from mixing_policy.learner import PrimitiveLearner
+    lrn = learner() if kind == 'harmonic' else PrimitiveLearner(LearnerConfig(), BOUNDS, V_MAX)
+    rng = np.random.default_rng(11)
+    set_weight(lrn, rng.normal(size=lrn.net.weight.shape))
+    states = np.column_stack([rng.uniform(0, 4, 997), rng.uniform(0, 3, 997), rng.uniform(-1, 1, (997, 2))])
+    states[::3, 2:] = 0.0                            # the k map's states: at rest
+    whole = lrn.greedy_batch(states)
+    for rows in (1, 7, 64, 500):
+        monkeypatch.setattr(HarmonicLearner, 'BATCH_ROWS', rows)
+        got = lrn.greedy_batch(states)
+        assert got.shape == whole.shape and np.array_equal(got, whole), rows
+
+
 # --------------------------------------------------------------------------- update
 @pytest.mark.parametrize('alpha', [0.5, 0.2])
 def test_terminal_update_converges_at_the_exact_geometric_rate(alpha):
