@@ -52,6 +52,31 @@ def child(cmd: list[str]) -> tuple[float, float, str]:
     return wall, peak * 1024 / 1e9, out.stdout
 
 
+def learn_run(hnav: list[str]) -> dict:
+    """`hnav run --headless` on the warehouse, 2 learning trials and a greedy evaluation after them, with its
+    rerun recording (the k map of every evaluation: 1.3M greedy inversions each): wall and peak RSS."""
+    with tempfile.TemporaryDirectory() as tmp:
+        script = Path(tmp) / 'peak.py'
+        script.write_text('import resource, subprocess, sys\n'
+                          'r = subprocess.run(sys.argv[1:], check=True, capture_output=True, text=True)\n'
+                          'print(r.stdout.strip().splitlines()[-1]); '
+                          'print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n')
+        t = time.perf_counter()
+        res = subprocess.run([sys.executable, str(script)] + hnav + [
+            'run', '--headless', '--map', str(WAREHOUSE), f'--goal={GOAL}', '--trials', '2', '--eval-every', '2',
+            '--seed', '0', '--no-figures', '--quiet', '--out', str(Path(tmp) / 'run'), '--json'],
+            cwd=ROOT, capture_output=True, text=True, check=True)
+        wall = time.perf_counter() - t
+    lines = res.stdout.strip().splitlines()
+    doc, peak = json.loads(lines[-2]), int(lines[-1]) * 1024 / 1e9
+    row = {'wall_s': round(wall, 1), 'peak_rss_gb': round(peak, 3), 'trials': 2,
+           'crashes_during_learning': doc['crashes_during_learning'],
+           'arrived': sum(t is not None for t in doc['learned']['times']), 'stars': len(doc['learned']['times'])}
+    print(f'hnav run --headless, warehouse, 2 trials with its recording (k map at each evaluation): {wall:.1f} s, '
+          f'peak RSS {peak:.2f} GB; {row["arrived"]} of {row["stars"]} stars arrived', flush=True)
+    return row
+
+
 def square_solve(n: int) -> None:
     """Child mode: solve both fields of an open n x n room, one at a time, with SuperLU (the solver
     whose peak the memory model estimates; CHOLMOD needs less); print the unknowns."""
@@ -153,6 +178,7 @@ def main() -> int:
         peak = int(res.stdout.split()[-1]) * 1024 / 1e9
         out['eval'] = {'wall_s': round(wall, 1), 'peak_rss_gb': round(peak, 3)}
         print(f'hnav eval --headless, warehouse: {wall:.1f} s, peak RSS {peak:.2f} GB (target < 1.5 GB)', flush=True)
+        out['learn'] = learn_run(hnav)
     # 2. linked vs exact streamlines on the depot
     m = load_map(DEPOT)
     f = compute_fields(m, (4.625, 7.725), robot_radius=0.2, stagnation_repair=False)

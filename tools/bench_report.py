@@ -159,8 +159,12 @@ def _warehouse_fields(lm):
 def _large_maps(lm):
     fld, ev_, sq, big = lm.get('field', {}), lm.get('eval', {}), lm['square'], lm['largest_square_24gb']
     sd = lm['streamline_depot']
+    learn = lm.get('learn')
     text = (f'`hnav field --json` **{fld.get("wall_s", "-")} s** (streamline check included); `hnav eval` '
-            f'peak RSS **{ev_.get("peak_rss_gb", "-")} GB**; streamline check on the depot, linked vs exact: '
+            f'peak RSS **{ev_.get("peak_rss_gb", "-")} GB**; '
+            + (f'`hnav run --headless`, 2 trials and its recording: {learn["wall_s"]} s, peak RSS '
+               f'{learn["peak_rss_gb"]} GB; ' if learn else '')
+            + 'streamline check on the depot, linked vs exact: '
             + ', '.join(f'{w[0].upper()} {r["speedup"]}x faster, {r["differ_linked_exact"]} cells differ '
                         f'({r["differ_exact_half_step"]} between exact steps 0.5 and 0.25)' for w, r in sd.items())
             + f'; memory model {sq["estimate_over_measured"]}x the measured {sq["side"]}^2 solve; largest '
