@@ -9,7 +9,8 @@ speed cap (0 = no cap) with the default streamline envelope and, side by side, w
 the star (mixing_policy.profile: forward-backward pass over arc length, |a| <= a_max shared between the
 tangential part and v^2 kappa, from rest, no stop at the goal). Targets (issue 12): every ratio <= 1.15
 (below 1 is fine: the robot cut a corner), and the time non-increasing in the cap (2% or one step of slack).
-Also the safety filter's share of the steps, and per star the length of the executed path (sampled
+``-p NAME:=VALUE`` sets a field of the controller's ControllerParams for every run (``-p
+safety_filter:=false``: what the filter costs). Also the safety filter's share of the steps, and per star the length of the executed path (sampled
 every control step) over the streamline's (``path_ratio``: above 1 where the robot went the longer way
 round a curve). The last line is a JSON summary.
 """
@@ -26,13 +27,27 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--envs', default='two_room,horseshoe')
     parser.add_argument('--caps', default='2,4,0')
+    parser.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
+                        help='a setting of the controller (mixing_policy.controller.ControllerParams) for every '
+                             'run (repeatable), e.g. safety_filter:=false to see what the filter costs (a run '
+                             'without it may crash; the policy node has no such parameter)')
     args = parser.parse_args()
+    import dataclasses
+
+    import yaml
+    from mixing_policy.controller import ControllerParams, MixedController
+    extra = {}
+    for item in args.param:
+        name, sep, value = item.partition(':=')
+        if not sep or name not in {f.name for f in dataclasses.fields(ControllerParams)}:
+            parser.error(f'--param must be NAME:=VALUE with NAME a field of ControllerParams, got {item!r}')
+        extra[name] = yaml.safe_load(value)
     from harmonic_nav.envs import load_environment
     from harmonic_nav.headless import build_world
     from mixing_policy.profile import field_streamline, optimal_profile_time, path_curvature
 
     caps = [float(c) for c in args.caps.split(',')]
-    summary = {'target_ratio': 1.15, 'envs': {}}
+    summary = {'target_ratio': 1.15, 'params': extra, 'envs': {}}
     for name in args.envs.split(','):
         env_out = {}
         for gov in ('streamline', 'directional'):
@@ -40,7 +55,8 @@ def main() -> int:
                 rows = {}
                 for cap in caps:
                     world = build_world(load_environment(name, {'mixing_policy': {'v_max': cap, 'governor': gov}}))
-                    ctl, sim, smp = world.controller(), world.sim(), world.sampler()
+                    sim, smp = world.sim(), world.sampler()
+                    ctl = MixedController(smp, dataclasses.replace(world.controller_params, **extra))
                     times, ratios, paths, modes = [], [], [], collections.Counter()
                     for star in world.env.starts:
                         sim.reset(np.asarray(star, float), np.zeros(2))

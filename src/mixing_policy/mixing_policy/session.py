@@ -355,9 +355,23 @@ class LearningSession(Schedule):
 
     # -- results ------------------------------------------------------------------------------
     def k_map(self) -> list[list[float | None]]:
-        """Greedy k at zero velocity in every free cell centre (None elsewhere): paper Fig. 2D / 3C."""
+        """Greedy k at zero velocity in every free cell centre (None elsewhere): paper Fig. 2D / 3C.
+
+        A function of the weights alone: the last map is kept with the weights it was made from, and a
+        call with the same weights (the recorder's map of the last evaluation, then the results') gets a
+        copy of it instead of every free cell's inversion again (24 s on the Nav2 warehouse).
+        """
         if self.primitive:
             raise ValueError('the primitive learner has no mixing coefficient to map')
+        weights = self.learner.net.weight.detach().numpy().tobytes()
+        kept = getattr(self, '_k_map_kept', None)
+        if kept is not None and kept[0] is self.grid and kept[1] == weights:
+            return [list(row) for row in kept[2]]
+        km = self._k_map()
+        self._k_map_kept = (self.grid, weights, km)
+        return [list(row) for row in km]
+
+    def _k_map(self) -> list[list[float | None]]:
         g = self.grid
         cells = np.argwhere(g.free & ~g.goal)
         states = np.zeros((len(cells), 4))

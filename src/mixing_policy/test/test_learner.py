@@ -553,6 +553,20 @@ def test_k_map(reference_run, world):
         assert abs(km[r][c] - k) <= 1e-4 + 1e-6
 
 
+def test_the_k_map_is_made_again_only_when_the_weights_changed(reference_run, monkeypatch):
+    s = copy.deepcopy(reference_run[0])
+    first = s.k_map()
+    made = []
+    monkeypatch.setattr(type(s), '_k_map', lambda self: made.append(1) or [[0.5]])
+    again = s.k_map()
+    assert again == first and not made, 'the same weights: the kept map'
+    again[0][0] = -1.0                              # a caller's copy: the kept map is not changed through it
+    assert s.k_map() == first
+    with torch.no_grad():
+        s.learner.net.weight[0, 0] += 1e-12         # any change of the weights, however small
+    assert s.k_map() == [[0.5]] and made == [1]
+
+
 # --------------------------------------------------------------------------- determinism
 def test_same_seed_same_run_other_seed_other_run(world, reference_run):
     ref, ref_log, _ = reference_run
