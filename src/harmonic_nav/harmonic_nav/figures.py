@@ -224,9 +224,12 @@ def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[i
         from matplotlib.cm import ScalarMappable
         from matplotlib.colors import LinearSegmentedColormap, Normalize
         cmap = LinearSegmentedColormap.from_list('k', [(1, 1, 1), (0, 0, 0)])
-        fig.colorbar(ScalarMappable(Normalize(0, 1), cmap), ax=ax, label='k (0 = Dirichlet, 1 = Neumann)',
-                     fraction=0.03)
-        ax.set_title(f'greedy k at zero velocity after {results.get("trials")} trials '
+        from mpl_toolkits.axes_grid1 import make_axes_locatable
+        # the bar beside the map itself, whatever the map's aspect (``ax=`` anchors a tall map at the right)
+        cax = make_axes_locatable(ax).append_axes('right', size='3%', pad=0.1)
+        fig.colorbar(ScalarMappable(Normalize(0, 1), cmap), cax=cax, label='k (0 = Dirichlet, 1 = Neumann)')
+        # two lines: a tall map (the Nav2 warehouse) leaves the axes narrower than one line of it
+        ax.set_title(f'greedy k at zero velocity after {results.get("trials")} trials\n'
                      f'(brown: obstacle, yellow: goal)', fontsize=10)
         fig.tight_layout()
         written.append(_save(fig, out / f"{names['k_map']}.png"))
