@@ -82,6 +82,20 @@ def test_param_get_set_and_a_refused_value(graph):
     assert hnav('param', 'get', 'mixing_policy', 'k', domain_id=graph, timeout=60).stdout.strip() == 'Double value is: 0.25'
 
 
+def test_param_set_reads_numbers_as_a_person_writes_them_and_names_a_wrong_type(graph):
+    """YAML 1.1 reads 1e-2 (no dot) as a string; a double parameter takes it as the number. A value of the
+    wrong type is refused with the types named, not rclpy's enum numbers."""
+    out = hnav('param', 'set', 'mixing_policy', 'k', '1e-2', domain_id=graph, timeout=60)
+    assert out.returncode == 0 and 'successful' in out.stdout, out.stderr
+    assert hnav('param', 'get', 'mixing_policy', 'k', domain_id=graph, timeout=60).stdout.strip() == 'Double value is: 0.01'
+    for name, value, said in (('k', 'abc', 'it takes a double, got a string'),
+                              ('governor', '3', 'it takes a string, got an integer'),
+                              ('k', 'nan', 'out of range')):
+        out = hnav('param', 'set', 'mixing_policy', name, value, domain_id=graph, timeout=60)
+        assert out.returncode == 2 and said in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    hnav('param', 'set', 'mixing_policy', 'k', '0.25', domain_id=graph, timeout=60)    # as the test above left it
+
+
 @pytest.mark.parametrize('args, words', [
     (('topic', 'echo', '/no_such_topic', '--once'), 'does not exist'),
     (('topic', 'info', '/no_such_topic'), 'does not exist'),

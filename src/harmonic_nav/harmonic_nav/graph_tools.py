@@ -10,6 +10,7 @@ from __future__ import annotations
 import array
 import importlib
 import math
+import re
 import sys
 import time
 
@@ -201,15 +202,45 @@ class GraphTool:
         current = self.param_get(target, name)          # refuses unknown nodes and parameters first
         client, target = self._param_client(target)
         pv = get_parameter_value(value)
-        if isinstance(current, float) and not isinstance(current, bool) and pv.type == ParameterType.PARAMETER_INTEGER:
-            pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(pv.integer_value))
+        if isinstance(current, float) and not isinstance(current, bool):
+            if pv.type == ParameterType.PARAMETER_INTEGER:
+                pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(pv.integer_value))
+            elif pv.type == ParameterType.PARAMETER_STRING and _is_float(pv.string_value):
+                # YAML 1.1 reads 1e-3 (no dot), nan and inf as strings: for a double they are numbers
+                pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(pv.string_value))
         msg = ParameterMsg(name=name, value=pv)
         res = self._call(client.set_parameters([msg]), f'set {name} on {target}')
         r = res.results[0]
         if not r.successful:
-            raise ToolError(f'{target} refused {name} = {value}: {r.reason or "no reason given"} '
+            raise ToolError(f'{target} refused {name} = {value}: {_named_types(r.reason) or "no reason given"} '
                             f'(it stays {current!r})')
         return 'Set parameter successful'
+
+
+PARAMETER_TYPES = {1: 'a bool', 2: 'an integer', 3: 'a double', 4: 'a string', 5: 'a byte array',
+                   6: 'a bool array', 7: 'an integer array', 8: 'a double array', 9: 'a string array'}
+"""rcl_interfaces/ParameterType's values, as a person says them."""
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _named_types(reason: str) -> str:
+    """rclpy's "Wrong parameter type, expected '3' got '4'" with the types named.
+
+    >>> _named_types("Wrong parameter type, expected '3' got '4'")
+    'wrong parameter type: it takes a double, got a string'
+    """
+    m = re.fullmatch(r"Wrong parameter type, expected '(\d+)' got '(\d+)'", reason or '')
+    if m is None:
+        return reason
+    want, got = (PARAMETER_TYPES.get(int(g), f'type {g}') for g in m.groups())
+    return f'wrong parameter type: it takes {want}, got {got}'
 
 
 def _endpoints(infos) -> list[str]:
