@@ -27,8 +27,8 @@ def cmd_up(args) -> int:
         die(f'--robots {args.robots} with the policy node needs --mode learn (eval and idle drive one robot)')
     env = environment(args)
     world = checked_world(env)
-    if 'policy' in nodes and args.mode != 'idle' and (not env.starts or (args.map and not args.starts)):
-        stars(args, world)       # any Nav2 map: stars at random free cells (seeded), as hnav run draws them
+    if 'policy' in nodes and args.mode != 'idle':
+        stars(args, world)       # on a --map without --starts: random free cells (seeded), as hnav run draws them
         env = world.env
     extra = ['-p', f'mixing_policy:mode:={args.mode}']
     if args.realtime:
