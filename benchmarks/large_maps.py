@@ -52,23 +52,31 @@ def child(cmd: list[str]) -> tuple[float, float, str]:
     return wall, peak * 1024 / 1e9, out.stdout
 
 
+PEAK_WRAPPER = ('import resource, subprocess, sys\n'
+                'r = subprocess.run(sys.argv[1:], check=True, capture_output=True, text=True)\n'
+                'print(r.stdout.rstrip("\\n")); print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n')
+"""A fresh Python that runs the command and prints its stdout, then its peak RSS in KB as the last line."""
+
+
+def fresh_child(cmd: list[str]) -> tuple[float, float, str]:
+    """Run a command under :data:`PEAK_WRAPPER`, so that its peak is its own (not the running maximum
+    that :func:`child` reads): (wall s, peak RSS in GB, its stdout)."""
+    t = time.perf_counter()
+    res = subprocess.run([sys.executable, '-c', PEAK_WRAPPER] + cmd, cwd=ROOT, capture_output=True, text=True,
+                         check=True, env=os.environ)
+    wall = time.perf_counter() - t
+    out, _, peak = res.stdout.rstrip('\n').rpartition('\n')
+    return wall, int(peak) * 1024 / 1e9, out
+
+
 def learn_run(hnav: list[str]) -> dict:
     """`hnav run --headless` on the warehouse, 2 learning trials and a greedy evaluation after them, with its
     rerun recording (the k map of every evaluation: 1.3M greedy inversions each): wall and peak RSS."""
     with tempfile.TemporaryDirectory() as tmp:
-        script = Path(tmp) / 'peak.py'
-        script.write_text('import resource, subprocess, sys\n'
-                          'r = subprocess.run(sys.argv[1:], check=True, capture_output=True, text=True)\n'
-                          'print(r.stdout.strip().splitlines()[-1]); '
-                          'print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n')
-        t = time.perf_counter()
-        res = subprocess.run([sys.executable, str(script)] + hnav + [
+        wall, peak, text = fresh_child(hnav + [
             'run', '--headless', '--map', str(WAREHOUSE), f'--goal={GOAL}', '--trials', '2', '--eval-every', '2',
-            '--seed', '0', '--no-figures', '--quiet', '--out', str(Path(tmp) / 'run'), '--json'],
-            cwd=ROOT, capture_output=True, text=True, check=True)
-        wall = time.perf_counter() - t
-    lines = res.stdout.strip().splitlines()
-    doc, peak = json.loads(lines[-2]), int(lines[-1]) * 1024 / 1e9
+            '--seed', '0', '--no-figures', '--quiet', '--out', str(Path(tmp) / 'run'), '--json'])
+    doc = json.loads(text.strip().splitlines()[-1])
     row = {'wall_s': round(wall, 1), 'peak_rss_gb': round(peak, 3), 'trials': 2,
            'crashes_during_learning': doc['crashes_during_learning'],
            'arrived': sum(t is not None for t in doc['learned']['times']), 'stars': len(doc['learned']['times'])}
@@ -165,17 +173,8 @@ def main() -> int:
         out['field'] = dict(runs_by_time[len(runs) // 2],
                             both_wall_runs_s=[round(r['solve_s']['both_wall'], 2) for r in runs])
         out['solvers'] = compare_solvers()
-        with tempfile.TemporaryDirectory() as tmp:   # a fresh child, so its peak is its own
-            script = Path(tmp) / 'peak.py'
-            script.write_text('import resource, subprocess, sys\n'
-                              'subprocess.run(sys.argv[1:], check=True, capture_output=True)\n'
-                              'print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n')
-            t = time.perf_counter()
-            res = subprocess.run([sys.executable, str(script)] + hnav + ['eval', '--map', str(WAREHOUSE),
-                                 f'--goal={GOAL}', '--policy', 'dirichlet', '--headless', '--seed', '0', '--json'],
-                                 cwd=ROOT, capture_output=True, text=True, check=True)
-            wall = time.perf_counter() - t
-        peak = int(res.stdout.split()[-1]) * 1024 / 1e9
+        wall, peak, _ = fresh_child(hnav + ['eval', '--map', str(WAREHOUSE), f'--goal={GOAL}', '--policy',
+                                            'dirichlet', '--headless', '--seed', '0', '--json'])
         out['eval'] = {'wall_s': round(wall, 1), 'peak_rss_gb': round(peak, 3)}
         print(f'hnav eval --headless, warehouse: {wall:.1f} s, peak RSS {peak:.2f} GB (target < 1.5 GB)', flush=True)
         out['learn'] = learn_run(hnav)
@@ -205,16 +204,9 @@ def main() -> int:
     out['streamline_depot'] = rows
     # 3. memory model: one measured square, and the largest square within 24 GB
     n = args.square
-    with tempfile.TemporaryDirectory() as tmp:
-        script = Path(tmp) / 'peak.py'
-        script.write_text('import resource, subprocess, sys\n'
-                          'r = subprocess.run(sys.argv[1:], check=True, capture_output=True, text=True)\n'
-                          'print(r.stdout.strip()); print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n')
-        res = subprocess.run([sys.executable, str(script), sys.executable, __file__, '--child-square', str(n)],
-                             cwd=ROOT, capture_output=True, text=True, check=True, env=os.environ)
-    lines = res.stdout.strip().splitlines()
-    solved = json.loads(lines[0])
-    peak = int(lines[1]) * 1024
+    _, peak_gb, text = fresh_child([sys.executable, __file__, '--child-square', str(n)])
+    solved = json.loads(text.strip().splitlines()[0])
+    peak = peak_gb * 1e9
     est = solve_memory_bytes(solved['unknowns'])
     out['square'] = {'side': n, 'unknowns': solved['unknowns'], 'factor_nnz': solved['nnz'],
                      'peak_rss_gb': round(peak / 1e9, 3), 'estimated_gb': round(est / 1e9, 3),
