@@ -210,3 +210,26 @@ def test_slam_walls_leave_dead_end_spurs_that_are_pruned(solved):
     """The TurtleBot3 world's jagged SLAM walls leave one-cell spurs after inflation, where the Neumann
     solution ties exactly with the only neighbour; compute_fields prunes them (descent is 1.0 above)."""
     assert solved('turtlebot3_world', 0).dead_end_cells > 0
+
+
+@pytest.mark.parametrize('name', ['turtlebot3_world', 'depot', 'pillar_field'])
+def test_drawn_stars_are_spread_over_the_distance_to_the_goal(name):
+    """Stars drawn without --starts: one from each band of the candidates' geodesic distance to the goal
+    but the nearest sixth, valid starts, the same for a seed and different for another."""
+    from harmonic_field.grid import geodesic_distance
+    from harmonic_nav.cli_common import STARS, random_starts
+    from harmonic_nav.envs import custom_environment
+    from harmonic_nav.headless import build_world, check_starts
+    yaml, _, _, _, goals, _ = CASES[name]
+    world = build_world(custom_environment(yaml, goals[0], [], {}))
+    stars = random_starts(world, STARS, 0)
+    assert len(stars) == STARS and stars == random_starts(world, STARS, 0) != random_starts(world, STARS, 1)
+    check_starts(world, stars)                                 # raises on an invalid start
+    f = world.fields
+    ok = f.free & ~f.goal & ~world.blocked
+    dist = geodesic_distance(f.free, f.goal)
+    edges = np.cumsum([len(b) for b in np.array_split(np.arange(ok.sum()), STARS + 1)])[:-1]
+    cut = np.sort(dist[ok])[edges]                             # the distance where each far band begins
+    star_dist = [dist[world.omap.cell_of(*s)] for s in stars]
+    for i, d in enumerate(star_dist):                          # star i lies in band i + 1 (edges inclusive)
+        assert cut[i] <= d <= (cut[i + 1] if i + 1 < STARS else np.inf), (i, d, cut)

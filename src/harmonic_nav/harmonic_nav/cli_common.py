@@ -39,7 +39,7 @@ DEFAULT_SINK: str = recorder_param('sink').default
 """``--rerun`` when not given (and not turned off for a primitive run)."""
 
 STARS = 5
-"""Star starts drawn at random free cells on a --map without --starts."""
+"""Star starts drawn on a --map without --starts (:func:`random_starts`)."""
 
 
 def die(msg: str, code: int = 2) -> None:
@@ -139,15 +139,30 @@ def checked_world(env):
 
 
 def random_starts(world, n: int, seed: int) -> list[tuple[float, float]]:
+    """``n`` star starts on a map without ``--starts``, spread over the distance to the goal.
+
+    The candidate cells (free, not the goal, with room for the robot) are ordered by their geodesic
+    distance to the goal (4-connected steps, ties in row-major order) and split into ``n + 1`` bands of
+    equal size; one star is drawn at random (``seed``) from each band but the nearest, nearest band
+    first. Uniform draws put every star of a seed within 2 m of the goal on turtlebot3_world, where a
+    trial lasts a second and there is nothing to learn. A map with fewer than ``n + 1`` candidates
+    gives every candidate."""
     import numpy as np
+    from harmonic_field.grid import geodesic_distance
+    fields = world.fields
+    ok = fields.free & ~fields.goal & ~world.blocked
+    dist = geodesic_distance(fields.free, fields.goal)[ok]
+    cells = np.argwhere(ok)                     # row-major, as ``dist``
+    if len(cells) <= n:
+        return [world.omap.center_of(int(r), int(c)) for r, c in cells]
+    order = np.argsort(dist, kind='stable')
     rng = np.random.default_rng(seed)
-    free = np.argwhere(world.fields.free & ~world.fields.goal & ~world.blocked)
-    picks = free[rng.choice(len(free), size=min(n, len(free)), replace=False)]
-    return [world.omap.center_of(int(r), int(c)) for r, c in picks]
+    picks = [band[rng.integers(len(band))] for band in np.array_split(order, n + 1)[1:]]
+    return [world.omap.center_of(int(r), int(c)) for r, c in cells[picks]]
 
 
 def stars(args, world):
-    """The star starts of a command: the environment's, or STARS random free cells on a --map without
+    """The star starts of a command: the environment's, or STARS drawn by random_starts on a --map without
     --starts (seeded by --seed; ``world.env`` then carries them); refused if one is not a valid start."""
     from .headless import check_starts
     env = world.env

@@ -28,7 +28,7 @@ def cmd_up(args) -> int:
     env = environment(args)
     world = checked_world(env)
     if 'policy' in nodes and args.mode != 'idle':
-        stars(args, world)       # on a --map without --starts: random free cells (seeded), as hnav run draws them
+        stars(args, world)       # on a --map without --starts: random_starts (seeded), as hnav run draws them
         env = world.env
     extra = ['-p', f'mixing_policy:mode:={args.mode}']
     if args.realtime:

@@ -85,13 +85,13 @@ def take_resumed_settings(args) -> None:
 
 
 def _run_world(args):
-    """The environment and solved world of a run, with its stars (random free cells on a new --map run
+    """The environment and solved world of a run, with its stars (drawn by random_starts on a new --map run
     without --starts) checked, and room for every robot to start."""
     from .headless import check_starts
     env = environment(args)
     world = world_of(env)
     if not env.starts or (args.map and not args.starts and not args.resume):
-        starts = random_starts(world, STARS, args.seed)      # any Nav2 map: stars at random free cells
+        starts = random_starts(world, STARS, args.seed)      # any Nav2 map: stars near and far (random_starts)
         env = env.with_overrides('mixing_policy', starts=[float(c) for xy in starts for c in xy])
         world.env = env
     check_starts(world, env.starts)
