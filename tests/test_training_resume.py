@@ -126,3 +126,35 @@ def test_cli_defaults_are_the_parameter_tables_and_the_session_config():
     helps = {a.dest: a.help for a in parser._subparsers._group_actions[0].choices['run']._actions}
     assert f'{SPEC["learner"].default} (default)' in helps['learner']
     assert f'(default {SPEC["trials"].default})' in helps['trials']
+
+
+def test_a_map_run_resumes_from_its_directory_alone(tmp_path):
+    """``hnav run --resume RUN_DIR`` of a --map run (the command its interruption message prints): the map,
+    goal and stars come from run.json, so the resumed run's spec is the saved one and check_resume passes."""
+    from pathlib import Path
+
+    from harmonic_nav.cli_common import DEFAULT_TRIALS, environment
+    from harmonic_nav.cli_learn import take_resumed_settings
+    from harmonic_nav.envs import custom_environment
+    tb3 = Path(__file__).resolve().parents[1] / 'config' / 'maps' / 'nav2' / 'turtlebot3_world.yaml'
+    stars = [(-1.4249998763203621, -1.4249998688697815), (0.1 + 0.2, -0.575)]     # floats as drawn: repr round-trips
+    env = custom_environment(tb3, (-1.5, 0.5), stars, {})
+    cfg = SessionConfig(trials=40, eval_every=10, seed=3)
+    spec = run_spec(env, cfg, learner_config(env, 'harmonic'), 'headless', 'harmonic', 1)
+    (tmp_path / 'run').mkdir()
+    (tmp_path / 'run' / 'run.json').write_text(json.dumps(spec, indent=1))
+    (tmp_path / 'run' / 'checkpoint.pt').write_bytes(b'')
+    got = resume_settings(tmp_path / 'run')
+    assert (got.env, got.map_yaml, got.goal, got.stars) == ('turtlebot3_world', str(tb3), (-1.5, 0.5), stars)
+    a = argparse.Namespace(resume=str(tmp_path / 'run'), env=None, map=None, goal=None, starts=None,
+                           learner='harmonic', trials=DEFAULT_TRIALS, seed=0, eval_every=25, robots=1,
+                           params_file=None, param=None)
+    take_resumed_settings(a)
+    assert (a.env, a.map, a.trials, a.seed) == (None, str(tb3), 40, 3)
+    resumed = environment(a)
+    assert resumed.starts == stars and tuple(resumed.goal) == (-1.5, 0.5)
+    check_resume(tmp_path / 'run', run_spec(resumed, cfg, learner_config(resumed, 'harmonic'), 'headless',
+                                            'harmonic', 1))
+    assert resume_settings(tmp_path / 'run').map_yaml is not None
+    write_run(tmp_path / 'shipped')                                   # a shipped environment: no map fields
+    assert resume_settings(tmp_path / 'shipped').map_yaml is None

@@ -72,8 +72,9 @@ def _check_run_args(args) -> tuple[str, ...]:
 
 
 def take_resumed_settings(args) -> None:
-    """``--resume RUN_DIR`` without --env/--map: the run's own environment, learner, seed, schedule and
-    robots from its run.json (:func:`harmonic_nav.training.resume_settings`); --trials wins when given."""
+    """``--resume RUN_DIR`` without --env/--map: the run's own environment (or map, goal and stars), learner,
+    seed, schedule and robots from its run.json (:func:`harmonic_nav.training.resume_settings`); --trials
+    wins when given."""
     from .training import resume_settings
     if args.env or args.map:
         return
@@ -82,6 +83,10 @@ def take_resumed_settings(args) -> None:
     if saved is not None:
         args.env, args.learner, args.trials = saved.env, saved.learner, saved.trials
         args.seed, args.eval_every, args.robots = saved.seed, saved.eval_every, saved.robots
+        if saved.map_yaml is not None:      # a --map run: the same map, goal and stars (repr: the same floats)
+            args.env, args.map = None, saved.map_yaml
+            args.goal = ','.join(repr(v) for v in saved.goal)
+            args.starts = ';'.join(f'{x!r},{y!r}' for x, y in saved.stars)
 
 
 def _run_world(args):

@@ -24,7 +24,7 @@ from mixing_policy.driver import write_json
 from mixing_policy.learner import LearnerConfig
 from mixing_policy.session import SessionConfig, atomic_save
 
-from .envs import EnvError, Environment, learner_config, yaml_value
+from .envs import EnvError, Environment, known_environments, learner_config, yaml_value
 from .headless import World, build_session, build_world, run_session
 
 RESULTS_FORMAT = 1
@@ -68,6 +68,10 @@ class ResumeSettings:
     seed: int
     eval_every: int
     robots: int
+    map_yaml: str | None = None
+    """The map of a ``--map`` run (its ``env`` is the map's name, no shipped environment), else None."""
+    goal: tuple[float, float] | None = None
+    stars: list[tuple[float, float]] | None = None
 
 
 def resume_settings(run_dir: Path, *, trials: int | None = None, robots: int = 1) -> ResumeSettings | None:
@@ -90,10 +94,14 @@ def resume_settings(run_dir: Path, *, trials: int | None = None, robots: int = 1
         env, learner = saved.get('env'), saved.get('learner', 'harmonic')
         if trials is None:
             trials = saved['session']['trials']
+        custom = {}
+        if env not in known_environments() and saved.get('map_yaml'):     # a --map run: its map, goal, stars
+            custom = dict(map_yaml=str(saved['map_yaml']), goal=tuple(float(v) for v in saved['goal']),
+                          stars=[(float(x), float(y)) for x, y in saved['stars']])
         return ResumeSettings(env=env, learner=learner, trials=trials, seed=saved['session']['seed'],
                               eval_every=saved['session']['eval_every'],
-                              robots=int(saved.get('robots', robots)))
-    except (OSError, ValueError, KeyError) as exc:
+                              robots=int(saved.get('robots', robots)), **custom)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
         raise RunDirError(f'{path} is unreadable: {exc}') from None
 
 
@@ -181,45 +189,47 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
     rec_id = f'{run_dir.name}-s{cfg.seed}'
     t0 = time.perf_counter()
     bar = _progress(cfg.trials, quiet)
-    if headless:
-        session = build_session(world, cfg, lcfg, learner, robots)
-        if resume:
-            session.load_state_dict(torch.load(ckpt, weights_only=False))
-        if bar is not None:
-            bar.update(session.learn_done)
+    try:
+        if headless:
+            session = build_session(world, cfg, lcfg, learner, robots)
+            if resume:
+                session.load_state_dict(torch.load(ckpt, weights_only=False))
+            if bar is not None:
+                bar.update(session.learn_done)
 
-        last_save = [time.monotonic()]
+            last_save = [time.monotonic()]
 
-        def on_trial(rec):
-            # the checkpoint grows with the records: headless runs (long ones) save it at most every
-            # CHECKPOINT_EVERY_S seconds and at the end; a killed run redoes those trials identically
-            if not session.running() and (session.done or time.monotonic() - last_save[0] >= CHECKPOINT_EVERY_S):
-                atomic_save(session.state_dict(), str(ckpt))
-                last_save[0] = time.monotonic()
-            if bar is not None and rec['kind'] == 'learn':
-                bar.update(1)
-                if session.curve:
-                    bar.set_postfix(eval=f'{session.curve[-1]["mean_time_to_goal"]:.2f}s',
-                                    crashes=session.learn_crashes)
-        recorder = Recorder.open(sink, rrd, recording_id=rec_id, warn=warn)
-        try:
-            if recorder is not None:
-                from .recording import record_world
-                record_world(recorder, world)
-            run_session(world, session, on_trial=on_trial, recorder=recorder)
-        finally:
-            if recorder is not None:
-                recorder.close()
-    else:
-        recorder = None if sink == 'off' else {'sink': sink, 'path': str(rrd), 'recording_id': rec_id}
-        if recorder is not None and resume and ckpt.exists():
-            # the resumed trials' indices go on from the checkpoint's: the recorder logs from there
-            recorder['first_trial'] = len(torch.load(ckpt, weights_only=False)['records'])
-        session = _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder,
-                             record, robots, nodes, pin_cpus)
+            def on_trial(rec):
+                # the checkpoint grows with the records: headless runs (long ones) save it at most every
+                # CHECKPOINT_EVERY_S seconds and at the end; a killed run redoes those trials identically
+                if not session.running() and (session.done or time.monotonic() - last_save[0] >= CHECKPOINT_EVERY_S):
+                    atomic_save(session.state_dict(), str(ckpt))
+                    last_save[0] = time.monotonic()
+                if bar is not None and rec['kind'] == 'learn':
+                    bar.update(1)
+                    if session.curve:
+                        bar.set_postfix(eval=f'{session.curve[-1]["mean_time_to_goal"]:.2f}s',
+                                        crashes=session.learn_crashes)
+            recorder = Recorder.open(sink, rrd, recording_id=rec_id, warn=warn)
+            try:
+                if recorder is not None:
+                    from .recording import record_world
+                    record_world(recorder, world)
+                run_session(world, session, on_trial=on_trial, recorder=recorder)
+            finally:
+                if recorder is not None:
+                    recorder.close()
+        else:
+            recorder = None if sink == 'off' else {'sink': sink, 'path': str(rrd), 'recording_id': rec_id}
+            if recorder is not None and resume and ckpt.exists():
+                # the resumed trials' indices go on from the checkpoint's: the recorder logs from there
+                recorder['first_trial'] = len(torch.load(ckpt, weights_only=False)['records'])
+            session = _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder,
+                                 record, robots, nodes, pin_cpus)
+    finally:
+        if bar is not None:     # closed first: an interruption's message gets a line of its own
+            bar.close()
     wall = time.perf_counter() - t0
-    if bar is not None:
-        bar.close()
     results = session.results()
     results.update(env=env.name, via=via, wall_s=round(wall, 3), resumed=resume, run_dir=str(run_dir),
                    goal=list(env.goal), goal_radius=world.sim_params.goal_radius,
