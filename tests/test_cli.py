@@ -279,6 +279,36 @@ def test_experiment_subprocesses_get_the_goal_of_a_shipped_environment_too():
     assert env_cli_args(ns)[:3] == ['--map', 'm.yaml', '--goal=1,2']
 
 
+@pytest.mark.parametrize('command', ['experiment', 'compare'])
+def test_the_seeds_of_an_experiment_on_a_map_start_from_the_same_stars(tmp_path, command):
+    """experiment/compare on a --map without --starts draw the stars once (--seed): every seed's run starts
+    from them, so the seeds' curves are averaged over the same trials and against the same pure baseline.
+    Each run drew its own from its seed before, and the depot's 5-seed "gain" came out at 19.9%."""
+    from harmonic_nav.cli_common import STARS, random_starts
+    from harmonic_nav.envs import custom_environment
+    from harmonic_nav.headless import build_world
+    extra = (['--trials', '2', '--eval-every', '2', '--headless'] if command == 'experiment' else
+             ['--harmonic-trials', '2', '--max-primitive-trials', '2', '--primitive-eval-every', '2'])
+    proc = hnav(command, '--map', TB3, f'--goal={TB3_GOAL}', '--seeds', '0,1', '--seed', '4', *extra,
+                '--out', str(tmp_path / 'out'), '--json')
+    assert proc.returncode == 0, proc.stderr
+    drawn = random_starts(build_world(custom_environment(TB3, (-1.5, 0.5), [], {})), STARS, 4)
+    runs = sorted((tmp_path / 'out').glob('*/results.json'))
+    assert len(runs) == (2 if command == 'experiment' else 4)
+    for path in runs:
+        assert json.loads(path.read_text())['stars'] == [list(s) for s in drawn], path
+
+
+def test_runs_from_other_stars_are_not_averaged():
+    from harmonic_nav.experiment import aggregate
+    run = {'seed': 0, 'stars': [[1.0, 2.0]], 'trials': 1, 'pure': {'dirichlet': 1.0, 'neumann': 2.0},
+           'curve': [{'trials': 0, 'mean_time_to_goal': 1.0}], 'trials_to_beat_both': None,
+           'crashes_during_learning': 0, 'wall_s': 1.0}
+    assert aggregate('m', [run, dict(run, seed=1)], 'headless')['seeds'] == [0, 1]
+    with pytest.raises(ValueError, match='seed 1 starts from other stars than seed 0'):
+        aggregate('m', [run, dict(run, seed=1, stars=[[1.0, 2.5]])], 'headless')
+
+
 @pytest.mark.parametrize('argv, error', [
     (['run', '--env', 'two_room', '--trials', '0'], '--trials must be a positive number of trials, got 0'),
     (['run', '--env', 'two_room', '--robots', '0'], '--robots must be at least 1, got 0'),
@@ -351,7 +381,8 @@ def test_ctrl_c_while_hnav_starts_is_one_line(after):
 
 
 def test_the_run_table_says_never_when_the_learner_did_not_beat_both(capsys, tmp_path):
-    """`hnav run`'s summary line names the trial that first beat both, or says that none did (not 'None')."""
+    """`hnav run`'s and `hnav experiment`'s summary lines name the trial that first beat both, or say that
+    none did (not 'None')."""
     from types import SimpleNamespace
 
     from harmonic_nav.cli_learn import _print_run
@@ -365,6 +396,17 @@ def test_the_run_table_says_never_when_the_learner_did_not_beat_both(capsys, tmp
         _print_run(args, env, world, dict(res, trials_to_beat_both=beat), tmp_path, [])
         line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith('learned vs'))
         assert said in line and 'None' not in line, line
+
+    from harmonic_nav.cli_learn import _print_experiment
+    from harmonic_nav.experiment import aggregate
+    run = {'seed': 0, 'stars': [[1.0, 2.0]], 'trials': 60, 'pure': {'dirichlet': 2.0, 'neumann': 3.0},
+           'curve': [{'trials': 60, 'mean_time_to_goal': 2.2, 'outcomes': ['goal']}], 'trials_to_beat_both': None,
+           'crashes_during_learning': 0, 'wall_s': 1.0}
+    summary = aggregate('box', [run, dict(run, seed=1, trials_to_beat_both=25)], 'headless')
+    _print_experiment('box', [0, 1], summary, tmp_path)
+    line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith('trials to beat both'))
+    assert 'never (of 60); per seed: [never, 25]; gain vs the better pure policy -10.0%' in line, line
+    assert 'None' not in line, line
 
 
 @pytest.mark.ros

@@ -105,12 +105,12 @@ def environment(args):
     return load_environment(args.env or 'two_room', overrides)
 
 
-def env_cli_args(args, starts: bool = True) -> list[str]:
+def env_cli_args(args) -> list[str]:
     """The environment options of ``args`` again, for the ``hnav run`` subprocesses of experiment/compare."""
     out = ['--env', args.env] if args.env else ['--map', args.map, f'--goal={args.goal}']
     if args.env and getattr(args, 'goal', None):      # a new goal for a shipped environment travels too
         out += [f'--goal={args.goal}']
-    if starts and getattr(args, 'starts', None):
+    if getattr(args, 'starts', None):
         out += [f'--starts={args.starts}']
     for item in getattr(args, 'params_file', []):
         out += ['--params-file', item]
@@ -172,6 +172,23 @@ def stars(args, world):
         world.env = env.with_overrides('mixing_policy', starts=[float(c) for xy in starts for c in xy])
     check_starts(world, starts)
     return starts
+
+
+def starts_arg(starts) -> str:
+    """Starts as a ``--starts`` value that parses back to the same floats (``repr``).
+
+    >>> starts_arg([(0.1 + 0.2, -1.5), (2.0, 3.0)])
+    '0.30000000000000004,-1.5;2.0,3.0'
+    """
+    return ';'.join(f'{float(x)!r},{float(y)!r}' for x, y in starts)
+
+
+def shared_stars(args, world) -> None:
+    """experiment/compare on a --map without --starts: the stars drawn once (:func:`stars`, ``--seed``) go
+    to every seed's run as ``--starts``; each run would otherwise draw its own from its seed, and the seeds'
+    curves, averaged and set against the first run's pure baseline, would come from different stars."""
+    if args.map and not getattr(args, 'starts', None):
+        args.starts = starts_arg(stars(args, world))
 
 
 def parse_seeds(text: str) -> list[int]:

@@ -9,7 +9,8 @@ import time
 from pathlib import Path
 
 from .cli_common import (DEFAULT_SINK, DEFAULT_TRIALS, LEARNER, STARS, check_robots, check_trials, checked_world,
-                         die, env_cli_args, environment, parse_nodes, parse_seeds, random_starts, warn, world_of)
+                         die, env_cli_args, environment, parse_nodes, parse_seeds, random_starts, shared_stars,
+                         starts_arg, warn, world_of)
 
 
 def cmd_run(args) -> int:
@@ -86,7 +87,7 @@ def take_resumed_settings(args) -> None:
         if saved.map_yaml is not None:      # a --map run: the same map, goal and stars (repr: the same floats)
             args.env, args.map = None, saved.map_yaml
             args.goal = ','.join(repr(v) for v in saved.goal)
-            args.starts = ';'.join(f'{x!r},{y!r}' for x, y in saved.stars)
+            args.starts = starts_arg(saved.stars)
 
 
 def _run_world(args):
@@ -181,7 +182,7 @@ def cmd_experiment(args) -> int:
     seeds = parse_seeds(args.seeds)
     from .experiment import aggregate       # scipy.stats: after the options' checks, which are instant
     env = environment(args)
-    checked_world(env)                           # validate map, goal and stars before spawning anything
+    shared_stars(args, checked_world(env))       # validate map, goal and stars before spawning anything
     out = _new_dir(Path(args.out or (Path('runs') / f'experiment-{env.name}-{time.strftime("%Y%m%d-%H%M%S")}')),
                    'experiment')
     env_args = env_cli_args(args)
@@ -199,7 +200,10 @@ def cmd_experiment(args) -> int:
             per_seed = list(pool.map(one, enumerate(seeds)))
         except RuntimeError as exc:
             die(str(exc), code=1)
-    summary = aggregate(env.name, per_seed, via='headless' if args.headless else 'ros')
+    try:
+        summary = aggregate(env.name, per_seed, via='headless' if args.headless else 'ros')
+    except ValueError as exc:
+        die(str(exc), code=1)
     (out / 'experiment.json').write_text(json.dumps(summary, indent=1))
     if args.json:
         print(json.dumps(summary))
@@ -237,8 +241,12 @@ def _print_experiment(env_name: str, seeds: list[int], summary: dict, out: Path)
     if any(p['arrived'] < p['star_trials'] for p in summary['curve']) or \
             any(t is None for t in pure['dirichlet_times'] + pure['neumann_times']):
         print('(a star trial that did not arrive counts as the timeout in the means)')
+    def never(t):
+        return 'never' if t is None else str(t)
     print(f'trials to beat both (upper 95% bound below the better pure policy): '
-          f'{summary["trials_to_beat_both_ci"]}; per seed: {summary["trials_to_beat_both_per_seed"]}; '
+          f'{never(summary["trials_to_beat_both_ci"])} (of {summary["trials"]}); per seed: '
+          f'[{", ".join(never(t) for t in summary["trials_to_beat_both_per_seed"])}]; '
+          f'gain vs the better pure policy {summary["final"]["gain_vs_better_pure_pct"]:+.1f}%; '
           f'crashes during learning: {summary["crashes_during_learning"]}')
     print(f'written to {out / "experiment.json"}')
 
@@ -252,16 +260,16 @@ def cmd_compare(args) -> int:
     seeds = parse_seeds(args.seeds)
     from .compare import compare_learners, markdown     # torch: after the options' checks
     env = environment(args)
-    checked_world(env)
+    shared_stars(args, checked_world(env))
     out = _new_dir(Path(args.out or (Path('runs') / f'compare-{env.name}-{time.strftime("%Y%m%d-%H%M%S")}')),
                    'comparison')
-    env_args = env_cli_args(args, starts=False)
+    env_args = env_cli_args(args)
     print(f'[hnav] {env.name}: harmonic {args.harmonic_trials} trials vs primitive up to '
           f'{args.max_primitive_trials} trials, seeds {seeds} (headless) ...', file=sys.stderr)
     try:
         summary = compare_learners(env.name, env_args, seeds, args.harmonic_trials, args.max_primitive_trials,
                                    args.primitive_eval_every, out, jobs=args.jobs or os.cpu_count() or 1)
-    except RuntimeError as exc:
+    except (RuntimeError, ValueError) as exc:
         die(str(exc), code=1)
     (out / 'compare.json').write_text(json.dumps(summary, indent=1))
     (out / 'compare.md').write_text(markdown(summary))

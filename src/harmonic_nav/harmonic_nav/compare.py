@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .experiment import mean_ci95
+from .experiment import mean_ci95, same_stars
 
 PAPER = {'primitive_trials_to_match': '> 20,000', 'primitive_crashes': '> 200', 'harmonic_crashes': '0 (implied)',
          'asymptotic_gain_pct': '6'}
@@ -43,6 +43,7 @@ def compare_learners(env: str, env_args: list[str], seeds: list[int], harmonic_t
     with ThreadPoolExecutor(max(1, jobs)) as pool:
         runs = list(pool.map(lambda j: _run(env_args, j[0], j[2], j[3], j[1], out / f'{j[0]}_seed{j[1]}'),
                              jobs_list))
+    same_stars(runs)
     harm = runs[:len(seeds)]
     prim = runs[len(seeds):]
     per_seed = []

@@ -22,10 +22,21 @@ def mean_ci95(values) -> tuple[float, tuple[float, float]]:
     return m, (m - half, m + half)
 
 
+def same_stars(runs: list[dict]) -> None:
+    """Refuse runs that start from different stars: their means, and the pure baseline of the first run,
+    would compare different trials (a ValueError naming the first run that differs)."""
+    first = runs[0].get('stars')
+    for r in runs[1:]:
+        if r.get('stars') != first:
+            raise ValueError(f'seed {r.get("seed")} starts from other stars than seed {runs[0].get("seed")}: '
+                             'their curves cannot be averaged')
+
+
 def aggregate(env: str, runs: list[dict], via: str) -> dict:
     """One summary of several ``hnav run --json`` results (same env, trials and schedule)."""
     if not runs:
         raise ValueError('no runs to aggregate')
+    same_stars(runs)
     n_points = min(len(r['curve']) for r in runs)
     pure_d, pure_n = runs[0]['pure']['dirichlet'], runs[0]['pure']['neumann']
     best = min(pure_d, pure_n)
