@@ -148,6 +148,25 @@ def _goal_and_stars(ax, spec, results, geo: MapGeometry, radius: float, numbers:
             ax.annotate(str(i), (x, y), xytext=(4, 4), textcoords='offset points', fontsize=9, zorder=5)
 
 
+def trajectory_title(ttype: str, star: int, trial: dict, results: dict) -> str:
+    r"""The title of a trajectory panel: the trial's time (or outcome); a learned trial that is not the
+    run's last evaluation from that star (the recording ended before the run: a run resumed with
+    ``--rerun off``) says so, with the last evaluation's time from results.json.
+
+    >>> res = {'learned': {'times': [4.5, None]}}
+    >>> trajectory_title('learned', 0, {'time_to_goal': 4.5, 'outcome': 'goal'}, res)
+    'learned from star 0: 4.5 s'
+    >>> trajectory_title('learned', 1, {'time_to_goal': 6.2, 'outcome': 'goal'}, res)
+    'learned from star 1: 6.2 s\n(an earlier evaluation; the last: failed)'
+    """
+    when = f'{trial["time_to_goal"]:.1f} s' if trial['time_to_goal'] is not None else trial['outcome']
+    final = (results.get('learned') or {}).get('times') or []
+    if ttype == 'learned' and star < len(final) and final[star] != trial['time_to_goal']:
+        end = f'{final[star]:.1f} s' if final[star] is not None else 'failed'
+        when += f'\n(an earlier evaluation; the last: {end})'
+    return f'{ttype} from star {star}: {when}'
+
+
 def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[int, int] = (0, 1),
                  warn=None) -> list[Path]:
     """Write the figures into ``run_dir/figures/``; returns the files written.
@@ -208,8 +227,7 @@ def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[i
                     color = np.array(TYPE_COLORS[ttype]) / 255
                     ax.scatter(t['px'][:, 0], t['px'][:, 1], s=5, facecolors='none', edgecolors=[color],
                                linewidths=0.5, zorder=6)
-                    when = f'{t["time_to_goal"]:.1f} s' if t['time_to_goal'] is not None else t['outcome']
-                    ax.set_title(f'{ttype} from star {s}: {when}', fontsize=10)
+                    ax.set_title(trajectory_title(ttype, s, t, results), fontsize=10)
                 else:
                     ax.set_title(f'{ttype} from star {s}: not recorded', fontsize=10)
         fig.suptitle('trajectories, one circle per time step (0.1 s)')
