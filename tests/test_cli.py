@@ -418,6 +418,18 @@ def test_up_learning_on_a_nav2_map_draws_its_stars(domain_id):
 
 
 @pytest.mark.ros
+def test_up_says_when_its_learning_is_done(domain_id):
+    """`hnav up --mode learn` prints no table: the policy logs the end of its session, with the last evaluation."""
+    proc = hnav('up', '--env', 'two_room', '--mode', 'learn', '-p', 'mixing_policy:trials:=4', '-p',
+                'mixing_policy:eval_every:=2', '--duration', '8', domain_id=domain_id)
+    assert proc.returncode == 0, proc.stderr
+    line = next((ln for ln in proc.stderr.splitlines() if 'session done' in ln), '')
+    # 6 stars x (dirichlet, neumann, 3 evaluations: after 0, 2 and 4 trials) + 4 learning trials
+    assert 'session done: 34 trials; the last greedy evaluation, after 4 learning trials: ' in line, proc.stderr
+    assert line.endswith(' s from the stars, 0 crashes during learning'), line
+
+
+@pytest.mark.ros
 @pytest.mark.parametrize('processes', [False, True], ids=['in-process', 'processes'])
 def test_a_node_that_refuses_its_parameters_says_why_and_is_not_restarted(processes, domain_id):
     proc = hnav('up', '--env', 'two_room', '-p', 'mixing_policy:resume:=true', '--duration', '3',

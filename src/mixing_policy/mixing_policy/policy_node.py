@@ -228,8 +228,20 @@ class PolicyNode(ManagedNode):
             self.done = True
             self.driver.flush_writer()      # every report before the results and 'done'
             self.publish_durable()
-            self.driver.write_results(self.p['results'])
+            written = self.driver.write_results(self.p['results'])
             self.publish(session_status('done', trials=self.driver.finished))
+            self.get_logger().info(self.done_line(written))
+
+    def done_line(self, written: bool) -> str:
+        """The log line at the end of the session (``hnav up`` shows no table): trials, last evaluation, file."""
+        line = f'session done: {self.driver.finished} trials'
+        curve = getattr(self.driver.schedule, 'curve', None)
+        if curve and curve[-1].get('mean_time_to_goal') is not None:
+            last = curve[-1]
+            line += (f'; the last greedy evaluation, after {last["trials"]} learning trials: '
+                     f'{last["mean_time_to_goal"]:.2f} s from the stars, {last["crashes_during_learning"]} '
+                     'crashes during learning')
+        return line + (f'; results in {self.p["results"]}' if written else '')
 
     def event_callback(self, msg: DiagnosticStatus, link: RobotLink | None = None) -> None:
         link = link or self.links[0]         # 'reset' is informational: see RobotLink.begins_trial
