@@ -292,7 +292,7 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
     >>> compute_fields(m, (1.05, 0.05))
     Traceback (most recent call last):
     ...
-    harmonic_field.fields.FieldError: goal (1.05, 0.05) lies in an obstacle of the configuration space (robot_radius 0.2 m)
+    harmonic_field.fields.FieldError: goal (1.05, 0.05) lies in an obstacle of the configuration space (robot_radius 0.2 m): in an occupied cell (100); the nearest free cell is (0.75, 0.25)
     """
     gx, gy, goal_radius, robot_radius = check_goal(omap, goal_xy, goal_radius, robot_radius)
     if permc_spec not in PERMC_SPECS:
@@ -382,6 +382,30 @@ def check_goal(omap: OccupancyMap, goal_xy, goal_radius, robot_radius):
     return gx, gy, goal_radius, robot_radius
 
 
+def blocked_goal_error(omap: OccupancyMap, blocked: np.ndarray, gx: float, gy: float,
+                       robot_radius: float) -> FieldError:
+    """The error for a goal in an obstacle of the configuration space (``blocked``: the inflated obstacles):
+    what the map holds there (unknown space, an occupied cell, or a free cell within the robot radius of
+    an obstacle) and the nearest free cell of the configuration space, for a goal clicked a little off.
+
+    >>> m = OccupancyMap(np.array([[0, 0, 0, 100], [-1, 0, 0, 0]], np.int8), 1.0, (0.0, 0.0))
+    >>> print(blocked_goal_error(m, obstacle_mask(m), 0.5, 1.5, 0.2))
+    goal (0.5, 1.5) lies in an obstacle of the configuration space (robot_radius 0.2 m): in unknown space (unknown cells are obstacles); the nearest free cell is (0.5, 0.5)
+    """
+    r, c = omap.cell_of(gx, gy)
+    value = int(omap.data[r, c])
+    where = ('in unknown space (unknown cells are obstacles)' if value == -1 else
+             f'in an occupied cell ({value})' if obstacle_mask(omap)[r, c] else
+             f'in a free cell within {robot_radius:g} m of an obstacle')
+    text = (f'goal ({gx}, {gy}) lies in an obstacle of the configuration space (robot_radius {robot_radius:g} m): '
+            f'{where}')
+    if not blocked.all():
+        rows, cols = ndimage.distance_transform_edt(blocked, return_distances=False, return_indices=True)
+        x, y = omap.center_of(int(rows[r, c]), int(cols[r, c]))
+        text += f'; the nearest free cell is ({x:.6g}, {y:.6g})'
+    return FieldError(text)
+
+
 def goal_domain(omap: OccupancyMap, goal_xy, goal_radius: float, robot_radius: float, neumann_source=None, *,
                 blocked=None, component=None):
     """The cells of the two problems for a goal (the first steps of :func:`compute_fields`):
@@ -395,8 +419,7 @@ def goal_domain(omap: OccupancyMap, goal_xy, goal_radius: float, robot_radius: f
     cspace_free = ~blocked
     cell = omap.cell_of(gx, gy)
     if blocked[cell]:
-        raise FieldError(f'goal ({gx}, {gy}) lies in an obstacle of the configuration space '
-                         f'(robot_radius {robot_radius:g} m)')
+        raise blocked_goal_error(omap, blocked, gx, gy, robot_radius)
     if component is not None and component[cell]:
         free = component.copy()
     else:

@@ -50,8 +50,9 @@ from scipy import sparse
 from scipy.sparse import linalg as splinalg
 
 from .checks import descent_outcome, head_on_cells, obstacle_normals
-from .fields import (FieldError, HarmonicFields, _clearance, check_goal, compute_fields, descent_directions,
-                     finish_fields, goal_domain, prune_dead_ends, repair_stagnation, stagnation_candidate)
+from .fields import (FieldError, HarmonicFields, _clearance, blocked_goal_error, check_goal, compute_fields,
+                     descent_directions, finish_fields, goal_domain, prune_dead_ends, repair_stagnation,
+                     stagnation_candidate)
 from .grid import connected_to, four_neighbours, inflate, shifted
 from .laplace import CHOLMOD_OPTIONS_LOCK, UNDERFLOW_LEVEL, _assemble, _cholmod_lower, _cvxopt_cholmod
 from .maps import OccupancyMap, obstacle_mask
@@ -327,8 +328,7 @@ class GoalResolver:
         blocked = inflate(obstacle_mask(omap), robot_radius, omap.resolution)
         cell = omap.cell_of(gx, gy)
         if blocked[cell]:
-            raise FieldError(f'goal ({gx}, {gy}) lies in an obstacle of the configuration space '
-                             f'(robot_radius {robot_radius:g} m)')
+            raise blocked_goal_error(omap, blocked, gx, gy, robot_radius)
         seed = np.zeros(omap.shape, bool)
         seed[cell] = True
         # the goal-independent free cells: the component, with every dead-end spur pruned

@@ -123,6 +123,34 @@ def test_goal_errors_name_the_goal():
         compute_fields(omap, TWO_ROOM_GOAL, neumann_source=np.zeros(omap.shape, bool))
 
 
+@pytest.mark.parametrize('goal, where', [((0.0, 0.0), 'in unknown space'), ((5.0, 5.0), 'in unknown space'),
+                                         ((-2.55, 0.5), 'in a free cell within 0.2 m of an obstacle')])
+def test_a_goal_in_an_obstacle_says_what_is_there_and_the_nearest_free_cell(goal, where):
+    """On the Nav2 turtlebot3_world (a pillar's unknown core, the unknown outside, the band along a wall):
+    the error says what the map holds at the goal and names the nearest free cell of the configuration
+    space, which is a valid goal, for both the direct solve and the re-solver of live goals."""
+    import re
+    from pathlib import Path
+
+    from harmonic_field.grid import inflate
+    from harmonic_field.maps import load_map, obstacle_mask
+    from harmonic_field.resolve import GoalResolver
+    omap = load_map(Path(__file__).resolve().parents[3] / 'config' / 'maps' / 'nav2' / 'turtlebot3_world.yaml')
+    for solve in (lambda g: compute_fields(omap, g, robot_radius=0.2),
+                  lambda g: GoalResolver(omap, g, robot_radius=0.2)):
+        with pytest.raises(FieldError) as info:
+            solve(goal)
+        text = str(info.value)
+        assert f'lies in an obstacle of the configuration space (robot_radius 0.2 m): {where}' in text, text
+        x, y = map(float, re.search(r'the nearest free cell is \((\S+), (\S+)\)$', text).groups())
+        free_rc = np.argwhere(~inflate(obstacle_mask(omap), 0.2, omap.resolution))
+        centres = np.array(omap.origin[:2]) + (free_rc[:, ::-1] + 0.5) * omap.resolution
+        nearest = np.hypot(*(centres - goal).T).min()
+        # no free cell lies nearer (measured from the goal's cell, printed to 6 digits: a cell of slack)
+        assert np.hypot(x - goal[0], y - goal[1]) <= nearest + omap.resolution
+        assert compute_fields(omap, (x, y), robot_radius=0.2).free.any()      # a goal that solves
+
+
 def test_custom_neumann_source(two_room):
     omap = two_room.omap
     source = np.zeros(omap.shape, bool)
