@@ -242,7 +242,7 @@ def test_cli_run_goes_on_when_the_viewer_is_missing(tmp_path, domain_id):
                 '--rerun', f'connect={url}', '--quiet', domain_id=domain_id)
     assert proc.returncode == 0, proc.stderr
     errors = [line for line in proc.stderr.splitlines() if 'no rerun viewer' in line]
-    assert len(errors) == 1
+    assert len(errors) == 1 and errors[0].startswith('hnav: warning: --rerun connect: '), errors   # it goes on
     assert (tmp_path / 'r' / 'results.json').is_file() and (tmp_path / 'r' / 'recording.rrd').is_file()
     assert (tmp_path / 'r' / 'figures' / 'fig2bc_trajectories.png').is_file()
 

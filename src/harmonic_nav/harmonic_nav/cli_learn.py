@@ -34,7 +34,7 @@ def cmd_run(args) -> int:
     try:
         res = train(env, run_dir, cfg, headless=args.headless, processes=args.processes, resume=bool(args.resume),
                     quiet=args.quiet or args.json, k_map=not args.no_k_map, learner=args.learner, world=world,
-                    rerun=args.rerun, warn=lambda m: print(f'hnav: error: {m}', file=sys.stderr),
+                    rerun=args.rerun, warn=warn,
                     record=args.record, robots=args.robots, nodes=nodes, pin_cpus=not args.no_pin)
     except KeyboardInterrupt:
         if (run_dir / 'checkpoint.pt').is_file():
