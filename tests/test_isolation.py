@@ -190,3 +190,35 @@ def test_ctrl_c_stops_a_run_cleanly_and_keeps_its_checkpoint(tmp_path, processes
     assert not alive, f'{len(alive)} node processes still run'
     left = {name for name in shm() - before - shm_in_use() if of_domain(name, domain_id)}
     assert not left, f'shared memory left behind: {sorted(left)[:5]}'
+
+
+@pytest.mark.parametrize('command', [['topic', 'echo', '/nothing_publishes_this', '--once'],
+                                     ['goal', '3,3', '--max-wait-time', '60']], ids=['topic-echo', 'goal'])
+def test_sigterm_stops_a_graph_tool_cleanly(command, domain_id):
+    """SIGTERM (kill, timeout, a service manager) to a graph tool waiting on the graph: it stops as on Ctrl-C
+    (exit 130, one line) and shuts its context down. It used to die on the spot, and Fast DDS left its
+    shared-memory segments in /dev/shm."""
+    import signal
+    import sys
+    import time
+    before = shm()
+    envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
+    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', *command], cwd=ROOT, env=envvars,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60              # until its participant exists: its segments are mapped
+        while time.monotonic() < deadline and proc.poll() is None and \
+                not any('/dev/shm/fastdds' in line for line in Path(f'/proc/{proc.pid}/maps').read_text().splitlines()):
+            time.sleep(0.1)
+        assert proc.poll() is None, proc.communicate()[1]
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130 and err.strip().splitlines()[-1] == 'hnav: error: interrupted', err
+    assert 'Traceback' not in err, err
+    left = {name for name in shm() - before - shm_in_use() if of_domain(name, domain_id)}
+    assert not left, f'shared memory left behind: {sorted(left)[:5]}'

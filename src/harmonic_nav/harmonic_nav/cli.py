@@ -33,6 +33,12 @@ def _on_sigint(signum, frame):
 
 if signal.getsignal(signal.SIGINT) is signal.default_int_handler:   # not where the shell ignores SIGINT
     signal.signal(signal.SIGINT, _on_sigint)
+if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+    # SIGTERM (kill, timeout, a service manager) stops a command as Ctrl-C does. By default it killed the
+    # process on the spot: a graph tool (`hnav topic echo`, `hnav goal`, ...) then never shut its rclpy
+    # context down, and Fast DDS left its shared-memory segments in /dev/shm. (`hnav run` and the node
+    # processes install their own handlers for both signals: hnav_ros.stop_signals.)
+    signal.signal(signal.SIGTERM, _on_sigint)
 
 try:
     from .cli_common import K, die
