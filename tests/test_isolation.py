@@ -222,3 +222,33 @@ def test_sigterm_stops_a_graph_tool_cleanly(command, domain_id):
     assert 'Traceback' not in err, err
     left = {name for name in shm() - before - shm_in_use() if of_domain(name, domain_id)}
     assert not left, f'shared memory left behind: {sorted(left)[:5]}'
+
+
+def test_sigterm_stops_an_experiment_and_its_seeds(tmp_path):
+    """SIGTERM to `hnav experiment`: its seeds' `hnav run` processes are stopped too (each keeps its
+    checkpoint), and it exits 130 with one line. Its pool used to wait for every seed to finish."""
+    import signal
+    import sys
+    import time
+    out = tmp_path / 'exp'
+    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', 'experiment', '--env', 'two_room', '--headless',
+                             '--trials', '5000', '--seeds', '0,1', '--jobs', '2', '--out', str(out)],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120            # both seeds learning: their first checkpoints are written
+        while time.monotonic() < deadline and proc.poll() is None and \
+                not all((out / f'seed_{s}' / 'checkpoint.pt').is_file() for s in (0, 1)):
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.communicate()[1]
+        kids = {int(c) for task in Path(f'/proc/{proc.pid}/task').iterdir()      # forked by the pool's threads
+                for c in (task / 'children').read_text().split()}
+        assert len(kids) == 2
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)        # 5,000 trials per seed would take minutes
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130 and err.strip().splitlines()[-1] == 'hnav: error: interrupted', err
+    assert not [k for k in kids if running(k)]
+    assert all((out / f'seed_{s}' / 'checkpoint.pt').stat().st_size > 0 for s in (0, 1))

@@ -174,6 +174,31 @@ def stars(args, world):
     return starts
 
 
+_CHILDREN: set = set()
+"""The ``hnav run`` processes of experiment/compare now running (:func:`run_child`)."""
+
+
+def run_child(cmd: list[str], env: dict | None = None):
+    """``subprocess.run(cmd, capture_output=True, text=True, env=env)`` for a seed's ``hnav run``, from a
+    pool thread, with the process kept where :func:`stop_children` finds it."""
+    import subprocess
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    _CHILDREN.add(proc)
+    try:
+        out, err = proc.communicate()
+    finally:
+        _CHILDREN.discard(proc)
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+
+
+def stop_children() -> None:
+    """SIGTERM to every :func:`run_child` process still running (an interrupted experiment: its pool would
+    otherwise wait for the seeds to finish; each stops as on Ctrl-C, keeping its checkpoint)."""
+    for proc in list(_CHILDREN):
+        if proc.poll() is None:
+            proc.terminate()
+
+
 def starts_arg(starts) -> str:
     """Starts as a ``--starts`` value that parses back to the same floats (``repr``).
 

@@ -9,8 +9,8 @@ import time
 from pathlib import Path
 
 from .cli_common import (DEFAULT_SINK, DEFAULT_TRIALS, LEARNER, STARS, check_robots, check_trials, checked_world,
-                         die, env_cli_args, environment, parse_nodes, parse_seeds, random_starts, shared_stars,
-                         starts_arg, warn, world_of)
+                         die, env_cli_args, environment, parse_nodes, parse_seeds, random_starts, run_child,
+                         shared_stars, starts_arg, stop_children, warn, world_of)
 
 
 def cmd_run(args) -> int:
@@ -200,6 +200,9 @@ def cmd_experiment(args) -> int:
             per_seed = list(pool.map(one, enumerate(seeds)))
         except RuntimeError as exc:
             die(str(exc), code=1)
+        except KeyboardInterrupt:
+            stop_children()             # the pool's exit waits for its threads, which wait for the seeds
+            raise
     try:
         summary = aggregate(env.name, per_seed, via='headless' if args.headless else 'ros')
     except ValueError as exc:
@@ -214,12 +217,11 @@ def cmd_experiment(args) -> int:
 
 def _run_seed(args, env_args: list[str], seed: int, out: Path, domain_id: int) -> dict:
     """One seed of an experiment: ``hnav run ... --json`` in a process of its own, on its own ROS domain."""
-    import subprocess
     cmd = [sys.executable, '-m', 'harmonic_nav.cli', 'run', *env_args, '--trials', str(args.trials),
            '--eval-every', str(args.eval_every), '--seed', str(seed), '--out', str(out),
            '--json', '--no-k-map', '--rerun', 'off', '--no-figures'] + (['--headless'] if args.headless else [])
     envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=envvars)
+    proc = run_child(cmd, envvars)
     if proc.returncode != 0:
         why = proc.stderr.strip().splitlines()[-1] if proc.stderr else proc.returncode
         raise RuntimeError(f'seed {seed} failed: {why}')
@@ -271,6 +273,9 @@ def cmd_compare(args) -> int:
                                    args.primitive_eval_every, out, jobs=args.jobs or os.cpu_count() or 1)
     except (RuntimeError, ValueError) as exc:
         die(str(exc), code=1)
+    except KeyboardInterrupt:
+        stop_children()
+        raise
     (out / 'compare.json').write_text(json.dumps(summary, indent=1))
     (out / 'compare.md').write_text(markdown(summary))
     if args.json:

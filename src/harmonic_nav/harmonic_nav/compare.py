@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .cli_common import run_child
 from .experiment import mean_ci95, same_stars
 
 PAPER = {'primitive_trials_to_match': '> 20,000', 'primitive_crashes': '> 200', 'harmonic_crashes': '0 (implied)',
@@ -25,7 +25,7 @@ def _run(env_args, learner, trials, eval_every, seed, out: Path) -> dict:
     cmd = [sys.executable, '-m', 'harmonic_nav.cli', 'run', *env_args, '--learner', learner, '--trials', str(trials),
            '--eval-every', str(eval_every), '--seed', str(seed), '--out', str(out), '--headless', '--json',
            '--no-k-map', '--rerun', 'off', '--no-figures']
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
+    proc = run_child(cmd, dict(os.environ))
     if proc.returncode != 0:
         last = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f'exit {proc.returncode}'
         raise RuntimeError(f'{learner} seed {seed} failed: {last}')
