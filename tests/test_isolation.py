@@ -226,13 +226,14 @@ def test_sigterm_stops_a_graph_tool_cleanly(command, domain_id):
 
 def test_sigterm_stops_an_experiment_and_its_seeds(tmp_path):
     """SIGTERM to `hnav experiment`: its seeds' `hnav run` processes are stopped too (each keeps its
-    checkpoint), and it exits 130 with one line. Its pool used to wait for every seed to finish."""
+    checkpoint), a seed still queued does not start, and it exits 130 with one line. Its pool used to
+    wait for every seed, the queued ones included, to finish."""
     import signal
     import sys
     import time
     out = tmp_path / 'exp'
     proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', 'experiment', '--env', 'two_room', '--headless',
-                             '--trials', '5000', '--seeds', '0,1', '--jobs', '2', '--out', str(out)],
+                             '--trials', '5000', '--seeds', '0,1,2', '--jobs', '2', '--out', str(out)],
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120            # both seeds learning: their first checkpoints are written
@@ -252,3 +253,4 @@ def test_sigterm_stops_an_experiment_and_its_seeds(tmp_path):
     assert proc.returncode == 130 and err.strip().splitlines()[-1] == 'hnav: error: interrupted', err
     assert not [k for k in kids if running(k)]
     assert all((out / f'seed_{s}' / 'checkpoint.pt').stat().st_size > 0 for s in (0, 1))
+    assert not (out / 'seed_2').exists()            # the queued seed is dropped, not started

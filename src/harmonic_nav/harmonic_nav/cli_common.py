@@ -6,6 +6,7 @@ No rclpy and no torch here: every command imports this module.
 from __future__ import annotations
 
 import sys
+import threading
 from pathlib import Path
 
 from hnav_ros.params import ParamSpec
@@ -176,14 +177,20 @@ def stars(args, world):
 
 _CHILDREN: set = set()
 """The ``hnav run`` processes of experiment/compare now running (:func:`run_child`)."""
+_STOPPING: list[bool] = []
+"""Set by :func:`stop_children`: no new child starts."""
+_CHILDREN_LOCK = threading.Lock()
 
 
 def run_child(cmd: list[str], env: dict | None = None):
     """``subprocess.run(cmd, capture_output=True, text=True, env=env)`` for a seed's ``hnav run``, from a
-    pool thread, with the process kept where :func:`stop_children` finds it."""
+    pool thread, with the process kept where :func:`stop_children` finds it (a RuntimeError once it ran)."""
     import subprocess
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    _CHILDREN.add(proc)
+    with _CHILDREN_LOCK:
+        if _STOPPING:
+            raise RuntimeError('interrupted')
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        _CHILDREN.add(proc)
     try:
         out, err = proc.communicate()
     finally:
@@ -192,11 +199,29 @@ def run_child(cmd: list[str], env: dict | None = None):
 
 
 def stop_children() -> None:
-    """SIGTERM to every :func:`run_child` process still running (an interrupted experiment: its pool would
-    otherwise wait for the seeds to finish; each stops as on Ctrl-C, keeping its checkpoint)."""
-    for proc in list(_CHILDREN):
-        if proc.poll() is None:
-            proc.terminate()
+    """SIGTERM to every :func:`run_child` process still running, and none started after (an interrupted
+    experiment; each seed stops as on Ctrl-C, keeping its checkpoint)."""
+    with _CHILDREN_LOCK:
+        _STOPPING.append(True)
+        for proc in list(_CHILDREN):
+            if proc.poll() is None:
+                proc.terminate()
+
+
+def map_children(fn, items, jobs: int) -> list:
+    """``list(ThreadPoolExecutor(jobs).map(fn, items))`` for functions that run :func:`run_child`; on
+    Ctrl-C or SIGTERM the children are stopped and the queued items dropped before the interruption goes
+    on (a pool's own exit would wait for every item, each a seed's whole run)."""
+    from concurrent.futures import ThreadPoolExecutor
+    pool = ThreadPoolExecutor(max(1, jobs))
+    try:
+        return list(pool.map(fn, items))
+    except KeyboardInterrupt:
+        stop_children()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    finally:
+        pool.shutdown(wait=True)          # the running threads end with their (stopped) children
 
 
 def starts_arg(starts) -> str:

@@ -9,8 +9,8 @@ import time
 from pathlib import Path
 
 from .cli_common import (DEFAULT_SINK, DEFAULT_TRIALS, LEARNER, STARS, check_robots, check_trials, checked_world,
-                         die, env_cli_args, environment, parse_nodes, parse_seeds, random_starts, run_child,
-                         shared_stars, starts_arg, stop_children, warn, world_of)
+                         die, env_cli_args, environment, map_children, parse_nodes, parse_seeds, random_starts,
+                         run_child, shared_stars, starts_arg, warn, world_of)
 
 
 def cmd_run(args) -> int:
@@ -177,7 +177,6 @@ def _new_dir(path: Path, what: str) -> Path:
 
 def cmd_experiment(args) -> int:
     """Several seeds in parallel processes; mean and 95% interval of the learning curve."""
-    from concurrent.futures import ThreadPoolExecutor
     check_trials(args)
     seeds = parse_seeds(args.seeds)
     from .experiment import aggregate       # scipy.stats: after the options' checks, which are instant
@@ -195,14 +194,10 @@ def cmd_experiment(args) -> int:
 
     print(f'[hnav] {len(seeds)} seeds x {args.trials} trials on {env.name}, {jobs} at a time '
           f'({"headless" if args.headless else "through the ROS graph"}) ...', file=sys.stderr)
-    with ThreadPoolExecutor(jobs) as pool:
-        try:
-            per_seed = list(pool.map(one, enumerate(seeds)))
-        except RuntimeError as exc:
-            die(str(exc), code=1)
-        except KeyboardInterrupt:
-            stop_children()             # the pool's exit waits for its threads, which wait for the seeds
-            raise
+    try:
+        per_seed = map_children(one, enumerate(seeds), jobs)
+    except RuntimeError as exc:
+        die(str(exc), code=1)
     try:
         summary = aggregate(env.name, per_seed, via='headless' if args.headless else 'ros')
     except ValueError as exc:
@@ -273,9 +268,6 @@ def cmd_compare(args) -> int:
                                    args.primitive_eval_every, out, jobs=args.jobs or os.cpu_count() or 1)
     except (RuntimeError, ValueError) as exc:
         die(str(exc), code=1)
-    except KeyboardInterrupt:
-        stop_children()
-        raise
     (out / 'compare.json').write_text(json.dumps(summary, indent=1))
     (out / 'compare.md').write_text(markdown(summary))
     if args.json:

@@ -8,13 +8,12 @@ from __future__ import annotations
 import json
 import os
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from .cli_common import run_child
+from .cli_common import map_children, run_child
 from .experiment import mean_ci95, same_stars
 
 PAPER = {'primitive_trials_to_match': '> 20,000', 'primitive_crashes': '> 200', 'harmonic_crashes': '0 (implied)',
@@ -40,9 +39,8 @@ def compare_learners(env: str, env_args: list[str], seeds: list[int], harmonic_t
                      primitive_eval_every: int, out: Path, jobs: int = 2) -> dict:
     jobs_list = [('harmonic', s, harmonic_trials, max(1, harmonic_trials // 4)) for s in seeds] + \
                 [('primitive', s, max_primitive, primitive_eval_every) for s in seeds]
-    with ThreadPoolExecutor(max(1, jobs)) as pool:
-        runs = list(pool.map(lambda j: _run(env_args, j[0], j[2], j[3], j[1], out / f'{j[0]}_seed{j[1]}'),
-                             jobs_list))
+    runs = map_children(lambda j: _run(env_args, j[0], j[2], j[3], j[1], out / f'{j[0]}_seed{j[1]}'), jobs_list,
+                        jobs)
     same_stars(runs)
     harm = runs[:len(seeds)]
     prim = runs[len(seeds):]
