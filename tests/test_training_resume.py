@@ -28,7 +28,9 @@ def write_run(run_dir, cfg=SessionConfig(trials=40, eval_every=10, seed=3), lear
 def test_a_run_json_gives_the_settings_of_its_run(tmp_path):
     write_run(tmp_path / 'run', learner='primitive')
     got = resume_settings(tmp_path / 'run')
-    assert got == ResumeSettings(env='two_room', learner='primitive', trials=40, seed=3, eval_every=10, robots=2)
+    env = load_environment('two_room')
+    assert got == ResumeSettings(env='two_room', learner='primitive', trials=40, seed=3, eval_every=10, robots=2,
+                                 goal=tuple(env.goal), stars=[tuple(s) for s in env.starts])
 
 
 def test_trials_asked_for_win_over_the_runs_own(tmp_path):
@@ -156,5 +158,26 @@ def test_a_map_run_resumes_from_its_directory_alone(tmp_path):
     check_resume(tmp_path / 'run', run_spec(resumed, cfg, learner_config(resumed, 'harmonic'), 'headless',
                                             'harmonic', 1))
     assert resume_settings(tmp_path / 'run').map_yaml is not None
-    write_run(tmp_path / 'shipped')                                   # a shipped environment: no map fields
+    write_run(tmp_path / 'shipped')                                   # a shipped environment: no map file
     assert resume_settings(tmp_path / 'shipped').map_yaml is None
+
+
+def test_a_shipped_environment_resumes_with_its_own_goal_and_stars(tmp_path):
+    """`hnav run --env two_room --goal 20,10 --starts ...` resumes from its directory alone, to that goal."""
+    from harmonic_nav.cli_common import DEFAULT_TRIALS, environment
+    from harmonic_nav.cli_learn import take_resumed_settings
+    env = load_environment('two_room').with_overrides('harmonic_field', goal=[20.0, 10.0]) \
+        .with_overrides('mixing_policy', starts=[2.0, 2.0, 6.0, 10.5])
+    cfg = SessionConfig(trials=40, eval_every=10, seed=3)
+    spec = run_spec(env, cfg, learner_config(env, 'harmonic'), 'headless', 'harmonic', 1)
+    (tmp_path / 'run').mkdir()
+    (tmp_path / 'run' / 'run.json').write_text(json.dumps(spec, indent=1))
+    (tmp_path / 'run' / 'checkpoint.pt').write_bytes(b'')
+    a = argparse.Namespace(resume=str(tmp_path / 'run'), env=None, map=None, goal=None, starts=None,
+                           learner='harmonic', trials=DEFAULT_TRIALS, seed=0, eval_every=25, robots=1,
+                           params_file=None, param=None)
+    take_resumed_settings(a)
+    resumed = environment(a)
+    assert (a.env, tuple(resumed.goal), resumed.starts) == ('two_room', (20.0, 10.0), [(2.0, 2.0), (6.0, 10.5)])
+    check_resume(tmp_path / 'run', run_spec(resumed, cfg, learner_config(resumed, 'harmonic'), 'headless',
+                                            'harmonic', 1))

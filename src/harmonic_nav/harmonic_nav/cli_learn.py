@@ -84,8 +84,9 @@ def take_resumed_settings(args) -> None:
     if saved is not None:
         args.env, args.learner, args.trials = saved.env, saved.learner, saved.trials
         args.seed, args.eval_every, args.robots = saved.seed, saved.eval_every, saved.robots
-        if saved.map_yaml is not None:      # a --map run: the same map, goal and stars (repr: the same floats)
+        if saved.map_yaml is not None:      # a --map run: the same map
             args.env, args.map = None, saved.map_yaml
+        if saved.goal is not None:          # the same goal and stars (repr: the same floats)
             args.goal = ','.join(repr(v) for v in saved.goal)
             args.starts = starts_arg(saved.stars)
 

@@ -71,6 +71,7 @@ class ResumeSettings:
     map_yaml: str | None = None
     """The map of a ``--map`` run (its ``env`` is the map's name, no shipped environment), else None."""
     goal: tuple[float, float] | None = None
+    """The run's goal and stars (a ``--goal`` or ``--starts`` given to a shipped environment included)."""
     stars: list[tuple[float, float]] | None = None
 
 
@@ -95,9 +96,11 @@ def resume_settings(run_dir: Path, *, trials: int | None = None, robots: int = 1
         if trials is None:
             trials = saved['session']['trials']
         custom = {}
-        if env not in known_environments() and saved.get('map_yaml'):     # a --map run: its map, goal, stars
-            custom = dict(map_yaml=str(saved['map_yaml']), goal=tuple(float(v) for v in saved['goal']),
+        if saved.get('goal') is not None and saved.get('stars'):      # (older run.json files lack them)
+            custom = dict(goal=tuple(float(v) for v in saved['goal']),
                           stars=[(float(x), float(y)) for x, y in saved['stars']])
+        if env not in known_environments() and saved.get('map_yaml'):     # a --map run: its map too
+            custom['map_yaml'] = str(saved['map_yaml'])
         return ResumeSettings(env=env, learner=learner, trials=trials, seed=saved['session']['seed'],
                               eval_every=saved['session']['eval_every'],
                               robots=int(saved.get('robots', robots)), **custom)
