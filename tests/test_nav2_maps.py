@@ -233,3 +233,15 @@ def test_drawn_stars_are_spread_over_the_distance_to_the_goal(name):
     star_dist = [dist[world.omap.cell_of(*s)] for s in stars]
     for i, d in enumerate(star_dist):                          # star i lies in band i + 1 (edges inclusive)
         assert cut[i] <= d <= (cut[i + 1] if i + 1 < STARS else np.inf), (i, d, cut)
+
+
+def test_a_start_in_an_obstacle_says_what_is_there_and_the_nearest_free_cell():
+    """A start in a pillar's unknown core of turtlebot3_world is refused as a goal there is, with the reason."""
+    from harmonic_nav.envs import EnvError, custom_environment
+    from harmonic_nav.headless import build_world, check_starts
+    world = build_world(custom_environment(CASES['turtlebot3_world'][0], (-1.5, 0.5), [], {}))
+    with pytest.raises(EnvError, match=r'^start \(0\.0, 0\.0\) lies in an obstacle of the configuration space '
+                                       r'\(robot_radius 0\.2 m\): in unknown space .*; the nearest free cell is '
+                                       r'\(-0\.275, -0\.175\)$'):
+        check_starts(world, [(0.0, 0.0)])
+    check_starts(world, [(-0.275, -0.175)])                   # the cell it names is a valid start

@@ -382,28 +382,35 @@ def check_goal(omap: OccupancyMap, goal_xy, goal_radius, robot_radius):
     return gx, gy, goal_radius, robot_radius
 
 
-def blocked_goal_error(omap: OccupancyMap, blocked: np.ndarray, gx: float, gy: float,
-                       robot_radius: float) -> FieldError:
-    """The error for a goal in an obstacle of the configuration space (``blocked``: the inflated obstacles):
-    what the map holds there (unknown space, an occupied cell, or a free cell within the robot radius of
-    an obstacle) and the nearest free cell of the configuration space, for a goal clicked a little off.
+def blocked_point_text(what: str, omap: OccupancyMap, blocked: np.ndarray, x: float, y: float,
+                       robot_radius: float) -> str:
+    """Why the point ``what`` (``'goal'``, ``'start'``) at (x, y) on the map is refused for lying in an
+    obstacle of the configuration space (``blocked``: the inflated obstacles): what the map holds there
+    (unknown space, an occupied cell, or a free cell within the robot radius of an obstacle) and the
+    nearest free cell of the configuration space, for a point clicked a little off.
 
     >>> m = OccupancyMap(np.array([[0, 0, 0, 100], [-1, 0, 0, 0]], np.int8), 1.0, (0.0, 0.0))
-    >>> print(blocked_goal_error(m, obstacle_mask(m), 0.5, 1.5, 0.2))
+    >>> print(blocked_point_text('goal', m, obstacle_mask(m), 0.5, 1.5, 0.2))
     goal (0.5, 1.5) lies in an obstacle of the configuration space (robot_radius 0.2 m): in unknown space (unknown cells are obstacles); the nearest free cell is (0.5, 0.5)
     """
-    r, c = omap.cell_of(gx, gy)
+    r, c = omap.cell_of(x, y)
     value = int(omap.data[r, c])
     where = ('in unknown space (unknown cells are obstacles)' if value == -1 else
              f'in an occupied cell ({value})' if obstacle_mask(omap)[r, c] else
              f'in a free cell within {robot_radius:g} m of an obstacle')
-    text = (f'goal ({gx}, {gy}) lies in an obstacle of the configuration space (robot_radius {robot_radius:g} m): '
+    text = (f'{what} ({x}, {y}) lies in an obstacle of the configuration space (robot_radius {robot_radius:g} m): '
             f'{where}')
     if not blocked.all():
         rows, cols = ndimage.distance_transform_edt(blocked, return_distances=False, return_indices=True)
-        x, y = omap.center_of(int(rows[r, c]), int(cols[r, c]))
-        text += f'; the nearest free cell is ({x:.6g}, {y:.6g})'
-    return FieldError(text)
+        nx, ny = omap.center_of(int(rows[r, c]), int(cols[r, c]))
+        text += f'; the nearest free cell is ({nx:.6g}, {ny:.6g})'
+    return text
+
+
+def blocked_goal_error(omap: OccupancyMap, blocked: np.ndarray, gx: float, gy: float,
+                       robot_radius: float) -> FieldError:
+    """The FieldError of a goal in an obstacle of the configuration space (:func:`blocked_point_text`)."""
+    return FieldError(blocked_point_text('goal', omap, blocked, gx, gy, robot_radius))
 
 
 def goal_domain(omap: OccupancyMap, goal_xy, goal_radius: float, robot_radius: float, neumann_source=None, *,

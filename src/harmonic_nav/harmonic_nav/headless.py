@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-from harmonic_field.fields import HarmonicFields, compute_fields
+from harmonic_field.fields import HarmonicFields, blocked_point_text, compute_fields
 from harmonic_field.grid import inflate
 from harmonic_field.maps import OccupancyMap, load_map, obstacle_mask
 from mixing_policy.agent import FixedMixAgent
@@ -78,7 +78,7 @@ def check_starts(world: World, starts: list[tuple[float, float]]) -> None:
             raise EnvError(f'start ({x}, {y}) lies outside the map')
         r, c = omap.cell_of(x, y)
         if world.blocked[r, c]:
-            raise EnvError(f'start ({x}, {y}) lies inside an obstacle (inflated by the robot radius)')
+            raise EnvError(blocked_point_text('start', omap, world.blocked, x, y, world.sim_params.robot_radius))
         if grid is None:
             grid = CollisionGrid(world.blocked, omap.resolution, omap.origin)
         if grid.in_contact((x, y)):
