@@ -287,14 +287,15 @@ def test_the_seeds_of_an_experiment_on_a_map_start_from_the_same_stars(tmp_path,
     from harmonic_nav.cli_common import STARS, random_starts
     from harmonic_nav.envs import custom_environment
     from harmonic_nav.headless import build_world
-    extra = (['--trials', '2', '--eval-every', '2', '--headless'] if command == 'experiment' else
-             ['--harmonic-trials', '2', '--max-primitive-trials', '2', '--primitive-eval-every', '2'])
-    proc = hnav(command, '--map', TB3, f'--goal={TB3_GOAL}', '--seeds', '0,1', '--seed', '4', *extra,
-                '--out', str(tmp_path / 'out'), '--json')
+    # compare: one seed's two learners, whose stars are those of --seed 4, not of their seed 0
+    extra = (['--seeds', '0,1', '--trials', '2', '--eval-every', '2', '--headless'] if command == 'experiment' else
+             ['--seeds', '0', '--harmonic-trials', '2', '--max-primitive-trials', '2', '--primitive-eval-every', '2'])
+    proc = hnav(command, '--map', TB3, f'--goal={TB3_GOAL}', '--seed', '4', *extra, '--out', str(tmp_path / 'out'),
+                '--json')
     assert proc.returncode == 0, proc.stderr
     drawn = random_starts(build_world(custom_environment(TB3, (-1.5, 0.5), [], {})), STARS, 4)
     runs = sorted((tmp_path / 'out').glob('*/results.json'))
-    assert len(runs) == (2 if command == 'experiment' else 4)
+    assert len(runs) == 2
     for path in runs:
         assert json.loads(path.read_text())['stars'] == [list(s) for s in drawn], path
 
@@ -412,20 +413,14 @@ def test_the_run_table_says_never_when_the_learner_did_not_beat_both(capsys, tmp
 @pytest.mark.ros
 def test_up_learning_on_a_nav2_map_draws_its_stars(domain_id):
     """`hnav up --map --mode learn` without --starts draws the stars as `hnav run` does (it used to stop with
-    a traceback: the policy's refusal, then its half-built node's teardown)."""
-    proc = hnav('up', '--map', TB3, '--goal', TB3_GOAL, '--mode', 'learn', '--duration', '3', domain_id=domain_id)
-    assert proc.returncode == 0 and 'graph up' in proc.stderr and 'Traceback' not in proc.stderr, proc.stderr
-
-
-@pytest.mark.ros
-def test_up_says_when_its_learning_is_done(domain_id):
-    """`hnav up --mode learn` prints no table: the policy logs the end of its session, with the last evaluation."""
-    proc = hnav('up', '--env', 'two_room', '--mode', 'learn', '-p', 'mixing_policy:trials:=4', '-p',
+    a traceback: the policy's refusal, then its half-built node's teardown), and says when it is done."""
+    proc = hnav('up', '--map', TB3, '--goal', TB3_GOAL, '--mode', 'learn', '-p', 'mixing_policy:trials:=4', '-p',
                 'mixing_policy:eval_every:=2', '--duration', '8', domain_id=domain_id)
-    assert proc.returncode == 0, proc.stderr
+    assert proc.returncode == 0 and 'graph up' in proc.stderr and 'Traceback' not in proc.stderr, proc.stderr
+    # `up` prints no table: the policy logs the end of its session, with the last evaluation.
+    # 5 stars x (dirichlet, neumann, 3 evaluations: after 0, 2 and 4 trials) + 4 learning trials
     line = next((ln for ln in proc.stderr.splitlines() if 'session done' in ln), '')
-    # 6 stars x (dirichlet, neumann, 3 evaluations: after 0, 2 and 4 trials) + 4 learning trials
-    assert 'session done: 34 trials; the last greedy evaluation, after 4 learning trials: ' in line, proc.stderr
+    assert 'session done: 29 trials; the last greedy evaluation, after 4 learning trials: ' in line, proc.stderr
     assert line.endswith(' s from the stars, 0 crashes during learning'), line
 
 

@@ -225,8 +225,8 @@ def test_sigterm_stops_a_graph_tool_cleanly(command, domain_id):
 
 
 def test_sigterm_stops_an_experiment_and_its_seeds(tmp_path):
-    """SIGTERM to `hnav experiment`: its seeds' `hnav run` processes are stopped too (each keeps its
-    checkpoint), a seed still queued does not start, and it exits 130 with one line. Its pool used to
+    """SIGTERM to `hnav experiment`: its seeds' `hnav run` processes are stopped too, a seed still queued
+    does not start, and it exits 130 with one line. Its pool used to
     wait for every seed, the queued ones included, to finish."""
     import signal
     import sys
@@ -236,10 +236,10 @@ def test_sigterm_stops_an_experiment_and_its_seeds(tmp_path):
                              '--trials', '5000', '--seeds', '0,1,2', '--jobs', '2', '--out', str(out)],
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 120            # both seeds learning: their first checkpoints are written
+        deadline = time.monotonic() + 120            # both seeds under way: their run.json is written
         while time.monotonic() < deadline and proc.poll() is None and \
-                not all((out / f'seed_{s}' / 'checkpoint.pt').is_file() for s in (0, 1)):
-            time.sleep(0.2)
+                not all((out / f'seed_{s}' / 'run.json').is_file() for s in (0, 1)):
+            time.sleep(0.1)
         assert proc.poll() is None, proc.communicate()[1]
         kids = {int(c) for task in Path(f'/proc/{proc.pid}/task').iterdir()      # forked by the pool's threads
                 for c in (task / 'children').read_text().split()}
@@ -252,5 +252,4 @@ def test_sigterm_stops_an_experiment_and_its_seeds(tmp_path):
             proc.wait()
     assert proc.returncode == 130 and err.strip().splitlines()[-1] == 'hnav: error: interrupted', err
     assert not [k for k in kids if running(k)]
-    assert all((out / f'seed_{s}' / 'checkpoint.pt').stat().st_size > 0 for s in (0, 1))
     assert not (out / 'seed_2').exists()            # the queued seed is dropped, not started
