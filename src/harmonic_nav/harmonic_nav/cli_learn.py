@@ -239,6 +239,7 @@ def _print_experiment(env_name: str, seeds: list[int], summary: dict, out: Path)
     if any(p['arrived'] < p['star_trials'] for p in summary['curve']) or \
             any(t is None for t in pure['dirichlet_times'] + pure['neumann_times']):
         print('(a star trial that did not arrive counts as the timeout in the means)')
+
     def never(t):
         return 'never' if t is None else str(t)
     print(f'trials to beat both (upper 95% bound below the better pure policy): '
