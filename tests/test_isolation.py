@@ -253,3 +253,34 @@ def test_sigterm_stops_an_experiment_and_its_seeds(tmp_path):
     assert proc.returncode == 130 and err.strip().splitlines()[-1] == 'hnav: error: interrupted', err
     assert not [k for k in kids if running(k)]
     assert not (out / 'seed_2').exists()            # the queued seed is dropped, not started
+
+
+def test_sigterm_stops_a_headless_run_that_resumes_headless(tmp_path):
+    """SIGTERM to `hnav run --headless` mid-learning: exit 130 and the command that goes on, with --headless
+    (on a machine without ROS 2 a resume through the graph is refused); that command ends the run."""
+    import json
+    import signal
+    import sys
+    import time
+    run_dir = tmp_path / 'run'
+    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', 'run', '--env', 'two_room', '--headless',
+                             '--trials', '300', '--rerun', 'off', '--quiet', '--no-figures', '--out', str(run_dir)],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (run_dir / 'checkpoint.pt').is_file() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    if proc.returncode == 0:
+        pytest.skip('the run finished before the signal')      # a very fast machine
+    again = f'hnav run --resume {run_dir} --headless'
+    assert proc.returncode == 130 and f'{again} goes on from there' in err and 'Traceback' not in err, err
+    done = hnav(*again.split()[1:], '--json', '--no-figures', '--rerun', 'off')
+    assert done.returncode == 0, done.stderr
+    res = json.loads(done.stdout)
+    assert res['resumed'] and res['via'] == 'headless' and res['trials'] == 300

@@ -37,9 +37,10 @@ def cmd_run(args) -> int:
                     rerun=args.rerun, warn=warn,
                     record=args.record, robots=args.robots, nodes=nodes, pin_cpus=not args.no_pin)
     except KeyboardInterrupt:
-        if (run_dir / 'checkpoint.pt').is_file():
-            die(f'interrupted; the trials so far are in {run_dir}/checkpoint.pt: hnav run --resume {run_dir} '
-                'goes on from there', code=130)
+        if (run_dir / 'checkpoint.pt').is_file():    # a headless run resumes headless (where ROS 2 is missing too)
+            again = f'hnav run --resume {run_dir}' + (' --headless' if args.headless else '')
+            die(f'interrupted; the trials so far are in {run_dir}/checkpoint.pt: {again} goes on from there',
+                code=130)
         raise
     figures = []
     if not args.no_figures:
