@@ -315,6 +315,8 @@ def test_runs_from_other_stars_are_not_averaged():
     (['run', '--env', 'two_room', '--robots', '0'], '--robots must be at least 1, got 0'),
     (['experiment', '--env', 'two_room', '--seeds', 'a,b'], '--seeds must be comma-separated integers'),
     (['compare', '--env', 'two_room', '--seeds', '1,1'], '--seeds must be distinct non-negative integers'),
+    (['experiment', '--env', 'two_room', '--jobs', '0'], '--jobs must be at least 1, got 0'),
+    (['compare', '--env', 'two_room', '--jobs', '-2'], '--jobs must be at least 1, got -2'),
     (['run', '--resume', 'runs/no_such_run_dir'], 'resume directory runs/no_such_run_dir does not exist'),
     (['figures', 'runs/no_such_run_dir'], 'run directory runs/no_such_run_dir does not exist'),
 ])

@@ -270,6 +270,12 @@ def parse_nodes(text: str | None) -> tuple[str, ...]:
     return tuple(n for n in NODES if n in names)
 
 
+def check_jobs(args) -> None:
+    """``--jobs``: at least 1 when given (not given: the number of cores)."""
+    if args.jobs is not None and args.jobs < 1:
+        die(f'--jobs must be at least 1, got {args.jobs}')
+
+
 def check_robots(robots: int) -> None:
     """``--robots``: at least 1, at most what the policy node takes."""
     if robots < 1:

@@ -8,9 +8,9 @@ import sys
 import time
 from pathlib import Path
 
-from .cli_common import (DEFAULT_SINK, DEFAULT_TRIALS, LEARNER, STARS, check_robots, check_trials, checked_world,
-                         die, env_cli_args, environment, map_children, parse_nodes, parse_seeds, random_starts,
-                         run_child, shared_stars, starts_arg, warn, world_of)
+from .cli_common import (DEFAULT_SINK, DEFAULT_TRIALS, LEARNER, STARS, check_jobs, check_robots, check_trials,
+                         checked_world, die, env_cli_args, environment, map_children, parse_nodes, parse_seeds,
+                         random_starts, run_child, shared_stars, starts_arg, warn, world_of)
 
 
 def cmd_run(args) -> int:
@@ -180,6 +180,7 @@ def _new_dir(path: Path, what: str) -> Path:
 def cmd_experiment(args) -> int:
     """Several seeds in parallel processes; mean and 95% interval of the learning curve."""
     check_trials(args)
+    check_jobs(args)
     seeds = parse_seeds(args.seeds)
     from .experiment import aggregate       # scipy.stats: after the options' checks, which are instant
     env = environment(args)
@@ -257,6 +258,7 @@ def cmd_compare(args) -> int:
         die('--harmonic-trials and --max-primitive-trials must be positive numbers of trials')
     if args.primitive_eval_every < 1:
         die(f'--primitive-eval-every must be >= 1, got {args.primitive_eval_every}')
+    check_jobs(args)
     seeds = parse_seeds(args.seeds)
     from .compare import compare_learners, markdown     # torch: after the options' checks
     env = environment(args)

@@ -116,7 +116,8 @@ def _robots_arg(p) -> None:
 
 
 def _jobs_arg(p) -> None:
-    p.add_argument('--jobs', type=int, default=None, help='parallel processes (default: the number of cores)')
+    p.add_argument('--jobs', type=int, default=None,
+                   help='parallel processes (at least 1; default: the number of cores)')
 
 
 # ---------------------------------------------------------------------- a fixed policy, the fields
