@@ -192,33 +192,55 @@ def test_ctrl_c_stops_a_run_cleanly_and_keeps_its_checkpoint(tmp_path, processes
     assert not left, f'shared memory left behind: {sorted(left)[:5]}'
 
 
+
+def sigterm_when_ready(argv: list[str], ready, *, env=None, ready_s: float = 120.0, exit_s: float = 60.0,
+                       before=None):
+    """``python -m harmonic_nav.cli ARGV`` until ``ready(proc)`` (or it exits, or ``ready_s``), then
+    ``before(proc)`` (its checks of the running process; its value is returned), then SIGTERM; waits
+    ``exit_s`` for the exit (killed after that). Returns (exit code, stderr, what ``before`` returned)."""
+    import signal
+    import sys
+    import time
+    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', *argv], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + ready_s
+        while time.monotonic() < deadline and proc.poll() is None and not ready(proc):
+            time.sleep(0.05)
+        seen = before(proc) if before is not None else None
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=exit_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode, err, seen
+
+
+def still_running(proc) -> None:
+    """A ``before`` for :func:`sigterm_when_ready`: the command has not ended on its own."""
+    assert proc.poll() is None, proc.communicate()[1]
+
+
 @pytest.mark.parametrize('command', [['topic', 'echo', '/nothing_publishes_this', '--once'],
                                      ['goal', '3,3', '--max-wait-time', '60']], ids=['topic-echo', 'goal'])
 def test_sigterm_stops_a_graph_tool_cleanly(command, domain_id):
     """SIGTERM (kill, timeout, a service manager) to a graph tool waiting on the graph: it stops as on Ctrl-C
     (exit 130, one line) and shuts its context down. It used to die on the spot, and Fast DDS left its
     shared-memory segments in /dev/shm."""
-    import signal
-    import sys
     import time
     before = shm()
-    envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
-    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', *command], cwd=ROOT, env=envvars,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 60              # until its participant exists: its segments are mapped
-        while time.monotonic() < deadline and proc.poll() is None and \
-                not any('/dev/shm/fastdds' in line for line in Path(f'/proc/{proc.pid}/maps').read_text().splitlines()):
-            time.sleep(0.1)
-        assert proc.poll() is None, proc.communicate()[1]
+
+    def mapped(proc):                                 # its participant exists: its segments are mapped
+        return any('/dev/shm/fastdds' in line for line in Path(f'/proc/{proc.pid}/maps').read_text().splitlines())
+
+    def settled(proc):
+        still_running(proc)
         time.sleep(0.5)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 130 and err.strip().splitlines()[-1] == 'hnav: error: interrupted', err
+
+    code, err, _ = sigterm_when_ready(command, mapped, env=dict(os.environ, ROS_DOMAIN_ID=str(domain_id)),
+                                      ready_s=60, exit_s=30, before=settled)
+    assert code == 130 and err.strip().splitlines()[-1] == 'hnav: error: interrupted', err
     assert 'Traceback' not in err, err
     left = {name for name in shm() - before - shm_in_use() if of_domain(name, domain_id)}
     assert not left, f'shared memory left behind: {sorted(left)[:5]}'
@@ -228,29 +250,20 @@ def test_sigterm_stops_an_experiment_and_its_seeds(tmp_path):
     """SIGTERM to `hnav experiment`: its seeds' `hnav run` processes are stopped too, a seed still queued
     does not start, and it exits 130 with one line. Its pool used to
     wait for every seed, the queued ones included, to finish."""
-    import signal
-    import sys
-    import time
     out = tmp_path / 'exp'
-    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', 'experiment', '--env', 'two_room', '--headless',
-                             '--trials', '5000', '--seeds', '0,1,2', '--jobs', '2', '--out', str(out)],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 120            # both seeds under way: their run.json is written
-        while time.monotonic() < deadline and proc.poll() is None and \
-                not all((out / f'seed_{s}' / 'run.json').is_file() for s in (0, 1)):
-            time.sleep(0.1)
-        assert proc.poll() is None, proc.communicate()[1]
-        kids = {int(c) for task in Path(f'/proc/{proc.pid}/task').iterdir()      # forked by the pool's threads
+
+    def children_of_its_threads(proc):               # forked by the pool's threads
+        still_running(proc)
+        kids = {int(c) for task in Path(f'/proc/{proc.pid}/task').iterdir()
                 for c in (task / 'children').read_text().split()}
         assert len(kids) == 2
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)        # 5,000 trials per seed would take minutes
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 130 and err.strip().splitlines()[-1] == 'hnav: error: interrupted', err
+        return kids
+
+    code, err, kids = sigterm_when_ready(       # both seeds under way: their run.json is written
+        ['experiment', '--env', 'two_room', '--headless', '--trials', '5000', '--seeds', '0,1,2', '--jobs', '2',
+         '--out', str(out)], lambda proc: all((out / f'seed_{s}' / 'run.json').is_file() for s in (0, 1)),
+        before=children_of_its_threads)        # 5,000 trials per seed would take minutes to end on their own
+    assert code == 130 and err.strip().splitlines()[-1] == 'hnav: error: interrupted', err
     assert not [k for k in kids if running(k)]
     assert not (out / 'seed_2').exists()            # the queued seed is dropped, not started
 
@@ -259,27 +272,14 @@ def test_sigterm_stops_a_headless_run_that_resumes_headless(tmp_path):
     """SIGTERM to `hnav run --headless` mid-learning: exit 130 and the command that goes on, with --headless
     (on a machine without ROS 2 a resume through the graph is refused); that command ends the run."""
     import json
-    import signal
-    import sys
-    import time
     run_dir = tmp_path / 'run'
-    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', 'run', '--env', 'two_room', '--headless',
-                             '--trials', '300', '--rerun', 'off', '--quiet', '--no-figures', '--out', str(run_dir)],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 120
-        while not (run_dir / 'checkpoint.pt').is_file() and time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    if proc.returncode == 0:
+    code, err, _ = sigterm_when_ready(
+        ['run', '--env', 'two_room', '--headless', '--trials', '300', '--rerun', 'off', '--quiet', '--no-figures',
+         '--out', str(run_dir)], lambda proc: (run_dir / 'checkpoint.pt').is_file())
+    if code == 0:
         pytest.skip('the run finished before the signal')      # a very fast machine
     again = f'hnav run --resume {run_dir} --headless'
-    assert proc.returncode == 130 and f'{again} goes on from there' in err and 'Traceback' not in err, err
+    assert code == 130 and f'{again} goes on from there' in err and 'Traceback' not in err, err
     done = hnav(*again.split()[1:], '--json', '--no-figures', '--rerun', 'off')
     assert done.returncode == 0, done.stderr
     res = json.loads(done.stdout)
