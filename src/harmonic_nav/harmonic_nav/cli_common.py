@@ -177,17 +177,18 @@ def stars(args, world):
 
 _CHILDREN: set = set()
 """The ``hnav run`` processes of experiment/compare now running (:func:`run_child`)."""
-_STOPPING: list[bool] = []
+_STOPPING = threading.Event()
 """Set by :func:`stop_children`: no new child starts."""
 _CHILDREN_LOCK = threading.Lock()
 
 
 def run_child(cmd: list[str], env: dict | None = None):
     """``subprocess.run(cmd, capture_output=True, text=True, env=env)`` for a seed's ``hnav run``, from a
-    pool thread, with the process kept where :func:`stop_children` finds it (a RuntimeError once it ran)."""
+    pool thread, with the process kept where :func:`stop_children` finds it (a RuntimeError once that
+    has run)."""
     import subprocess
     with _CHILDREN_LOCK:
-        if _STOPPING:
+        if _STOPPING.is_set():
             raise RuntimeError('interrupted')
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         _CHILDREN.add(proc)
@@ -202,7 +203,7 @@ def stop_children() -> None:
     """SIGTERM to every :func:`run_child` process still running, and none started after (an interrupted
     experiment; each seed stops as on Ctrl-C, keeping its checkpoint)."""
     with _CHILDREN_LOCK:
-        _STOPPING.append(True)
+        _STOPPING.set()
         for proc in list(_CHILDREN):
             if proc.poll() is None:
                 proc.terminate()
