@@ -435,3 +435,30 @@ def test_a_node_that_refuses_its_parameters_says_why_and_is_not_restarted(proces
     assert 'Traceback' not in proc.stderr and 'restarting' not in proc.stderr, proc.stderr
     if not processes:
         one_line_error(proc, 'resume needs a checkpoint file')
+
+
+def speckled_turtlebot3(tmp_path):
+    """The TurtleBot3 world with 15 free pixels turned occupied (SLAM speckle; tests/test_nav2_maps.py: no
+    stagnation repair makes every Neumann streamline reach the goal (-1.5, 0.5) there)."""
+    from harmonic_field.maps import UNKNOWN_PIXEL, load_map
+    m = load_map(ROOT / 'config' / 'maps' / 'nav2' / 'turtlebot3_world.yaml')
+    data = m.data.copy()
+    cells = np.argwhere(data == 0)
+    pick = cells[np.random.default_rng(1).choice(len(cells), 15, replace=False)]
+    data[pick[:, 0], pick[:, 1]] = 100
+    pixels = np.select([data == 0, data == 100], [FREE_PIXEL, OCCUPIED_PIXEL], UNKNOWN_PIXEL).astype(np.uint8)
+    return save_map(tmp_path / 'speckled.yaml', pixels, m.resolution, m.origin, free_thresh=0.196)   # as the original
+
+
+@pytest.mark.parametrize('via', ['headless', pytest.param('ros', marks=pytest.mark.ros)])
+def test_neumann_streamlines_that_miss_the_goal_are_a_warning_before_the_trials(tmp_path, domain_id, via):
+    path = speckled_turtlebot3(tmp_path)
+    proc = hnav('eval', '--map', str(path), '--goal=-1.5,0.5', '--policy', 'dirichlet', '--json',
+                *(['--headless'] if via == 'headless' else []), domain_id=domain_id)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)['crashes'] == 0
+    ours = [ln for ln in proc.stderr.splitlines() if ln.startswith('hnav: warning: the pure Neumann field')]
+    assert len(ours) == 1 and 'do not reach the goal' in ours[0] and 'k = 1' in ours[0], proc.stderr
+    if via == 'ros':        # the field node, which solves the fields the graph drives on, says it too
+        assert any('[harmonic_field]' in ln and 'pure Neumann field' in ln for ln in proc.stderr.splitlines()), \
+            proc.stderr

@@ -13,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from harmonic_field.checks import descent_reaches_goal, head_on_cells, streamline_outcome, streamline_reaches_goal
-from harmonic_field.fields import compute_fields
-from harmonic_field.maps import load_map
+from harmonic_field.checks import (descent_reaches_goal, head_on_cells, streamline_outcome, streamline_reaches_goal,
+                                   trace_streamlines)
+from harmonic_field.fields import compute_fields, neumann_streamline_warning, repair_stagnation
+from harmonic_field.maps import OccupancyMap, load_map
 
 ROOT = Path(__file__).resolve().parents[1]
 NAV2 = ROOT / 'config' / 'maps' / 'nav2'
@@ -98,6 +99,58 @@ def test_pillars_have_stagnation_points_that_fail_without_the_repair():
     assert 0 < changed.sum() < 0.1 * fixed.free.sum()
     np.testing.assert_array_equal(raw.dir_dirichlet, fixed.dir_dirichlet)
     np.testing.assert_array_equal(raw.phi_neumann, fixed.phi_neumann)
+
+
+def speckled(name: str, n: int, seed: int) -> OccupancyMap:
+    """The map with ``n`` free pixels turned occupied at random (SLAM speckle: free-standing obstacles)."""
+    m = load_map(CASES[name][0])
+    data = m.data.copy()
+    cells = np.argwhere(data == 0)
+    pick = cells[np.random.default_rng(seed).choice(len(cells), n, replace=False)]
+    data[pick[:, 0], pick[:, 1]] = 100
+    return OccupancyMap(data, m.resolution, m.origin)
+
+
+def failing_streamlines(dirs, fields) -> int:
+    """Free cells whose linked or exact streamline of ``dirs`` misses the goal (the repair's own count)."""
+    out = [trace_streamlines(dirs, fields.free, fields.goal, link_tol=tol)[0] for tol in (0.05, 0.0)]
+    return int((fields.free & ((out[0] != 1) | (out[1] != 1))).sum())
+
+
+def test_on_a_speckled_map_the_repair_keeps_its_best_candidate_never_worse_than_none():
+    """Fifteen speckles on the TurtleBot3 world: no radius makes every streamline reach the goal (their
+    blends meet), and the widest zone left 887 cells failing against 14 unrepaired. The repair keeps the
+    candidate with the fewest failing cells, the unrepaired directions among the candidates, and says so."""
+    raw = compute_fields(speckled('turtlebot3_world', 15, 1), CASES['turtlebot3_world'][4][0],
+                         stagnation_repair=False)
+    before = failing_streamlines(raw.dir_neumann, raw)
+    assert before > 0
+    dirs, info = repair_stagnation(raw.dir_neumann, raw.dir_dirichlet, raw.free, raw.goal, raw.phi_neumann)
+    assert info['stagnation_radii_tried'] == [4, 6, 8, 12, 16]     # every radius left some failing
+    after = failing_streamlines(dirs, raw)
+    assert 0 < after <= before
+    for radius in info['stagnation_radii_tried']:                   # no single fixed radius does better
+        one, _ = repair_stagnation(raw.dir_neumann, raw.dir_dirichlet, raw.free, raw.goal, raw.phi_neumann,
+                                   radii=(radius,))
+        assert after <= failing_streamlines(one, raw)
+    changed = np.any(dirs != raw.dir_neumann, axis=-1)
+    assert 0 < changed.sum() <= info['stagnation_repair_cells']   # a zone cell where the blend equals N stays
+    assert 1.0 - info['streamline_reaches_goal'] == pytest.approx(after / raw.free.sum())
+
+
+def test_neumann_streamlines_that_miss_the_goal_are_a_warning():
+    """The solved fields say when pure Neumann cannot reach the goal from some cells; hnav prints it."""
+    m = speckled('turtlebot3_world', 15, 1)
+    fields = compute_fields(m, CASES['turtlebot3_world'][4][0])
+    frac = fields.stats['neumann']['streamline_reaches_goal']
+    assert frac < 1.0
+    text = neumann_streamline_warning(fields)
+    failing = round((1.0 - frac) * fields.free.sum())
+    assert text is not None and f'from {failing} of {int(fields.free.sum())} free cells' in text, text
+    assert 'pure Neumann (k = 1)' in text
+    clean = compute_fields(load_map(CASES['turtlebot3_world'][0]), CASES['turtlebot3_world'][4][0])
+    assert clean.stats['neumann']['streamline_reaches_goal'] == 1.0
+    assert neumann_streamline_warning(clean) is None
 
 
 def test_maps_without_free_standing_obstacles_are_not_touched():

@@ -28,7 +28,7 @@ from hnav_ros.ros_params import declare_parameters
 from nav_msgs.msg import OccupancyGrid
 from std_msgs.msg import Float32MultiArray, Float64MultiArray
 
-from .fields import FieldError, compute_fields
+from .fields import FieldError, compute_fields, neumann_streamline_warning
 from .resolve import GoalResolver
 from .maps import MapError, load_map
 from .params import PARAMS
@@ -187,12 +187,20 @@ class FieldNode(ManagedNode):
         final = box['fields']
         self.fields = final
         info = final.stats['neumann']
+        text = neumann_streamline_warning(final)
         if final.stats['resolve']['candidate_kept']:
-            self.get_logger().info(f'goal {fields.goal_xy}: streamline check passed (repair radius '
-                                   f'{info["stagnation_radius"]}), the published fields stand')
+            if text is None:
+                self.get_logger().info(f'goal {fields.goal_xy}: streamline check passed (repair radius '
+                                       f'{info["stagnation_radius"]}), the published fields stand')
+            else:
+                self.get_logger().warning(f'goal {fields.goal_xy}: {text}; the published fields stand (no repair '
+                                          'did better)')
             return
-        self.get_logger().warning(f'goal {fields.goal_xy}: the streamline check grew the stagnation repair to '
-                                  f'{info["stagnation_radius"]} cells; republishing the Neumann directions')
+        radius = info['stagnation_radius']
+        how = (f'grew the stagnation repair to {radius} cells' if radius is not None else
+               'dropped the stagnation repair (every radius left more streamlines failing)')
+        self.get_logger().warning(f'goal {fields.goal_xy}: the streamline check {how}; republishing the Neumann '
+                                  'directions' + ('' if text is None else f'; {text}'))
         if self.lc_active:
             self.publish_fields(changed_only=True)
 
@@ -221,6 +229,8 @@ class FieldNode(ManagedNode):
         if fields.cut_off_cells:
             self.get_logger().warning(f'{fields.cut_off_cells} free cells are not connected to the goal; '
                                       'they are treated as obstacles')
+        if (text := neumann_streamline_warning(fields)) is not None:
+            self.get_logger().warning(text)
         self.get_logger().info(f'fields solved for goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) in '
                                f'{time.perf_counter() - t0:.3f} s{how}')
 

@@ -48,6 +48,7 @@ __all__ = [
     'compute_fields',
     'descent_directions',
     'absorb_goal_pockets',
+    'neumann_streamline_warning',
     'repair_stagnation',
     'stagnation_candidate',
 ]
@@ -538,8 +539,12 @@ def repair_stagnation(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, go
 
     Returns the directions and ``{'stagnation_repair_cells', 'stagnation_points', 'stagnation_radius',
     'streamline_reaches_goal'}``: cells changed, distinct repaired places, the radius used (None
-    when nothing needed it) and the fraction of free cells whose (linked) streamline of the returned
-    directions reaches the goal. Cells that still fail at the widest radius are left as they are.
+    when nothing needed it) and the fraction of free cells whose streamline of the returned directions
+    reaches the goal (the linked one, and on a map of at most ``exact_cells`` the exact one as well); with ``'stagnation_radii_tried'`` once a repair was tried. When some
+    streamlines fail at every radius (many free-standing obstacles close together: the blend is not a
+    gradient field, and the edges of a wide zone make sinks of their own), the candidate with the fewest
+    failing cells is returned, the unrepaired directions among them (then the radius is None and no cell
+    changed): a wider zone is not always better.
     """
     n_free = int(free.sum())
     exact = n_free <= exact_cells
@@ -548,44 +553,80 @@ def repair_stagnation(dir_n: np.ndarray, dir_d: np.ndarray, free: np.ndarray, go
     max_steps = int(math.ceil(4.0 * dist[np.isfinite(dist)].max() / 0.5)) + 100   # trace_streamlines' default
 
     def trace(dirs):
-        """Failing cells, where their streamlines ended, and the linked check's fraction: the linked
-        check, and on a small map the exact one as well (it also sees the rare corner that a linked
-        neighbour stepped past)."""
+        """Failing cells, where their streamlines ended, and the fraction of free cells that reach the goal:
+        the linked check, and on a small map the exact one as well (it also sees the rare corner that a
+        linked neighbour stepped past); a cell fails if either check fails."""
         out, end = trace_streamlines(dirs, free, goal, max_steps=max_steps)
         failed = free & (out != 1)
-        frac = 1.0 - float(failed.sum()) / n_free
         if exact:
             out0, end0 = trace_streamlines(dirs, free, goal, link_tol=0.0, max_steps=max_steps)
             failed0 = free & (out0 != 1)
             end = np.where(failed0 & ~failed, end0, end)
             failed |= failed0
-        return failed, end, frac
+        return failed, end, 1.0 - float(failed.sum()) / n_free
 
     info = {'stagnation_repair_cells': 0, 'stagnation_points': 0, 'stagnation_radius': None}
     seeds = head_on_cells(phi_n, free, goal)
+    raw = None                                  # (failing cells, fraction) of the unrepaired directions
     if not seeds.any():
         failed, end, frac = trace(dir_n)
         info['streamline_reaches_goal'] = frac
         if not failed.any():
             return dir_n, info
+        raw = (int(failed.sum()), frac)
     else:
         failed = np.zeros(free.shape, bool)
     blend = _stagnation_blend(dir_n, dir_d)
+    best = None                                 # (failing cells, radius, directions, zone cells, fraction)
+    tried = info['stagnation_radii_tried'] = []
     for radius in radii:
+        tried.append(int(radius))
         if failed.any():
             e = end[failed]
             seeds.ravel()[e[e >= 0]] = True
         zone = ndimage.binary_dilation(seeds, FOUR_CONNECTED, iterations=int(radius)) & free & ~goal
         repaired = np.where(zone[..., None], blend, dir_n)
         failed, end, frac = trace(repaired)
-        info['stagnation_radius'] = int(radius)
-        if not failed.any():
+        n_failed = int(failed.sum())
+        if best is None or n_failed < best[0]:
+            best = (n_failed, int(radius), repaired, int(zone.sum()), frac)
+        if not n_failed:
             break
-    repaired.flags.writeable = False
-    info['stagnation_repair_cells'] = int(zone.sum())
     info['stagnation_points'] = int(ndimage.label(seeds, np.ones((3, 3), bool))[1])
-    info['streamline_reaches_goal'] = frac
+    if best is None or best[0]:                 # every radius left some failing: is no repair better still?
+        if raw is None:
+            failed, _, frac = trace(dir_n)
+            raw = (int(failed.sum()), frac)
+        if best is None or raw[0] < best[0]:
+            info['stagnation_points'] = 0
+            info['streamline_reaches_goal'] = raw[1]
+            return dir_n, info
+    _, info['stagnation_radius'], repaired, info['stagnation_repair_cells'], info['streamline_reaches_goal'] = best
+    repaired.flags.writeable = False
     return repaired, info
+
+
+def neumann_streamline_warning(fields: HarmonicFields) -> str | None:
+    """A one-line warning when some Neumann streamlines do not reach the goal after the repair, else None.
+
+    :func:`repair_stagnation` reports the fraction of free cells whose streamline reaches the goal; below 1
+    (many free-standing obstacles close together, SLAM speckle) a robot on pure Neumann (k = 1) started
+    there may stall and time out. Every k is still safe (the safety filter); ``hnav field`` shows the check.
+    None as well when the check has not run (``stagnation_repair=False``, a live goal's first candidate).
+    """
+    info = fields.stats.get('neumann', {})
+    frac = info.get('streamline_reaches_goal')
+    if frac is None or frac >= 1.0:
+        return None
+    n_free = int(fields.free.sum())
+    failing = round((1.0 - frac) * n_free)
+    radius = info.get('stagnation_radius')
+    how = (f'after the stagnation repair (radius {radius} cells)' if radius is not None else
+           'with no stagnation repair (every repair tried left more failing)' if info.get('stagnation_radii_tried')
+           else 'with no stagnation repair')
+    return (f'the pure Neumann field\'s streamlines from {failing} of {n_free} free cells '
+            f'({100.0 * (1.0 - frac):.2f}%) do not reach the goal {how}: a trial on pure Neumann (k = 1) from '
+            'there may stall and time out (many free-standing obstacles close together?)')
 
 
 def _stagnation_blend(dir_n, dir_d):

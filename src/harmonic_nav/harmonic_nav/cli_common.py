@@ -121,11 +121,15 @@ def env_cli_args(args) -> list[str]:
 
 
 def world_of(env):
-    """The solved world of ``env``; free cells cut off from the goal are a warning."""
+    """The solved world of ``env``; free cells cut off from the goal, and Neumann streamlines that miss it
+    (:func:`harmonic_field.fields.neumann_streamline_warning`), are warnings."""
+    from harmonic_field.fields import neumann_streamline_warning
     from .headless import build_world
     world = build_world(env)
     if world.fields.cut_off_cells:
         warn(f'{world.fields.cut_off_cells} free cells are not connected to the goal; treated as obstacles')
+    if (text := neumann_streamline_warning(world.fields)) is not None:
+        warn(text)
     return world
 
 
