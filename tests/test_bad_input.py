@@ -218,6 +218,48 @@ def test_a_node_or_parameter_no_node_has_is_refused_not_ignored(tmp_path, bad_in
     assert _file_overrides([str(path)]) == {'robot_sim': {'a_max': 2.0}, 'mixing_policy': {'a_max': 2.0}}
 
 
+def test_a_parameter_of_the_wrong_type_is_refused_naming_it(bad_input):
+    """A value of another type than the parameter's (a typo in -p or a file) is one line naming the node and
+    the parameter, before anything starts: not a bare 'could not convert', a traceback, or silence."""
+    for node, name, value, said in (
+            ('robot_sim', 'a_max', 'abc', 'robot_sim a_max must be a number'),
+            ('robot_sim', 'dt', [1, 2], 'robot_sim dt must be a number'),
+            ('robot_sim', 'max_steps', 'abc', 'robot_sim max_steps must be an integer'),
+            ('mixing_policy', 'trials', 30.5, 'mixing_policy trials must be an integer'),
+            ('mixing_policy', 'resume', 'maybe', 'mixing_policy resume must be true or false'),
+            ('mixing_policy', 'kp', True, 'mixing_policy kp must be a number'),
+            ('mixing_policy', 'starts', [1, 2, 'a', 4], 'mixing_policy starts must be a list of numbers'),
+            ('harmonic_field', 'solver', 5, 'harmonic_field solver must be a string')):
+        with bad_input.case(f'override of the wrong type: {node}.{name} = {value!r}'), \
+                pytest.raises(EnvError) as err:
+            load_environment('two_room', {node: {name: value}})
+        assert str(err.value).startswith(said) and repr(value) in str(err.value) and one_line(err.value), err.value
+    # an integer for a double is that double, for headless and (as an override after the file) for the nodes,
+    # whose rclpy refuses an INTEGER for a DOUBLE
+    env = load_environment('two_room', {'robot_sim': {'a_max': 1}, 'mixing_policy': {'kp': 8}})
+    assert env.params['robot_sim']['a_max'] == 1.0 and isinstance(env.params['robot_sim']['a_max'], float)
+    assert isinstance(env.params['mixing_policy']['kp'], float)
+    args = env.ros_args()
+    assert 'robot_sim:a_max:=1.0' in args and 'mixing_policy:kp:=8.0' in args
+
+
+def test_a_robot_wider_or_weaker_than_the_fields_and_controller_assume_is_refused(bad_input):
+    """The sim's robot_radius above the field's, or its a_max below the controller's, crashes (measured: pure
+    Neumann in two_room, 2 and 5 of 6 stars): refused with both parameters named. The conservative way round
+    stays allowed."""
+    for overrides, said in (({'robot_sim': {'robot_radius': 0.4}},
+                             'robot_sim robot_radius 0.4 m is larger than harmonic_field robot_radius 0.2 m'),
+                            ({'robot_sim': {'a_max': 0.5}},
+                             'robot_sim a_max 0.5 m/s^2 is smaller than mixing_policy a_max 1 m/s^2')):
+        with bad_input.case(f'mismatched robot: {overrides}'), pytest.raises(EnvError) as err:
+            load_environment('two_room', overrides)
+        assert str(err.value).startswith(said) and 'crashes' in str(err.value) and one_line(err.value), err.value
+    env = load_environment('two_room', {'harmonic_field': {'robot_radius': 0.3}, 'mixing_policy': {'a_max': 0.5}})
+    assert env.params['harmonic_field']['robot_radius'] == 0.3
+    both = load_environment('two_room', {'harmonic_field': {'robot_radius': 0.3}, 'robot_sim': {'robot_radius': 0.3}})
+    assert both.params['robot_sim']['robot_radius'] == 0.3
+
+
 # ------------------------------------------------------------------------------- goals, starts, fields
 @pytest.fixture(scope='module')
 def two_room():

@@ -139,9 +139,53 @@ def resolve(params_file: Path | None, overrides: dict[str, dict[str, Any]], name
     params['harmonic_field']['map_yaml'] = str(map_yaml)
     overrides = {n: dict(v) for n, v in overrides.items()}
     overrides.setdefault('harmonic_field', {})['map_yaml'] = str(map_yaml)
+    for node, values in _check_types(base, params, explicit).items():
+        params[node].update(values)              # 1 for a double: the nodes get 1.0 (rclpy refuses 1)
+        overrides.setdefault(node, {}).update(values)
     env = Environment(name=name, params_file=params_file, params=params, overrides=overrides, explicit=explicit)
     _check(env)
     return env
+
+
+def _type_name(default: Any) -> str:
+    return ('true or false' if isinstance(default, bool) else 'an integer' if isinstance(default, int) else
+            'a number' if isinstance(default, float) else 'a string' if isinstance(default, str) else
+            'a list' if isinstance(default, list) else type(default).__name__)
+
+
+def _has_type_of(value: Any, default: Any) -> bool:
+    """``value`` has the ROS parameter type of ``default`` (an integer passes for a double, as rclpy's YAML
+    does not; the runner writes it as a double)."""
+    if isinstance(default, bool) or isinstance(value, bool):
+        return isinstance(value, bool) and isinstance(default, bool)
+    if isinstance(default, int):
+        return isinstance(value, int)
+    if isinstance(default, float):
+        return isinstance(value, (int, float))
+    if isinstance(default, list):               # the list parameters (goal, starts) hold numbers
+        return isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                               for v in value)
+    return isinstance(value, type(default))
+
+
+def _check_types(base: dict[str, dict[str, Any]], params: dict[str, dict[str, Any]],
+                 explicit: dict[str, frozenset[str]]) -> dict[str, dict[str, float]]:
+    """Every parameter given (environment file, --params-file, -p) has its default's type: one line naming
+    the node, the parameter and the value otherwise (before any node starts). Returns the integers given
+    for double parameters, as floats: headless and the nodes then see the same value, and rclpy, which
+    refuses an INTEGER for a DOUBLE, gets a double."""
+    coerced: dict[str, dict[str, float]] = {}
+    for node in NODES:
+        for name in sorted(explicit[node]):
+            default, value = base[node].get(name), params[node][name]
+            if name not in base[node]:
+                continue
+            if not _has_type_of(value, default):
+                what = _type_name(default) + (' of numbers' if isinstance(default, list) else '')
+                raise EnvError(f'{node} {name} must be {what} (default {yaml_value(default)}), got {value!r}')
+            if isinstance(default, float) and isinstance(value, int):
+                coerced.setdefault(node, {})[name] = float(value)
+    return coerced
 
 
 ROS_BUILTIN = frozenset({'use_sim_time', 'start_type_description_service'})
@@ -182,7 +226,35 @@ def _check_names(base: dict[str, dict], from_file: dict[str, dict], params_file:
         _check_param_names(base, node, values, 'parameter override')
 
 
+#: (node, parameter, the other node, its parameter, the sim's may not be ...): the shared physical parameters
+#: whose disagreement voids the safety filter's guarantee (each node has its own copy; /** sets both)
+_SAFETY_PAIRS = (
+    ('robot_sim', 'robot_radius', 'harmonic_field', 'robot_radius', 'larger',
+     'the fields\' configuration space would let the robot touch obstacles: it crashes', 'm'),
+    ('robot_sim', 'a_max', 'mixing_policy', 'a_max', 'smaller',
+     'the controller would brake and turn harder than the robot can: it crashes', 'm/s^2'),
+)
+
+
+def _check_safety_pairs(params: dict[str, dict[str, Any]]) -> None:
+    """Refuse a simulated robot that is wider or accelerates less than the fields and the controller assume.
+
+    The other way round (a larger inflation, a weaker assumed bound) is only conservative and stays allowed.
+    Values that are not numbers are left to the nodes' range checks.
+    """
+    for node, name, other, other_name, bad, why, unit in _SAFETY_PAIRS:
+        try:
+            mine, theirs = float(params[node][name]), float(params[other][other_name])
+        except (TypeError, ValueError):
+            continue
+        if (mine > theirs) if bad == 'larger' else (mine < theirs):
+            raise EnvError(f'{node} {name} {mine:g} {unit} is {bad} than {other} {other_name} {theirs:g} {unit}: {why}; '
+                           f'set both (-p {node}:{name}:=V -p {other}:{other_name}:=V, or {name} under /** in a '
+                           '--params-file)')
+
+
 def _check(env: Environment) -> None:
+    _check_safety_pairs(env.params)
     goal = env.params['harmonic_field']['goal']
     if len(goal) != 2 or not all(math.isfinite(float(v)) for v in goal):
         raise EnvError(f'goal must be two finite numbers x,y, got {goal!r}')
