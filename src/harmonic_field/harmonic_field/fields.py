@@ -370,6 +370,8 @@ def check_goal(omap: OccupancyMap, goal_xy, goal_radius, robot_radius):
         gx, gy = (float(v) for v in goal_xy)
     except (TypeError, ValueError) as exc:
         raise FieldError(f'goal must be two numbers (x, y), got {goal_xy!r}') from exc
+    if not (math.isfinite(gx) and math.isfinite(gy)):
+        raise FieldError(f'goal ({gx}, {gy}) is not a finite point')
     goal_radius = float(goal_radius)
     robot_radius = float(robot_radius)
     if not (math.isfinite(goal_radius) and goal_radius >= 0):

@@ -110,6 +110,9 @@ def test_goal_errors_name_the_goal():
     omap = two_room_map()
     with pytest.raises(FieldError, match=r'goal \(100.0, 0.0\) lies outside the map'):
         compute_fields(omap, (100.0, 0.0))
+    for bad in ((float('nan'), 3.0), (3.0, float('inf'))):      # a /goal_pose with NaN: not "outside the map"
+        with pytest.raises(FieldError, match=r'is not a finite point$'):
+            compute_fields(omap, bad)
     # in the wall itself
     wall_xy = omap.center_of(10, 63)
     with pytest.raises(FieldError, match=r'lies in an obstacle'):
