@@ -82,16 +82,34 @@ def test_trials_are_not_read_when_asked_for(tmp_path):
     ({'env': 'horseshoe'}, "environment 'two_room', not 'horseshoe'"),
     ({'robots': 1}, 'a run of 2 robots, not 1'),
     ({'learner': 'primitive'}, 'the harmonic learner, not primitive'),
-    ({'hyperparameters': {}}, 'other hyperparameters'),
+    ({'hyperparameters': {}}, r'other learner hyperparameters: alpha 0.5 \(now unset\), '),
+    (lambda spec: {'controller': dict(spec['controller'], kp=4.0)},
+     r'other controller settings: kp 8.0 \(now 4.0\); resume with the same settings'),
+    (lambda spec: {'world': dict(spec['world'], **{'robot_sim.max_steps': 500})},
+     r'other field and sim settings: robot_sim.max_steps 1500 \(now 500\)'),
     ({'session': {'trials': 40, 'eval_every': 10, 'seed': 4}}, 'seed 3 and eval_every 10'),
     ({'session': {'trials': 40, 'eval_every': 5, 'seed': 3}}, 'seed 3 and eval_every 10'),
 ])
 def test_check_resume_refuses_a_run_that_does_not_match(tmp_path, change, why):
     spec = write_run(tmp_path / 'run')
+    if callable(change):                # a change of one setting within a section of the run's own spec
+        change = change(spec)
     check_resume(tmp_path / 'run', spec)
     check_resume(tmp_path / 'run', dict(spec, session=dict(spec['session'], trials=400)))   # more trials: fine
     with pytest.raises(RunDirError, match=why):
         check_resume(tmp_path / 'run', dict(spec, **change))
+
+
+def test_a_run_json_from_before_the_world_settings_still_resumes(tmp_path):
+    """run.json files written before 'world' (the field's and sim's parameters) was recorded resume as before."""
+    spec = write_run(tmp_path / 'run')
+    saved = json.loads((tmp_path / 'run' / 'run.json').read_text())
+    del saved['world']
+    (tmp_path / 'run' / 'run.json').write_text(json.dumps(saved))
+    check_resume(tmp_path / 'run', spec)
+    assert set(spec['world']) == {'harmonic_field.robot_radius', 'harmonic_field.goal_radius', 'robot_sim.dt',
+                                  'robot_sim.a_max', 'robot_sim.robot_radius', 'robot_sim.goal_radius',
+                                  'robot_sim.max_steps'}
 
 
 def test_the_cli_takes_the_runs_settings_unless_given(tmp_path):

@@ -55,7 +55,21 @@ def run_spec(env: Environment, cfg: SessionConfig, lcfg: LearnerConfig, via: str
             'stars': [list(s) for s in env.starts], 'session': asdict(cfg), 'hyperparameters': lcfg.as_dict(),
             'controller': {f.name: env.params['mixing_policy'][f.name] for f in dc_fields(ControllerParams)
                            if f.name in env.params['mixing_policy']},
+            'world': {f'{node}.{name}': env.params[node][name] for node, names in WORLD_PARAMS.items()
+                      for name in names},
             'via': via}
+
+
+#: The field's and the sim's parameters that make the world a run learned in: a resume must keep them
+WORLD_PARAMS = {'harmonic_field': ('robot_radius', 'goal_radius'),
+                'robot_sim': ('dt', 'a_max', 'robot_radius', 'goal_radius', 'max_steps')}
+
+
+def _differences(saved: dict, now: dict) -> str:
+    """``'kp 8.0 (now 4.0), ...'``: the settings of ``saved`` that ``now`` gives another value (or lacks)."""
+    keys = sorted(set(saved) | set(now))
+    return ', '.join(f'{k} {saved.get(k, "unset")} (now {now.get(k, "unset")})' for k in keys
+                     if saved.get(k) != now.get(k))
 
 
 @dataclass(frozen=True)
@@ -124,9 +138,13 @@ def check_resume(run_dir: Path, spec: dict) -> None:
         raise RunDirError(f'{run_dir} is a run of {saved.get("robots", 1)} robots, not {spec["robots"]}')
     if saved.get('learner', 'harmonic') != spec['learner']:
         raise RunDirError(f'{run_dir} is a run of the {saved.get("learner")} learner, not {spec["learner"]}')
-    for key in ('hyperparameters', 'controller'):
+    for key, what in (('hyperparameters', 'learner hyperparameters'), ('controller', 'controller settings'),
+                      ('world', 'field and sim settings')):
+        if key == 'world' and key not in saved:      # a run.json from before these were written
+            continue
         if saved.get(key) != spec[key]:
-            raise RunDirError(f'{run_dir} was made with other {key}; resume with the same settings')
+            raise RunDirError(f'{run_dir} was made with other {what}: {_differences(saved.get(key) or {}, spec[key])}; '
+                              'resume with the same settings')
     if saved['session']['seed'] != spec['session']['seed'] or \
             saved['session']['eval_every'] != spec['session']['eval_every']:
         raise RunDirError(f'{run_dir} was made with seed {saved["session"]["seed"]} and eval_every '
