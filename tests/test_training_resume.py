@@ -199,3 +199,23 @@ def test_a_shipped_environment_resumes_with_its_own_goal_and_stars(tmp_path):
     assert (a.env, tuple(resumed.goal), resumed.starts) == ('two_room', (20.0, 10.0), [(2.0, 2.0), (6.0, 10.5)])
     check_resume(tmp_path / 'run', run_spec(resumed, cfg, learner_config(resumed, 'harmonic'), 'headless',
                                             'harmonic', 1))
+
+
+def test_a_resume_goes_on_to_the_trials_last_asked_for_and_never_below_those_done(tmp_path):
+    """Run 4 trials, resume to 6: run.json then says 6, so ``--resume DIR`` alone continues to 6 (it asked
+    for 4, the first run's count, and silently learned nothing). Fewer trials than the checkpoint holds is a
+    one-line error naming both counts, and the run directory is left as it was."""
+    from harmonic_nav.training import train
+    env = load_environment('two_room')
+    run = tmp_path / 'run'
+    train(env, run, SessionConfig(trials=4, eval_every=4, seed=0), headless=True, quiet=True, k_map=False)
+    train(env, run, SessionConfig(trials=6, eval_every=4, seed=0), headless=True, quiet=True, k_map=False,
+          resume=True)
+    assert json.loads((run / 'run.json').read_text())['session']['trials'] == 6
+    assert resume_settings(run).trials == 6
+    assert json.loads((run / 'results.json').read_text())['trials'] == 6
+    before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+    with pytest.raises(RunDirError, match=r'already holds 6 learning trials, more than --trials 5: resume with '
+                                          r'--trials 6 or more$'):
+        train(env, run, SessionConfig(trials=5, eval_every=4, seed=0), headless=True, quiet=True, resume=True)
+    assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()} == before

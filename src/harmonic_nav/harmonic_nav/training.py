@@ -107,8 +107,8 @@ def resume_settings(run_dir: Path, *, trials: int | None = None, robots: int = 1
         if not isinstance(saved, dict) or not isinstance(saved.get('session'), dict):
             raise ValueError('not a JSON object with a "session" object')
         env, learner = saved.get('env'), saved.get('learner', 'harmonic')
-        if trials is None:
-            trials = saved['session']['trials']
+        if trials is None:          # the trials last asked for (a resume writes them), at least those done
+            trials = max(int(saved['session']['trials']), _learn_done(run_dir / 'checkpoint.pt') or 0)
         custom = {}
         if saved.get('goal') is not None and saved.get('stars'):      # (older run.json files lack them)
             custom = dict(goal=tuple(float(v) for v in saved['goal']),
@@ -196,6 +196,11 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
     ckpt = run_dir / 'checkpoint.pt'
     if resume:
         check_resume(run_dir, spec)
+        done = _learn_done(ckpt)
+        if done is not None and done > cfg.trials:
+            raise RunDirError(f'{run_dir} already holds {done} learning trials, more than --trials {cfg.trials}: '
+                              f'resume with --trials {done} or more')
+        _write_trials(run_dir, cfg.trials)
     else:
         if ckpt.exists():
             raise RunDirError(f'{run_dir} already holds a run; use --resume {run_dir} or another --name')
@@ -262,6 +267,29 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
                                  'meaning': 'greedy k at zero velocity per cell (row 0 = bottom); null = no free cell'}
     write_json(run_dir / 'results.json', results)
     return results
+
+
+def _write_trials(run_dir: Path, trials: int) -> None:
+    """A resume's --trials into run.json (the rest stays as the run made it), so that ``--resume DIR`` alone
+    goes on to the total last asked for."""
+    path = run_dir / 'run.json'
+    saved = json.loads(path.read_text())
+    if saved['session']['trials'] != trials:
+        saved['session']['trials'] = trials
+        tmp = path.with_name(path.name + '.tmp')
+        try:
+            tmp.write_text(json.dumps(saved, indent=1))
+            os.replace(tmp, path)           # never a torn run.json
+        except OSError as exc:
+            raise RunDirError(f'cannot write to run directory {run_dir}: {exc.strerror}') from None
+
+
+def _learn_done(ckpt: Path) -> int | None:
+    """The learning trials a checkpoint holds (None when it cannot say: the session's own load reports why)."""
+    try:
+        return int(torch.load(ckpt, weights_only=False)['learn_done'])
+    except Exception:           # a torn or foreign file: LearningSession.load_state_dict refuses it
+        return None
 
 
 def recording_path(run_dir: Path) -> Path:
