@@ -245,15 +245,19 @@ def test_a_parameter_of_the_wrong_type_is_refused_naming_it(bad_input):
 
 def test_a_robot_wider_or_weaker_than_the_fields_and_controller_assume_is_refused(bad_input):
     """The sim's robot_radius above the field's, or its a_max below the controller's, crashes (measured: pure
-    Neumann in two_room, 2 and 5 of 6 stars): refused with both parameters named. The conservative way round
-    stays allowed."""
+    Neumann in two_room, 2 and 5 of 6 stars); another dt or max_steps than the controller's and the learner's
+    makes its safety check and the curve's times wrong: refused with both parameters named. The conservative
+    way round of the first two stays allowed."""
     for overrides, said in (({'robot_sim': {'robot_radius': 0.4}},
                              'robot_sim robot_radius 0.4 m is larger than harmonic_field robot_radius 0.2 m'),
                             ({'robot_sim': {'a_max': 0.5}},
-                             'robot_sim a_max 0.5 m/s^2 is smaller than mixing_policy a_max 1 m/s^2')):
+                             'robot_sim a_max 0.5 m/s^2 is smaller than mixing_policy a_max 1 m/s^2'),
+                            ({'robot_sim': {'dt': 0.2}}, 'robot_sim dt 0.2 s differs from mixing_policy dt 0.1 s'),
+                            ({'mixing_policy': {'max_steps': 500}},
+                             'robot_sim max_steps 1500 steps differs from mixing_policy max_steps 500 steps')):
         with bad_input.case(f'mismatched robot: {overrides}'), pytest.raises(EnvError) as err:
             load_environment('two_room', overrides)
-        assert str(err.value).startswith(said) and 'crashes' in str(err.value) and one_line(err.value), err.value
+        assert str(err.value).startswith(said) and 'set both' in str(err.value) and one_line(err.value), err.value
     env = load_environment('two_room', {'harmonic_field': {'robot_radius': 0.3}, 'mixing_policy': {'a_max': 0.5}})
     assert env.params['harmonic_field']['robot_radius'] == 0.3
     both = load_environment('two_room', {'harmonic_field': {'robot_radius': 0.3}, 'robot_sim': {'robot_radius': 0.3}})

@@ -227,28 +227,35 @@ def _check_names(base: dict[str, dict], from_file: dict[str, dict], params_file:
 
 
 #: (node, parameter, the other node, its parameter, the sim's may not be ...): the shared physical parameters
-#: whose disagreement voids the safety filter's guarantee (each node has its own copy; /** sets both)
+#: whose disagreement voids the safety filter's guarantee or the learner's times (each node has its own copy;
+#: /** sets both)
 _SAFETY_PAIRS = (
     ('robot_sim', 'robot_radius', 'harmonic_field', 'robot_radius', 'larger',
      'the fields\' configuration space would let the robot touch obstacles: it crashes', 'm'),
     ('robot_sim', 'a_max', 'mixing_policy', 'a_max', 'smaller',
      'the controller would brake and turn harder than the robot can: it crashes', 'm/s^2'),
+    ('robot_sim', 'dt', 'mixing_policy', 'dt', 'other',
+     "the controller's one-step safety check and the learning curve's times assume the sim's step", 's'),
+    ('robot_sim', 'max_steps', 'mixing_policy', 'max_steps', 'other',
+     "the learning curve counts a trial that timed out as the sim's timeout", 'steps'),
 )
 
 
 def _check_safety_pairs(params: dict[str, dict[str, Any]]) -> None:
-    """Refuse a simulated robot that is wider or accelerates less than the fields and the controller assume.
+    """Refuse a simulated robot that is wider or accelerates less than the fields and the controller assume,
+    or steps with another dt or timeout than the controller and the learner count with.
 
-    The other way round (a larger inflation, a weaker assumed bound) is only conservative and stays allowed.
-    Values that are not numbers are left to the nodes' range checks.
+    The other way round for the first two (a larger inflation, a weaker assumed bound) is only conservative
+    and stays allowed. Values that are not numbers are left to the type and range checks.
     """
     for node, name, other, other_name, bad, why, unit in _SAFETY_PAIRS:
         try:
             mine, theirs = float(params[node][name]), float(params[other][other_name])
         except (TypeError, ValueError):
             continue
-        if (mine > theirs) if bad == 'larger' else (mine < theirs):
-            raise EnvError(f'{node} {name} {mine:g} {unit} is {bad} than {other} {other_name} {theirs:g} {unit}: {why}; '
+        if {'larger': mine > theirs, 'smaller': mine < theirs, 'other': mine != theirs}[bad]:
+            relation = 'differs from' if bad == 'other' else f'is {bad} than'
+            raise EnvError(f'{node} {name} {mine:g} {unit} {relation} {other} {other_name} {theirs:g} {unit}: {why}; '
                            f'set both (-p {node}:{name}:=V -p {other}:{other_name}:=V, or {name} under /** in a '
                            '--params-file)')
 
