@@ -210,7 +210,8 @@ def test_every_coordinate_option_takes_negative_values(capsys):
 
 
 # ------------------------------------------------------- a failed start is never averaged away (issue 13)
-SHORT = ['-p', 'robot_sim:max_steps:=60']     # 6 s: below two_room star 0's lower bound (6.58 s), a sure timeout
+# 6 s: below two_room star 0's lower bound (6.58 s), a sure timeout (the sim and the policy count the same steps)
+SHORT = ['-p', 'robot_sim:max_steps:=60', '-p', 'mixing_policy:max_steps:=60']
 
 
 def test_eval_mean_is_null_when_a_start_fails():
