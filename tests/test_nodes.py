@@ -13,6 +13,7 @@ from harmonic_field.maps import OccupancyMap
 from harmonic_nav.envs import load_environment
 from harmonic_nav.runner import start_graph
 from mixing_policy.policy_node import PolicyNode
+from robot_sim.sim_node import SimNode
 from nav_msgs.msg import Odometry
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -55,6 +56,32 @@ def spin_until(executor, predicate, timeout=10.0):
     while time.monotonic() < deadline and not predicate():
         executor.spin_once(timeout_sec=0.05)
     return predicate()
+
+
+def test_a_parameter_read_at_start_up_is_refused_at_runtime_and_k_applies_live(context):
+    """Set requests used to report success for parameters nothing reads after start-up (v_max, a_max, ...):
+    a silent no-op. They are refused saying so; k, the fixed policy's mix, changes the running agent."""
+    node = PolicyNode(context=context, parameter_overrides=[Parameter('mode', value='idle')])
+    try:
+        result = node.set_parameters([Parameter('v_max', value=3.0)])[0]
+        assert not result.successful and 'v_max is read when mixing_policy starts' in result.reason, result.reason
+        assert 'only k can change' in result.reason and node.get_parameter('v_max').value == 0.0
+        assert node.set_parameters([Parameter('v_max', value=0.0)])[0].successful     # the same value: nothing to do
+        assert node.set_parameters([Parameter('k', value=0.7)])[0].successful
+        assert node.p['k'] == 0.7
+        from mixing_policy.agent import FixedMixAgent
+        node.idle_agent = FixedMixAgent(controller=None, k=0.7)           # as configure builds it with the grids
+        assert node.set_parameters([Parameter('k', value=0.2)])[0].successful
+        assert node.idle_agent.k == 0.2 and node.p['k'] == 0.2
+    finally:
+        node.destroy_node()
+    sim = SimNode(context=context)
+    try:
+        result = sim.set_parameters([Parameter('a_max', value=0.5)])[0]
+        assert not result.successful and 'a_max is read when robot_sim starts' in result.reason
+        assert 'only' not in result.reason and sim.get_parameter('a_max').value == 1.0
+    finally:
+        sim.destroy_node()
 
 
 def test_out_of_range_parameter_is_refused_at_start_and_at_runtime(context):

@@ -6,7 +6,7 @@ place a node's parameters are defined; the README's parameter tables are printed
 """
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from rclpy.parameter import Parameter
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -34,8 +34,14 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     return d
 
 
-def declare_parameters(node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
+def declare_parameters(node, specs: Sequence[ParamSpec], *, live: frozenset[str] = frozenset(),
+                       on_live: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Declare every spec on ``node`` and return ``{name: value}``.
+
+    A set request is checked against the spec (refused with the reason). The node reads its parameters
+    when it starts, so a request for one not in ``live`` is refused too, saying so: "Set parameter
+    successful" for a value nothing would read was a silent no-op. Accepted ``live`` values go to
+    ``on_live({name: value})``, which applies them.
 
     Raises
     ------
@@ -63,6 +69,7 @@ def declare_parameters(node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
         values[spec.name] = value
 
     def on_set(params) -> SetParametersResult:
+        changed = {}
         for p in params:
             spec = by_name.get(p.name)
             if spec is None:
@@ -70,6 +77,16 @@ def declare_parameters(node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
             problem = spec.check(p.value)
             if problem:
                 return SetParametersResult(successful=False, reason=problem)
+            if p.name not in live and p.value != values.get(p.name):
+                return SetParametersResult(successful=False, reason=(
+                    f'{p.name} is read when {node.get_name()} starts, a change now would not take effect: give it '
+                    f'at start-up (-p {node.get_name()}:{p.name}:=VALUE or a --params-file)'
+                    + (f'; while it runs only {", ".join(sorted(live))} can change' if live else '')))
+            if p.name in live:
+                changed[p.name] = float(p.value) if isinstance(spec.default, float) else p.value
+        if changed and on_live is not None:
+            on_live(changed)
+        values.update(changed)
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(on_set)

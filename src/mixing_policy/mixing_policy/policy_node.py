@@ -46,7 +46,7 @@ class PolicyNode(ManagedNode):
     def __init__(self, **kwargs):
         super().__init__('mixing_policy', **kwargs)
         torch.set_num_threads(1)          # per-step tensors are tiny: threads only add latency
-        p = self.p = declare_parameters(self, PARAMS)
+        p = self.p = declare_parameters(self, PARAMS, live=frozenset({'k'}), on_live=self._on_live_parameters)
         self.cparams = ControllerParams.from_mapping(p)
         self.learner_cfg = LearnerConfig(**{f.name: p[f'learner.{f.name}'] for f in dc_fields(LearnerConfig)})
         self.session_cfg = SessionConfig(trials=p['trials'], eval_every=p['eval_every'], seed=p['seed'])
@@ -195,6 +195,14 @@ class PolicyNode(ManagedNode):
             self.driver = TrialDriver(session, p['checkpoint'], writer=DurableWriter())
         if self.driver is not None:
             settle_heap()           # before the first trial: the collector leaves the built world alone
+
+    def _on_live_parameters(self, changed: dict) -> None:
+        """``k`` set while the node runs: the fixed policy (idle and eval modes) mixes with it from the next
+        command on, and with every controller built later (a new goal)."""
+        if 'k' in changed:
+            self.p['k'] = float(changed['k'])
+            if self.idle_agent is not None:
+                self.idle_agent.k = self.p['k']
 
     # -- trials -------------------------------------------------------------------------------
     def drive(self) -> None:
