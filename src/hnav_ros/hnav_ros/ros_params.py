@@ -40,8 +40,8 @@ def declare_parameters(node, specs: Sequence[ParamSpec], *, live: frozenset[str]
 
     A set request is checked against the spec (refused with the reason). The node reads its parameters
     when it starts, so a request for one not in ``live`` is refused too, saying so: "Set parameter
-    successful" for a value nothing would read was a silent no-op. Accepted ``live`` values go to
-    ``on_live({name: value})``, which applies them.
+    successful" for a value nothing would read was a silent no-op. Accepted ``live`` values replace theirs
+    in the returned dict, then go to ``on_live({name: value})``, which applies them.
 
     Raises
     ------
@@ -84,9 +84,9 @@ def declare_parameters(node, specs: Sequence[ParamSpec], *, live: frozenset[str]
                     + (f'; while it runs only {", ".join(sorted(live))} can change' if live else '')))
             if p.name in live:
                 changed[p.name] = float(p.value) if isinstance(spec.default, float) else p.value
+        values.update(changed)          # the node's dict of values: on_live reads them there too
         if changed and on_live is not None:
             on_live(changed)
-        values.update(changed)
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(on_set)

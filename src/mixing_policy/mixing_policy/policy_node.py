@@ -199,10 +199,8 @@ class PolicyNode(ManagedNode):
     def _on_live_parameters(self, changed: dict) -> None:
         """``k`` set while the node runs: the fixed policy (idle and eval modes) mixes with it from the next
         command on, and with every controller built later (a new goal)."""
-        if 'k' in changed:
-            self.p['k'] = float(changed['k'])
-            if self.idle_agent is not None:
-                self.idle_agent.k = self.p['k']
+        if 'k' in changed and self.idle_agent is not None:      # self.p holds the new k already
+            self.idle_agent.k = self.p['k']
 
     # -- trials -------------------------------------------------------------------------------
     def drive(self) -> None:
