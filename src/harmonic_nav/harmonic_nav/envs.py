@@ -7,6 +7,7 @@ same numbers. Parameter values resolve as: node defaults (the ``PARAMS`` tables)
 from __future__ import annotations
 
 import math
+import operator
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -176,10 +177,8 @@ def _check_types(base: dict[str, dict[str, Any]], params: dict[str, dict[str, An
     refuses an INTEGER for a DOUBLE, gets a double."""
     coerced: dict[str, dict[str, float]] = {}
     for node in NODES:
-        for name in sorted(explicit[node]):
-            default, value = base[node].get(name), params[node][name]
-            if name not in base[node]:
-                continue
+        for name in sorted(explicit[node] & base[node].keys()):    # (ROS's own parameters have no table)
+            default, value = base[node][name], params[node][name]
             if not _has_type_of(value, default):
                 what = _type_name(default) + (' of numbers' if isinstance(default, list) else '')
                 raise EnvError(f'{node} {name} must be {what} (default {yaml_value(default)}), got {value!r}')
@@ -226,17 +225,17 @@ def _check_names(base: dict[str, dict], from_file: dict[str, dict], params_file:
         _check_param_names(base, node, values, 'parameter override')
 
 
-#: (node, parameter, the other node, its parameter, the sim's may not be ...): the shared physical parameters
-#: whose disagreement voids the safety filter's guarantee or the learner's times (each node has its own copy;
-#: /** sets both)
+#: (node, parameter, the other node, its parameter, refused when (node's, other's) values are, how that reads,
+#: why, unit): the shared physical parameters whose disagreement voids the safety filter's guarantee or the
+#: learner's times (each node has its own copy; /** sets both)
 _SAFETY_PAIRS = (
-    ('robot_sim', 'robot_radius', 'harmonic_field', 'robot_radius', 'larger',
+    ('robot_sim', 'robot_radius', 'harmonic_field', 'robot_radius', operator.gt, 'is larger than',
      'the fields\' configuration space would let the robot touch obstacles: it crashes', 'm'),
-    ('robot_sim', 'a_max', 'mixing_policy', 'a_max', 'smaller',
+    ('robot_sim', 'a_max', 'mixing_policy', 'a_max', operator.lt, 'is smaller than',
      'the controller would brake and turn harder than the robot can: it crashes', 'm/s^2'),
-    ('robot_sim', 'dt', 'mixing_policy', 'dt', 'other',
+    ('robot_sim', 'dt', 'mixing_policy', 'dt', operator.ne, 'differs from',
      "the controller's one-step safety check and the learning curve's times assume the sim's step", 's'),
-    ('robot_sim', 'max_steps', 'mixing_policy', 'max_steps', 'other',
+    ('robot_sim', 'max_steps', 'mixing_policy', 'max_steps', operator.ne, 'differs from',
      "the learning curve counts a trial that timed out as the sim's timeout", 'steps'),
 )
 
@@ -248,13 +247,12 @@ def _check_safety_pairs(params: dict[str, dict[str, Any]]) -> None:
     The other way round for the first two (a larger inflation, a weaker assumed bound) is only conservative
     and stays allowed. Values that are not numbers are left to the type and range checks.
     """
-    for node, name, other, other_name, bad, why, unit in _SAFETY_PAIRS:
+    for node, name, other, other_name, refused, relation, why, unit in _SAFETY_PAIRS:
         try:
             mine, theirs = float(params[node][name]), float(params[other][other_name])
         except (TypeError, ValueError):
             continue
-        if {'larger': mine > theirs, 'smaller': mine < theirs, 'other': mine != theirs}[bad]:
-            relation = 'differs from' if bad == 'other' else f'is {bad} than'
+        if refused(mine, theirs):
             raise EnvError(f'{node} {name} {mine:g} {unit} {relation} {other} {other_name} {theirs:g} {unit}: {why}; '
                            f'set both (-p {node}:{name}:=V -p {other}:{other_name}:=V, or {name} under /** in a '
                            '--params-file)')
