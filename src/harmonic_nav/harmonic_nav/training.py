@@ -122,7 +122,8 @@ def resume_settings(run_dir: Path, *, trials: int | None = None, robots: int = 1
         raise RunDirError(f'{path} is unreadable: {exc}') from None
 
 
-def check_resume(run_dir: Path, spec: dict) -> None:
+def check_resume(run_dir: Path, spec: dict) -> dict:
+    """Refuse (RunDirError) to resume ``run_dir`` with a run ``spec`` that does not match it; its run.json."""
     path = run_dir / 'run.json'
     if not run_dir.is_dir():
         raise RunDirError(f'resume directory {run_dir} does not exist')
@@ -149,6 +150,7 @@ def check_resume(run_dir: Path, spec: dict) -> None:
             saved['session']['eval_every'] != spec['session']['eval_every']:
         raise RunDirError(f'{run_dir} was made with seed {saved["session"]["seed"]} and eval_every '
                           f'{saved["session"]["eval_every"]}')
+    return saved
 
 
 def _progress(total: int, quiet: bool):
@@ -194,13 +196,15 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
     spec = run_spec(env, cfg, lcfg, via, learner, robots)
     k_map = k_map and learner == 'harmonic'
     ckpt = run_dir / 'checkpoint.pt'
-    if resume:
-        check_resume(run_dir, spec)
-        done = _learn_done(ckpt)
+    state = None                        # the checkpoint resumed from, loaded once (None: unreadable, and
+    if resume:                          # the load where it is used below raises its own error)
+        saved = check_resume(run_dir, spec)
+        state = _checkpoint_state(ckpt)
+        done = None if state is None else int(state['learn_done'])
         if done is not None and done > cfg.trials:
             raise RunDirError(f'{run_dir} already holds {done} learning trials, more than --trials {cfg.trials}: '
                               f'resume with --trials {done} or more')
-        _write_trials(run_dir, cfg.trials)
+        _write_trials(run_dir, saved, cfg.trials)
     else:
         if ckpt.exists():
             raise RunDirError(f'{run_dir} already holds a run; use --resume {run_dir} or another --name')
@@ -219,7 +223,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
         if headless:
             session = build_session(world, cfg, lcfg, learner, robots)
             if resume:
-                session.load_state_dict(torch.load(ckpt, weights_only=False))
+                session.load_state_dict(state if state is not None else torch.load(ckpt, weights_only=False))
             if bar is not None:
                 bar.update(session.learn_done)
 
@@ -249,7 +253,8 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
             recorder = None if sink == 'off' else {'sink': sink, 'path': str(rrd), 'recording_id': rec_id}
             if recorder is not None and resume and ckpt.exists():
                 # the resumed trials' indices go on from the checkpoint's: the recorder logs from there
-                recorder['first_trial'] = len(torch.load(ckpt, weights_only=False)['records'])
+                recorder['first_trial'] = len((state if state is not None else
+                                               torch.load(ckpt, weights_only=False))['records'])
             session = _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder,
                                  record, robots, nodes, pin_cpus)
     finally:
@@ -269,13 +274,12 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
     return results
 
 
-def _write_trials(run_dir: Path, trials: int) -> None:
-    """A resume's --trials into run.json (the rest stays as the run made it), so that ``--resume DIR`` alone
-    goes on to the total last asked for."""
+def _write_trials(run_dir: Path, saved: dict, trials: int) -> None:
+    """A resume's --trials into run.json (``saved``: its content; the rest stays as the run made it), so that
+    ``--resume DIR`` alone goes on to the total last asked for."""
     path = run_dir / 'run.json'
-    saved = json.loads(path.read_text())
     if saved['session']['trials'] != trials:
-        saved['session']['trials'] = trials
+        saved = {**saved, 'session': {**saved['session'], 'trials': trials}}
         tmp = path.with_name(path.name + '.tmp')
         try:
             tmp.write_text(json.dumps(saved, indent=1))
@@ -284,12 +288,20 @@ def _write_trials(run_dir: Path, trials: int) -> None:
             raise RunDirError(f'cannot write to run directory {run_dir}: {exc.strerror}') from None
 
 
-def _learn_done(ckpt: Path) -> int | None:
-    """The learning trials a checkpoint holds (None when it cannot say: the session's own load reports why)."""
+def _checkpoint_state(ckpt: Path) -> dict | None:
+    """A checkpoint's state dict, or None for a torn or foreign file (its load where it is used, or
+    LearningSession.load_state_dict, refuses it with the reason)."""
     try:
-        return int(torch.load(ckpt, weights_only=False)['learn_done'])
-    except Exception:           # a torn or foreign file: LearningSession.load_state_dict refuses it
+        state = torch.load(ckpt, weights_only=False)
+    except Exception:
         return None
+    return state if isinstance(state, dict) and isinstance(state.get('learn_done'), int) else None
+
+
+def _learn_done(ckpt: Path) -> int | None:
+    """The learning trials a checkpoint holds (None when it cannot say)."""
+    state = _checkpoint_state(ckpt)
+    return None if state is None else int(state['learn_done'])
 
 
 def recording_path(run_dir: Path) -> Path:
