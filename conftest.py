@@ -186,6 +186,18 @@ def clearance_of(free, res) -> np.ndarray:
     return np.where(free, d, 0.0).astype(np.float32)
 
 
+def speckled(yaml_path, n: int, seed: int):
+    """The Nav2 map at ``yaml_path`` with ``n`` of its free cells turned occupied at random (numpy ``seed``):
+    SLAM speckle, free-standing obstacles close together."""
+    from harmonic_field.maps import OccupancyMap, load_map
+    m = load_map(yaml_path)
+    data = m.data.copy()
+    cells = np.argwhere(data == 0)
+    pick = cells[np.random.default_rng(seed).choice(len(cells), n, replace=False)]
+    data[pick[:, 0], pick[:, 1]] = 100
+    return OccupancyMap(data, m.resolution, m.origin)
+
+
 def read_rrd(path: Path) -> dict[str, list]:
     """entity path -> list of record batches (one per chunk), read back from a rerun recording."""
     from rerun.chunk import RrdReader

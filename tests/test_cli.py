@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import hnav
+from conftest import hnav, speckled
 from harmonic_field.maps import FREE_PIXEL, OCCUPIED_PIXEL, save_map
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -441,12 +441,9 @@ def test_a_node_that_refuses_its_parameters_says_why_and_is_not_restarted(proces
 def speckled_turtlebot3(tmp_path):
     """The TurtleBot3 world with 15 free pixels turned occupied (SLAM speckle; tests/test_nav2_maps.py: no
     stagnation repair makes every Neumann streamline reach the goal (-1.5, 0.5) there)."""
-    from harmonic_field.maps import UNKNOWN_PIXEL, load_map
-    m = load_map(ROOT / 'config' / 'maps' / 'nav2' / 'turtlebot3_world.yaml')
-    data = m.data.copy()
-    cells = np.argwhere(data == 0)
-    pick = cells[np.random.default_rng(1).choice(len(cells), 15, replace=False)]
-    data[pick[:, 0], pick[:, 1]] = 100
+    from harmonic_field.maps import UNKNOWN_PIXEL
+    m = speckled(ROOT / 'config' / 'maps' / 'nav2' / 'turtlebot3_world.yaml', 15, 1)
+    data = m.data
     pixels = np.select([data == 0, data == 100], [FREE_PIXEL, OCCUPIED_PIXEL], UNKNOWN_PIXEL).astype(np.uint8)
     return save_map(tmp_path / 'speckled.yaml', pixels, m.resolution, m.origin, free_thresh=0.196)   # as the original
 

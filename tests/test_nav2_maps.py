@@ -16,7 +16,9 @@ import pytest
 from harmonic_field.checks import (descent_reaches_goal, head_on_cells, streamline_outcome, streamline_reaches_goal,
                                    trace_streamlines)
 from harmonic_field.fields import compute_fields, neumann_streamline_warning, repair_stagnation
-from harmonic_field.maps import OccupancyMap, load_map
+from harmonic_field.maps import load_map
+
+from conftest import speckled
 
 ROOT = Path(__file__).resolve().parents[1]
 NAV2 = ROOT / 'config' / 'maps' / 'nav2'
@@ -101,16 +103,6 @@ def test_pillars_have_stagnation_points_that_fail_without_the_repair():
     np.testing.assert_array_equal(raw.phi_neumann, fixed.phi_neumann)
 
 
-def speckled(name: str, n: int, seed: int) -> OccupancyMap:
-    """The map with ``n`` free pixels turned occupied at random (SLAM speckle: free-standing obstacles)."""
-    m = load_map(CASES[name][0])
-    data = m.data.copy()
-    cells = np.argwhere(data == 0)
-    pick = cells[np.random.default_rng(seed).choice(len(cells), n, replace=False)]
-    data[pick[:, 0], pick[:, 1]] = 100
-    return OccupancyMap(data, m.resolution, m.origin)
-
-
 def failing_streamlines(dirs, fields) -> int:
     """Free cells whose linked or exact streamline of ``dirs`` misses the goal (the repair's own count)."""
     out = [trace_streamlines(dirs, fields.free, fields.goal, link_tol=tol)[0] for tol in (0.05, 0.0)]
@@ -121,7 +113,7 @@ def test_on_a_speckled_map_the_repair_keeps_its_best_candidate_never_worse_than_
     """Fifteen speckles on the TurtleBot3 world: no radius makes every streamline reach the goal (their
     blends meet), and the widest zone left 887 cells failing against 14 unrepaired. The repair keeps the
     candidate with the fewest failing cells, the unrepaired directions among the candidates, and says so."""
-    raw = compute_fields(speckled('turtlebot3_world', 15, 1), CASES['turtlebot3_world'][4][0],
+    raw = compute_fields(speckled(CASES['turtlebot3_world'][0], 15, 1), CASES['turtlebot3_world'][4][0],
                          stagnation_repair=False)
     before = failing_streamlines(raw.dir_neumann, raw)
     assert before > 0
@@ -140,7 +132,7 @@ def test_on_a_speckled_map_the_repair_keeps_its_best_candidate_never_worse_than_
 
 def test_neumann_streamlines_that_miss_the_goal_are_a_warning():
     """The solved fields say when pure Neumann cannot reach the goal from some cells; hnav prints it."""
-    m = speckled('turtlebot3_world', 15, 1)
+    m = speckled(CASES['turtlebot3_world'][0], 15, 1)
     fields = compute_fields(m, CASES['turtlebot3_world'][4][0])
     frac = fields.stats['neumann']['streamline_reaches_goal']
     assert frac < 1.0
