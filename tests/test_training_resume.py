@@ -15,14 +15,25 @@ SPEC = {s.name: s for s in POLICY}
 
 
 def write_run(run_dir, cfg=SessionConfig(trials=40, eval_every=10, seed=3), learner='harmonic', robots=2,
-              checkpoint=True):
-    env = load_environment('two_room')
+              checkpoint=True, env=None):
+    env = env or load_environment('two_room')
     spec = run_spec(env, cfg, learner_config(env, learner), 'headless', learner, robots)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / 'run.json').write_text(json.dumps(spec, indent=1))
     if checkpoint:
         (run_dir / 'checkpoint.pt').write_bytes(b'')
     return spec
+
+
+def resume_alone(run_dir) -> argparse.Namespace:
+    """The arguments of ``hnav run --resume RUN_DIR`` with nothing else given, after take_resumed_settings."""
+    from harmonic_nav.cli_common import DEFAULT_TRIALS
+    from harmonic_nav.cli_learn import take_resumed_settings
+    a = argparse.Namespace(resume=str(run_dir), env=None, map=None, goal=None, starts=None,
+                           learner='harmonic', trials=DEFAULT_TRIALS, seed=0, eval_every=25, robots=1,
+                           params_file=None, param=None)
+    take_resumed_settings(a)
+    return a
 
 
 def test_a_run_json_gives_the_settings_of_its_run(tmp_path):
@@ -153,23 +164,16 @@ def test_a_map_run_resumes_from_its_directory_alone(tmp_path):
     goal and stars come from run.json, so the resumed run's spec is the saved one and check_resume passes."""
     from pathlib import Path
 
-    from harmonic_nav.cli_common import DEFAULT_TRIALS, environment
-    from harmonic_nav.cli_learn import take_resumed_settings
+    from harmonic_nav.cli_common import environment
     from harmonic_nav.envs import custom_environment
     tb3 = Path(__file__).resolve().parents[1] / 'config' / 'maps' / 'nav2' / 'turtlebot3_world.yaml'
     stars = [(-1.4249998763203621, -1.4249998688697815), (0.1 + 0.2, -0.575)]     # floats as drawn: repr round-trips
     env = custom_environment(tb3, (-1.5, 0.5), stars, {})
     cfg = SessionConfig(trials=40, eval_every=10, seed=3)
-    spec = run_spec(env, cfg, learner_config(env, 'harmonic'), 'headless', 'harmonic', 1)
-    (tmp_path / 'run').mkdir()
-    (tmp_path / 'run' / 'run.json').write_text(json.dumps(spec, indent=1))
-    (tmp_path / 'run' / 'checkpoint.pt').write_bytes(b'')
+    write_run(tmp_path / 'run', cfg, robots=1, env=env)
     got = resume_settings(tmp_path / 'run')
     assert (got.env, got.map_yaml, got.goal, got.stars) == ('turtlebot3_world', str(tb3), (-1.5, 0.5), stars)
-    a = argparse.Namespace(resume=str(tmp_path / 'run'), env=None, map=None, goal=None, starts=None,
-                           learner='harmonic', trials=DEFAULT_TRIALS, seed=0, eval_every=25, robots=1,
-                           params_file=None, param=None)
-    take_resumed_settings(a)
+    a = resume_alone(tmp_path / 'run')
     assert (a.env, a.map, a.trials, a.seed) == (None, str(tb3), 40, 3)
     resumed = environment(a)
     assert resumed.starts == stars and tuple(resumed.goal) == (-1.5, 0.5)
@@ -182,19 +186,12 @@ def test_a_map_run_resumes_from_its_directory_alone(tmp_path):
 
 def test_a_shipped_environment_resumes_with_its_own_goal_and_stars(tmp_path):
     """`hnav run --env two_room --goal 20,10 --starts ...` resumes from its directory alone, to that goal."""
-    from harmonic_nav.cli_common import DEFAULT_TRIALS, environment
-    from harmonic_nav.cli_learn import take_resumed_settings
+    from harmonic_nav.cli_common import environment
     env = load_environment('two_room').with_overrides('harmonic_field', goal=[20.0, 10.0]) \
         .with_overrides('mixing_policy', starts=[2.0, 2.0, 6.0, 10.5])
     cfg = SessionConfig(trials=40, eval_every=10, seed=3)
-    spec = run_spec(env, cfg, learner_config(env, 'harmonic'), 'headless', 'harmonic', 1)
-    (tmp_path / 'run').mkdir()
-    (tmp_path / 'run' / 'run.json').write_text(json.dumps(spec, indent=1))
-    (tmp_path / 'run' / 'checkpoint.pt').write_bytes(b'')
-    a = argparse.Namespace(resume=str(tmp_path / 'run'), env=None, map=None, goal=None, starts=None,
-                           learner='harmonic', trials=DEFAULT_TRIALS, seed=0, eval_every=25, robots=1,
-                           params_file=None, param=None)
-    take_resumed_settings(a)
+    write_run(tmp_path / 'run', cfg, robots=1, env=env)
+    a = resume_alone(tmp_path / 'run')
     resumed = environment(a)
     assert (a.env, tuple(resumed.goal), resumed.starts) == ('two_room', (20.0, 10.0), [(2.0, 2.0), (6.0, 10.5)])
     check_resume(tmp_path / 'run', run_spec(resumed, cfg, learner_config(resumed, 'harmonic'), 'headless',
