@@ -57,6 +57,7 @@ def test_field_json(tmp_path):
     assert set(out['solve_seconds']) >= {'dirichlet', 'neumann'}
     assert out['solver'] == 'superlu'          # a small map: SuperLU, whatever is installed
     assert out['min_gradient_norm']['dirichlet'] > 0
+    assert out['dead_regions'] == {'regions': 0, 'source_cells': 0, 'rounds': 0}
 
 
 def test_custom_map_with_island_warns_and_solves(tmp_path):
@@ -438,14 +439,27 @@ def test_a_node_that_refuses_its_parameters_says_why_and_is_not_restarted(proces
         one_line_error(proc, 'resume needs a checkpoint file')
 
 
-def speckled_turtlebot3(tmp_path):
-    """The TurtleBot3 world with 15 free pixels turned occupied (SLAM speckle; tests/test_nav2_maps.py: no
-    stagnation repair makes every Neumann streamline reach the goal (-1.5, 0.5) there)."""
+def speckled_turtlebot3(tmp_path, n: int = 15, seed: int = 1):
+    """The TurtleBot3 world with ``n`` free pixels turned occupied (SLAM speckle; tests/test_nav2_maps.py:
+    with 15 of seed 1 no stagnation repair makes every Neumann streamline reach the goal (-1.5, 0.5); 80 of
+    seed 0 leave a room of 930 free cells behind a one-cell gap)."""
     from harmonic_field.maps import UNKNOWN_PIXEL
-    m = speckled(ROOT / 'config' / 'maps' / 'nav2' / 'turtlebot3_world.yaml', 15, 1)
+    m = speckled(ROOT / 'config' / 'maps' / 'nav2' / 'turtlebot3_world.yaml', n, seed)
     data = m.data
     pixels = np.select([data == 0, data == 100], [FREE_PIXEL, OCCUPIED_PIXEL], UNKNOWN_PIXEL).astype(np.uint8)
     return save_map(tmp_path / 'speckled.yaml', pixels, m.resolution, m.origin, free_thresh=0.196)   # as the original
+
+
+def test_field_passes_on_a_speckled_map_with_a_room_behind_one_cell(tmp_path):
+    """hnav field's descent check failed on a quarter of this map (exit 1): the room had no Neumann flux."""
+    path = speckled_turtlebot3(tmp_path, 80, 0)
+    proc = hnav('field', '--map', str(path), '--goal=-1.5,0.5', '--json')
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out['descent_reaches_goal'] == {'dirichlet': 1.0, 'neumann': 1.0}
+    assert out['streamline_reaches_goal'] == {'dirichlet': 1.0, 'neumann': 1.0}
+    assert out['dead_regions']['regions'] >= 1 and out['dead_regions']['source_cells'] >= 1
+    assert 'pure Neumann field' not in proc.stderr, proc.stderr
 
 
 @pytest.mark.parametrize('via', ['headless', pytest.param('ros', marks=pytest.mark.ros)])

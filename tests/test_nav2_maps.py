@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from harmonic_field.checks import (descent_reaches_goal, head_on_cells, streamline_outcome, streamline_reaches_goal,
-                                   trace_streamlines)
+from harmonic_field.checks import (descent_outcome, descent_reaches_goal, head_on_cells, streamline_outcome,
+                                   streamline_reaches_goal, trace_streamlines)
 from harmonic_field.fields import compute_fields, neumann_streamline_warning, repair_stagnation
 from harmonic_field.maps import load_map
 
@@ -128,6 +128,52 @@ def test_on_a_speckled_map_the_repair_keeps_its_best_candidate_never_worse_than_
     changed = np.any(dirs != raw.dir_neumann, axis=-1)
     assert 0 < changed.sum() <= info['stagnation_repair_cells']   # a zone cell where the blend equals N stays
     assert 1.0 - info['streamline_reaches_goal'] == pytest.approx(after / raw.free.sum())
+
+
+def test_a_speckled_room_behind_one_cell_gets_its_own_neumann_source():
+    """Eighty speckles on the TurtleBot3 world (seed 0) leave a room of 930 free cells that opens onto the
+    rest through one cell: with the default source alone no flux leaves it, phi is flat there and the
+    descent stops in a quarter of the map. Given sources of its own, every cell reaches the goal."""
+    from harmonic_field.fields import goal_domain
+    path, _, _, _, goals, radius = CASES['turtlebot3_world']
+    m = speckled(path, 80, 0)
+    default = goal_domain(m, goals[0], 0.4, radius)[4]
+    alone = compute_fields(m, goals[0], robot_radius=radius, neumann_source=default, stagnation_repair=False)
+    stuck = alone.free & ~descent_outcome(alone, 'neumann')
+    assert stuck.sum() > 0.2 * alone.free.sum() and np.ptp(alone.phi_neumann[stuck]) < 1e-12
+    f = compute_fields(m, goals[0], robot_radius=radius)
+    info = f.stats['neumann']['dead_regions']
+    assert info['regions'] >= 1 and info['source_cells'] == (f.source & ~default).sum()
+    assert (f.source & ~default & stuck).sum() >= 1              # a source in the room that stood still
+    assert descent_reaches_goal(f, 'neumann') == 1.0 and descent_reaches_goal(f, 'dirichlet') == 1.0
+    assert f.stats['neumann']['streamline_reaches_goal'] == 1.0
+    assert neumann_streamline_warning(f) is None
+
+
+def test_a_room_behind_a_doorway_as_wide_as_the_robot_drains_through_it(tmp_path):
+    """A room behind a 0.35 m doorway (robot radius 0.2 m, 0.05 m cells: one cell of configuration space)
+    gets Neumann sources of its own, and every policy drives out of it to the goal. Without them its
+    descent stalled, and pure Neumann drove out on the stagnation repair's blend with Dirichlet (543 cells
+    changed, against 24 now) in 7.7 s and 9.2 s, against 5.6 s and 7.0 s."""
+    from harmonic_field.maps import save_map
+    from harmonic_nav.envs import custom_environment
+    from harmonic_nav.headless import build_world, run_episode
+    from mixing_policy.agent import FixedMixAgent
+    data = np.full((60, 120), 254, np.uint8)
+    data[28:33, :] = 0                      # a wall 0.25 m thick across the map
+    data[28:33, 24:31] = 254                # the doorway, 7 pixels
+    data[28:, 48:] = 0                      # the room: 1.2 m x 1.35 m above the wall's left part
+    path = save_map(tmp_path / 'doorway.yaml', data, 0.05, (0.0, 0.0))
+    room = [(0.5, 2.5), (2.0, 2.5)]
+    world = build_world(custom_environment(str(path), (0.3, 0.3), room, {}))
+    f = world.fields
+    assert f.free[30].sum() == 1                                          # one cell of c-space
+    assert f.stats['neumann'].get('dead_regions', {}).get('source_cells', 0) >= 1
+    assert descent_reaches_goal(f, 'neumann') == 1.0 and f.stats['neumann']['streamline_reaches_goal'] == 1.0
+    for k in (0.0, 0.5, 1.0):
+        for start in room:
+            r = run_episode(world.sim(), FixedMixAgent(world.controller(), k), start)
+            assert r.outcome == 'goal', (k, start, r)
 
 
 def test_neumann_streamlines_that_miss_the_goal_are_a_warning():

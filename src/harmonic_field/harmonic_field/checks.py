@@ -25,6 +25,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     'descent_outcome',
+    'descent_reached',
     'descent_reaches_goal',
     'head_on_cells',
     'streamline_outcome',
@@ -79,10 +80,18 @@ def descent_outcome(fields: HarmonicFields, which: str) -> np.ndarray:
     passes to be free. It succeeds on entering a goal cell and fails where no
     neighbour is strictly better. Since every move strictly improves the
     potential there are no cycles; all chains are resolved at once by pointer
-    jumping (``next = next[next]``, about log2(cells) rounds).
+    jumping (``next = next[next]``, about log2(cells) rounds), unless no cell
+    outside the goal is a sink: then every chain ends in the goal.
     """
     values = fields.potential(which)            # refuses a ``which`` other than the two kinds
-    free, goal = fields.free, fields.goal
+    return descent_reached(values, fields.free, fields.goal, which)
+
+
+def descent_reached(values: np.ndarray, free: np.ndarray, goal: np.ndarray, which: str) -> np.ndarray:
+    """:func:`descent_outcome` on a potential grid ``values`` (``p`` for ``which='dirichlet'``, ``phi``
+    for ``'neumann'``) over ``free`` with ``goal``, before a :class:`HarmonicFields` exists."""
+    if which not in ('dirichlet', 'neumann'):
+        raise ValueError(f"which must be 'dirichlet' or 'neumann', got {which!r}")
     rows, cols = free.shape
     score = np.where(free, values if which == 'dirichlet' else -values, -np.inf)
     sp = np.pad(score, 1, constant_values=-np.inf)
@@ -101,8 +110,11 @@ def descent_outcome(fields: HarmonicFields, which: str) -> np.ndarray:
             better &= shifted(fp, 0, dc)
         np.copyto(best, cand, where=better)
         np.copyto(move, m, where=better)
+    inner = free & ~goal
+    if not (inner & (move == 0)).any():
+        return free.copy()              # no sink outside the goal: every chain ends there
     offsets = np.array([0] + [dr * cols + dc for dr, dc in _MOVES])
-    nxt = np.where(free & ~goal, flat + offsets[move], flat).ravel()
+    nxt = np.where(inner, flat + offsets[move], flat).ravel()
     while True:
         jumped = nxt[nxt]
         if np.array_equal(jumped, nxt):

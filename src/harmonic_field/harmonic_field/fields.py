@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from .checks import head_on_cells, trace_streamlines
+from .checks import descent_reached, head_on_cells, trace_streamlines
 from .grid import (FOUR_CONNECTED, central_differences, connected_to, four_neighbours, geodesic_distance,
                    goal_region, inflate, shifted)
 from .laplace import (PERMC_SPECS, CholmodAnalysis, available_memory_bytes, default_neumann_source,
@@ -46,6 +46,7 @@ __all__ = [
     'FieldError',
     'HarmonicFields',
     'compute_fields',
+    'dead_region_sources',
     'descent_directions',
     'absorb_goal_pockets',
     'neumann_streamline_warning',
@@ -357,9 +358,61 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         p = timed('dirichlet', solve_dirichlet, free, goal)
         phi = timed('neumann', solve_neumann, free, goal, source)
     seconds['both_wall'] = time.perf_counter() - start
+    if neumann_source is None and method == 'direct':
+        start = time.perf_counter()
+        phi, source = _source_dead_regions(phi, free, goal, source, dist, stats['neumann'], timed)
+        if stats['neumann']['dead_regions']['rounds']:
+            seconds['dead_regions'] = time.perf_counter() - start
     analysis = None                               # its factor: the memory goes before the repair
     return finish_fields(omap, free, goal, source, p, phi, stats, seconds, (gx, gy), goal_radius, cut_off,
                          dead_ends, pockets, wall_slip=wall_slip, stagnation_repair=stagnation_repair, dist=dist)
+
+
+#: At most this many re-solves of :func:`_source_dead_regions`.
+DEAD_REGION_ROUNDS = 4
+
+
+def dead_region_sources(phi: np.ndarray, free: np.ndarray, goal: np.ndarray, source: np.ndarray,
+                        dist: np.ndarray) -> tuple[np.ndarray, int]:
+    """``(cells, regions)``: one more Neumann source per region where the flow of ``phi`` stands still.
+
+    A region of the configuration space that reaches the goal only through one cell (a room behind a
+    one-cell gap; SLAM speckle makes them) holds no source, so no flux leaves it: ``phi`` is constant
+    there, exactly in the discrete problem, and its descent stops (rounding decides where). Behind a
+    narrow neck the flux is not zero but can fall below the solve's accuracy, with the same result.
+    The regions are the 4-connected components of the free cells outside the goal and the sources
+    from which the discrete descent of ``phi`` does not reach the goal
+    (:func:`harmonic_field.checks.descent_reached`); each gets its cells geodesically farthest from
+    the goal (``dist``; ties included, as :func:`harmonic_field.laplace.default_neumann_source`).
+    No cell outside a region is behind its new source: such a cell's every way out passes it, so its
+    descent stops in the region too. Empty where the descent reaches the goal from every cell.
+    """
+    stuck = free & ~goal & ~source & ~descent_reached(phi, free, goal, 'neumann')
+    if not stuck.any():
+        return np.zeros_like(free), 0
+    labels, n = ndimage.label(stuck, structure=FOUR_CONNECTED)
+    far = np.asarray(ndimage.maximum(np.where(stuck, dist, -np.inf), labels, np.arange(1, n + 1)))
+    return stuck & (dist == np.concatenate([[np.inf], far])[labels]), n
+
+
+def _source_dead_regions(phi, free, goal, source, dist, stats, solve):
+    """``(phi, source)`` after giving each region of :func:`dead_region_sources` its source and solving
+    again (``solve('neumann', solve_neumann, free, goal, source)``), at most
+    :data:`DEAD_REGION_ROUNDS` times; ``stats['dead_regions']`` says how many regions and cells (the
+    check and the re-solves take ``solve_seconds['dead_regions']``; ``['neumann']`` is then the last solve)."""
+    added = np.zeros_like(free)
+    regions = rounds = 0
+    for _ in range(DEAD_REGION_ROUNDS):
+        cells, n = dead_region_sources(phi, free, goal, source, dist)
+        if not n:
+            break
+        added |= cells
+        regions += n
+        rounds += 1
+        source = source | cells
+        phi = solve('neumann', solve_neumann, free, goal, source)
+    stats['dead_regions'] = {'regions': regions, 'source_cells': int(added.sum()), 'rounds': rounds}
+    return phi, source
 
 
 def check_goal(omap: OccupancyMap, goal_xy, goal_radius, robot_radius):

@@ -164,6 +164,63 @@ def test_custom_neumann_source(two_room):
     assert descent_reaches_goal(f, 'neumann') == 1.0
 
 
+def side_room_map():
+    """A corridor 10 cells high and 40 long, the goal at its left end, and above its left part a room of
+    9 x 16 cells that opens onto it through a one-cell gap (column 8). The corridor's far end lies farther
+    from the goal than any cell of the room, so the default Neumann source is there, not in the room."""
+    data = np.zeros((20, 40), np.int8)
+    data[10, :] = 100
+    data[10, 8] = 0                      # the gap
+    data[10:, 16:] = 100
+    return OccupancyMap(data, 0.1, (0.0, 0.0))
+
+
+def test_a_room_behind_a_one_cell_gap_gets_its_own_neumann_source():
+    """No Neumann flux leaves a room that reaches the goal through one cell, so phi is constant there and
+    its descent stops; the room's farthest cells become a source, and every cell reaches the goal."""
+    from harmonic_field.fields import goal_domain
+    omap, goal = side_room_map(), (0.15, 0.15)
+    default = goal_domain(omap, goal, 0.1, 0.0)[4]
+    room = np.zeros(omap.shape, bool)
+    room[11:, :16] = True
+    assert not (default & room).any()
+    # the default source alone (given explicitly, nothing is added): the room stands still
+    alone = compute_fields(omap, goal, goal_radius=0.1, robot_radius=0.0, neumann_source=default)
+    assert 'dead_regions' not in alone.stats['neumann']
+    stuck = alone.free & ~descent_outcome(alone, 'neumann')
+    assert np.ptp(alone.phi_neumann[room]) < 1e-12              # flat: rounding decides where it stops
+    assert stuck[room].any() and not stuck[~room].any()
+    f = compute_fields(omap, goal, goal_radius=0.1, robot_radius=0.0)
+    info = f.stats['neumann']['dead_regions']
+    added = f.source & ~default
+    # the stuck cells are scattered over the room (4-connected groups of them): one source each
+    assert info['rounds'] == 1 and info['regions'] >= 1 and info['source_cells'] == added.sum() >= 1
+    assert not added[~room].any()
+    from scipy import ndimage
+    from harmonic_field.grid import FOUR_CONNECTED, geodesic_distance
+    dist = geodesic_distance(f.free, f.goal)
+    labels, n = ndimage.label(stuck, structure=FOUR_CONNECTED)
+    assert n == info['regions']
+    for i in range(1, n + 1):                               # each group's cells farthest from the goal
+        group = labels == i
+        assert_array_equal(added & group, group & (dist == dist[group].max()))
+    assert_array_equal(f.source, default | added)
+    assert descent_reaches_goal(f, 'neumann') == 1.0
+    assert streamline_reaches_goal(f, 'neumann') == 1.0
+    assert np.ptp(f.phi_neumann[room]) > 0.1               # the room drains through the gap
+    assert descent_reaches_goal(f, 'dirichlet') == 1.0
+    assert_array_equal(f.p_dirichlet, alone.p_dirichlet)   # the Dirichlet field is not touched
+
+
+def test_fields_without_a_dead_region_are_untouched(two_room):
+    """Where the descent reaches the goal from every cell, the default source is the only one and the
+    fields are those of that source given explicitly, bit for bit."""
+    assert two_room.stats['neumann']['dead_regions'] == {'regions': 0, 'source_cells': 0, 'rounds': 0}
+    f = compute_fields(two_room.omap, TWO_ROOM_GOAL, neumann_source=two_room.source)
+    assert_array_equal(f.phi_neumann, two_room.phi_neumann)
+    assert_array_equal(f.dir_neumann, two_room.dir_neumann)
+
+
 def test_deterministic_and_parallel_equals_serial(two_room):
     for parallel in (True, False):
         again = compute_fields(two_room.omap, TWO_ROOM_GOAL, parallel=parallel)

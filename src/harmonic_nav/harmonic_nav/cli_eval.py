@@ -147,6 +147,7 @@ def cmd_field(args) -> int:
     out['stagnation_repair'] = {k: f.stats['neumann'].get(f'stagnation_{k}')
                                 for k in ('repair_cells', 'points', 'radius')}
     out['goal_pocket_cells'] = int(f.stats.get('goal_pocket_cells', 0))
+    out['dead_regions'] = f.stats['neumann'].get('dead_regions')
     if args.json:
         print(json.dumps(out))
     else:
