@@ -463,6 +463,34 @@ def test_field_passes_on_a_speckled_map_with_a_room_behind_one_cell(tmp_path):
 
 
 @pytest.mark.parametrize('via', ['headless', pytest.param('ros', marks=pytest.mark.ros)])
+def test_a_timeout_that_stood_still_says_where_and_names_the_margin(tmp_path, domain_id, via):
+    """Thirty speckles (seed 1) leave a diagonal gap one cell wide between a pillar and a speckle on pure
+    Dirichlet's way from four of the five stars: the controller, keeping its 0.1 m margin, finds no safe
+    speed in front of it and stands there until the timeout. hnav eval says where, and why; with a margin
+    of one cell (0.05 m) every star arrives, without a crash."""
+    path = speckled_turtlebot3(tmp_path, 30, 1)
+    starts = '--starts=0.525,0.425;-0.525,-1.775'
+    proc = hnav('eval', '--map', str(path), '--goal=-1.5,0.5', '--policy', 'dirichlet', starts, '--json',
+                *(['--headless'] if via == 'headless' else []), domain_id=domain_id)
+    assert proc.returncode == 1, proc.stderr
+    out = json.loads(proc.stdout)
+    stalled, arrived = out['starts']
+    assert stalled['outcome'] == 'timeout' and stalled['stalled'] and stalled['end_speed'] < 1e-6
+    assert arrived['outcome'] == 'goal' and not arrived['stalled'] and arrived['end_speed'] > 0.1
+    assert out['stalled'] == 1 and out['crashes'] == 0
+    ours = [ln for ln in proc.stderr.splitlines() if 'stood still' in ln]
+    assert len(ours) == 1 and '(%.2f, %.2f)' % tuple(stalled['end']) in ours[0], proc.stderr
+    assert 'mixing_policy margin 0.1 m' in ours[0] and 'mixing_policy:margin:=' in ours[0]
+    if via == 'headless':
+        wide = hnav('eval', '--map', str(path), '--goal=-1.5,0.5', '--policy', 'dirichlet', '--json', '--headless',
+                    '-p', 'mixing_policy:margin:=0.05')
+        assert wide.returncode == 0, wide.stderr
+        out = json.loads(wide.stdout)
+        assert out['reached'] == out['starts_total'] == 5 and out['crashes'] == 0 and out['stalled'] == 0
+        assert 'stood still' not in wide.stderr
+
+
+@pytest.mark.parametrize('via', ['headless', pytest.param('ros', marks=pytest.mark.ros)])
 def test_neumann_streamlines_that_miss_the_goal_are_a_warning_before_the_trials(tmp_path, domain_id, via):
     path = speckled_turtlebot3(tmp_path)
     proc = hnav('eval', '--map', str(path), '--goal=-1.5,0.5', '--policy', 'dirichlet', '--json',

@@ -6,7 +6,10 @@ import sys
 import time
 from pathlib import Path
 
-from .cli_common import die, environment, stars, world_of
+from .cli_common import die, environment, stars, warn, world_of
+
+#: A timeout that ended slower than this (m/s) stood still: the controller found no safe speed there.
+STALL_SPEED = 1e-6
 
 
 def cmd_eval(args) -> int:
@@ -27,6 +30,8 @@ def cmd_eval(args) -> int:
         via = 'ros'
     wall = time.perf_counter() - t0
     out = eval_summary(env.name, args.policy, via, k, results, args.seed, wall)
+    if (text := stall_warning(out, env.params['mixing_policy']['margin'])) is not None:
+        warn(text)
     if args.json:
         print(json.dumps(out))
     else:
@@ -39,13 +44,35 @@ def eval_summary(env_name: str, policy: str, via: str, k: float, results: list[d
     """The ``hnav eval --json`` object of ``results`` (one dict per start)."""
     times = [r['time_to_goal'] for r in results if r['outcome'] == 'goal']
     n = len(results)
+    for r in results:       # a timeout that stood still at its end: it would have stood there for good
+        speed = r.get('end_speed')
+        r['stalled'] = r['outcome'] == 'timeout' and speed is not None and speed < STALL_SPEED
     return {'env': env_name, 'policy': policy, 'via': via, 'starts': results,
             # over every start: a failed one (timeout, crash) makes it null, never averaged away
             'mean_time_to_goal': (sum(times) / n) if n and len(times) == n else None,
             'crashes': sum(r['outcome'] == 'crash' for r in results),
             'k': k, 'reached': len(times), 'timeouts': sum(r['outcome'] == 'timeout' for r in results),
-            'starts_total': n, 'arrived': f'{len(times)} of {n}',
+            'starts_total': n, 'arrived': f'{len(times)} of {n}', 'stalled': sum(r['stalled'] for r in results),
             'seed': seed, 'wall_s': round(wall, 3)}
+
+
+def stall_warning(out: dict, margin: float) -> str | None:
+    """One line when some timeouts of ``out`` (:func:`eval_summary`) stood still at their end, else None.
+
+    >>> out = {'stalled': 1, 'timeouts': 2, 'starts': [{'stalled': True, 'end': [1.0, -2.25]},
+    ...                                                   {'stalled': False, 'end': [3.0, 4.0]}]}
+    >>> print(stall_warning(out, 0.1))  # doctest: +NORMALIZE_WHITESPACE
+    1 of the 2 timeouts stood still, at (1.00, -2.25): the controller found no speed it could keep safe there,
+    as in a passage narrower than its margin (mixing_policy margin 0.1 m) or a corner it cannot slide past;
+    a smaller -p mixing_policy:margin:=VALUE may get through
+    """
+    if not out['stalled']:
+        return None
+    where = ', '.join('(%.2f, %.2f)' % tuple(r['end']) for r in out['starts'] if r['stalled'])
+    return (f'{out["stalled"]} of the {out["timeouts"]} timeouts stood still, at {where}: the controller found no '
+            f'speed it could keep safe there, as in a passage narrower than its margin (mixing_policy margin '
+            f'{margin:g} m) or a corner it cannot slide past; a smaller -p mixing_policy:margin:=VALUE may get '
+            f'through')
 
 
 def print_eval(out: dict) -> None:
@@ -54,7 +81,8 @@ def print_eval(out: dict) -> None:
     print(f'{"start":>16}  {"outcome":>8}  {"time (s)":>8}  {"steps":>6}')
     for r in out['starts']:
         t = f'{r["time_to_goal"]:.1f}' if r['time_to_goal'] is not None else '-'
-        print(f'{"(%.2f, %.2f)" % tuple(r["start"]):>16}  {r["outcome"]:>8}  {t:>8}  {r["steps"]:>6}')
+        outcome = 'stalled' if r.get('stalled') else r['outcome']
+        print(f'{"(%.2f, %.2f)" % tuple(r["start"]):>16}  {outcome:>8}  {t:>8}  {r["steps"]:>6}')
     print(arrival_summary(out['mean_time_to_goal'], out['reached'], out['starts_total'], out['timeouts'],
                           out['crashes']))
 

@@ -6,6 +6,7 @@ parameter values (see :mod:`harmonic_nav.envs`).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -97,10 +98,14 @@ class EpisodeResult:
     trajectory: list[tuple[float, float]] = field(default_factory=list, repr=False)
     ks: list[float] = field(default_factory=list, repr=False)
     """With ``record``: the k the agent used at each step (one fewer than the trajectory's points)."""
+    end: tuple[float, float] | None = None
+    end_speed: float | None = None
+    """Where the trial ended and the robot's speed there (m/s)."""
 
     def as_dict(self) -> dict:
         return {'start': [self.start[0], self.start[1]], 'outcome': self.outcome,
-                'time_to_goal': self.time_to_goal, 'steps': self.steps}
+                'time_to_goal': self.time_to_goal, 'steps': self.steps,
+                'end': None if self.end is None else [self.end[0], self.end[1]], 'end_speed': self.end_speed}
 
 
 def run_episode(sim: PointMassSim, agent, start, vel=(0.0, 0.0), *, record: bool = False) -> EpisodeResult:
@@ -119,7 +124,8 @@ def run_episode(sim: PointMassSim, agent, start, vel=(0.0, 0.0), *, record: bool
             agent.end_trial(result.event, result.pos, result.vel)
             ttg = float(result.t) if result.event == 'goal' else None
             return EpisodeResult((float(start[0]), float(start[1])), result.event, ttg, int(result.steps), traj,
-                                 ks)
+                                 ks, (float(result.pos[0]), float(result.pos[1])),
+                                 math.hypot(float(result.vel[0]), float(result.vel[1])))
 
 
 def evaluate(world: World, k: float, starts=None, *, record: bool = False) -> list[EpisodeResult]:

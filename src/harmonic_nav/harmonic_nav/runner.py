@@ -706,6 +706,7 @@ def run_eval(env: Environment, k: float, *, processes: bool = False, domain_id: 
                               f'({len(graph.collector.trials)} done)')
         if graph.collector.failed:
             raise RunnerError(f'the policy node stopped: {graph.collector.failed}')
-        return [{k: t[k] for k in ('start', 'outcome', 'time_to_goal', 'steps')} for t in graph.collector.trials]
+        return [{k: t[k] for k in ('start', 'outcome', 'time_to_goal', 'steps', 'end', 'end_speed')}
+                for t in graph.collector.trials]
     finally:
         graph.shutdown()

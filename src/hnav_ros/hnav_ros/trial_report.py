@@ -14,6 +14,7 @@ crash has no ``time_to_goal``). The keys:
 ``steps``         control steps of the trial
 ``start_x/_y``    its start position (m, map frame)
 ``end_x/_y``      where it ended
+``end_speed``     the robot's speed there (m/s)
 ``end_time``      sim time at its end (s)
 ``time_to_goal``  its duration (s) when it reached the goal
 ``k``             the policy node's fixed k (parameter ``k``)
@@ -66,6 +67,7 @@ class TrialReport:
     traced: int | None = None
     pure_dirichlet: float | None = None
     pure_neumann: float | None = None
+    end_speed: float | None = None
 
     def as_dict(self) -> dict:
         """The fields as a plain dict, coordinates as [x, y] lists (None where absent)."""

@@ -23,7 +23,7 @@ LEARN = TrialReport(index=41, kind='learn', outcome='crash', steps=212, start=(1
                     robot=2, trial=17, epsilon=0.3512, crashes=4, eval_points=3, last_eval=13.6, pure_mean=None)
 BASELINE = TrialReport(index=0, kind='neumann', outcome='goal', steps=140, start=(2.0, 11.0), end=(9.1, 2.2),
                        end_time=14.0, time_to_goal=14.000000000000002, k=0.5, trial=0, epsilon=1.0, crashes=0,
-                       eval_points=0, pure_mean=1e-300)
+                       eval_points=0, pure_mean=1e-300, end_speed=5e-324)
 
 
 def values(st: DiagnosticStatus) -> dict:

@@ -160,6 +160,7 @@ class TrialEnd:
     end: tuple[float, float]
     time: float             # the trial's duration (s)
     end_time: float         # the clock at its end (s): the sim's stamp, or ``time`` without one
+    end_speed: float = math.nan     # the robot's speed at its end (m/s)
 
 
 @dataclass(frozen=True)
@@ -296,7 +297,8 @@ class TrialDriver:
             self.finished += 1
             end = (float(pos[0]), float(pos[1]))
             yield Answer(lane, end=TrialEnd(lane, len(s.records) - 1, rec, end, float(time),
-                                            float(time) if end_time is None else float(end_time)))
+                                            float(time) if end_time is None else float(end_time),
+                                            math.hypot(float(vel[0]), float(vel[1]))))
 
     def report(self, end: TrialEnd) -> dict:
         """The fields of ``end``'s trial report (``hnav_ros.trial_report.TrialReport`` fields but ``k``).
@@ -306,6 +308,7 @@ class TrialDriver:
         rec = end.record
         return dict(index=end.index, kind=rec['kind'], outcome=rec['outcome'], steps=rec['steps'],
                     start=(rec['start'][0], rec['start'][1]), end=end.end, end_time=end.end_time,
+                    end_speed=end.end_speed,
                     time_to_goal=rec['time_to_goal'], robot=rec.get('robot'), **self.schedule.report(rec))
 
     def new_eval_point(self) -> bool:

@@ -299,11 +299,11 @@ def test_report_fields_are_trial_report_fields():
     s = Script(1, trials(1))
     d = TrialDriver(s)
     d.assign()
-    d.put_end(0, 'goal', np.array([1.0, 2.0]), np.zeros(2), 7, 3.5)
+    d.put_end(0, 'goal', np.array([1.0, 2.0]), np.array([3.0, -4.0]), 7, 3.5)
     [a] = d.run_round()
     fields = d.report(a.end)
     assert fields == dict(index=0, kind='learn', outcome='goal', steps=7, start=(0.0, 0.0), end=(1.0, 2.0),
-                          end_time=3.5, time_to_goal=3.5, robot=0, trial=1)
+                          end_time=3.5, end_speed=5.0, time_to_goal=3.5, robot=0, trial=1)
     report = trial_report.TrialReport(k=0.0, **fields)
     assert trial_report.from_status(trial_report.to_status(report)) == report
     assert set(fields) | {'k'} <= {f.name for f in dc_fields(trial_report.TrialReport)}
