@@ -120,3 +120,41 @@ def test_yaml_of_nested_sequences():
     msg = DiagnosticArray(status=[DiagnosticStatus(name='a', values=[KeyValue(key='k', value='v: 1')])])
     doc = yaml.safe_load(to_yaml(msg))
     assert doc['status'][0]['name'] == 'a' and doc['status'][0]['values'][0] == {'key': 'k', 'value': 'v: 1'}
+
+
+def test_a_second_graph_on_the_domain_is_refused_and_the_first_goes_on(graph):
+    """`hnav eval` through the graph beside a running `hnav up` on the same ROS domain: each policy would
+    answer both sims' /odom, and the eval's times changed without a word (two_room, pure Dirichlet: star 3
+    took 3.9 s instead of 3.7 s). It is refused with the reason; the running graph is not brought down."""
+    out = hnav('eval', '--env', 'two_room', '--policy', 'dirichlet', '--json', domain_id=graph, timeout=120)
+    assert out.returncode != 0 and out.stdout == '', (out.stdout, out.stderr)
+    errors = [ln for ln in out.stderr.splitlines() if ln.startswith('hnav: error:')]
+    assert len(errors) == 1 and f'another graph is up on ROS domain {graph}' in errors[0], out.stderr
+    assert 'ROS_DOMAIN_ID' in errors[0] and 'Traceback' not in out.stderr
+    assert lifecycle_states(graph) == {'harmonic_field': 'active', 'robot_sim': 'active', 'mixing_policy': 'active'}
+
+
+def lifecycle_states(domain: int) -> dict[str, str]:
+    """The lifecycle state of each node of the graph on ``domain``, asked over its get_state service."""
+    import rclpy
+    from lifecycle_msgs.srv import GetState
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node('state_probe', context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    out = {}
+    try:
+        for name in ('harmonic_field', 'robot_sim', 'mixing_policy'):
+            client = node.create_client(GetState, f'/{name}/get_state')
+            assert client.wait_for_service(timeout_sec=20), name
+            future = client.call_async(GetState.Request())
+            executor.spin_until_future_complete(future, timeout_sec=20)
+            out[name] = future.result().current_state.label
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    return out
