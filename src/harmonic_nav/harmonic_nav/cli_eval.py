@@ -65,11 +65,16 @@ def stall_warning(out: dict, margin: float) -> str | None:
     1 of the 2 timeouts stood still, at (1.00, -2.25): the controller found no speed it could keep safe there,
     as in a passage narrower than its margin (mixing_policy margin 0.1 m) or a corner it cannot slide past;
     a smaller -p mixing_policy:margin:=VALUE may get through
+    >>> stall_warning({'stalled': 1, 'timeouts': 1, 'starts': [{'stalled': True, 'end': [0.0, 0.0]}]}, 0.1)[:40]
+    'the timeout stood still, at (0.00, 0.00)'
+    >>> stall_warning({'stalled': 0, 'timeouts': 1, 'starts': [{'stalled': False, 'end': [0.0, 0.0]}]}, 0.1)
     """
     if not out['stalled']:
         return None
     where = ', '.join('(%.2f, %.2f)' % tuple(r['end']) for r in out['starts'] if r['stalled'])
-    return (f'{out["stalled"]} of the {out["timeouts"]} timeouts stood still, at {where}: the controller found no '
+    n, of = out['stalled'], out['timeouts']
+    which = (f'{n} of the {of} timeouts' if n < of else 'the timeout' if n == 1 else f'the {n} timeouts')
+    return (f'{which} stood still, at {where}: the controller found no '
             f'speed it could keep safe there, as in a passage narrower than its margin (mixing_policy margin '
             f'{margin:g} m) or a corner it cannot slide past; a smaller -p mixing_policy:margin:=VALUE may get '
             f'through')
