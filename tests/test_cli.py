@@ -502,3 +502,56 @@ def test_neumann_streamlines_that_miss_the_goal_are_a_warning_before_the_trials(
     if via == 'ros':        # the field node, which solves the fields the graph drives on, says it too
         assert any('[harmonic_field]' in ln and 'pure Neumann field' in ln for ln in proc.stderr.splitlines()), \
             proc.stderr
+
+
+@pytest.fixture(scope='module')
+def learned_run(tmp_path_factory):
+    """A short headless run of two_room (30 trials, an evaluation every 10): its directory and results."""
+    out = tmp_path_factory.mktemp('learned') / 'run'
+    proc = hnav('run', '--env', 'two_room', '--headless', '--trials', '30', '--eval-every', '10', '--out', str(out),
+                '--quiet', '--no-figures', '--rerun', 'off')
+    assert proc.returncode == 0, proc.stderr
+    return out, json.loads((out / 'results.json').read_text())
+
+
+@pytest.mark.parametrize('via', ['headless', pytest.param('ros', marks=pytest.mark.ros)])
+def test_eval_of_a_learned_policy_drives_the_runs_k_of_s(learned_run, domain_id, via):
+    """`hnav eval --policy learned --run DIR` drives the greedy k(s) of the run's checkpoint, in the run's own
+    environment: from its stars it is the run's last greedy evaluation, to the bit, headless and through the
+    graph; from starts of one's own, the graph and the headless loop agree."""
+    run_dir, res = learned_run
+    mode = ['--headless'] if via == 'headless' else []
+    proc = hnav('eval', '--policy', 'learned', '--run', str(run_dir), '--json', *mode, domain_id=domain_id)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out['policy'] == 'learned' and out['run'] == str(run_dir) and out['k'] is None and out['via'] == via
+    assert [s['time_to_goal'] for s in out['starts']] == res['learned']['times']
+    assert out['mean_time_to_goal'] == res['learned']['mean_time_to_goal']
+    assert out['crashes'] == 0 and 'warning' not in proc.stderr, proc.stderr
+    own = hnav('eval', '--policy', 'learned', '--run', str(run_dir), '--starts', '5,5;20,8', '--json', *mode,
+               domain_id=domain_id)
+    assert own.returncode == 0, own.stderr
+    headless = hnav('eval', '--policy', 'learned', '--run', str(run_dir), '--starts', '5,5;20,8', '--json',
+                    '--headless')
+    assert json.loads(own.stdout)['starts'] == json.loads(headless.stdout)['starts']
+
+
+def test_eval_of_a_learned_policy_elsewhere_warns_and_bad_input_is_one_line(learned_run, tmp_path, bad_input):
+    run_dir, _ = learned_run
+    other = hnav('eval', '--policy', 'learned', '--run', str(run_dir), '--env', 'horseshoe', '--headless', '--json')
+    assert other.returncode in (0, 1), other.stderr          # safe there; some stars may not arrive
+    assert json.loads(other.stdout)['crashes'] == 0
+    assert 'learned its k(s) in two_room' in other.stderr and 'not in horseshoe' in other.stderr
+    margin = hnav('eval', '--policy', 'learned', '--run', str(run_dir), '--headless', '--json',
+                  '-p', 'mixing_policy:margin:=0.05')
+    assert 'other controller settings: margin 0.1 (now 0.05)' in margin.stderr, margin.stderr
+    empty = tmp_path / 'empty'
+    empty.mkdir()
+    for name, argv, words in (
+            ('no --run', ['--policy', 'learned'], '--policy learned needs --run DIR'),
+            ('--run with a fixed policy', ['--policy', 'dirichlet', '--run', str(run_dir)], '--run goes with'),
+            ('--run that does not exist', ['--policy', 'learned', '--run', str(tmp_path / 'nope')], 'does not exist'),
+            ('--run without a checkpoint', ['--policy', 'learned', '--run', str(empty)], 'holds no checkpoint.pt'),
+            ('--k with learned', ['--policy', 'learned', '--run', str(run_dir), '--k', '0.5'], '--k goes with')):
+        with bad_input.case(f'hnav eval --policy learned: {name}'):
+            one_line_error(hnav('eval', *argv, '--headless'), words)

@@ -15,21 +15,37 @@ STALL_SPEED = 1e-6
 def cmd_eval(args) -> int:
     from mixing_policy.agent import policy_k
 
-    from .headless import evaluate
-    k = policy_k(args.policy, args.k if args.policy == 'mix' else None)
+    from .headless import evaluate, evaluate_learned
+    learned = args.policy == 'learned'
+    if learned:
+        run_dir, state = learned_run(args)
+        k = None
+    else:
+        if args.run is not None:
+            die('--run goes with --policy learned')
+        k = policy_k(args.policy, args.k if args.policy == 'mix' else None)
     world = world_of(environment(args))
     starts = stars(args, world)
     env = world.env
+    if learned:
+        check_learned_world(run_dir, env)
     t0 = time.perf_counter()
     if args.headless:
-        results = [r.as_dict() for r in evaluate(world, k, starts)]
+        try:
+            episodes = evaluate_learned(world, state, starts) if learned else evaluate(world, k, starts)
+        except ValueError as exc:
+            die(f'{run_dir}: {exc}')
+        results = [r.as_dict() for r in episodes]
         via = 'headless'
     else:
         from .runner import run_eval
-        results = run_eval(env, k, processes=args.processes, pin_cpus=not args.no_pin)
+        results = run_eval(env, 0.0 if learned else k, processes=args.processes, pin_cpus=not args.no_pin,
+                           policy_checkpoint=str((run_dir / 'checkpoint.pt').resolve()) if learned else None)
         via = 'ros'
     wall = time.perf_counter() - t0
     out = eval_summary(env.name, args.policy, via, k, results, args.seed, wall)
+    if learned:
+        out['run'] = str(run_dir)
     if (text := stall_warning(out, env.params['mixing_policy']['margin'])) is not None:
         warn(text)
     if args.json:
@@ -37,6 +53,66 @@ def cmd_eval(args) -> int:
     else:
         print_eval(out)
     return 0 if out['reached'] == len(results) else 1
+
+
+def learned_run(args) -> tuple[Path, dict]:
+    """``--policy learned --run DIR``: the run directory and its checkpoint's state; without --env and
+    --map, ``args`` take the run's environment (or map), goal and stars, as ``hnav run --resume`` does."""
+    import torch
+
+    from .training import RunDirError, resume_settings
+    if args.run is None:
+        die('--policy learned needs --run DIR: the directory of an hnav run (its checkpoint.pt holds the k(s))')
+    if args.k is not None:
+        die('--k goes with --policy mix, not learned')
+    run_dir = Path(args.run)
+    ckpt = run_dir / 'checkpoint.pt'
+    if not run_dir.is_dir():
+        die(f'run directory {run_dir} does not exist')
+    if not ckpt.is_file():
+        die(f'{run_dir} holds no checkpoint.pt (the learned k(s) of an hnav run)')
+    try:
+        saved = resume_settings(run_dir)
+    except RunDirError as exc:
+        die(str(exc))
+    if saved is not None and saved.learner != 'harmonic':
+        die(f'{run_dir} is a run of the {saved.learner} learner, whose policy is over accelerations, not k(s)')
+    if saved is not None and not args.env and not args.map:
+        if saved.map_yaml is not None:
+            args.map = saved.map_yaml
+        else:
+            args.env = saved.env
+        if saved.goal is not None and args.goal is None:
+            args.goal = '%r,%r' % saved.goal
+        if saved.stars and not args.starts:
+            args.starts = ';'.join('%r,%r' % s for s in saved.stars)
+    try:
+        state = torch.load(ckpt, weights_only=False)
+    except (OSError, EOFError, RuntimeError, ValueError) as exc:
+        die(f'cannot read {ckpt}: {getattr(exc, "strerror", None) or exc}')
+    return run_dir, state
+
+
+def check_learned_world(run_dir: Path, env) -> None:
+    """A warning when the run learned its k(s) with other controller or field and sim settings than ``env``
+    has: the learned policy is still safe there (the controller keeps every k safe), not tuned for it."""
+    import json
+
+    from .envs import learner_config
+    from .training import _differences, run_spec
+    try:
+        saved = json.loads((run_dir / 'run.json').read_text())
+    except (OSError, ValueError):
+        return                          # a checkpoint without run.json: nothing to compare with
+    from mixing_policy.session import SessionConfig
+    now = run_spec(env, SessionConfig(), learner_config(env), 'eval')
+    if (saved.get('env'), saved.get('goal')) != (now['env'], now['goal']):
+        warn(f'{run_dir} learned its k(s) in {saved.get("env")} with the goal {saved.get("goal")}, not in {now["env"]} '
+             f'with the goal {now["goal"]}; it stays safe here, but was not learned for it')
+    for key, what in (('controller', 'controller settings'), ('world', 'field and sim settings')):
+        if key in saved and saved[key] != now[key]:
+            warn(f'{run_dir} learned its k(s) with other {what}: {_differences(saved[key], now[key])}; it '
+                 'stays safe here, but was not learned for them')
 
 
 def eval_summary(env_name: str, policy: str, via: str, k: float, results: list[dict], seed: int,
@@ -82,7 +158,8 @@ def stall_warning(out: dict, margin: float) -> str | None:
 
 def print_eval(out: dict) -> None:
     """The printed table of ``hnav eval``: one row per start, then :func:`arrival_summary`."""
-    print(f'{out["env"]}: policy {out["policy"]} (k = {out["k"]:g}) via {out["via"]}')
+    what = f'k(s) of {out["run"]}' if out['k'] is None else f'k = {out["k"]:g}'
+    print(f'{out["env"]}: policy {out["policy"]} ({what}) via {out["via"]}')
     print(f'{"start":>16}  {"outcome":>8}  {"time (s)":>8}  {"steps":>6}')
     for r in out['starts']:
         t = f'{r["time_to_goal"]:.1f}' if r['time_to_goal'] is not None else '-'

@@ -122,10 +122,13 @@ def _jobs_arg(p) -> None:
 
 # ---------------------------------------------------------------------- a fixed policy, the fields
 def _eval(sub) -> None:
-    p = sub.add_parser('eval', help='one trial of a fixed policy from every star start')
+    p = sub.add_parser('eval', help='one trial of a fixed policy, or of a learned k(s), from every star start')
     _env_args(p)
-    p.add_argument('--policy', default='dirichlet', choices=('dirichlet', 'neumann', 'mix'))
+    p.add_argument('--policy', default='dirichlet', choices=('dirichlet', 'neumann', 'mix', 'learned'))
     p.add_argument('--k', type=float, default=None, help='k in [0, 1] for --policy mix')
+    p.add_argument('--run', metavar='DIR', default=None,
+                   help="--policy learned: the run directory (hnav run's --out) whose checkpoint.pt holds the "
+                        "k(s); its environment, map and goal unless --env/--map is given")
     p.add_argument('--headless', action='store_true', help='the ROS-free cores in one loop')
     _processes_arg(p)
     p.set_defaults(func=cmd_eval)

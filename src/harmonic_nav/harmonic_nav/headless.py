@@ -137,6 +137,19 @@ def evaluate(world: World, k: float, starts=None, *, record: bool = False) -> li
     return [run_episode(sim, agent, s, record=record) for s in starts]
 
 
+def evaluate_learned(world: World, state: dict, starts=None, *, record: bool = False) -> list[EpisodeResult]:
+    """One trial of the greedy k(s) learned in checkpoint ``state`` from every start (ValueError: not a
+    harmonic learner's checkpoint, or another map's network)."""
+    from mixing_policy.agent import GreedyAgent
+    from mixing_policy.session import greedy_learner
+    starts = world.env.starts if starts is None else starts
+    check_starts(world, starts)
+    learner, cfg = greedy_learner(grid_info(world), state)
+    agent = GreedyAgent(world.controller(), learner, cfg.decision_steps)
+    sim = world.sim()
+    return [run_episode(sim, agent, s, record=record) for s in starts]
+
+
 def grid_info(world: World) -> GridInfo:
     from mixing_policy.session import GridInfo
     f = world.fields

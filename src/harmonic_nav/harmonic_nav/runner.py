@@ -738,13 +738,16 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
 
 
 def run_eval(env: Environment, k: float, *, processes: bool = False, domain_id: int | None = None,
-             timeout: float | None = None, pin_cpus: bool = True) -> list[dict]:
-    """One trial from each of the environment's starts through the ROS graph; returns the results."""
+             timeout: float | None = None, pin_cpus: bool = True, policy_checkpoint: str | None = None) -> list[dict]:
+    """One trial from each of the environment's starts through the ROS graph; returns the results.
+    ``policy_checkpoint``: drive the greedy k(s) learned in that checkpoint file instead of ``k``."""
     n = len(env.starts)
     max_steps = int(env.params['robot_sim']['max_steps'])
     timeout = timeout if timeout is not None else 60.0 + n * max_steps * 0.01
-    graph = start_graph(env, ['-p', f'mixing_policy:k:={float(k)!r}', '-p', 'mixing_policy:mode:=eval'],
-                        processes=processes, domain_id=domain_id, pin_cpus=pin_cpus)
+    extra = ['-p', f'mixing_policy:k:={float(k)!r}', '-p', 'mixing_policy:mode:=eval']
+    if policy_checkpoint:
+        extra += ['-p', f'mixing_policy:policy_checkpoint:={policy_checkpoint}']
+    graph = start_graph(env, extra, processes=processes, domain_id=domain_id, pin_cpus=pin_cpus)
     try:
         if not graph.spin_until(lambda: graph.collector.done or graph.collector.failed, timeout):
             raise RunnerError(f'the graph did not finish {n} trials within {timeout:.0f} s '

@@ -86,8 +86,44 @@ class ScheduleAgent:
         pass
 
 
+@dataclass
+class GreedyAgent:
+    """The learned k(s) of ``learner``, greedy: its best k (network inversion) every ``decision_steps``
+    control steps, held in between, as the learning session drives its greedy evaluations; nothing is
+    explored or learned. ``learner``: a :class:`mixing_policy.learner.HarmonicLearner`
+    (:func:`mixing_policy.session.greedy_learner` loads one from a checkpoint)."""
+
+    controller: MixedController
+    learner: object
+    decision_steps: int
+
+    def __post_init__(self):
+        if isinstance(self.decision_steps, bool) or int(self.decision_steps) != self.decision_steps \
+                or self.decision_steps < 1:
+            raise ValueError(f'decision_steps must be an integer >= 1, got {self.decision_steps!r}')
+        self._step = 0
+        self._k = 0.0
+
+    def begin_trial(self, pos: np.ndarray, vel: np.ndarray) -> None:
+        self._step = 0
+        self._k = 0.0
+
+    def act(self, pos: np.ndarray, vel: np.ndarray) -> tuple[np.ndarray, float]:
+        pos = np.asarray(pos, float)
+        vel = np.asarray(vel, float)
+        if self._step % self.decision_steps == 0:
+            self._k = float(self.learner.greedy(pos, vel)[0])
+        self._step += 1
+        acc, _info = self.controller.command(pos, vel, self._k)
+        return acc, self._k
+
+    def end_trial(self, outcome: str, pos: np.ndarray, vel: np.ndarray) -> None:
+        pass
+
+
 class FixedSchedule(Schedule):
-    """One trial of a :class:`FixedMixAgent` from every start, at rest: the schedule of eval mode.
+    """One trial of an agent (:class:`FixedMixAgent`, :class:`GreedyAgent`) from every start, at rest: the
+    schedule of eval mode.
 
     One robot; nothing is learned, so there is no checkpoint and an interrupted trial is simply run again.
     """

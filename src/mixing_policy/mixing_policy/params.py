@@ -42,6 +42,8 @@ PARAMS = (
     ParamSpec.of(SessionConfig, 'eval_every', 'learn: greedy evaluation from the stars after this many trials.'),
     ParamSpec.of(SessionConfig, 'seed', 'learn: seed of start draws and exploration.'),
     ParamSpec('checkpoint', '', 'learn: checkpoint file, rewritten after every trial ("" = none).'),
+    ParamSpec('policy_checkpoint', '', 'eval: drive the greedy k(s) learned in this checkpoint file (an hnav '
+              'run\'s checkpoint.pt) instead of the fixed k ("" = the fixed k).'),
     ParamSpec('resume', False, 'learn: continue from the checkpoint file.'),
     ParamSpec('results', '', 'learn: JSON file the session results are written to when done ("" = none).'),
     ParamSpec('robots', 1, 'learn: robots feeding the one learner. 1: the robot in the root namespace (/odom, '

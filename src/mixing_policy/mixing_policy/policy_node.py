@@ -26,14 +26,14 @@ from hnav_ros.wire import odometry_fields
 from nav_msgs.msg import OccupancyGrid, Odometry
 from std_msgs.msg import Float32MultiArray, Float64MultiArray, Header
 
-from .agent import FixedMixAgent, FixedSchedule
+from .agent import FixedMixAgent, FixedSchedule, GreedyAgent
 from .controller import ControllerParams, FieldSampler, MixedController
 from .driver import TrialDriver, TrialEnd, release_heap, settle_heap
 from .durable import DurableWriter
 from .learner import LearnerConfig
 from .params import PARAMS
 from .robot_link import RobotLink, robot_namespaces
-from .session import GridInfo, LearningSession, SessionConfig
+from .session import GridInfo, LearningSession, SessionConfig, greedy_learner
 
 
 class PolicyNode(ManagedNode):
@@ -58,6 +58,15 @@ class PolicyNode(ManagedNode):
         self.starts = [(float(flat[i]), float(flat[i + 1])) for i in range(0, len(flat), 2)]
         if p['mode'] == 'learn' and not self.starts:
             raise ValueError('mixing_policy: mode learn needs star starts')
+        self.policy_state = None
+        if p['policy_checkpoint']:
+            if p['mode'] != 'eval':
+                raise ValueError(f'mixing_policy: policy_checkpoint is read in mode eval, not {p["mode"]}')
+            try:
+                self.policy_state = torch.load(p['policy_checkpoint'], weights_only=False)
+            except (OSError, EOFError, RuntimeError, ValueError) as exc:
+                raise ValueError(f'mixing_policy: cannot read policy_checkpoint {p["policy_checkpoint"]}: '
+                                 f'{getattr(exc, "strerror", None) or exc}') from None
         if p['robots'] > 1 and p['mode'] != 'learn':
             raise ValueError(f'mixing_policy: robots = {p["robots"]} needs mode learn (eval and idle drive one robot)')
         self.namespaces = robot_namespaces(p['robots'], p['robot_prefix'])
@@ -176,7 +185,19 @@ class PolicyNode(ManagedNode):
                 self.get_logger().warning('new fields during learning: the controller follows the new goal, but '
                                           'the learned k(s) was learned for the old one (it stays safe, not fast)')
             return
-        if p['mode'] == 'eval':
+        if p['mode'] == 'eval' and self.policy_state is not None:
+            grid = GridInfo(g['dirichlet'], g['neumann'], g['clearance'], res, origin, self.cparams.v_max,
+                            self.cparams.a_max)
+            try:
+                learner, cfg = greedy_learner(grid, self.policy_state)
+            except ValueError as exc:
+                self.get_logger().error(f'cannot drive the learned policy on these grids: {exc}')
+                self.done = True
+                self.publish(session_status('failed', DiagnosticStatus.ERROR, reason=str(exc)))
+                return
+            agent = GreedyAgent(self.controller, learner, cfg.decision_steps)
+            self.driver = TrialDriver(FixedSchedule(agent, self.starts))
+        elif p['mode'] == 'eval':
             self.driver = TrialDriver(FixedSchedule(self.idle_agent, self.starts))
         elif p['mode'] == 'learn':
             grid = GridInfo(g['dirichlet'], g['neumann'], g['clearance'], res, origin, self.cparams.v_max,

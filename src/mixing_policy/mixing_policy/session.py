@@ -87,6 +87,26 @@ def _longest_free_run(free: np.ndarray) -> int:
     return best
 
 
+def greedy_learner(grid: GridInfo, state: dict):
+    """``(learner, config)``: the harmonic learner of a checkpoint ``state`` (:meth:`LearningSession.state_dict`,
+    as ``hnav run`` writes checkpoint.pt) on ``grid``, with the hyperparameters it was made with, for
+    :class:`mixing_policy.agent.GreedyAgent`. ValueError (one line) for another format or learner."""
+    if not isinstance(state, dict) or state.get('format_version') != FORMAT_VERSION:
+        got = state.get('format_version') if isinstance(state, dict) else type(state).__name__
+        raise ValueError(f'not a checkpoint of format {FORMAT_VERSION} (got {got!r})')
+    saved = state.get('learner') or {}
+    if saved.get('kind', 'harmonic') != 'harmonic':
+        raise ValueError(f'the checkpoint is of the {saved.get("kind")} learner, whose policy is over accelerations, '
+                         'not k(s)')
+    cfg = LearnerConfig(**saved['config'])
+    learner = LEARNERS['harmonic'](cfg, grid.bounds, grid.v_scale, grid.baseline)
+    if tuple(saved['weight'].shape) != tuple(learner.net.weight.shape):
+        raise ValueError(f'the checkpoint\'s weights are {tuple(saved["weight"].shape)}, this map\'s network '
+                         f'{tuple(learner.net.weight.shape)}')
+    learner.load_state_dict(saved)
+    return learner, cfg
+
+
 def start_cell_mask(grid: GridInfo, margin: float) -> np.ndarray:
     """Cells a learning trial may start in: free, not goal, clearance above ``margin`` + one cell."""
     return grid.free & ~grid.goal & (grid.clearance > margin + grid.resolution)

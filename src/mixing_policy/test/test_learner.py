@@ -774,3 +774,43 @@ def test_the_deferred_update_changes_nothing(world):
     assert s._pending is not None
     updates = s._learner.stats['updates']
     assert s.learner.stats['updates'] == updates + 1 and s._pending is None   # any use of the learner settles it
+
+
+# --------------------------------------------------------------------------- the learned policy, greedy
+def test_greedy_agent_drives_the_sessions_greedy_evaluation(world, reference_run):
+    """A GreedyAgent on the learner of a finished session's checkpoint, from the stars at rest, repeats the
+    session's last greedy evaluation step for step (the trials hnav eval --policy learned runs)."""
+    from mixing_policy.agent import GreedyAgent
+    from mixing_policy.session import greedy_learner
+    session = reference_run[0]
+    learner, cfg = greedy_learner(world.grid(), session.state_dict())
+    assert cfg == session.learner_cfg
+    agent = GreedyAgent(world.controller(), learner, cfg.decision_steps)
+    sim = world.sim()
+    times = []
+    for start in STARTS:
+        sim.reset(np.asarray(start, float))
+        agent.begin_trial(sim.pos, sim.vel)
+        while (r := sim.step(agent.act(sim.pos, sim.vel)[0])).event is None:
+            pass
+        times.append(r.t if r.event == 'goal' else None)
+    assert times == session.curve[-1]['times']
+
+
+def test_greedy_learner_refuses_what_it_cannot_drive(world, reference_run):
+    from mixing_policy.agent import GreedyAgent
+    from mixing_policy.session import greedy_learner
+    state = reference_run[0].state_dict()
+    with pytest.raises(ValueError, match='not a checkpoint of format'):
+        greedy_learner(world.grid(), {'format_version': 99})
+    with pytest.raises(ValueError, match='not a checkpoint of format'):
+        greedy_learner(world.grid(), [1, 2])
+    prim = dict(state, learner=dict(state['learner'], kind='primitive'))
+    with pytest.raises(ValueError, match='primitive learner'):
+        greedy_learner(world.grid(), prim)
+    small = dict(state, learner=dict(state['learner'], weight=state['learner']['weight'][:10]))
+    with pytest.raises(ValueError, match="this map's network"):
+        greedy_learner(world.grid(), small)
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match='decision_steps'):
+            GreedyAgent(world.controller(), None, bad)
