@@ -336,13 +336,10 @@ class Graph:
         It waits for this graph's own servers first; a graph started afterwards is seen once discovery has
         met it (the check after the bring-up). A new process never sees the nodes of one killed before:
         a dead participant announces nothing. Nothing of this graph is brought down by name after the
-        refusal: the request would reach the other graph's node too. After a node process was restarted
-        the check is left out: this graph's own dead node stays on the domain until its lease ends."""
+        refusal: the request would reach the other graph's node too."""
         for name in self.managed:
             if not self.spin_until(self._client(name, 'change_state').service_is_ready, timeout):
                 raise RunnerError(f'{name}: no /{name}/change_state service within {timeout:.0f} s')
-        if self.restarts:               # a restarted node is seen twice until the dead one's lease ends
-            return
         for name in list(self.managed):
             self._refuse_if_shared(name)
 
