@@ -14,7 +14,6 @@ does: configure all (field, sim, policy), then activate all; on shutdown deactiv
 from __future__ import annotations
 
 import contextlib
-import gc
 import os
 import shutil
 import signal
@@ -295,8 +294,6 @@ class Graph:
             return
         if target is not None and self.state(name) == target:
             return
-        if not self.restarts:           # the answer may have been the namesake's refusal
-            self._refuse_if_shared(name)
         node = next((n for n in self.nodes if n.get_name() == name), None)
         why = f': {node.lc_error}' if node is not None and getattr(node, 'lc_error', None) else ' (see its log)'
         raise RunnerError(f'{name}: {label} failed{why}')
@@ -318,40 +315,12 @@ class Graph:
 
     def bring_up(self) -> None:
         """configure every managed node, then activate every one (Nav2's order). With an MCAP bag, the
-        loop starts once the bag has matched every /odom and /cmd_accel writer (:meth:`wait_bag`). A node
-        name that another node on this ROS domain has too is refused, before and after (:meth:`check_alone`)."""
-        self.check_alone()
+        loop starts once the bag has matched every /odom and /cmd_accel writer (:meth:`wait_bag`)."""
         for tr in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
             if tr == Transition.TRANSITION_ACTIVATE and self.bag_proc is not None:
                 self.wait_bag()
             for name in self.managed:
                 self.transition(name, tr)
-        self.check_alone()
-
-    def check_alone(self, timeout: float = TRANSITION_TIMEOUT) -> None:
-        """RunnerError when a managed node's lifecycle service has more than one server: another graph
-        on this ROS domain (``hnav up`` in another terminal) has a node of that name. The two graphs would
-        hear each other: each policy answers both sims' /odom, and the run's records change without a word
-        (two_room, pure Dirichlet through the graph beside ``hnav up``: star 3 took 3.9 s instead of 3.7 s).
-        It waits for this graph's own servers first; a graph started afterwards is seen once discovery has
-        met it (the check after the bring-up). A new process never sees the nodes of one killed before:
-        a dead participant announces nothing. Nothing of this graph is brought down by name after the
-        refusal: the request would reach the other graph's node too."""
-        for name in self.managed:
-            if not self.spin_until(self._client(name, 'change_state').service_is_ready, timeout):
-                raise RunnerError(f'{name}: no /{name}/change_state service within {timeout:.0f} s')
-        for name in list(self.managed):
-            self._refuse_if_shared(name)
-
-    def _refuse_if_shared(self, name: str) -> None:
-        """The RunnerError of :meth:`check_alone` when node ``name`` has a namesake on the domain."""
-        servers = self.collector.count_services(f'/{name}/change_state')
-        if servers > 1:
-            self.managed = []
-            domain = (self.envvars or os.environ).get('ROS_DOMAIN_ID') or '0'
-            raise RunnerError(f'another graph is up on ROS domain {domain}: {servers} nodes named /{name} '
-                              'answer there (hnav up in another terminal?); stop it, or run this one on '
-                              'another domain (ROS_DOMAIN_ID)')
 
     def wait_bag(self, timeout: float = BAG_MATCH_TIMEOUT) -> bool:
         """Wait until the bag's subscriptions have matched every writer of the loop's topics that this
@@ -386,12 +355,6 @@ class Graph:
 
     def shutdown(self) -> None:
         self.supervise = False            # a node that ends from here on is not restarted
-        if self.managed and rclpy.ok(context=self.context) and not self.restarts:
-            try:                          # a namesake met since: bringing down by name would reach it too
-                for name in list(self.managed):
-                    self._refuse_if_shared(name)
-            except RunnerError as exc:
-                print(f'hnav: warning: {exc}', file=sys.stderr)
         if self.managed and rclpy.ok(context=self.context):
             alive = all(p.poll() is None for p in self.procs)
             if alive:
@@ -409,11 +372,6 @@ class Graph:
         for n in self.nodes + [self.collector]:
             n.destroy_node()
         rclpy.try_shutdown(context=self.context)
-        # destroy_node leaves a node's handle to the garbage collector (the node's own reference cycles
-        # hold it), and until then the node stays on the domain: a graph started next in this process
-        # would meet its namesakes (check_alone)
-        self.nodes = []
-        gc.collect()
         if self.tmpdir is not None:
             shutil.rmtree(self.tmpdir, ignore_errors=True)
         self.stops.uninstall()
