@@ -1,5 +1,6 @@
 """The hnav command line: its JSON shapes and its one-line errors on bad input."""
 import json
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -555,3 +556,18 @@ def test_eval_of_a_learned_policy_elsewhere_warns_and_bad_input_is_one_line(lear
             ('--k with learned', ['--policy', 'learned', '--run', str(run_dir), '--k', '0.5'], '--k goes with')):
         with bad_input.case(f'hnav eval --policy learned: {name}'):
             one_line_error(hnav('eval', *argv, '--headless'), words)
+    torn = tmp_path / 'torn'                    # a checkpoint cut short (a disk that filled up, a copy that broke)
+    shutil.copytree(run_dir, torn)
+    whole = (torn / 'checkpoint.pt').read_bytes()
+    (torn / 'checkpoint.pt').write_bytes(whole[:len(whole) // 3])
+    with bad_input.case('hnav eval --policy learned: a torn checkpoint'):
+        one_line_error(hnav('eval', '--policy', 'learned', '--run', str(torn), '--headless'), 'cannot read', 'checkpoint.pt')
+    garbage = tmp_path / 'garbage'             # not a torch file at all: pickle's own error, not torch's
+    shutil.copytree(run_dir, garbage)
+    (garbage / 'checkpoint.pt').write_bytes(bytes(range(256)) * 4)
+    with bad_input.case('hnav eval --policy learned: a checkpoint that is no torch file'):
+        one_line_error(hnav('eval', '--policy', 'learned', '--run', str(garbage), '--headless'), 'cannot read')
+    with bad_input.case('hnav run --resume: a torn checkpoint'):
+        one_line_error(hnav('run', '--resume', str(torn), '--headless', '--no-figures', '--rerun', 'off'),
+                       'cannot be resumed', 'cannot read')
+    assert (torn / 'checkpoint.pt').read_bytes() == whole[:len(whole) // 3]      # left as it was

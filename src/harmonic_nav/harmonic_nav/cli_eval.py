@@ -58,7 +58,7 @@ def cmd_eval(args) -> int:
 def learned_run(args) -> tuple[Path, dict]:
     """``--policy learned --run DIR``: the run directory and its checkpoint's state; without --env and
     --map, ``args`` take the run's environment (or map), goal and stars, as ``hnav run --resume`` does."""
-    import torch
+    from mixing_policy.session import read_checkpoint
 
     from .training import RunDirError, resume_settings
     if args.run is None:
@@ -87,9 +87,9 @@ def learned_run(args) -> tuple[Path, dict]:
         if saved.stars and not args.starts:
             args.starts = ';'.join('%r,%r' % s for s in saved.stars)
     try:
-        state = torch.load(ckpt, weights_only=False)
-    except (OSError, EOFError, RuntimeError, ValueError) as exc:
-        die(f'cannot read {ckpt}: {getattr(exc, "strerror", None) or exc}')
+        state = read_checkpoint(ckpt)
+    except ValueError as exc:
+        die(str(exc))
     return run_dir, state
 
 

@@ -196,11 +196,15 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
     spec = run_spec(env, cfg, lcfg, via, learner, robots)
     k_map = k_map and learner == 'harmonic'
     ckpt = run_dir / 'checkpoint.pt'
-    state = None                        # the checkpoint resumed from, loaded once (None: unreadable, and
-    if resume:                          # the load where it is used below raises its own error)
+    state = None                        # the checkpoint resumed from, loaded once
+    if resume:
+        from mixing_policy.session import read_checkpoint
         saved = check_resume(run_dir, spec)
-        state = _checkpoint_state(ckpt)
-        done = None if state is None else int(state['learn_done'])
+        try:
+            state = read_checkpoint(ckpt)
+        except ValueError as exc:       # a torn or foreign file; one the session cannot use, it refuses below
+            raise RunDirError(f'{run_dir} cannot be resumed: {exc}') from None
+        done = _learn_done_in(state)
         if done is not None and done > cfg.trials:
             raise RunDirError(f'{run_dir} already holds {done} learning trials, more than --trials {cfg.trials}: '
                               f'resume with --trials {done} or more')
@@ -223,7 +227,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
         if headless:
             session = build_session(world, cfg, lcfg, learner, robots)
             if resume:
-                session.load_state_dict(state if state is not None else torch.load(ckpt, weights_only=False))
+                session.load_state_dict(state)
             if bar is not None:
                 bar.update(session.learn_done)
 
@@ -253,8 +257,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
             recorder = None if sink == 'off' else {'sink': sink, 'path': str(rrd), 'recording_id': rec_id}
             if recorder is not None and resume and ckpt.exists():
                 # the resumed trials' indices go on from the checkpoint's: the recorder logs from there
-                recorder['first_trial'] = len((state if state is not None else
-                                               torch.load(ckpt, weights_only=False))['records'])
+                recorder['first_trial'] = len(state['records'])
             session = _train_ros(env, world, run_dir, cfg, resume, processes, domain_id, bar, learner, lcfg, recorder,
                                  record, robots, nodes, pin_cpus)
     finally:
@@ -288,20 +291,18 @@ def _write_trials(run_dir: Path, saved: dict, trials: int) -> None:
             raise RunDirError(f'cannot write to run directory {run_dir}: {exc.strerror}') from None
 
 
-def _checkpoint_state(ckpt: Path) -> dict | None:
-    """A checkpoint's state dict, or None for a torn or foreign file (its load where it is used, or
-    LearningSession.load_state_dict, refuses it with the reason)."""
-    try:
-        state = torch.load(ckpt, weights_only=False)
-    except Exception:
-        return None
-    return state if isinstance(state, dict) and isinstance(state.get('learn_done'), int) else None
+def _learn_done_in(state) -> int | None:
+    """The learning trials a loaded checkpoint holds (None when it is not a session's state dict)."""
+    return state['learn_done'] if isinstance(state, dict) and isinstance(state.get('learn_done'), int) else None
 
 
 def _learn_done(ckpt: Path) -> int | None:
-    """The learning trials a checkpoint holds (None when it cannot say)."""
-    state = _checkpoint_state(ckpt)
-    return None if state is None else int(state['learn_done'])
+    """The learning trials a checkpoint file holds (None when it cannot say: torn, foreign or missing)."""
+    from mixing_policy.session import read_checkpoint
+    try:
+        return _learn_done_in(read_checkpoint(ckpt))
+    except ValueError:
+        return None
 
 
 def recording_path(run_dir: Path) -> Path:

@@ -33,7 +33,7 @@ from .durable import DurableWriter
 from .learner import LearnerConfig
 from .params import PARAMS
 from .robot_link import RobotLink, robot_namespaces
-from .session import GridInfo, LearningSession, SessionConfig, greedy_learner
+from .session import GridInfo, LearningSession, SessionConfig, greedy_learner, read_checkpoint
 
 
 class PolicyNode(ManagedNode):
@@ -63,10 +63,9 @@ class PolicyNode(ManagedNode):
             if p['mode'] != 'eval':
                 raise ValueError(f'mixing_policy: policy_checkpoint is read in mode eval, not {p["mode"]}')
             try:
-                self.policy_state = torch.load(p['policy_checkpoint'], weights_only=False)
-            except (OSError, EOFError, RuntimeError, ValueError) as exc:
-                raise ValueError(f'mixing_policy: cannot read policy_checkpoint {p["policy_checkpoint"]}: '
-                                 f'{getattr(exc, "strerror", None) or exc}') from None
+                self.policy_state = read_checkpoint(p['policy_checkpoint'])
+            except ValueError as exc:
+                raise ValueError(f'mixing_policy: policy_checkpoint: {exc}') from None
         if p['robots'] > 1 and p['mode'] != 'learn':
             raise ValueError(f'mixing_policy: robots = {p["robots"]} needs mode learn (eval and idle drive one robot)')
         self.namespaces = robot_namespaces(p['robots'], p['robot_prefix'])

@@ -87,6 +87,17 @@ def _longest_free_run(free: np.ndarray) -> int:
     return best
 
 
+def read_checkpoint(path) -> object:
+    """What the checkpoint file ``path`` holds (``torch.load``); ValueError, one line, when it cannot be
+    read: missing, unreadable, torn or not a torch file (pickle, zip and I/O errors all end here)."""
+    try:
+        return torch.load(path, weights_only=False)
+    except OSError as exc:
+        raise ValueError(f'cannot read {path}: {exc.strerror or exc}') from None
+    except Exception as exc:            # a torn or foreign file: UnpicklingError, zip errors, EOFError, ...
+        raise ValueError(f'cannot read {path}: {type(exc).__name__}: {" ".join(str(exc).split())}') from None
+
+
 def greedy_learner(grid: GridInfo, state: dict):
     """``(learner, config)``: the harmonic learner of a checkpoint ``state`` (:meth:`LearningSession.state_dict`,
     as ``hnav run`` writes checkpoint.pt) on ``grid``, with the hyperparameters it was made with, for
