@@ -130,11 +130,7 @@ def run_episode(sim: PointMassSim, agent, start, vel=(0.0, 0.0), *, record: bool
 
 def evaluate(world: World, k: float, starts=None, *, record: bool = False) -> list[EpisodeResult]:
     """One trial of the constant-k mixture from every start."""
-    starts = world.env.starts if starts is None else starts
-    check_starts(world, starts)
-    agent = FixedMixAgent(world.controller(), k)
-    sim = world.sim()
-    return [run_episode(sim, agent, s, record=record) for s in starts]
+    return evaluate_agent(world, FixedMixAgent(world.controller(), k), starts, record=record)
 
 
 def evaluate_learned(world: World, state: dict, starts=None, *, record: bool = False) -> list[EpisodeResult]:
@@ -142,10 +138,14 @@ def evaluate_learned(world: World, state: dict, starts=None, *, record: bool = F
     harmonic learner's checkpoint, or another map's network)."""
     from mixing_policy.agent import GreedyAgent
     from mixing_policy.session import greedy_learner
+    learner, cfg = greedy_learner(grid_info(world), state)
+    return evaluate_agent(world, GreedyAgent(world.controller(), learner, cfg.decision_steps), starts, record=record)
+
+
+def evaluate_agent(world: World, agent, starts=None, *, record: bool = False) -> list[EpisodeResult]:
+    """One trial of ``agent`` from every start (the environment's stars by default), checked first."""
     starts = world.env.starts if starts is None else starts
     check_starts(world, starts)
-    learner, cfg = greedy_learner(grid_info(world), state)
-    agent = GreedyAgent(world.controller(), learner, cfg.decision_steps)
     sim = world.sim()
     return [run_episode(sim, agent, s, record=record) for s in starts]
 

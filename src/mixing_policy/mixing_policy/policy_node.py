@@ -184,37 +184,37 @@ class PolicyNode(ManagedNode):
                 self.get_logger().warning('new fields during learning: the controller follows the new goal, but '
                                           'the learned k(s) was learned for the old one (it stays safe, not fast)')
             return
-        if p['mode'] == 'eval' and self.policy_state is not None:
-            grid = GridInfo(g['dirichlet'], g['neumann'], g['clearance'], res, origin, self.cparams.v_max,
+        def grid() -> GridInfo:         # the learner's view of the grids (eval of a learned k(s), learn)
+            return GridInfo(g['dirichlet'], g['neumann'], g['clearance'], res, origin, self.cparams.v_max,
                             self.cparams.a_max)
+
+        if p['mode'] == 'eval' and self.policy_state is not None:
             try:
-                learner, cfg = greedy_learner(grid, self.policy_state)
+                learner, cfg = greedy_learner(grid(), self.policy_state)
             except ValueError as exc:
-                self.get_logger().error(f'cannot drive the learned policy on these grids: {exc}')
-                self.done = True
-                self.publish(session_status('failed', DiagnosticStatus.ERROR, reason=str(exc)))
-                return
+                return self._cannot('drive the learned policy', exc)
             agent = GreedyAgent(self.controller, learner, cfg.decision_steps)
             self.driver = TrialDriver(FixedSchedule(agent, self.starts))
         elif p['mode'] == 'eval':
             self.driver = TrialDriver(FixedSchedule(self.idle_agent, self.starts))
         elif p['mode'] == 'learn':
-            grid = GridInfo(g['dirichlet'], g['neumann'], g['clearance'], res, origin, self.cparams.v_max,
-                            self.cparams.a_max)
             try:
-                session = LearningSession(self.controller, grid, self.starts, self.session_cfg, self.learner_cfg,
+                session = LearningSession(self.controller, grid(), self.starts, self.session_cfg, self.learner_cfg,
                                           dt=p['dt'], max_steps=p['max_steps'], learner=p['learner'],
                                           robots=p['robots'])
             except ValueError as exc:
-                self.get_logger().error(f'cannot learn on these grids: {exc}')
-                self.done = True
-                self.publish(session_status('failed', DiagnosticStatus.ERROR, reason=str(exc)))
-                return
+                return self._cannot('learn', exc)
             if p['resume'] and session.load(p['checkpoint']):
                 self.get_logger().info(f'resumed from {p["checkpoint"]} after {session.learn_done} trials')
             self.driver = TrialDriver(session, p['checkpoint'], writer=DurableWriter())
         if self.driver is not None:
             settle_heap()           # before the first trial: the collector leaves the built world alone
+
+    def _cannot(self, what: str, exc: Exception) -> None:
+        """The schedule cannot run on these grids: log it, stop, and say so on /diagnostics."""
+        self.get_logger().error(f'cannot {what} on these grids: {exc}')
+        self.done = True
+        self.publish(session_status('failed', DiagnosticStatus.ERROR, reason=str(exc)))
 
     def _on_live_parameters(self, changed: dict) -> None:
         """``k`` set while the node runs: the fixed policy (idle and eval modes) mixes with it from the next
