@@ -571,3 +571,44 @@ def test_eval_of_a_learned_policy_elsewhere_warns_and_bad_input_is_one_line(lear
         one_line_error(hnav('run', '--resume', str(torn), '--headless', '--no-figures', '--rerun', 'off'),
                        'cannot be resumed', 'cannot read')
     assert (torn / 'checkpoint.pt').read_bytes() == whole[:len(whole) // 3]      # left as it was
+
+
+def test_an_interrupted_experiment_kills_a_seed_that_does_not_stop(monkeypatch, capsys):
+    """stop_children (Ctrl-C or SIGTERM to experiment/compare): a seed's process that ignores its SIGTERM is
+    killed after the grace period, with a warning naming it, so the command's exit never waits on it; one
+    that stops on SIGTERM is not warned about."""
+    import sys
+    import threading
+    import time
+    from harmonic_nav import cli_common
+    monkeypatch.setattr(cli_common, '_CHILDREN', set())
+    monkeypatch.setattr(cli_common, '_STOPPING', threading.Event())
+    ignores = 'import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print("up", flush=True); time.sleep(60)'
+    stops = 'import time; print("up", flush=True); time.sleep(60)'
+    done = {}
+
+    def child(name, code):
+        done[name] = cli_common.run_child([sys.executable, '-c', code, '--seed', name])
+    threads = [threading.Thread(target=child, args=(name, code)) for name, code in (('7', ignores), ('8', stops))]
+    for t in threads:
+        t.start()
+    deadline = time.monotonic() + 30
+    while len(cli_common._CHILDREN) < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(1.0)                                     # both have installed what they do on SIGTERM
+    t0 = time.monotonic()
+    cli_common.stop_children(grace_s=1.0)
+    took = time.monotonic() - t0
+    for t in threads:
+        t.join(10)
+    err = capsys.readouterr().err
+    assert done['7'].returncode == -9 and done['8'].returncode == -15, done
+    assert 'hnav run --seed 7 (pid ' in err and 'did not stop within 1 s of SIGTERM; killed' in err, err
+    assert '--seed 8' not in err
+    assert 1.0 <= took < 5.0
+    try:
+        cli_common.run_child([sys.executable, '-c', 'pass'])
+    except RuntimeError as exc:                         # and no new seed starts once stopping
+        assert str(exc) == 'interrupted'
+    else:
+        raise AssertionError('a child started after stop_children')

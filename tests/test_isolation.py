@@ -201,20 +201,60 @@ def sigterm_when_ready(argv: list[str], ready, *, env=None, ready_s: float = 120
     import signal
     import sys
     import time
-    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', *argv], cwd=ROOT, env=env,
+    # PYTHONFAULTHANDLER: a command that does not exit is sent SIGABRT, which prints every thread's stack
+    proc = subprocess.Popen([sys.executable, '-m', 'harmonic_nav.cli', *argv], cwd=ROOT,
+                            env=dict(env if env is not None else os.environ, PYTHONFAULTHANDLER='1'),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    left = set()
     try:
         deadline = time.monotonic() + ready_s
         while time.monotonic() < deadline and proc.poll() is None and not ready(proc):
             time.sleep(0.05)
         seen = before(proc) if before is not None else None
         proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=exit_s)
+        try:
+            _, err = proc.communicate(timeout=exit_s)
+        except subprocess.TimeoutExpired:                  # say where it stood: its processes, its threads
+            left = descendants(proc.pid)
+            tree = '; '.join(f'{pid} {describe(pid)}' for pid in sorted(left)) or 'none'
+            proc.send_signal(signal.SIGABRT)
+            _, err = proc.communicate(timeout=30)
+            pytest.fail(f'no exit within {exit_s:g} s of SIGTERM. Its processes then: {tree}. Its stderr, with '
+                        f'the stack of each of its threads:\n{err.split("Extension modules:")[0][-8000:]}')
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+        for pid in left:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
     return proc.returncode, err, seen
+
+
+def descendants(pid: int) -> set[int]:
+    """The live processes below ``pid`` (the children of each of its threads, and theirs)."""
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            kids = {int(c) for task in Path(f'/proc/{p}/task').iterdir() for c in (task / 'children').read_text().split()}
+        except OSError:
+            continue
+        todo.extend(kids - out)
+        out |= kids
+    return out
+
+
+def describe(pid: int) -> str:
+    """``pid``'s state and command line from /proc (for a failure message)."""
+    try:
+        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+        cmd = Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace').strip()
+        return f'[{state}] {cmd[:200]}'
+    except OSError:
+        return '(gone)'
 
 
 def still_running(proc) -> None:

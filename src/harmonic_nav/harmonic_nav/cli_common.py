@@ -203,14 +203,43 @@ def run_child(cmd: list[str], env: dict | None = None):
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
 
-def stop_children() -> None:
+STOP_GRACE_S = 20.0
+"""How long :func:`stop_children` gives a seed's ``hnav run`` to stop on SIGTERM before it kills it (one
+stops in under a second: it keeps its last checkpoint and exits)."""
+
+
+def stop_children(grace_s: float = STOP_GRACE_S) -> None:
     """SIGTERM to every :func:`run_child` process still running, and none started after (an interrupted
-    experiment; each seed stops as on Ctrl-C, keeping its checkpoint)."""
+    experiment; each seed stops as on Ctrl-C, keeping its checkpoint). One still running ``grace_s`` later
+    is killed, with a warning naming it, and so is every one when a second Ctrl-C or SIGTERM comes while
+    they stop: the interrupted command's exit never waits on a seed that does not stop."""
+    import subprocess
+    import time
     with _CHILDREN_LOCK:
         _STOPPING.set()
-        for proc in list(_CHILDREN):
+        procs = [proc for proc in _CHILDREN if proc.poll() is None]
+        for proc in procs:
+            proc.terminate()
+    deadline = time.monotonic() + grace_s
+    try:
+        for proc in procs:
+            try:
+                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                warn(f'{_child_name(proc)} did not stop within {grace_s:g} s of SIGTERM; killed')
+                proc.kill()
+    except KeyboardInterrupt:
+        for proc in procs:
             if proc.poll() is None:
-                proc.terminate()
+                proc.kill()
+        raise
+
+
+def _child_name(proc) -> str:
+    """A child by what it runs: ``hnav run --seed 3 (pid 1234)``."""
+    args = list(proc.args)
+    seed = args[args.index('--seed') + 1] if '--seed' in args[:-1] else None
+    return f'hnav run{f" --seed {seed}" if seed is not None else ""} (pid {proc.pid})'
 
 
 def map_children(fn, items, jobs: int) -> list:
