@@ -200,3 +200,11 @@ def test_the_progress_bar_never_moves_back_when_reports_arrive_out_of_order():
         advance_bar(bar, batch)
     assert bar.shown == [191, 194, 195, 197]
     assert bar.postfix == {'eval': '7.50s', 'crashes': 0}
+    # the evaluation after the last learning trial arrives in eval reports: the bar shows it
+    bar = Bar()
+    advance_bar(bar, [{**report(300, last_eval=7.4), 'eval_points': 12}])
+    advance_bar(bar, [{**report(300, 'eval', last_eval=7.4), 'eval_points': 12}])
+    assert bar.shown == [300] and bar.postfix == {'eval': '7.40s', 'crashes': 0}
+    advance_bar(bar, [{**report(300, 'eval', last_eval=7.1), 'eval_points': 13},
+                      {**report(299, last_eval=7.4), 'eval_points': 12}])          # a late report: not back
+    assert bar.shown == [300, 300] and bar.postfix == {'eval': '7.10s', 'crashes': 0}

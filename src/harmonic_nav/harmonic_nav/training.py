@@ -162,17 +162,25 @@ def _progress(total: int, quiet: bool):
 
 def advance_bar(bar, reports: list[dict]) -> None:
     """Move the progress ``bar`` to the learning trials done that the newest ``reports`` (trial reports, in
-    arrival order) carry, with the last evaluation and the crashes. Never back: with several robots a report
-    held until its checkpoint is on disk arrives after the reports of later rounds."""
+    arrival order) carry, with the crashes, and show the newest evaluation any report carries (the one
+    after the last learning trial comes with the evaluation's own reports). Never back: with several
+    robots a report held until its checkpoint is on disk arrives after the reports of later rounds."""
+    moved = False
     learn = [r for r in reports if r.get('kind') == 'learn']
-    if not learn:
+    if learn:
+        newest = max(learn, key=lambda r: int(r['trial']))
+        if int(newest['trial']) > bar.n:
+            bar.n, bar.hnav_crashes, moved = int(newest['trial']), newest['crashes'], True
+    evals = [r for r in reports if r.get('last_eval') is not None]
+    if evals:
+        latest = max(evals, key=lambda r: int(r.get('eval_points') or 0))
+        points = int(latest.get('eval_points') or 0)
+        if points > getattr(bar, 'hnav_eval_points', -1):
+            bar.hnav_eval_points, bar.hnav_eval, moved = points, float(latest['last_eval']), True
+    if not moved:
         return
-    newest = max(learn, key=lambda r: int(r['trial']))
-    if int(newest['trial']) <= bar.n:
-        return
-    bar.n = int(newest['trial'])
-    if newest.get('last_eval'):
-        bar.set_postfix(eval=f'{float(newest["last_eval"]):.2f}s', crashes=newest['crashes'], refresh=False)
+    if getattr(bar, 'hnav_eval', None) is not None:
+        bar.set_postfix(eval=f'{bar.hnav_eval:.2f}s', crashes=getattr(bar, 'hnav_crashes', 0), refresh=False)
     bar.refresh()
 
 
@@ -232,6 +240,7 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
                 bar.update(session.learn_done)
 
             last_save = [time.monotonic()]
+            shown = [0]                             # evaluations shown on the bar
 
             def on_trial(rec):
                 # the checkpoint grows with the records: headless runs (long ones) save it at most every
@@ -239,9 +248,11 @@ def train(env: Environment, run_dir: Path, cfg: SessionConfig, *, headless: bool
                 if not session.running() and (session.done or time.monotonic() - last_save[0] >= CHECKPOINT_EVERY_S):
                     atomic_save(session.state_dict(), str(ckpt))
                     last_save[0] = time.monotonic()
-                if bar is not None and rec['kind'] == 'learn':
-                    bar.update(1)
-                    if session.curve:
+                if bar is not None and (rec['kind'] == 'learn' or len(session.curve) > shown[0]):
+                    if rec['kind'] == 'learn':
+                        bar.update(1)
+                    if session.curve:       # the evaluation after the last learning trial too
+                        shown[0] = len(session.curve)
                         bar.set_postfix(eval=f'{session.curve[-1]["mean_time_to_goal"]:.2f}s',
                                         crashes=session.learn_crashes)
             recorder = Recorder.open(sink, rrd, recording_id=rec_id, warn=warn)
