@@ -79,3 +79,26 @@ def test_pixel_box_of_the_known_area():
     assert (left, right) == pytest.approx((141 - margin, 255 + margin))
     assert (top, bottom) == pytest.approx((384 - 252 - margin, 384 - 147 + margin))
     assert geo.known_view(m.data) == ((left, right), (top, bottom))
+
+
+def test_the_figures_axes_are_in_the_map_frames_metres():
+    """The figures draw a map in pixels; their ticks say where in the map frame (metres, as --goal and
+    --starts take them): on the TurtleBot3 world's island, negative coordinates, at the pixels of those
+    coordinates."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from harmonic_nav.figures import map_axes
+    m = island()
+    geo = MapGeometry(384, 384, m.resolution, m.origin)
+    fig, ax = plt.subplots()
+    try:
+        map_axes(ax, m, geo)
+        xs = [float(t.get_text().replace('\u2212', '-')) for t in ax.get_xticklabels()]
+        ys = [float(t.get_text().replace('\u2212', '-')) for t in ax.get_yticklabels()]
+        assert xs == [-2.0, 0.0, 2.0] and ys == [-2.0, 0.0, 2.0]         # known x -3.45..3.25, y -3.15..3.1
+        assert np.allclose(ax.get_xticks(), [(x + 10.0) / 0.05 for x in xs])
+        assert np.allclose(ax.get_yticks(), [384 - (y + 10.0) / 0.05 for y in ys])     # image y grows down
+        assert ax.get_xlabel() == 'x (m)' and ax.get_ylabel() == 'y (m)'
+    finally:
+        plt.close(fig)

@@ -126,15 +126,36 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def map_axes(ax, omap, geo: MapGeometry, image=None) -> None:
-    """The map (or ``image`` on the map's grid, e.g. the k map) in map pixels, framed on its known part."""
+def map_axes(ax, omap, geo: MapGeometry, image=None, *, xlabel: bool = True, ylabel: bool = True) -> None:
+    """The map (or ``image`` on the map's grid, e.g. the k map) in map pixels, framed on its known part,
+    with ticks in the map frame's metres (the coordinates of ``--goal`` and ``--starts``, negative ones
+    included); ``xlabel``/``ylabel``: name the axis (a grid of panels names only its outer ones)."""
     ax.imshow(map_image(omap.data) if image is None else image, extent=(0, geo.cols, geo.rows, 0),
               interpolation='nearest')
     (left, right), (top, bottom) = geo.px_bounds(omap.known_bounds())
     ax.set_xlim(left, right)
     ax.set_ylim(bottom, top)           # image y grows downwards
-    ax.set_xticks([])
-    ax.set_yticks([])
+    (x0, y0), (x1, y1) = geo.to_m([(left, bottom), (right, top)])
+    xs, ys = metre_ticks(x0, x1), metre_ticks(y0, y1)
+    ax.set_xticks(geo.to_px([(x, y0) for x in xs])[:, 0] if xs else [], [f'{x:g}' for x in xs])
+    ax.set_yticks(geo.to_px([(x0, y) for y in ys])[:, 1] if ys else [], [f'{y:g}' for y in ys])
+    ax.tick_params(labelsize=7, length=2, pad=1)
+    if xlabel:
+        ax.set_xlabel('x (m)', fontsize=8, labelpad=1)
+    if ylabel:
+        ax.set_ylabel('y (m)', fontsize=8, labelpad=1)
+
+
+def metre_ticks(lo: float, hi: float, n: int = 6) -> list[float]:
+    """Round tick values in [lo, hi] (metres), at most about ``n`` of them.
+
+    >>> metre_ticks(-10.0, 10.0), metre_ticks(0.0, 25.6), metre_ticks(-2.1, 2.1)
+    ([-10.0, -5.0, 0.0, 5.0, 10.0], [0.0, 5.0, 10.0, 15.0, 20.0, 25.0], [-2.0, -1.0, 0.0, 1.0, 2.0])
+    """
+    from matplotlib.ticker import MaxNLocator
+    ticks = MaxNLocator(nbins=n, steps=[1, 2, 2.5, 5, 10]).tick_values(lo, hi)
+    eps = 1e-9 * max(1.0, abs(hi - lo))
+    return [round(float(t), 6) + 0.0 for t in ticks if lo - eps <= t <= hi + eps]
 
 
 def _goal_and_stars(ax, spec, results, geo: MapGeometry, radius: float, numbers: bool = True) -> None:
@@ -218,7 +239,7 @@ def make_figures(run_dir: Path, *, seeds_dir: Path | None = None, stars: tuple[i
         for row, s in enumerate(chosen):
             for col, ttype in enumerate(('dirichlet', 'neumann', 'learned')):
                 ax = axes[row][col]
-                map_axes(ax, omap, geo)
+                map_axes(ax, omap, geo, xlabel=row == len(chosen) - 1, ylabel=col == 0)
                 _goal_and_stars(ax, spec, results, geo, radius, numbers=False)
                 from_star = [t for t in trials if t['type'] == ttype and len(t['px'])
                              and np.hypot(*(t['px'][0] - star_px[s])) < 1e-3]
