@@ -612,3 +612,33 @@ def test_an_interrupted_experiment_kills_a_seed_that_does_not_stop(monkeypatch, 
         assert str(exc) == 'interrupted'
     else:
         raise AssertionError('a child started after stop_children')
+
+
+def test_an_experiment_directory_given_for_a_run_names_one_of_its_runs(tmp_path, bad_input):
+    """`hnav eval --policy learned`, `headroom --run` and `run --resume` take one run's directory; given an
+    experiment's (or compare's) they say so and name a run in it, and replay says that a directory is not an
+    MCAP file (it said the directory "does not exist")."""
+    exp = tmp_path / 'exp'
+    for seed in (0, 1, 10):
+        (exp / f'seed_{seed}').mkdir(parents=True)
+        (exp / f'seed_{seed}' / 'run.json').write_text('{}')
+    (exp / 'experiment.json').write_text('{}')
+    cmp_dir = tmp_path / 'cmp'
+    (cmp_dir / 'harmonic_seed0').mkdir(parents=True)
+    (cmp_dir / 'harmonic_seed0' / 'run.json').write_text('{}')
+    (cmp_dir / 'compare.json').write_text('{}')
+    hint = f'it is an hnav experiment directory: give one of its 3 runs, e.g. {exp / "seed_0"}'
+    for argv, words in (
+            (['eval', '--env', 'two_room', '--policy', 'learned', '--run', str(exp), '--headless'],
+             ['holds no checkpoint.pt', hint]),
+            (['headroom', '--env', 'two_room', '--run', str(exp)], ['holds no results.json', hint]),
+            (['run', '--resume', str(exp), '--headless'], ['holds no run.json and checkpoint.pt', hint]),
+            (['headroom', '--env', 'two_room', '--run', str(cmp_dir)],
+             [f'it is an hnav compare directory: give its run, {cmp_dir / "harmonic_seed0"}']),
+            (['replay', str(exp)], [f'{exp} is a directory, not an MCAP file'])):
+        with bad_input.case(' '.join(argv[:2])):
+            one_line_error(hnav(*argv), *words)
+    with bad_input.case('headroom --run of an empty directory'):
+        proc = hnav('headroom', '--env', 'two_room', '--run', str(tmp_path / 'exp' / 'seed_0'))
+        one_line_error(proc, 'holds no results.json')
+        assert 'it is' not in proc.stderr

@@ -5,6 +5,7 @@ No rclpy and no torch here: every command imports this module.
 """
 from __future__ import annotations
 
+import re
 import sys
 import threading
 from pathlib import Path
@@ -50,6 +51,23 @@ def die(msg: str, code: int = 2) -> None:
 
 def warn(msg: str) -> None:
     print(f'hnav: warning: {msg}', file=sys.stderr)
+
+
+def experiment_hint(path) -> str:
+    """'' unless ``path`` is an ``hnav experiment`` or ``hnav compare`` directory given where one run's
+    directory goes; then the sentence that names one of its runs."""
+    path = Path(path)
+    if not path.is_dir() or (path / 'run.json').is_file():
+        return ''
+    runs = sorted((p for p in path.iterdir() if p.is_dir() and (p / 'run.json').is_file()),
+                  key=lambda p: [int(t) if t.isdigit() else t for t in re.split(r'(\d+)', p.name)])
+    if not runs:
+        return ''
+    what = 'an hnav experiment directory' if (path / 'experiment.json').is_file() or runs[0].name.startswith('seed_') \
+        else 'an hnav compare directory' if (path / 'compare.json').is_file() else 'a directory of runs'
+    if len(runs) == 1:
+        return f'; it is {what}: give its run, {runs[0]}'
+    return f'; it is {what}: give one of its {len(runs)} runs, e.g. {runs[0]}'
 
 
 def _parse_overrides(items: list[str]) -> dict[str, dict]:

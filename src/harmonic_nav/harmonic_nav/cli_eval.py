@@ -6,7 +6,7 @@ import sys
 import time
 from pathlib import Path
 
-from .cli_common import die, environment, stars, warn, world_of
+from .cli_common import die, environment, experiment_hint, stars, warn, world_of
 
 #: A timeout that ended slower than this (m/s) stood still: the controller found no safe speed there.
 STALL_SPEED = 1e-6
@@ -70,7 +70,7 @@ def learned_run(args) -> tuple[Path, dict]:
     if not run_dir.is_dir():
         die(f'run directory {run_dir} does not exist')
     if not ckpt.is_file():
-        die(f'{run_dir} holds no checkpoint.pt (the learned k(s) of an hnav run)')
+        die(f'{run_dir} holds no checkpoint.pt (the learned k(s) of an hnav run){experiment_hint(run_dir)}')
     try:
         saved = resume_settings(run_dir)
     except RunDirError as exc:
@@ -209,6 +209,8 @@ def cmd_headroom(args) -> int:
     starts = stars(args, world)
     if args.run and not Path(args.run).is_dir():
         die(f'run directory {args.run} does not exist')
+    if args.run and not (Path(args.run) / 'results.json').is_file():     # before minutes of schedule search
+        die(f'{args.run} holds no results.json (an hnav run\'s last evaluation){experiment_hint(args.run)}')
     schedules = bar = None
     if args.schedules:
         from tqdm import tqdm

@@ -135,6 +135,8 @@ def read_bag(path: Path | str):
     """(summary dict, iterator of (topic, schema name, log_time_ns, data, channel metadata)); BagError if corrupt."""
     from mcap.reader import make_reader
     path = Path(path)
+    if path.is_dir():
+        raise BagError(f'{path} is a directory, not an MCAP file (hnav run --record FILE.mcap writes one)')
     if not path.is_file():
         raise BagError(f'{path} does not exist')
     try:

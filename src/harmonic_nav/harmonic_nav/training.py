@@ -128,7 +128,8 @@ def check_resume(run_dir: Path, spec: dict) -> dict:
     if not run_dir.is_dir():
         raise RunDirError(f'resume directory {run_dir} does not exist')
     if not path.is_file() or not (run_dir / 'checkpoint.pt').is_file():
-        raise RunDirError(f'{run_dir} holds no run.json and checkpoint.pt to resume from')
+        from .cli_common import experiment_hint
+        raise RunDirError(f'{run_dir} holds no run.json and checkpoint.pt to resume from{experiment_hint(run_dir)}')
     try:
         saved = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
