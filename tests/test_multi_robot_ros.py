@@ -93,6 +93,14 @@ def test_robots_live_in_their_namespaces(domain_id):
             start_graph(env, [], domain_id=domain_id, robots=2)
     finally:
         graph.shutdown()
+    # once it is shut down its nodes have left the domain: the same graph starts again in this process
+    # (they stayed until the garbage collector ran, and this start was refused: "/robot_0 already in use")
+    again = start_graph(env, [], domain_id=domain_id, nodes=('field', 'sim'), robots=2)
+    try:
+        names = {(ns, n) for n, ns in again.collector.get_node_names_and_namespaces()}
+        assert {('/robot_0', 'robot_sim'), ('/robot_1', 'robot_sim')} <= names
+    finally:
+        again.shutdown()
 
 
 def small_room(tmp_path):

@@ -372,6 +372,7 @@ class Graph:
         for n in self.nodes + [self.collector]:
             n.destroy_node()
         rclpy.try_shutdown(context=self.context)
+        self.context.destroy()            # its DDS participant too, once nothing uses it
         if self.tmpdir is not None:
             shutil.rmtree(self.tmpdir, ignore_errors=True)
         self.stops.uninstall()

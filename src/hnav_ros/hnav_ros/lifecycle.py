@@ -22,6 +22,15 @@ class ManagedNode(LifecycleNode):
         self.lc_active = False
         self.lc_error: Exception | None = None
 
+    def destroy_node(self) -> None:
+        """``Node.destroy_node`` and then the lifecycle state machine, which rclpy's LifecycleNode leaves to
+        the garbage collector: it holds the node's handle (and its ~/transition_event publisher), so the
+        node stayed on the domain for as long as anything referred to it."""
+        super().destroy_node()
+        machine = getattr(self, '_state_machine', None)
+        if machine is not None:
+            machine.destroy_when_not_in_use()
+
     def autostart(self, enabled: bool) -> None:
         """Call at the end of ``__init__``: configure and activate now if ``enabled``."""
         if not enabled:
