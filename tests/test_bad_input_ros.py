@@ -99,6 +99,23 @@ def test_initialpose_in_contact_is_rejected(graph, bad_input):
         sim.initialpose_callback(msg)
         assert not sim.active
         assert tuple(sim.sim.pos) == (float(start[0]), float(start[1]))      # the old state is kept
+    for what, pos, vel in (('/initialpose at x = 1e308', (1e308, 3.0), None),
+                           ('/sim/set_state at y = -1e308', (3.0, -1e308), (0.0, 0.0))):
+        sim.reset(start, (0.0, 0.0))
+        with bad_input.case(what):          # a finite point whose cell index is not: it killed the sim
+            msg = PoseWithCovarianceStamped() if vel is None else Odometry()
+            msg.pose.pose.position.x, msg.pose.pose.position.y = pos
+            (sim.initialpose_callback if vel is None else sim.set_state_callback)(msg)
+            assert not sim.active
+            assert tuple(sim.sim.pos) == (float(start[0]), float(start[1]))
+    with bad_input.case('/sim/set_state at 1e308 m/s'):      # accepted (the sim has no speed cap): a crash
+        msg = Odometry()
+        msg.pose.pose.position.x, msg.pose.pose.position.y = float(start[0]), float(start[1])
+        msg.twist.twist.linear.x = 1e308
+        sim.set_state_callback(msg)
+        assert sim.active
+        sim.advance(np.zeros(2))
+        assert not sim.active and sim.stats['crashes'] >= 1
     assert alive(g, nodes)
 
 
@@ -183,7 +200,9 @@ def test_field_goal_handler(graph, bad_input):
     field = nodes['harmonic_field']
     before = field.fields
     for what, (x, y) in (('in the border wall', (0.0, 0.0)), ('off the map', (1e3, 3.0)),
-                         ('in the dividing wall', (12.0, 4.0)), ('NaN', (math.nan, 3.0)), ('inf', (math.inf, 3.0))):
+                         ('in the dividing wall', (12.0, 4.0)), ('NaN', (math.nan, 3.0)), ('inf', (math.inf, 3.0)),
+                         # finite, but its cell index is not: it killed the node (OverflowError)
+                         ('at x = 1e308', (1e308, 3.0)), ('at y = -1e308', (3.0, -1e308))):
         with bad_input.case(f'/goal_pose {what}'):
             msg = PoseStamped()
             msg.header.frame_id = 'map'

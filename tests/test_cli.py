@@ -90,6 +90,7 @@ def one_line_error(proc, *words):
     (['eval', '--env', 'two_room', '--policy', 'mix', '--k', '-0.1'], ['[0, 1]']),
     (['eval', '--env', 'two_room', '--goal', '0.0,0.0', '--headless'], ['goal']),
     (['eval', '--env', 'two_room', '--goal', '500,3', '--headless'], ['goal', 'outside']),
+    (['eval', '--env', 'two_room', '--goal', '1e308,3', '--headless'], ['goal', 'outside']),   # was a traceback
     (['eval', '--env', 'two_room', '--starts', '12.0,4.0', '--headless'], ['start', 'obstacle']),
     (['eval', '--env', 'two_room', '--starts=-3,4', '--headless'], ['start', 'outside']),
     (['eval', '--env', 'two_room', '--starts', '1,2,3', '--headless'], ['X,Y']),

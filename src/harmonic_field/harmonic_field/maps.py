@@ -138,9 +138,10 @@ class OccupancyMap:
         """True if the point lies on the map (lower/left edges included, upper/right excluded)."""
         if not (math.isfinite(x) and math.isfinite(y)):
             return False
-        c = math.floor((x - self.origin[0]) / self.resolution)
-        r = math.floor((y - self.origin[1]) / self.resolution)
-        return 0 <= r < self.data.shape[0] and 0 <= c < self.data.shape[1]
+        # in floats: (x - x0) / res of a finite but huge x (1e308) overflows to inf, which floor() refuses
+        c = (x - self.origin[0]) / self.resolution
+        r = (y - self.origin[1]) / self.resolution
+        return 0.0 <= r < self.data.shape[0] and 0.0 <= c < self.data.shape[1]     # floor(r) in [0, rows)
 
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
         """(row, col) of the cell containing the point; ``ValueError`` if it is off the map."""

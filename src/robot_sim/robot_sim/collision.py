@@ -334,6 +334,11 @@ class CollisionGrid:
         wmin, wmax = (w0, w1) if w0 <= w1 else (w1, w0)
         if self._box_touch(umin, umax, wmin, wmax, g) == 0:
             return max_dist, NO_HIT
+        if not -1e15 < umin <= umax < 1e15 or not -1e15 < wmin <= wmax < 1e15:
+            if not (-1e15 < u0 < 1e15 and -1e15 < w0 < 1e15):
+                return 0.0, FACE_X          # from a point far off the map: blocked at once
+            # a ray longer than floats count cells in leaves the map within rows + cols cells: as long as that
+            return self.ray_hit_xy(px, py, dx, dy, (self._rows + self._cols + 4) * self._res, growth)
         c0 = math.ceil(umin - 1.0 - g)
         c1 = math.floor(umax + g)
         cols_iter = range(c0, c1 + 1) if dx >= 0.0 else range(c1, c0 - 1, -1)
@@ -418,10 +423,13 @@ class CollisionGrid:
     # ----------------------------------------------------------------- kernels (grid units)
     def _box_touch(self, umin, umax, wmin, wmax, g):
         """Blocked cells whose squares grown by g meet the box; -1 if it touches outside the map."""
-        c0 = math.ceil(umin - 1.0 - g)
-        c1 = math.floor(umax + g)
-        r0 = math.ceil(wmin - 1.0 - g)
-        r1 = math.floor(wmax + g)
+        try:
+            c0 = math.ceil(umin - 1.0 - g)
+            c1 = math.floor(umax + g)
+            r0 = math.ceil(wmin - 1.0 - g)
+            r1 = math.floor(wmax + g)
+        except (OverflowError, ValueError):     # a grid coordinate beyond floats (a point at 1e308 m): off the map
+            return -1
         if c0 < 0 or r0 < 0 or c1 >= self._cols or r1 >= self._rows:
             return -1
         s = self._sat
@@ -440,6 +448,8 @@ class CollisionGrid:
         n = self._box_touch(umin, umax, wmin, wmax, g)
         if n == 0:
             return False
+        if not -1e15 < umin <= umax < 1e15 or not -1e15 < wmin <= wmax < 1e15:
+            return True       # it reaches a billion km off the map (and its cells would not be ints)
         c0 = math.ceil(umin - 1.0 - g)
         c1 = math.floor(umax + g)
         r0 = math.ceil(wmin - 1.0 - g)

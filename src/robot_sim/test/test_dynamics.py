@@ -218,6 +218,24 @@ def test_leaving_the_map_is_a_hit():
     assert g.point_blocked([-1.0, 2.0]) and g.point_blocked([2.0, 4.0])
 
 
+def test_points_too_far_for_a_cell_index_are_off_the_map_not_an_error():
+    """A finite point at 1e308 m has no finite grid coordinate on a 0.05 m grid (x / 0.05 overflows):
+    math.floor refused it (OverflowError), which killed the sim node on such an /initialpose. It is off
+    the map, blocked, and a hit; a ray from the map of a length beyond floats stops at the map's edge."""
+    g = CollisionGrid(np.zeros((4, 4), bool), 0.05, (0.0, 0.0))
+    for p in ([1e308, 0.1], [0.1, -1e308], [-1e308, 1e308]):
+        assert g.point_blocked(p) and g.in_contact(p)
+        assert g.segment_hits([0.1, 0.1], p) and g.segment_hits(p, [0.1, 0.1])
+        assert g.ray_distance(p, [1.0, 0.0], 1.0) == 0.0
+    assert g.path_hits([0.1, 0.1], [1e308, 0.0], [0.0, 0.0], 0.1)
+    assert g.ray_distance([0.1, 0.1], [1.0, 0.0], 1e300) == g.ray_distance([0.1, 0.1], [1.0, 0.0], 1.0) < 0.1
+    sim = PointMassSim(np.zeros((40, 40), bool), 0.05, (0.0, 0.0), (0.2, 0.2))
+    with pytest.raises(ValueError, match='off the map'):
+        sim.reset([1e308, 1.0])
+    sim.reset([1.0, 1.0], [1e308, -1e308])          # finite: accepted, and its first step is a crash
+    assert sim.step([0.0, 0.0]).event == 'crash'
+
+
 def test_in_contact_is_the_first_step_crash_test():
     """A point within the path tolerance of a blocked cell crashes at its first step whatever the command
     (even moving away, even at rest), and reset() refuses it. Just outside the tolerance, a step at rest
