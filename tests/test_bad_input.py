@@ -243,6 +243,37 @@ def test_a_parameter_of_the_wrong_type_is_refused_naming_it(bad_input):
     assert 'robot_sim:a_max:=1.0' in args and 'mixing_policy:kp:=8.0' in args
 
 
+def test_a_number_in_exponent_form_is_a_number_as_ros_reads_it(tmp_path, bad_input):
+    """rcl reads ``-p name:=1e-3`` and ``margin: 5e-2`` in a parameters file as doubles; PyYAML (YAML 1.1)
+    read them as strings, and ``-p mixing_policy:v_max:=1e308`` was refused as "must be a number"."""
+    from harmonic_nav.cli_common import _file_overrides, _parse_overrides
+    assert _parse_overrides(['mixing_policy:margin:=5e-2', 'robot_sim:a_max:=1E0', 'mixing_policy:kp:=8']) == \
+        {'mixing_policy': {'margin': 0.05, 'kp': 8}, 'robot_sim': {'a_max': 1.0}}
+    f = tmp_path / 'p.yaml'
+    f.write_text('mixing_policy:\n  ros__parameters:\n    margin: 5e-2\n    v_max: 1e308\n')
+    assert _file_overrides([str(f)]) == {'mixing_policy': {'margin': 0.05, 'v_max': 1e308}}
+    from harmonic_nav.headless import build_world
+    with bad_input.case('-p mixing_policy:v_max:=1e308'), pytest.raises(EnvError) as err:   # a number: its range
+        build_world(load_environment('two_room', _parse_overrides(['mixing_policy:v_max:=1e308'])))
+    assert str(err.value).startswith('mixing_policy: ControllerParams.v_max = 1e+308 is out of range; allowed: '), err.value
+
+
+@pytest.mark.parametrize('name,value,said', [
+    ('goal_radius', 1e308, 'harmonic_field goal_radius = 1e+308 is out of range; allowed: 0.01 <= goal_radius <= 100'),
+    ('goal_radius', math.nan, 'harmonic_field goal_radius = nan is out of range'),
+    ('robot_radius', 11.0, 'harmonic_field robot_radius = 11.0 is out of range; allowed: 0 <= robot_radius <= 10'),
+    ('solver', 'foo', "harmonic_field solver = 'foo' is not one of direct, sor"),
+    ('live_goal_solver', 'x', "harmonic_field live_goal_solver = 'x' is not one of capacitance")])
+def test_a_field_parameter_out_of_range_is_refused_before_the_solve(name, value, said, bad_input):
+    """The harmonic_field parameters are range-checked before the fields are solved, headless and before a
+    graph starts, as the sim's and the controller's are: goal_radius 1e308 was an OverflowError, robot_radius
+    11 a goal "in an obstacle", and solver 'foo' the solver's own ValueError."""
+    from harmonic_nav.headless import build_world
+    with bad_input.case(f'harmonic_field {name} = {value!r}'), pytest.raises(EnvError) as err:
+        build_world(load_environment('two_room', {'harmonic_field': {name: value}}))
+    assert str(err.value).startswith(said) and one_line(err.value), err.value
+
+
 def test_a_robot_wider_or_weaker_than_the_fields_and_controller_assume_is_refused(bad_input):
     """The sim's robot_radius above the field's, or its a_max below the controller's, crashes (measured: pure
     Neumann in two_room, 2 and 5 of 6 stars); another dt or max_steps than the controller's and the learner's

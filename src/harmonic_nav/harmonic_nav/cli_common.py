@@ -72,14 +72,14 @@ def experiment_hint(path) -> str:
 
 def _parse_overrides(items: list[str]) -> dict[str, dict]:
     """``-p node:name:=value`` (as in --ros-args) into {node: {name: value}}."""
-    import yaml
+    from .envs import load_yaml
     out: dict[str, dict] = {}
     for item in items or []:
         if ':=' not in item or ':' not in item.split(':=')[0]:
             die(f'parameter override must be node:name:=value, got {item!r}')
         key, value = item.split(':=', 1)
         node, name = key.split(':', 1)
-        out.setdefault(node, {})[name] = yaml.safe_load(value)
+        out.setdefault(node, {})[name] = load_yaml(value)
     return out
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import operator
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -92,6 +93,26 @@ class Environment:
         return args
 
 
+class ParamLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that reads a number in exponent form without a dot (``1e-3``, ``1e308``) as a
+    float, as ROS 2 reads a parameter (rcl's YAML parser and ``-p name:=value``) and YAML 1.2 does; YAML
+    1.1 made it a string, so ``-p mixing_policy:v_max:=1e308`` was refused as "must be a number"."""
+
+
+ParamLoader.add_implicit_resolver(
+    'tag:yaml.org,2002:float', re.compile(r'^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$'),
+    list('-+0123456789'))
+
+
+def load_yaml(text: str) -> Any:
+    """A parameter value or a parameters file as ROS 2 reads it (:class:`ParamLoader`).
+
+    >>> load_yaml('1e-3'), load_yaml('1e308'), load_yaml('-2E+2'), load_yaml('8'), load_yaml('1.5'), load_yaml('e3')
+    (0.001, 1e+308, -200.0, 8, 1.5, 'e3')
+    """
+    return yaml.load(text, Loader=ParamLoader)
+
+
 def yaml_value(value: Any) -> str:
     if isinstance(value, (list, tuple)):
         return '[' + ', '.join(yaml_value(v) for v in value) + ']'
@@ -104,7 +125,7 @@ def yaml_value(value: Any) -> str:
 
 def read_params_file(path: Path) -> dict[str, dict[str, Any]]:
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = load_yaml(path.read_text())
     except OSError as exc:
         raise EnvError(f'cannot read environment file {path}: {exc.strerror}') from None
     except yaml.YAMLError as exc:

@@ -52,6 +52,7 @@ class World:
 
 def build_world(env: Environment) -> World:
     fp, sp, pp = (env.params[n] for n in ('harmonic_field', 'robot_sim', 'mixing_policy'))
+    check_field_params(fp)
     omap = load_map(env.map_yaml)
     fields = compute_fields(omap, env.goal, goal_radius=float(fp['goal_radius']),
                             robot_radius=float(fp['robot_radius']), method=fp['solver'])
@@ -63,6 +64,21 @@ def build_world(env: Environment) -> World:
     except ValueError as exc:
         raise EnvError(f'mixing_policy: {exc}') from None
     return World(env, omap, fields, blocked, sim_params, cparams)
+
+
+def check_field_params(fp: dict) -> None:
+    """The harmonic_field parameters against their ranges and choices (its node checks them as well), as
+    SimParams and ControllerParams check the others: a goal_radius of 1e308 m was an OverflowError."""
+    from harmonic_field.params import PARAMS
+    for spec in PARAMS:
+        if spec.name in fp and spec.range is not None:
+            lo, hi = spec.range
+            v = fp[spec.name]
+            if not lo <= v <= hi:                     # (NaN too)
+                raise EnvError(f'harmonic_field {spec.name} = {v!r} is out of range; allowed: {lo:g} <= {spec.name} '
+                               f'<= {hi:g}')
+        elif spec.name in fp and spec.choices is not None and fp[spec.name] not in spec.choices:
+            raise EnvError(f'harmonic_field {spec.name} = {fp[spec.name]!r} is not one of {", ".join(spec.choices)}')
 
 
 def check_starts(world: World, starts: list[tuple[float, float]]) -> None:

@@ -396,12 +396,12 @@ def _sim_params(env: Environment, ros_args: list[str]) -> dict:
     of ``-p`` (those name the node /robot_sim), so the runner hands them these values in a params file
     of their own, under the wildcard key ``/**/robot_sim``.
     """
-    import yaml
+    from .envs import load_yaml
     values = dict(env.params['robot_sim'])
     for i, a in enumerate(ros_args[:-1]):
         if a == '-p' and ros_args[i + 1].startswith('robot_sim:'):
             name, _, value = ros_args[i + 1][len('robot_sim:'):].partition(':=')
-            values[name] = yaml.safe_load(value)
+            values[name] = load_yaml(value)
     return values
 
 
