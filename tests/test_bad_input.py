@@ -549,3 +549,20 @@ def test_a_torn_or_foreign_checkpoint_is_refused_on_resume(tmp_path, two_room, b
             with pytest.raises(ValueError) as info:
                 fresh.load_state_dict(bad)
             assert one_line(info.value)
+
+
+@pytest.mark.parametrize('values,said', [
+    ({'n_x': 100_000}, 'n_x * n_y * n_v^2 = 100000 * 6 * 5^2 state features = 15,000,000 is above the limit of 100,000'),
+    ({'n_x': 60, 'n_y': 60, 'n_k': 400}, '90000 state features * n_k 400 weights = 36,000,000 is above the limit'),
+    ({'dense_k': 2_000_000}, 'dense_k * n_k = 2000000 * 9 dense-grid features = 18,000,000 is above the limit'),
+    ({'inversion_iters': 1_000_000}, 'evaluations a decision = 45,000,000 is above the limit of 1,000,000')])
+def test_a_learner_too_large_to_run_is_refused(values, said, bad_input):
+    """Each count has a range of its own (up to 10,000,000); together they can make a network or an inversion
+    that cannot run: `-p mixing_policy:learner.n_x:=100000` (a typo for 10) built a 1 GB network and the run
+    sat at its first trial. Refused in one line, naming the product and the limit; the largest the limits
+    admit still builds."""
+    from mixing_policy.learner_config import LearnerConfig
+    with bad_input.case(f'learner {values}'), pytest.raises(ValueError) as err:
+        LearnerConfig(**values)
+    assert said in str(err.value) and one_line(err.value), err.value
+    LearnerConfig(n_x=100, n_y=40, n_v=5, n_k=99, dense_k=1000, inversion_starts=50, inversion_iters=200)

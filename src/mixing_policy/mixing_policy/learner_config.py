@@ -55,6 +55,7 @@ class LearnerConfig:
 
     def __post_init__(self):
         check_settings(self)
+        check_learner_size(self)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -92,3 +93,32 @@ class SessionConfig:
 
     def __post_init__(self):
         check_settings(self)
+
+
+MAX_STATE_FEATURES = 100_000
+"""The most RBF state features, ``n_x * n_y * n_v**2`` (default 1,800): the k map evaluates them for 1,024
+states a block, 0.8 GB at this limit."""
+MAX_WEIGHTS = 10_000_000
+"""The most weights, state features times ``n_k`` (default 16,200), and the most entries of the dense k grid's
+features, ``dense_k * n_k`` (default 369): 80 MB of float64 each."""
+MAX_INVERSION_WORK = 1_000_000
+"""The most k evaluations of one network inversion, ``inversion_starts * inversion_iters * n_k`` (default
+540): about 0.2 s a decision at this limit, against a policy step of under 1 ms."""
+
+
+def check_learner_size(cfg: LearnerConfig) -> None:
+    """Refuse (ValueError, one line) a network or an inversion too large to run: each count may lie in its
+    range alone (``n_x`` up to 10,000,000), but ``learner.n_x:=100000`` was a 1 GB network that sat at
+    its first trial."""
+    features = cfg.n_x * cfg.n_y * cfg.n_v ** 2
+    for what, n, limit, default in (
+            (f'n_x * n_y * n_v^2 = {cfg.n_x} * {cfg.n_y} * {cfg.n_v}^2 state features', features, MAX_STATE_FEATURES,
+             '1,800'),
+            (f'{features} state features * n_k {cfg.n_k} weights', features * cfg.n_k, MAX_WEIGHTS, '16,200'),
+            (f'dense_k * n_k = {cfg.dense_k} * {cfg.n_k} dense-grid features', cfg.dense_k * cfg.n_k, MAX_WEIGHTS,
+             '369'),
+            (f'inversion_starts * inversion_iters * n_k = {cfg.inversion_starts} * {cfg.inversion_iters} * {cfg.n_k} '
+             'evaluations a decision', cfg.inversion_starts * cfg.inversion_iters * cfg.n_k, MAX_INVERSION_WORK, '540')):
+        if n > limit:
+            raise ValueError(f'LearnerConfig: {what} = {n:,} is above the limit of {limit:,}: too large to run '
+                             f'(the defaults give {default})')
