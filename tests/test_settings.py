@@ -41,8 +41,14 @@ def mapped():
 MAPPED = mapped()
 
 
+#: the LearnerConfig counts whose product check_learner_size bounds
+SIZE_COUNTS = ('n_x', 'n_y', 'n_v', 'n_k', 'dense_k', 'inversion_starts', 'inversion_iters')
+
+
 def build(cls, field, value):
     extra = {'v_max': 1.0} if (cls, field, value) == (ControllerParams, 'governor', 'off') else {}
+    if cls is LearnerConfig and field in SIZE_COUNTS:      # each count's range with the others at 1 (their
+        extra = {f: 1 for f in SIZE_COUNTS if f != field}  # product is a cross-field rule too)
     return cls(**{field: value, **extra})      # governor 'off' needs a speed cap (a cross-field rule)
 
 

@@ -8,7 +8,12 @@ from dataclasses import asdict, dataclass
 from hnav_ros.params import check_settings, setting
 
 _COUNT = (1, 10_000_000)
-"""The range of every count (centres, steps, trials, iterations, points), as the node's other counts."""
+"""The range of every count (centres, steps, trials, iterations, points), as the node's other counts..."""
+_FEATURE_AXIS = (1, 100_000)
+"""... but the centres along x and y (n_v up to 316): with the other axes at 1 centre, at most
+MAX_STATE_FEATURES state features (and :func:`check_learner_size` bounds their product)..."""
+_INVERSION_COUNT = (1, 1_000_000)
+"""... and n_k and the inversion's starts and iterations: at most MAX_INVERSION_WORK k evaluations."""
 
 
 @dataclass(frozen=True)
@@ -16,13 +21,13 @@ class LearnerConfig:
     """Every hyperparameter of the harmonic learner, in one place: default and allowed values on each
     field (:func:`hnav_ros.params.setting`), which the mixing_policy node's ``learner.*`` parameters take."""
 
-    n_x: int = setting(12, range=_COUNT)
+    n_x: int = setting(12, range=_FEATURE_AXIS)
     """RBF centres along x (spread over the map's width)."""
-    n_y: int = setting(6, range=_COUNT)
+    n_y: int = setting(6, range=_FEATURE_AXIS)
     """RBF centres along y (over the map's height)."""
-    n_v: int = setting(5, range=_COUNT)
+    n_v: int = setting(5, range=(1, 316))
     """RBF centres per velocity axis (over [-v_scale, v_scale], the reachable speed, see GridInfo)."""
-    n_k: int = setting(9, range=_COUNT)
+    n_k: int = setting(9, range=_INVERSION_COUNT)
     """RBF centres along k (over [0, 1])."""
     width: float = setting(0.75, range=(0.01, 10.0))
     """Gaussian width in units of the centre spacing (same along every axis)."""
@@ -44,9 +49,9 @@ class LearnerConfig:
     """Trials over which epsilon decays linearly."""
     crash_penalty: float = setting(20.0, range=(0.0, 1e6))
     """Extra cost (seconds) of a crash; the trial ends."""
-    inversion_starts: int = setting(5, range=_COUNT)
+    inversion_starts: int = setting(5, range=_INVERSION_COUNT)
     """Starting points of the gradient ascent on k (spread over [0, 1])."""
-    inversion_iters: int = setting(12, range=_COUNT)
+    inversion_iters: int = setting(12, range=_INVERSION_COUNT)
     """Gradient-ascent iterations per inversion."""
     inversion_lr: float = setting(0.1, range=(0.0, 1.0))
     """First gradient-ascent step on k (sign of the gradient; the step shrinks by 0.6 per iteration)."""
