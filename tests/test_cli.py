@@ -643,3 +643,18 @@ def test_an_experiment_directory_given_for_a_run_names_one_of_its_runs(tmp_path,
         proc = hnav('headroom', '--env', 'two_room', '--run', str(tmp_path / 'exp' / 'seed_0'))
         one_line_error(proc, 'holds no results.json')
         assert 'it is' not in proc.stderr
+
+
+@pytest.mark.parametrize('argv,option', [
+    (['eval', '--map', '', '--goal', '1,1', '--headless'], '--map'),       # ran two_room with goal (1, 1)
+    (['eval', '--env', '', '--headless'], '--env'),                        # ran two_room
+    (['eval', '--env', 'two_room', '--goal', ' ', '--headless'], '--goal'),  # ran the environment's goal
+    (['eval', '--env', 'two_room', '--starts', '', '--headless'], '--starts'),
+    (['experiment', '--env', 'two_room', '--seeds', '', '--headless'], '--seeds'),
+    (['run', '--resume', ''], '--resume'),
+    (['eval', '--policy', 'learned', '--run', '', '--headless'], '--run')])
+def test_an_empty_option_value_is_refused_not_read_as_absent(argv, option, bad_input):
+    """`--map "$MAP"` with MAP unset: an empty value was read as no option, and the command ran on
+    something else without a word."""
+    with bad_input.case(f'{argv[0]} {option} ""'):
+        one_line_error(hnav(*argv), f'{option} is empty')

@@ -50,6 +50,11 @@ except BaseException as exc:       # Ctrl-C while the modules load (numpy, scipy
     raise SystemExit(130) from None
 
 
+EMPTY_REFUSED = ('env', 'map', 'goal', 'starts', 'run', 'resume', 'out', 'name', 'record', 'plot', 'seeds',
+                 'nodes', 'topics', 'field', 'frame', 'stars')
+"""The options whose empty value is refused: empty, each read as if it were not given."""
+
+
 def main(argv=None) -> int:
     """Run one ``hnav`` command; Ctrl-C at any point (torch still loading included) is one line, exit 130."""
     try:
@@ -67,6 +72,10 @@ def _main(argv) -> int:
     # contexts; runner.start_graph gives its graph the same default)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     args = build_parser().parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
+    for name in EMPTY_REFUSED:        # `--map "$MAP"` with MAP unset ran two_room, not a one-line error
+        value = getattr(args, name, None)
+        if isinstance(value, str) and not value.strip():
+            die(f'--{name.replace("_", "-")} is empty: give a value, or leave the option out')
     # torch (180 MB, 2-3 s to import) only where something learns, and only once the command's own
     # options are checked (`hnav run` imports it after them): a mistyped option is a fast one-line error
     from harmonic_field.fields import FieldError
