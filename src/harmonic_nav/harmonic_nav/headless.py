@@ -70,15 +70,14 @@ def check_field_params(fp: dict) -> None:
     """The harmonic_field parameters against their ranges and choices (its node checks them as well), as
     SimParams and ControllerParams check the others: a goal_radius of 1e308 m was an OverflowError."""
     from harmonic_field.params import PARAMS
-    for spec in PARAMS:
-        if spec.name in fp and spec.range is not None:
+    for spec in PARAMS:                         # what the node admits (ParamSpec.check), in SimParams' words
+        if spec.name not in fp or spec.check(v := fp[spec.name]) is None:
+            continue
+        if spec.range is not None:
             lo, hi = spec.range
-            v = fp[spec.name]
-            if not lo <= v <= hi:                     # (NaN too)
-                raise EnvError(f'harmonic_field {spec.name} = {v!r} is out of range; allowed: {lo:g} <= {spec.name} '
-                               f'<= {hi:g}')
-        elif spec.name in fp and spec.choices is not None and fp[spec.name] not in spec.choices:
-            raise EnvError(f'harmonic_field {spec.name} = {fp[spec.name]!r} is not one of {", ".join(spec.choices)}')
+            raise EnvError(f'harmonic_field {spec.name} = {v!r} is out of range; allowed: {lo:g} <= {spec.name} '
+                           f'<= {hi:g}')
+        raise EnvError(f'harmonic_field {spec.name} = {v!r} is not one of {", ".join(spec.choices)}')
 
 
 def check_starts(world: World, starts: list[tuple[float, float]]) -> None:
