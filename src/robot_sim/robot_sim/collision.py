@@ -184,6 +184,15 @@ def _row_span(w0, dy, sa, sb, wmin, wmax, pad, g):
     return math.ceil(wa - 1.0 - g), math.floor(wb + g)
 
 
+#: Grid coordinates (in cells) beyond which a point is far off any map: its cell index is not a usable int.
+FAR_CELLS = 1e15
+
+
+def _beyond_cells(umin, umax, wmin, wmax) -> bool:
+    """The box [umin, umax] x [wmin, wmax] (grid units) reaches beyond :data:`FAR_CELLS` (or is NaN)."""
+    return not (-FAR_CELLS < umin <= umax < FAR_CELLS and -FAR_CELLS < wmin <= wmax < FAR_CELLS)
+
+
 class CollisionGrid:
     """Blocked cells of a configuration-space grid, with exact swept-path tests (see the module notes).
 
@@ -334,8 +343,8 @@ class CollisionGrid:
         wmin, wmax = (w0, w1) if w0 <= w1 else (w1, w0)
         if self._box_touch(umin, umax, wmin, wmax, g) == 0:
             return max_dist, NO_HIT
-        if not -1e15 < umin <= umax < 1e15 or not -1e15 < wmin <= wmax < 1e15:
-            if not (-1e15 < u0 < 1e15 and -1e15 < w0 < 1e15):
+        if _beyond_cells(umin, umax, wmin, wmax):
+            if _beyond_cells(u0, u0, w0, w0):
                 return 0.0, FACE_X          # from a point far off the map: blocked at once
             # a ray longer than floats count cells in leaves the map within rows + cols cells: as long as that
             return self.ray_hit_xy(px, py, dx, dy, (self._rows + self._cols + 4) * self._res, growth)
@@ -448,8 +457,8 @@ class CollisionGrid:
         n = self._box_touch(umin, umax, wmin, wmax, g)
         if n == 0:
             return False
-        if not -1e15 < umin <= umax < 1e15 or not -1e15 < wmin <= wmax < 1e15:
-            return True       # it reaches a billion km off the map (and its cells would not be ints)
+        if _beyond_cells(umin, umax, wmin, wmax):
+            return True       # it reaches far off the map (and its cells would not be ints)
         c0 = math.ceil(umin - 1.0 - g)
         c1 = math.floor(umax + g)
         r0 = math.ceil(wmin - 1.0 - g)
