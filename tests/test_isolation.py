@@ -233,13 +233,18 @@ def sigterm_when_ready(argv: list[str], ready, *, env=None, ready_s: float = 120
     return proc.returncode, err, seen
 
 
+def thread_children(pid: int) -> set[int]:
+    """The children of every thread of ``pid`` (a pool's threads fork them; OSError once it is gone)."""
+    return {int(c) for task in Path(f'/proc/{pid}/task').iterdir() for c in (task / 'children').read_text().split()}
+
+
 def descendants(pid: int) -> set[int]:
     """The live processes below ``pid`` (the children of each of its threads, and theirs)."""
     out, todo = set(), [pid]
     while todo:
         p = todo.pop()
         try:
-            kids = {int(c) for task in Path(f'/proc/{p}/task').iterdir() for c in (task / 'children').read_text().split()}
+            kids = thread_children(p)
         except OSError:
             continue
         todo.extend(kids - out)
@@ -294,8 +299,7 @@ def test_sigterm_stops_an_experiment_and_its_seeds(tmp_path):
 
     def children_of_its_threads(proc):               # forked by the pool's threads
         still_running(proc)
-        kids = {int(c) for task in Path(f'/proc/{proc.pid}/task').iterdir()
-                for c in (task / 'children').read_text().split()}
+        kids = thread_children(proc.pid)
         assert len(kids) == 2
         return kids
 
