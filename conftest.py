@@ -16,6 +16,7 @@ import os
 import platform
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -153,16 +154,126 @@ HNAV = (sys.executable, '-m', 'harmonic_nav.cli')
 
 def hnav(*args: str, domain_id: int | None = None, env: dict | None = None, timeout: float | None = 300,
          cwd=_ROOT) -> subprocess.CompletedProcess:
-    """Run ``hnav ARGS`` to its end in a subprocess, from the repository root, stdout and stderr captured as text.
+    """Run ``hnav ARGS`` to its end in a process of its own, from the repository root, stdout and stderr captured
+    as text (``subprocess.run``'s result).
 
     ``domain_id`` sets its ROS_DOMAIN_ID (default: the one this process has); ``env`` holds variables set on
-    top of this process's environment; past ``timeout`` seconds (None: no limit) ``subprocess.TimeoutExpired``
-    is raised.
+    top of this process's environment; past ``timeout`` seconds (None: no limit) the process is killed and
+    ``subprocess.TimeoutExpired`` is raised.
+
+    The process is forked from ``tests/cli_zygote.py``, which has the CLI's imports loaded already (1-3 s of
+    each call saved), wherever the call's environment differs from the one the zygote started in only in
+    variables read at run time; otherwise, and with ``HNAV_TEST_SUBPROCESS=1``, it is a fresh interpreter.
     """
     environ = dict(os.environ, **(env or {}))
     if domain_id is not None:
         environ['ROS_DOMAIN_ID'] = str(domain_id)
+    cwd = str(cwd)
+    if _ZYGOTE.fits(environ):
+        return _ZYGOTE.run(list(args), environ, cwd, timeout)
     return subprocess.run([*HNAV, *args], capture_output=True, text=True, cwd=cwd, env=environ, timeout=timeout)
+
+
+class _CliZygote:
+    """The client of ``tests/cli_zygote.py``: started at the first call, stopped when pytest exits."""
+
+    RUNTIME_ONLY = frozenset({'ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOCALHOST_ONLY',
+                              'PYTEST_CURRENT_TEST'})
+    """Variables a call may set or change and still be forked: nothing reads them before the CLI runs."""
+
+    def __init__(self):
+        self.proc = None
+        self.failed = os.environ.get('HNAV_TEST_SUBPROCESS') == '1'
+        self.lock = threading.Lock()
+
+    def fits(self, environ: dict) -> bool:
+        """Whether a call in ``environ`` can be forked: the zygote runs (started here if need be) and
+        ``environ`` differs from its start-up environment in ``RUNTIME_ONLY`` variables at most."""
+        with self.lock:
+            if self.proc is None and not self.failed:
+                self._start()
+        if self.failed:
+            return False
+        keys = set(environ) | set(self.environ)
+        return all(environ.get(k) == self.environ.get(k) for k in keys - self.RUNTIME_ONLY)
+
+    def _start(self):
+        import atexit
+        import tempfile
+        self.dir = tempfile.mkdtemp(prefix='hnav-zygote-')
+        self.path = os.path.join(self.dir, 'socket')
+        self.environ = dict(os.environ)
+        self.proc = subprocess.Popen([sys.executable, str(_ROOT / 'tests' / 'cli_zygote.py'), self.path],
+                                     cwd=_ROOT, stdout=subprocess.PIPE, text=True)
+        if self.proc.stdout.readline().strip() != 'ready':
+            self.proc.wait()
+            print(f'tests/cli_zygote.py did not start (exit {self.proc.returncode}): hnav runs in fresh '
+                  f'interpreters', file=sys.stderr)
+            self.failed = True
+            return
+        atexit.register(self.stop)
+
+    def stop(self):
+        import shutil
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+    def run(self, argv: list[str], environ: dict, cwd: str, timeout: float | None) -> subprocess.CompletedProcess:
+        """``hnav ARGV`` in a forked child, as ``subprocess.run(..., capture_output=True, text=True)``."""
+        import io
+        import json
+        import locale
+        import signal
+        import socket
+        import tempfile
+        import time
+        cmd = [*HNAV, *argv]
+        with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err, \
+                socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as conn:
+            conn.connect(self.path)
+            request = json.dumps({'argv': argv, 'env': environ, 'cwd': cwd}).encode() + b'\n'
+            socket.send_fds(conn, [request], [out.fileno(), err.fileno()])
+            reader = _Lines(conn)
+            pid = json.loads(reader.line(None))['pid']
+            deadline = None if timeout is None else time.monotonic() + timeout
+            line = reader.line(deadline)
+            if line is None:                                 # subprocess.run's timeout: kill, wait, raise
+                os.kill(pid, signal.SIGKILL)
+                reader.line(None)
+            texts = []
+            for f in (out, err):
+                f.seek(0)
+                texts.append(io.TextIOWrapper(f, encoding=locale.getpreferredencoding(False)).read())
+            if line is None:
+                raise subprocess.TimeoutExpired(cmd, timeout, output=texts[0], stderr=texts[1])
+            return subprocess.CompletedProcess(cmd, json.loads(line)['returncode'], texts[0], texts[1])
+
+
+class _Lines:
+    """Newline-ended messages read from a socket, each by a deadline (``time.monotonic``; None: no limit)."""
+
+    def __init__(self, conn):
+        self.conn, self.buf = conn, b''
+
+    def line(self, deadline):
+        """The next line, or None if ``deadline`` passed first; ConnectionError if the socket closed."""
+        import time
+        while b'\n' not in self.buf:
+            self.conn.settimeout(None if deadline is None else max(deadline - time.monotonic(), 1e-3))
+            try:
+                chunk = self.conn.recv(1 << 16)
+            except TimeoutError:
+                return None
+            if not chunk:
+                raise ConnectionError('tests/cli_zygote.py closed the connection')
+            self.buf += chunk
+        line, self.buf = self.buf.split(b'\n', 1)
+        return line
+
+
+_ZYGOTE = _CliZygote()
 
 
 def clearance_of(free, res) -> np.ndarray:
