@@ -101,6 +101,17 @@ def test_bad_input_is_one_line_error(args, words):
     one_line_error(hnav(*args), *words)
 
 
+def test_a_ros_domain_beyond_the_dds_ports_is_one_line_error_before_any_graph(bad_input):
+    """ROS_DOMAIN_ID 233 and up: rcl takes it and Fast DDS fails with three lines of colour codes."""
+    for argv in (('topic', 'list'), ('eval', '--env', 'two_room', '--policy', 'dirichlet', '--starts', '2,2')):
+        for domain in (233, 400):
+            with bad_input.case(f'hnav {argv[0]} with ROS_DOMAIN_ID={domain}'):
+                one_line_error(hnav(*argv, domain_id=domain), f'ROS_DOMAIN_ID must lie in [0, 232], got {domain}')
+    headless = hnav('eval', '--env', 'two_room', '--policy', 'dirichlet', '--starts', '2,2', '--headless',
+                    domain_id=400)                  # no DDS: the variable is not the run's business
+    assert headless.returncode == 0, headless.stderr
+
+
 def test_malformed_map_yaml_is_one_line_error(tmp_path):
     bad = tmp_path / 'bad.yaml'
     bad.write_text('image: [unclosed\n')

@@ -50,6 +50,9 @@ except BaseException as exc:       # Ctrl-C while the modules load (numpy, scipy
     raise SystemExit(130) from None
 
 
+MAX_DOMAIN_ID = 232
+"""The largest ROS_DOMAIN_ID whose DDS ports fit in 16 bits (ROS 2 docs, "The ROS_DOMAIN_ID")."""
+
 EMPTY_REFUSED = ('env', 'map', 'goal', 'starts', 'run', 'resume', 'out', 'name', 'record', 'plot', 'seeds',
                  'nodes', 'topics', 'field', 'frame', 'stars')
 """The options whose empty value is refused: empty, each read as if it were not given."""
@@ -90,6 +93,10 @@ def _main(argv) -> int:
         import importlib.util
         if importlib.util.find_spec('rclpy') is None:
             die(no_ros_message(f'hnav {args.command}'))
+        domain = os.environ.get('ROS_DOMAIN_ID', '').strip()
+        if domain.isdigit() and int(domain) > MAX_DOMAIN_ID:   # rcl takes it; Fast DDS fails in three lines
+            die(f'ROS_DOMAIN_ID must lie in [0, {MAX_DOMAIN_ID}], got {domain} (DDS computes its UDP ports from '
+                f'it; 0 to 101 are safe on every OS)')
     if _interrupted:                  # Ctrl-C that an import swallowed (a `try: import ... except ImportError`)
         raise KeyboardInterrupt
     lo, hi = K.range
