@@ -517,6 +517,24 @@ def test_neumann_streamlines_that_miss_the_goal_are_a_warning_before_the_trials(
             proc.stderr
 
 
+@pytest.mark.parametrize('command', ['eval', 'run'])
+def test_a_start_inside_the_goal_region_is_a_warning_and_its_trial_one_step(tmp_path, command):
+    """two_room's goal is (21.0, 3.0), goal_radius 0.4 m: a star 0.3 m from it arrives at its first step."""
+    argv = (['eval', '--policy', 'dirichlet', '--json'] if command == 'eval' else
+            ['run', '--trials', '2', '--eval-every', '1', '--out', str(tmp_path / 'r'), '--json', '--quiet',
+             '--no-figures', '--rerun', 'off'])
+    proc = hnav(*argv, '--env', 'two_room', '--starts', '2,2;21.3,3', '--headless')
+    assert proc.returncode == 0, proc.stderr
+    ours = [ln for ln in proc.stderr.splitlines() if 'goal region' in ln]
+    assert ours == ['hnav: warning: start (21.3, 3) lies in the goal region (0.30 m from the goal, goal_radius '
+                    '0.4 m): its trial ends at the first step'], proc.stderr
+    out = json.loads(proc.stdout)
+    if command == 'eval':
+        assert [s['steps'] for s in out['starts']][1] == 1 and out['starts'][0]['steps'] > 1
+    far = hnav('eval', '--env', 'two_room', '--starts', '21.5,3', '--policy', 'dirichlet', '--headless')
+    assert far.returncode == 0 and 'goal region' not in far.stderr, far.stderr      # 0.5 m: outside the disc
+
+
 @pytest.fixture(scope='module')
 def learned_run(tmp_path_factory):
     """A short headless run of two_room (30 trials, an evaluation every 10): its directory and results."""

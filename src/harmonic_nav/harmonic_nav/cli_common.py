@@ -139,15 +139,18 @@ def env_cli_args(args) -> list[str]:
 
 
 def world_of(env):
-    """The solved world of ``env``; free cells cut off from the goal, and Neumann streamlines that miss it
-    (:func:`harmonic_field.fields.neumann_streamline_warning`), are warnings."""
+    """The solved world of ``env``; free cells cut off from the goal, Neumann streamlines that miss it
+    (:func:`harmonic_field.fields.neumann_streamline_warning`) and stars inside the goal region are warnings."""
     from harmonic_field.fields import neumann_streamline_warning
-    from .headless import build_world
+    from .headless import build_world, starts_in_goal
     world = build_world(env)
     if world.fields.cut_off_cells:
         warn(f'{world.fields.cut_off_cells} free cells are not connected to the goal; treated as obstacles')
     if (text := neumann_streamline_warning(world.fields)) is not None:
         warn(text)
+    for x, y, d in starts_in_goal(world, env.starts or []):
+        warn(f'start ({x:g}, {y:g}) lies in the goal region ({d:.2f} m from the goal, goal_radius '
+             f'{world.sim_params.goal_radius:g} m): its trial ends at the first step')
     return world
 
 

@@ -104,6 +104,14 @@ def check_starts(world: World, starts: list[tuple[float, float]]) -> None:
             raise EnvError(f'start ({x}, {y}) is not connected to the goal')
 
 
+def starts_in_goal(world: World, starts) -> list[tuple[float, float, float]]:
+    """The starts inside the goal disc (``goal_radius`` around the goal), each as (x, y, metres to the goal):
+    the simulator ends their trials at the first step, as arrivals of 0.1 s that teach nothing."""
+    gx, gy = world.fields.goal_xy
+    rad = world.sim_params.goal_radius
+    return [(x, y, d) for x, y in starts if (d := math.hypot(x - gx, y - gy)) <= rad]
+
+
 @dataclass
 class EpisodeResult:
     start: tuple[float, float]
