@@ -59,11 +59,11 @@ def test_a_forked_eval_gives_the_fresh_interpreters_results_and_sees_its_environ
     assert bad.stderr == fresh('topic', 'list', env={'ROS_DOMAIN_ID': '400'}).stderr
 
 
-def test_a_call_past_its_timeout_is_killed_and_raises_as_subprocess_run_does():
+def test_a_call_past_its_timeout_is_killed_and_raises_as_subprocess_run_does(tmp_path):
     t0 = time.monotonic()
     with pytest.raises(subprocess.TimeoutExpired) as info:
         hnav('run', '--env', 'two_room', '--trials', '100000', '--headless', '--rerun', 'off', '--quiet',
-             '--no-figures', '--out', '/nonexistent-dir-of-no-one/x', timeout=3)
+             '--no-figures', '--out', str(tmp_path / 'run'), timeout=3)
     assert time.monotonic() - t0 < 30
     assert isinstance(info.value.stderr, str)
     zygote = conftest._ZYGOTE.proc.pid
