@@ -77,3 +77,42 @@ def test_nodes_in_separate_processes(domain_id):
     env = load_environment('horseshoe')
     results = run_eval(env, 0.0, processes=True, domain_id=domain_id, timeout=120)
     assert [r['outcome'] for r in results] == ['goal'] * len(env.starts)
+
+
+def test_a_second_graph_with_the_same_node_names_is_refused_and_leaves_the_first_alone(domain_id):
+    """Two participants on one domain, each with a /harmonic_field (a graph, and one started beside it):
+    listed twice once discovery has met them, and the refusal drops the lifecycle calls of the way down."""
+    import time
+    import types
+
+    import rclpy
+    from rclpy.context import Context
+
+    from harmonic_nav.errors import RunnerError
+    from harmonic_nav.runner import _refuse_beside_another, listed_twice
+    contexts, nodes = [], []
+    try:
+        for _ in range(2):
+            ctx = Context()
+            rclpy.init(context=ctx, domain_id=domain_id)
+            contexts.append(ctx)
+            nodes.append(rclpy.create_node('harmonic_field', context=ctx))
+        nodes.append(rclpy.create_node('robot_sim', context=contexts[1]))
+        managed = ['harmonic_field', 'robot_sim', 'mixing_policy']
+        deadline = time.monotonic() + 20
+        while listed_twice(nodes[1], managed) != ['harmonic_field'] and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert listed_twice(nodes[1], managed) == ['harmonic_field']
+        graph = types.SimpleNamespace(collector=nodes[1], managed=list(managed), context=contexts[1])
+        with pytest.raises(RunnerError, match=rf'another graph runs on ROS domain {domain_id} \(it lists '
+                                              r'/harmonic_field twice\)'):
+            _refuse_beside_another(graph)
+        assert graph.managed == []                   # Graph.shutdown sends no transition then
+        alone = types.SimpleNamespace(collector=nodes[1], managed=['robot_sim'], context=contexts[1])
+        _refuse_beside_another(alone)                # one /robot_sim: nothing to refuse
+        assert alone.managed == ['robot_sim']
+    finally:
+        for n in nodes:
+            n.destroy_node()
+        for ctx in contexts:
+            rclpy.try_shutdown(context=ctx)

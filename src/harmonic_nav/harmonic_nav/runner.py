@@ -449,6 +449,31 @@ def namespace_in_use(collector: Node, namespaces: list[str], wait: float = 5.0, 
             time.sleep(0.05)
 
 
+def listed_twice(collector: Node, names: list[str]) -> list[str]:
+    """The full node names among ``names`` (``robot_sim``, ``robot_0/robot_sim``) that the ROS graph lists more
+    than once: a node of another graph with the same name, on the same domain.
+
+    :func:`start_graph` looks once its nodes have answered (or refused) their first transitions, without
+    waiting for discovery (the namespace check of several robots waits 5 s and more): by then the other
+    graph's participants have answered the new ones' announcements (seen in every try), but that is not
+    promised. A graph that was killed is not listed: its participant cannot answer a new one.
+    """
+    from collections import Counter
+    listed = Counter(f'{ns.rstrip("/")}/{name}'.lstrip('/') for name, ns in collector.get_node_names_and_namespaces())
+    return [name for name in names if listed[name] > 1]
+
+
+def _refuse_beside_another(graph: Graph) -> None:
+    """A RunnerError if another graph's nodes have this graph's names (:func:`listed_twice`); the graph then
+    leaves its nodes' lifecycle alone on its way down, where a deactivate would reach the other's nodes too
+    (a second ``hnav eval`` beside ``hnav up`` left the first graph's nodes unconfigured)."""
+    if twice := listed_twice(graph.collector, graph.managed):
+        graph.managed = []
+        raise RunnerError(f'another graph runs on ROS domain {graph.context.get_domain_id()} (it lists '
+                          f'{", ".join("/" + n for n in twice)} twice): the two would drive each other\'s robots; '
+                          'stop that graph, or run on another ROS_DOMAIN_ID')
+
+
 #: DDS settings a graph gets unless the environment sets them: discovery stays on this machine (README:
 #: running across machines); Fast DDS publishes from the caller's thread (with asynchronous publication a
 #: flow-controller thread sends, and the lockstep loop between node processes ran 340 steps/s instead of
@@ -686,7 +711,12 @@ def start_graph(env: Environment, extra_args: list[str] | None = None, *, proces
         else:
             _add_nodes(graph, plan, nodes, sims_file, (FieldNode, SimNode, PolicyNode))
         graph.managed = plan.managed
-        graph.bring_up()
+        try:
+            graph.bring_up()
+        except RunnerError:
+            _refuse_beside_another(graph)   # its node refused the transition: say so, not "configure failed"
+            raise
+        _refuse_beside_another(graph)
     except BaseException:
         graph.shutdown()
         raise
