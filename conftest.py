@@ -14,6 +14,7 @@ import importlib.util
 import itertools
 import os
 import platform
+import re
 import subprocess
 import sys
 import threading
@@ -274,6 +275,40 @@ class _Lines:
 
 
 _ZYGOTE = _CliZygote()
+
+
+# ------------------------------------------------------------ Fast DDS shared memory (/dev/shm)
+
+def shm() -> set[str]:
+    """The Fast DDS segment, lock and semaphore names in /dev/shm now."""
+    return {p.name for p in Path('/dev/shm').iterdir() if 'fastdds' in p.name or 'fast_datasharing' in p.name} \
+        if Path('/dev/shm').is_dir() else set()
+
+
+def of_domain(name: str, domain_id: int) -> bool:
+    """False for a Fast DDS port segment or mutex of another ROS domain (its ports are
+    7400 + 250 * domain + 0..249): another graph running beside this test made it."""
+    m = re.search(r'fastdds_port(\d+)', name)
+    return m is None or 0 <= int(m.group(1)) - (7400 + 250 * domain_id) < 250
+
+
+def shm_in_use() -> set[str]:
+    """The /dev/shm names some live process has mapped or open: not left behind (another test's graph
+    running beside this one may own them)."""
+    used = set()
+    for proc in Path('/proc').iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            used.update(line.rsplit('/dev/shm/', 1)[1].split(' ')[0] for line in (proc / 'maps').read_text().splitlines()
+                        if '/dev/shm/' in line)
+            for fd in (proc / 'fd').iterdir():
+                target = os.readlink(fd)
+                if target.startswith('/dev/shm/'):
+                    used.add(target[len('/dev/shm/'):].split(' ')[0])
+        except OSError:
+            continue
+    return used
 
 
 def clearance_of(free, res) -> np.ndarray:

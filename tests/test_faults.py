@@ -6,10 +6,12 @@ seed: a fault may cost time (a trial redone), never a change in what is learned.
 import os
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import of_domain, shm, shm_in_use
 from harmonic_nav.envs import load_environment
 from harmonic_nav.runner import start_graph
 from harmonic_nav.training import train
@@ -23,6 +25,20 @@ def learn_args(ckpt):
     return ['-p', 'mixing_policy:mode:=learn', '-p', f'mixing_policy:trials:={TRIALS}',
             '-p', f'mixing_policy:eval_every:={EVAL_EVERY}', '-p', f'mixing_policy:seed:={SEED}',
             '-p', f'mixing_policy:checkpoint:={ckpt}', '-p', 'mixing_policy:stall_timeout:=2.0']
+
+
+@pytest.fixture
+def segments_of_the_killed(domain_id):
+    """A SIGKILLed node cannot take its Fast DDS segments out of /dev/shm (a normal exit does): after the
+    test, the ones it made on this test's domain that no live process maps or holds open are removed, as
+    ``fastdds shm clean`` would (which needs psutil, not in the venv). Yields the set of names removed."""
+    before = shm()
+    removed: set[str] = set()
+    yield removed
+    for name in sorted(shm() - before - shm_in_use()):
+        if of_domain(name, domain_id):
+            Path('/dev/shm', name).unlink(missing_ok=True)
+            removed.add(name)
 
 
 @pytest.fixture(scope='module')
@@ -53,7 +69,8 @@ def check_nothing_lost(ckpt, graph, reference):
 
 
 @pytest.mark.parametrize('victim', ['mixing_policy', 'robot_sim', 'harmonic_field'])
-def test_a_killed_node_is_restarted_and_learning_goes_on_unchanged(victim, tmp_path, domain_id, reference):
+def test_a_killed_node_is_restarted_and_learning_goes_on_unchanged(victim, tmp_path, domain_id, reference,
+                                                                    segments_of_the_killed):
     """SIGKILL one node process mid-learning: the runner restarts it, the run ends as if nothing happened."""
     ckpt = tmp_path / 'checkpoint.pt'
     graph = start_graph(load_environment('two_room'), learn_args(ckpt), processes=True, domain_id=domain_id)
@@ -100,7 +117,7 @@ def test_lost_odometry_and_commands_never_deadlock_the_lockstep_loop(tmp_path, d
     check_nothing_lost(ckpt, graph, reference)
 
 
-def test_watchdog_brakes_within_two_control_periods_when_the_policy_dies(domain_id):
+def test_watchdog_brakes_within_two_control_periods_when_the_policy_dies(domain_id, segments_of_the_killed):
     """Realtime mode: SIGKILL the policy while the robot drives; the sim brakes and stops on its own."""
     import rclpy
     from geometry_msgs.msg import AccelStamped, PoseWithCovarianceStamped
