@@ -455,8 +455,8 @@ def listed_twice(collector: Node, names: list[str]) -> list[str]:
 
     :func:`start_graph` looks once its nodes have answered (or refused) their first transitions, without
     waiting for discovery (the namespace check of several robots waits 5 s and more): by then the other
-    graph's participants have answered the new ones' announcements (seen in every try), but that is not
-    promised. A graph that was killed is not listed: its participant cannot answer a new one.
+    graph's participants have usually answered the new ones' announcements (13 of 16 tries beside ``hnav
+    up``), not always. A graph that was killed is not listed: its participant cannot answer a new one.
     """
     from collections import Counter
     listed = Counter(f'{ns.rstrip("/")}/{name}'.lstrip('/') for name, ns in collector.get_node_names_and_namespaces())
@@ -466,7 +466,8 @@ def listed_twice(collector: Node, names: list[str]) -> list[str]:
 def _refuse_beside_another(graph: Graph) -> None:
     """A RunnerError if another graph's nodes have this graph's names (:func:`listed_twice`); the graph then
     leaves its nodes' lifecycle alone on its way down, where a deactivate would reach the other's nodes too
-    (a second ``hnav eval`` beside ``hnav up`` left the first graph's nodes unconfigured)."""
+    (a second ``hnav eval`` beside ``hnav up`` left the first graph's field node without its /goal_pose
+    subscription)."""
     if twice := listed_twice(graph.collector, graph.managed):
         graph.managed = []
         raise RunnerError(f'another graph runs on ROS domain {graph.context.get_domain_id()} (it lists '
