@@ -116,3 +116,34 @@ def test_a_second_graph_with_the_same_node_names_is_refused_and_leaves_the_first
             n.destroy_node()
         for ctx in contexts:
             rclpy.try_shutdown(context=ctx)
+
+
+def test_a_graph_started_beside_a_running_one_is_refused_and_the_running_one_stays_active(domain_id, monkeypatch):
+    """start_graph on a domain where a graph with the same node names runs: a RunnerError once its nodes
+    are up, and no lifecycle request on its way down (a deactivate would reach the running graph's nodes
+    too, and they would take it when they next spin). start_graph does not wait for discovery; this test
+    does, by wrapping listed_twice, so that the refusal is certain here."""
+    import time
+
+    from harmonic_nav import runner
+    from harmonic_nav.errors import RunnerError
+    idle = ['-p', 'mixing_policy:mode:=idle']
+    env = load_environment('two_room')
+    running = start_graph(env, idle, domain_id=domain_id)
+    try:
+        real = runner.listed_twice
+
+        def after_discovery(collector, names):
+            deadline = time.monotonic() + 20
+            while not real(collector, names) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            return real(collector, names)
+        monkeypatch.setattr(runner, 'listed_twice', after_discovery)
+        with pytest.raises(RunnerError, match=rf'another graph runs on ROS domain {domain_id} \(it lists '
+                                              r'/harmonic_field, /robot_sim, /mixing_policy twice\)'):
+            start_graph(env, idle, domain_id=domain_id)
+        monkeypatch.undo()
+        assert {name: running.state(name) for name in running.managed} == \
+            {name: 'active' for name in running.managed}
+    finally:
+        running.shutdown()

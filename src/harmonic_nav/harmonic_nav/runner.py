@@ -466,8 +466,8 @@ def listed_twice(collector: Node, names: list[str]) -> list[str]:
 def _refuse_beside_another(graph: Graph) -> None:
     """A RunnerError if another graph's nodes have this graph's names (:func:`listed_twice`); the graph then
     leaves its nodes' lifecycle alone on its way down, where a deactivate would reach the other's nodes too
-    (a second ``hnav eval`` beside ``hnav up`` left the first graph's field node without its /goal_pose
-    subscription)."""
+    (a second ``hnav eval`` beside ``hnav up`` left the first graph's nodes unconfigured, its field node
+    without its /goal_pose subscription)."""
     if twice := listed_twice(graph.collector, graph.managed):
         graph.managed = []
         raise RunnerError(f'another graph runs on ROS domain {graph.context.get_domain_id()} (it lists '
