@@ -186,6 +186,9 @@ class _CliZygote:
         self.proc = None
         self.failed = os.environ.get('HNAV_TEST_SUBPROCESS') == '1'
         self.lock = threading.Lock()
+        # the session's environment, before any test sets a variable: the zygote starts in it wherever the
+        # first call comes from, so that a test's monkeypatch does not send every later call to a fresh one
+        self.environ = dict(os.environ)
 
     def fits(self, environ: dict) -> bool:
         """Whether a call in ``environ`` can be forked: the zygote runs (started here if need be) and
@@ -203,9 +206,8 @@ class _CliZygote:
         import tempfile
         self.dir = tempfile.mkdtemp(prefix='hnav-zygote-')
         self.path = os.path.join(self.dir, 'socket')
-        self.environ = dict(os.environ)
         self.proc = subprocess.Popen([sys.executable, str(_ROOT / 'tests' / 'cli_zygote.py'), self.path],
-                                     cwd=_ROOT, stdout=subprocess.PIPE, text=True)
+                                     cwd=_ROOT, env=self.environ, stdout=subprocess.PIPE, text=True)
         if self.proc.stdout.readline().strip() != 'ready':
             self.proc.wait()
             print(f'tests/cli_zygote.py did not start (exit {self.proc.returncode}): hnav runs in fresh '

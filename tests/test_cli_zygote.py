@@ -78,3 +78,16 @@ def test_an_environment_read_at_start_up_gets_a_fresh_interpreter():
     assert z.fits(dict(os.environ, ROS_DOMAIN_ID='7'))
     for name in ('OMP_NUM_THREADS', 'PYTHONFAULTHANDLER', 'OPENBLAS_CORETYPE', 'PYTHONPATH'):
         assert not z.fits(dict(os.environ, **{name: os.environ.get(name, '') + 'x'})), name
+
+
+def test_the_zygote_keeps_the_sessions_environment_whatever_test_starts_it(monkeypatch):
+    """A zygote first asked from a test that set a start-up variable starts in the session's environment:
+    that test's calls get fresh interpreters, the calls after it are forked."""
+    z = conftest._CliZygote()                       # made at the session's start, as conftest's own
+    monkeypatch.setenv('OMP_NUM_THREADS', '1')
+    try:
+        assert not z.fits(dict(os.environ))         # starts it, in the environment of before the setenv
+        monkeypatch.undo()
+        assert z.fits(dict(os.environ)) and z.proc.poll() is None
+    finally:
+        z.stop()
