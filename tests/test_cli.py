@@ -687,3 +687,31 @@ def test_an_empty_option_value_is_refused_not_read_as_absent(argv, option, bad_i
     something else without a word."""
     with bad_input.case(f'{argv[0]} {option} ""'):
         one_line_error(hnav(*argv), f'{option} is empty')
+
+
+def test_the_seeds_of_two_experiments_never_share_a_ros_domain(tmp_path, monkeypatch):
+    """reserved_domain: a domain held (by this process or another) is skipped, ROS_DOMAIN_ID's own too, and a
+    released one is free again."""
+    import subprocess
+    import sys
+    from harmonic_nav import cli_common
+    monkeypatch.setattr(cli_common, 'DOMAIN_LOCKS', tmp_path)
+    monkeypatch.setenv('ROS_DOMAIN_ID', '8')
+    with cli_common.reserved_domain(7) as a, cli_common.reserved_domain(7) as b:
+        assert (a, b) == (7, 9)                                  # 8 is the user's own
+    with cli_common.reserved_domain(7) as again:
+        assert again == 7                                        # released at the end of the block
+    holder = subprocess.Popen([sys.executable, '-c', (
+        'import fcntl, os, sys, time\n'
+        f'fd = os.open({str(tmp_path / "hnav-domain-230.lock")!r}, os.O_RDWR | os.O_CREAT)\n'
+        'fcntl.flock(fd, fcntl.LOCK_EX); print("held", flush=True); time.sleep(60)')],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == 'held'
+        with cli_common.reserved_domain(230) as other:
+            assert other == 1                                    # another process's seed: skipped, round to 1
+    finally:
+        holder.kill()
+        holder.wait()
+    with cli_common.reserved_domain(230) as freed:
+        assert freed == 230                                      # a dead holder's lock is gone with it

@@ -5,8 +5,11 @@ No rclpy and no torch here: every command imports this module.
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import re
 import sys
+import tempfile
 import threading
 from pathlib import Path
 
@@ -205,6 +208,41 @@ _CHILDREN: set = set()
 _STOPPING = threading.Event()
 """Set by :func:`stop_children`: no new child starts."""
 _CHILDREN_LOCK = threading.Lock()
+
+DOMAIN_LOCKS = Path(tempfile.gettempdir())
+"""Where the ROS domains of running experiments' seeds are locked: ``hnav-domain-D.lock``, one per domain."""
+SEED_DOMAINS = 230
+"""Seeds run on domains 1 .. SEED_DOMAINS (within the 232 whose DDS ports fit; 0 is everyone's default)."""
+
+
+@contextlib.contextmanager
+def reserved_domain(preferred: int):
+    """A ROS domain for one seed of an experiment: the first of ``preferred``, ``preferred + 1``, ... (in
+    1 .. SEED_DOMAINS, round) that no seed of another ``hnav experiment`` holds, held until the block ends
+    or the process dies (an flock). ROS_DOMAIN_ID's own domain, where the user's graph is likely up, is
+    skipped. Two experiments started at once chose the same domains one time in ten (from their pids), and
+    their seeds' graphs drove each other's robots."""
+    import fcntl
+    own = os.environ.get('ROS_DOMAIN_ID', '').strip()
+    for step in range(SEED_DOMAINS):
+        domain = (preferred - 1 + step) % SEED_DOMAINS + 1
+        if own == str(domain):
+            continue
+        try:                     # not inherited by the seed's process (O_CLOEXEC): the lock is this one's
+            fd = os.open(DOMAIN_LOCKS / f'hnav-domain-{domain}.lock', os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError:          # another user's lock file
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        try:
+            yield domain
+        finally:
+            os.close(fd)
+        return
+    raise RuntimeError(f'every ROS domain 1-{SEED_DOMAINS} is held by a seed of another hnav experiment')
 
 
 def run_child(cmd: list[str], env: dict | None = None):

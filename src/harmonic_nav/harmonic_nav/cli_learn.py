@@ -10,7 +10,7 @@ from pathlib import Path
 
 from .cli_common import (DEFAULT_SINK, DEFAULT_TRIALS, LEARNER, STARS, check_jobs, check_robots, check_trials,
                          checked_world, die, env_cli_args, environment, map_children, parse_nodes, parse_seeds,
-                         random_starts, run_child, shared_stars, starts_arg, warn, world_of)
+                         random_starts, reserved_domain, run_child, shared_stars, starts_arg, warn, world_of)
 
 
 def cmd_run(args) -> int:
@@ -193,7 +193,8 @@ def cmd_experiment(args) -> int:
 
     def one(i_seed):
         i, seed = i_seed
-        return _run_seed(args, env_args, seed, out / f'seed_{seed}', (base_domain + i) % 230 + 1)
+        with reserved_domain(base_domain + i) as domain:
+            return _run_seed(args, env_args, seed, out / f'seed_{seed}', domain)
 
     print(f'[hnav] {len(seeds)} seeds x {args.trials} trials on {env.name}, {jobs} at a time '
           f'({"headless" if args.headless else "through the ROS graph"}) ...', file=sys.stderr)
