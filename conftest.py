@@ -120,6 +120,10 @@ def pytest_terminal_summary(terminalreporter):
     if count is not None and count.tried:
         terminalreporter.write_line(f'bad input: {count.tried} cases tried, {count.held} held'
                                     + (f'; not held: {", ".join(count.failed[:10])}' if count.failed else ''))
+    if sum(_ZYGOTE.calls.values()):
+        c = _ZYGOTE.calls
+        terminalreporter.write_line(f'hnav calls: {c["forked"]} forked from tests/cli_zygote.py, {c["fresh"]} in fresh '
+                                    f'interpreters, {c["starts"]} zygote start(s)')
     if _not_collected:
         terminalreporter.write_line(f'{len(_not_collected)} modules not collected ({NO_ROS_REASON}): '
                                     + ', '.join(sorted(_not_collected)))
@@ -163,15 +167,18 @@ def hnav(*args: str, domain_id: int | None = None, env: dict | None = None, time
     ``subprocess.TimeoutExpired`` is raised.
 
     The process is forked from ``tests/cli_zygote.py``, which has the CLI's imports loaded already (1-3 s of
-    each call saved), wherever the call's environment differs from the one the zygote started in only in
-    variables read at run time; otherwise, and with ``HNAV_TEST_SUBPROCESS=1``, it is a fresh interpreter.
+    each call saved), wherever the call's environment differs from this process's only in variables read at
+    run time (the zygote starts again when this process's environment changes); otherwise, and with
+    ``HNAV_TEST_SUBPROCESS=1``, it is a fresh interpreter. The end of the run counts both kinds.
     """
     environ = dict(os.environ, **(env or {}))
     if domain_id is not None:
         environ['ROS_DOMAIN_ID'] = str(domain_id)
     cwd = str(cwd)
     if _ZYGOTE.fits(environ):
+        _ZYGOTE.calls['forked'] += 1
         return _ZYGOTE.run(list(args), environ, cwd, timeout)
+    _ZYGOTE.calls['fresh'] += 1
     return subprocess.run([*HNAV, *args], capture_output=True, text=True, cwd=cwd, env=environ, timeout=timeout)
 
 
@@ -184,28 +191,41 @@ class _CliZygote:
 
     def __init__(self):
         self.proc = None
+        self.environ = None
         self.failed = os.environ.get('HNAV_TEST_SUBPROCESS') == '1'
         self.lock = threading.Lock()
-        # the session's environment, before any test sets a variable: the zygote starts in it wherever the
-        # first call comes from, so that a test's monkeypatch does not send every later call to a fresh one
-        self.environ = dict(os.environ)
+        self.calls = {'forked': 0, 'fresh': 0, 'starts': 0}
+
+    @classmethod
+    def same_start(cls, a: dict, b: dict) -> bool:
+        """Whether an interpreter started in ``a`` and one started in ``b`` start alike: they differ in
+        ``RUNTIME_ONLY`` variables at most."""
+        return all(a.get(k) == b.get(k) for k in (set(a) | set(b)) - cls.RUNTIME_ONLY)
 
     def fits(self, environ: dict) -> bool:
-        """Whether a call in ``environ`` can be forked: the zygote runs (started here if need be) and
-        ``environ`` differs from its start-up environment in ``RUNTIME_ONLY`` variables at most."""
+        """Whether a call in ``environ`` can be forked, with the zygote started (or started again) here if need
+        be. A call's own start-up variables (``hnav(env=...)``) get a fresh interpreter. When the session's
+        environment itself has changed (threadpoolctl sets KMP_DUPLICATE_LIB_OK the first time it limits
+        threads; a test's monkeypatch), the zygote is started again in it, so that it always starts as a
+        fresh interpreter of this moment would."""
         with self.lock:
-            if self.proc is None and not self.failed:
-                self._start()
-        if self.failed:
-            return False
-        keys = set(environ) | set(self.environ)
-        return all(environ.get(k) == self.environ.get(k) for k in keys - self.RUNTIME_ONLY)
+            if self.failed:
+                return False
+            if self.proc is not None and self.same_start(environ, self.environ):
+                return True
+            if not self.same_start(environ, os.environ):
+                return False
+            self.stop()
+            self._start()
+            return not self.failed
 
     def _start(self):
         import atexit
         import tempfile
         self.dir = tempfile.mkdtemp(prefix='hnav-zygote-')
         self.path = os.path.join(self.dir, 'socket')
+        self.environ = dict(os.environ)
+        self.calls['starts'] += 1
         self.proc = subprocess.Popen([sys.executable, str(_ROOT / 'tests' / 'cli_zygote.py'), self.path],
                                      cwd=_ROOT, env=self.environ, stdout=subprocess.PIPE, text=True)
         if self.proc.stdout.readline().strip() != 'ready':
@@ -214,14 +234,20 @@ class _CliZygote:
                   f'interpreters', file=sys.stderr)
             self.failed = True
             return
-        atexit.register(self.stop)
+        if not getattr(self, '_at_exit', False):
+            atexit.register(self.stop)
+            self._at_exit = True
 
     def stop(self):
+        """Kill the zygote (a later call starts another)."""
         import shutil
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.kill()
+        if self.proc is not None:
+            if self.proc.poll() is None:
+                self.proc.kill()
             self.proc.wait()
-        shutil.rmtree(self.dir, ignore_errors=True)
+            self.proc.stdout.close()
+            shutil.rmtree(self.dir, ignore_errors=True)
+        self.proc = None
 
     def run(self, argv: list[str], environ: dict, cwd: str, timeout: float | None) -> subprocess.CompletedProcess:
         """``hnav ARGV`` in a forked child, as ``subprocess.run(..., capture_output=True, text=True)``."""
@@ -364,3 +390,4 @@ def rows(entities: dict, path: str, column: str | None = None) -> int:
         elif column in rb.schema.names:
             n += sum(v is not None for v in rb.column(column).to_pylist())
     return n
+

@@ -80,14 +80,20 @@ def test_an_environment_read_at_start_up_gets_a_fresh_interpreter():
         assert not z.fits(dict(os.environ, **{name: os.environ.get(name, '') + 'x'})), name
 
 
-def test_the_zygote_keeps_the_sessions_environment_whatever_test_starts_it(monkeypatch):
-    """A zygote first asked from a test that set a start-up variable starts in the session's environment:
-    that test's calls get fresh interpreters, the calls after it are forked."""
-    z = conftest._CliZygote()                       # made at the session's start, as conftest's own
-    monkeypatch.setenv('OMP_NUM_THREADS', '1')
+def test_the_zygote_starts_again_when_the_sessions_environment_changes(monkeypatch):
+    """A start-up variable set in this process (threadpoolctl sets KMP_DUPLICATE_LIB_OK the first time it
+    limits threads; a monkeypatch) restarts the zygote in the new environment, so that every call still
+    forks; only a call's own start-up variables get a fresh interpreter."""
+    z = conftest._CliZygote()
     try:
-        assert not z.fits(dict(os.environ))         # starts it, in the environment of before the setenv
+        assert z.fits(dict(os.environ))
+        first = z.proc.pid
+        value = os.environ.get('OMP_NUM_THREADS', '') + '7'
+        monkeypatch.setenv('OMP_NUM_THREADS', value)
+        assert z.fits(dict(os.environ)) and z.proc.pid != first and z.environ['OMP_NUM_THREADS'] == value
+        assert not z.fits(dict(os.environ, OMP_NUM_THREADS=value + '1'))      # this call's own: fresh
         monkeypatch.undo()
-        assert z.fits(dict(os.environ)) and z.proc.poll() is None
+        assert z.fits(dict(os.environ)) and z.environ.get('OMP_NUM_THREADS') == os.environ.get('OMP_NUM_THREADS')
+        assert z.proc.poll() is None
     finally:
         z.stop()
