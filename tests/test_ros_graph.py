@@ -118,6 +118,9 @@ def test_a_second_graph_with_the_same_node_names_is_refused_and_leaves_the_first
             rclpy.try_shutdown(context=ctx)
 
 
+# the running graph's nodes answer the refused graph's lifecycle requests when they next spin, after its
+# clients are gone: rclpy warns that the response found no one
+@pytest.mark.filterwarnings('ignore:failed to send response:RuntimeWarning')
 def test_a_graph_started_beside_a_running_one_is_refused_and_the_running_one_stays_active(domain_id, monkeypatch):
     """start_graph on a domain where a graph with the same node names runs: a RunnerError once its nodes
     are up, and no lifecycle request on its way down (a deactivate would reach the running graph's nodes
