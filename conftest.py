@@ -8,6 +8,7 @@ skipped with that reason, and so are the modules whose imports reach rclpy or a 
 failing to collect. ``tests/test_platform.py`` states which case this run is in.
 """
 import ast
+import atexit
 import contextlib
 import functools
 import importlib.util
@@ -195,6 +196,7 @@ class _CliZygote:
         self.failed = os.environ.get('HNAV_TEST_SUBPROCESS') == '1'
         self.lock = threading.Lock()
         self.calls = {'forked': 0, 'fresh': 0, 'starts': 0}
+        atexit.register(self.stop)
 
     @classmethod
     def same_start(cls, a: dict, b: dict) -> bool:
@@ -220,7 +222,6 @@ class _CliZygote:
             return not self.failed
 
     def _start(self):
-        import atexit
         import tempfile
         self.dir = tempfile.mkdtemp(prefix='hnav-zygote-')
         self.path = os.path.join(self.dir, 'socket')
@@ -233,13 +234,10 @@ class _CliZygote:
             print(f'tests/cli_zygote.py did not start (exit {self.proc.returncode}): hnav runs in fresh '
                   f'interpreters', file=sys.stderr)
             self.failed = True
-            return
-        if not getattr(self, '_at_exit', False):
-            atexit.register(self.stop)
-            self._at_exit = True
+            self.stop()
 
     def stop(self):
-        """Kill the zygote (a later call starts another)."""
+        """Kill the zygote, if one runs (a later call starts another); at exit, too."""
         import shutil
         if self.proc is not None:
             if self.proc.poll() is None:
@@ -390,4 +388,3 @@ def rows(entities: dict, path: str, column: str | None = None) -> int:
         elif column in rb.schema.names:
             n += sum(v is not None for v in rb.column(column).to_pylist())
     return n
-

@@ -1,7 +1,7 @@
 """A process that has imported what ``hnav`` imports and forks one child per ``hnav`` call of the tests.
 
 ``python -m harmonic_nav.cli ...`` spends 1-3 s importing numpy, scipy, torch and matplotlib before it reads
-its first option; the tests run the CLI a few hundred times. This server imports them once and forks a child
+its first option; the tests run the CLI about 200 times. This server imports them once and forks a child
 for each call. The child is a process of its own, as ``subprocess.run`` would start: its own stdout and
 stderr (files the caller opened), environment, working directory, default signal handlers and exit code;
 it runs ``harmonic_nav.cli`` as ``python -m`` does (``runpy``, as ``__main__``) and exits as the interpreter
@@ -92,7 +92,7 @@ def _child(request: dict, out_fd: int, err_fd: int, listener: socket.socket) -> 
 
 
 def serve(path: str) -> None:
-    """Preload, listen on ``path`` and serve calls one after another until the caller closes the socket."""
+    """Preload, listen on ``path`` and serve calls one after another until killed (the caller kills it)."""
     import importlib
     for name in PRELOAD:
         importlib.import_module(name)
@@ -104,8 +104,8 @@ def serve(path: str) -> None:
         conn, _ = listener.accept()
         with conn:
             line, fds, _, _ = socket.recv_fds(conn, 1 << 20, 2)
-            if not line:                            # the caller's shutdown
-                break
+            if not line:                            # a caller that went away before it asked
+                continue
             while not line.endswith(b'\n'):
                 line += conn.recv(1 << 20)
             request = json.loads(line)
@@ -119,7 +119,6 @@ def serve(path: str) -> None:
             conn.sendall(json.dumps({'pid': pid}).encode() + b'\n')
             _, status = os.waitpid(pid, 0)
             conn.sendall(json.dumps({'returncode': os.waitstatus_to_exitcode(status)}).encode() + b'\n')
-    listener.close()
 
 
 if __name__ == '__main__':

@@ -30,15 +30,13 @@ def learn_args(ckpt):
 @pytest.fixture
 def segments_of_the_killed(domain_id):
     """A SIGKILLed node cannot take its Fast DDS segments out of /dev/shm (a normal exit does): after the
-    test, the ones it made on this test's domain that no live process maps or holds open are removed, as
-    ``fastdds shm clean`` would (which needs psutil, not in the venv). Yields the set of names removed."""
+    test, the ones made during it on this test's domain that no live process maps or holds open are
+    removed (``fastdds shm clean`` would remove every unused one on the machine)."""
     before = shm()
-    removed: set[str] = set()
-    yield removed
-    for name in sorted(shm() - before - shm_in_use()):
+    yield
+    for name in shm() - before - shm_in_use():
         if of_domain(name, domain_id):
             Path('/dev/shm', name).unlink(missing_ok=True)
-            removed.add(name)
 
 
 @pytest.fixture(scope='module')

@@ -41,7 +41,7 @@ if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
     signal.signal(signal.SIGTERM, _on_sigint)
 
 try:
-    from .cli_common import K, die
+    from .cli_common import MAX_DOMAIN_ID, K, die
     from .cli_parser import COORDINATE_OPTIONS, build_parser, join_negative_values  # noqa: F401  (re-exported)
 except BaseException as exc:       # Ctrl-C while the modules load (numpy, scipy): one line, no traceback
     if not (isinstance(exc, KeyboardInterrupt) or _interrupted):
@@ -49,9 +49,6 @@ except BaseException as exc:       # Ctrl-C while the modules load (numpy, scipy
     print('hnav: error: interrupted', file=sys.stderr)
     raise SystemExit(130) from None
 
-
-MAX_DOMAIN_ID = 232
-"""The largest ROS_DOMAIN_ID whose DDS ports fit in 16 bits (ROS 2 docs, "The ROS_DOMAIN_ID")."""
 
 EMPTY_REFUSED = ('env', 'map', 'goal', 'starts', 'run', 'resume', 'out', 'name', 'record', 'plot', 'seeds',
                  'nodes', 'topics', 'field', 'frame', 'stars')

@@ -209,10 +209,12 @@ _STOPPING = threading.Event()
 """Set by :func:`stop_children`: no new child starts."""
 _CHILDREN_LOCK = threading.Lock()
 
+MAX_DOMAIN_ID = 232
+"""The largest ROS_DOMAIN_ID whose DDS ports fit in 16 bits (ROS 2 docs, "The ROS_DOMAIN_ID")."""
 DOMAIN_LOCKS = Path(tempfile.gettempdir())
 """Where the ROS domains of running experiments' seeds are locked: ``hnav-domain-D.lock``, one per domain."""
 SEED_DOMAINS = 230
-"""Seeds run on domains 1 .. SEED_DOMAINS (within the 232 whose DDS ports fit; 0 is everyone's default)."""
+"""Seeds run on domains 1 .. SEED_DOMAINS (below MAX_DOMAIN_ID; 0 is everyone's default)."""
 
 
 @contextlib.contextmanager
@@ -221,7 +223,7 @@ def reserved_domain(preferred: int):
     1 .. SEED_DOMAINS, round) that no seed of another ``hnav experiment`` holds, held until the block ends
     or the process dies (an flock). ROS_DOMAIN_ID's own domain, where the user's graph is likely up, is
     skipped. Two experiments started at once chose the same domains one time in ten (from their pids), and
-    their seeds' graphs drove each other's robots."""
+    their seeds' graphs would have shared /odom and /cmd_accel."""
     import fcntl
     own = os.environ.get('ROS_DOMAIN_ID', '').strip()
     for step in range(SEED_DOMAINS):
