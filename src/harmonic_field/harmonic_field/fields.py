@@ -28,6 +28,9 @@ from __future__ import annotations
 
 import math
 import os
+import pickle
+import select
+import signal
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -44,6 +47,7 @@ from .maps import OccupancyMap, obstacle_mask
 
 __all__ = [
     'FieldError',
+    'ForkedCall',
     'HarmonicFields',
     'compute_fields',
     'dead_region_sources',
@@ -58,6 +62,10 @@ _KINDS = ('dirichlet', 'neumann')
 
 #: The two fields are factorised side by side only when their estimated peaks together stay below this.
 PARALLEL_SOLVE_BYTES = 1_000_000_000
+
+#: The forked CHOLMOD Neumann solve is given up (killed, and solved in the process) after five times the
+#: Dirichlet solve's time, and never sooner than this.
+NEUMANN_CHILD_TIMEOUT_MIN_S = 30.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -230,6 +238,127 @@ class FieldError(ValueError):
     """The fields cannot be computed for this goal (off the map, inside an obstacle, ...)."""
 
 
+class ForkedCall:
+    """``fn()`` in a child process forked at :meth:`start`, its result pickled back through a pipe.
+
+    For work that holds the GIL on state that cannot be sent to another process (a CHOLMOD analysis):
+    the child inherits the parent's memory as it is at the fork, runs ``fn`` in its only thread and
+    leaves with ``os._exit`` (no atexit handler, no flush of the parent's buffered output, nothing of
+    ROS is touched). SIGINT and SIGTERM take their default action in the child, so an interruption is
+    the parent's to handle. :meth:`result` returns ``fn``'s value or raises the exception ``fn`` raised;
+    it returns None when the child was never started, or died without answering (:attr:`failure` then
+    says how). :attr:`child_private_bytes`: the memory of the child's own (not shared with the parent)
+    when ``fn`` returned, from /proc (None where that cannot be read). Leaving the ``with`` block kills
+    a child that is still running.
+
+    >>> with ForkedCall(lambda: os.getpid()) as call:
+    ...     call.start()
+    ...     pid = call.result()
+    >>> pid != os.getpid(), call.failure
+    (True, None)
+    """
+
+    def __init__(self, fn):
+        self.fn = fn
+        self.pid = None
+        self.failure = None
+        self.child_private_bytes = None
+        self._read = None
+
+    @staticmethod
+    def available() -> bool:
+        """Whether this platform can fork (not Windows)."""
+        return hasattr(os, 'fork')
+
+    def start(self) -> None:
+        """Fork the child (once; a second call does nothing)."""
+        if self.pid is not None:
+            return
+        read, write = os.pipe()
+        pid = os.fork()
+        if pid == 0:                                                  # the child
+            code = 1
+            try:
+                os.close(read)
+                signal.signal(signal.SIGINT, signal.SIG_DFL)
+                signal.signal(signal.SIGTERM, signal.SIG_DFL)
+                try:
+                    answer = (True, self.fn())
+                except BaseException as exc:                          # re-raised in the parent
+                    answer = (False, exc)
+                answer += (_private_bytes(),)
+                try:
+                    data = pickle.dumps(answer, pickle.HIGHEST_PROTOCOL)
+                except Exception as exc:
+                    data = pickle.dumps((False, RuntimeError(f'the forked call\'s result cannot be pickled: {exc}'),
+                                         answer[2]))
+                with os.fdopen(write, 'wb') as out:
+                    out.write(data)
+                code = 0
+            finally:
+                os._exit(code)
+        os.close(write)
+        self.pid, self._read = pid, read
+
+    def result(self, timeout: float | None = None):
+        """``fn``'s value (waiting for the child at most ``timeout`` seconds, then killing it), its
+        exception raised here, or None (see the class)."""
+        if self.pid is None:
+            return None
+        deadline = None if timeout is None else time.monotonic() + timeout
+        chunks = []
+        while True:
+            wait = None if deadline is None else max(deadline - time.monotonic(), 0.0)
+            if not select.select([self._read], [], [], wait)[0]:
+                self.failure = f'the forked call gave no answer within {timeout:g} s and was killed'
+                self.__exit__(None, None, None)
+                return None
+            chunk = os.read(self._read, 1 << 20)
+            if not chunk:
+                break
+            chunks.append(chunk)
+        os.close(self._read)
+        self._read = None
+        data = b''.join(chunks)
+        _, status = os.waitpid(self.pid, 0)
+        self.pid = None
+        code = os.waitstatus_to_exitcode(status)
+        try:
+            ok, value, self.child_private_bytes = pickle.loads(data)
+        except Exception:                                             # nothing, or cut off: it died
+            how = f'signal {-code} ({signal.Signals(-code).name})' if code < 0 else f'exit status {code}'
+            self.failure = f'the forked call ended with {how} and {len(data)} bytes of its answer'
+            return None
+        if not ok:
+            raise value
+        return value
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self._read is not None:
+            os.close(self._read)
+            self._read = None
+        if self.pid is not None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            os.waitpid(self.pid, 0)
+            self.pid = None
+        return False
+
+
+def _private_bytes() -> int | None:
+    """This process's private memory (clean and dirty pages it does not share), or None."""
+    try:
+        with open('/proc/self/smaps_rollup') as fh:
+            return sum(int(line.split()[1]) * 1024 for line in fh if line.startswith(('Private_Clean:', 'Private_Dirty:')))
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
                    robot_radius: float = 0.2, neumann_source=None,
                    method: str = 'direct', wall_slip: bool = True,
@@ -256,9 +385,10 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         Passed to :func:`descent_directions` (default True: directions never
         point into a blocked 4-neighbour).
     parallel : bool
-        Solve the two fields in two threads when more than one CPU is available and both
-        factorisations fit in memory (SuperLU releases the GIL; CHOLMOD, which holds it, always
-        solves them one after the other). The results are identical either way.
+        Solve the two fields side by side when more than one CPU is available and both
+        factorisations fit in memory: SuperLU's in two threads (it releases the GIL), CHOLMOD's
+        (which holds it) with the Neumann solve in a child process forked once the Dirichlet
+        analysis, which it shares, is done (:class:`ForkedCall`). The results are identical either way.
     permc_spec : str
         ``method='direct'`` only: the symmetric ordering (see
         :func:`harmonic_field.laplace.solve_dirichlet`; ``'GRID_ND'`` is the
@@ -323,20 +453,26 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
                 f'resolution; doubling it needs a quarter), crop the map to the area the robot uses, or free memory')
         # on a large map the second thread saves little (two cores share the memory bandwidth: the Nav2
         # warehouse solves in 16 s in parallel, 19 s one after the other) and doubles the peak (2.9 GB)
-        parallel = parallel and 2 * need <= min(avail, PARALLEL_SOLVE_BYTES)
-        stats['memory']['parallel'] = bool(parallel)
         # decided once here and passed to both solves, so that they and stats['solver'] agree (each
         # solve's own count of unknowns, a goal region smaller, could fall on the other side of the rule)
         stats['solver'] = direct_solver(solver, n_free, permc_spec)
+        # CHOLMOD's Neumann factorisation in a forked child: compute-bound, it halves the factorisations'
+        # wall time on the warehouse, and the child's factor is a process's own (estimate: one field each)
+        fork_neumann = parallel and stats['solver'] == 'cholmod' and 2 * need <= avail
+        parallel = parallel and 2 * need <= min(avail, PARALLEL_SOLVE_BYTES)
+        stats['memory']['parallel'] = bool(fork_neumann if stats['solver'] == 'cholmod' else parallel)
 
+    else:
+        fork_neumann = False
     order = None
     if method == 'direct' and permc_spec == 'GRID_ND':
         start = time.perf_counter()
         order = grid_nested_dissection(free)      # one ordering for both fields
         seconds['ordering'] = time.perf_counter() - start
 
-    # CHOLMOD: one after the other (it holds the GIL: a second thread would only wait), the Neumann
-    # solve reusing the Dirichlet analysis
+    # CHOLMOD holds the GIL (a second thread would only wait) and factorises on one core whatever the BLAS
+    # threads: the Neumann solve reuses the Dirichlet analysis, in a child forked once that analysis is done
+    # where both fit (ForkedCall), one after the other otherwise
     use = stats.get('solver', solver)
     analysis = CholmodAnalysis() if use == 'cholmod' else None
 
@@ -348,12 +484,32 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         return out
 
     start = time.perf_counter() - seconds.get('ordering', 0.0)
-    if parallel and analysis is None and (os.cpu_count() or 1) > 1:
+    cpus = os.cpu_count() or 1
+    if parallel and analysis is None and cpus > 1:
         # SuperLU releases the GIL: the two factorisations run side by side
         with ThreadPoolExecutor(max_workers=2) as pool:
             p_job = pool.submit(timed, 'dirichlet', solve_dirichlet, free, goal)
             phi_job = pool.submit(timed, 'neumann', solve_neumann, free, goal, source)
             p, phi = p_job.result(), phi_job.result()
+    elif fork_neumann and cpus > 1 and ForkedCall.available():
+        def neumann_in_child():
+            return timed('neumann', solve_neumann, free, goal, source), stats['neumann'], seconds['neumann']
+
+        with ForkedCall(neumann_in_child) as child:
+            analysis.on_analysed = child.start
+            p = timed('dirichlet', solve_dirichlet, free, goal)
+            analysis.on_analysed = None
+            # a child that hangs (a lock some other thread held at the fork, say) is killed: it does about
+            # the work of the Dirichlet solve, so five times that, and at least 30 s, is long past due
+            got = child.result(timeout=max(NEUMANN_CHILD_TIMEOUT_MIN_S, 5.0 * seconds['dirichlet']))
+        if got is None:                       # the child died (killed, out of memory): solved here instead
+            phi = timed('neumann', solve_neumann, free, goal, source)
+        else:
+            phi, stats['neumann'], seconds['neumann'] = got
+        stats['neumann']['forked'] = got is not None
+        stats['memory']['forked_child_private_bytes'] = child.child_private_bytes
+        if child.failure:
+            stats['neumann']['fork_failure'] = child.failure
     else:
         p = timed('dirichlet', solve_dirichlet, free, goal)
         phi = timed('neumann', solve_neumann, free, goal, source)

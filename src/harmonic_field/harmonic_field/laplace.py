@@ -317,12 +317,15 @@ class CholmodAnalysis:
     unknowns, its source cells as identity rows (:func:`neumann_system_on`), so the two patterns agree.
     Holds the last factor until it is dropped."""
 
-    def __init__(self):
+    def __init__(self, on_analysed=None):
         self.unknown = None          # the cells of the last Dirichlet system (the pattern to pose Neumann on)
         self._pattern = None         # (indptr, indices, lower-triangle mask) of the matrix analysed
         self._lower = None           # that matrix's lower triangle, as CHOLMOD gets it
         self._factor = None
         self.reused = 0              # solves that took the factor of an earlier one
+        #: called with no argument once a new analysis is done, before its numeric factorisation (what
+        #: :func:`harmonic_field.fields.compute_fields` forks the Neumann solve at)
+        self.on_analysed = on_analysed
 
     def prepare(self, matrix, analyse):
         """``(lower, factor, reused)`` for ``matrix``: its lower triangle as a cvxopt matrix and the
@@ -338,6 +341,8 @@ class CholmodAnalysis:
         self._lower, keep = _cholmod_lower(matrix)
         self._factor = analyse(self._lower)
         self._pattern = (matrix.indptr, matrix.indices, keep)
+        if self.on_analysed is not None:
+            self.on_analysed()
         return self._lower, self._factor, False
 
 

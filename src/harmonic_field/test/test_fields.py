@@ -15,7 +15,7 @@ except ImportError:  # running from a source checkout without colcon
 from harmonic_field.checks import (descent_outcome, descent_reaches_goal, streamline_outcome,
                                    streamline_reaches_goal)
 from harmonic_field.fields import FieldError, compute_fields, descent_directions
-from harmonic_field.laplace import laplacian_residual
+from harmonic_field.laplace import _cvxopt_cholmod, laplacian_residual
 from harmonic_field.layouts import horseshoe_occupancy, two_room_occupancy
 from harmonic_field.maps import OccupancyMap
 
@@ -471,3 +471,105 @@ def test_solve_memory_estimate_bounds_the_measured_warehouse_peak():
     from harmonic_field.laplace import solve_memory_bytes
     assert 1.35e9 < solve_memory_bytes(1_312_018) < 2.5e9
     assert solve_memory_bytes(4 * 10**6) > 3 * solve_memory_bytes(10**6)
+
+
+# -- the CHOLMOD Neumann solve in a forked child -------------------------------------------------------------
+
+def test_forked_call_returns_raises_and_reports_a_dead_child():
+    import os
+    import signal
+    from harmonic_field.fields import ForkedCall
+    with ForkedCall(lambda: (os.getpid(), np.arange(100_000.0))) as call:      # more than a pipe holds
+        call.start()
+        call.start()                                                            # once only
+        pid, values = call.result()
+    assert pid != os.getpid() and values[-1] == 99_999.0 and call.failure is None
+    assert call.child_private_bytes > values.nbytes                             # the child's own pages
+    with ForkedCall(lambda: int('x')) as call:
+        call.start()
+        with pytest.raises(ValueError, match="invalid literal for int"):        # fn's own exception
+            call.result()
+    with ForkedCall(lambda: os.kill(os.getpid(), signal.SIGKILL)) as call:
+        call.start()
+        assert call.result() is None
+    assert call.failure == 'the forked call ended with signal 9 (SIGKILL) and 0 bytes of its answer'
+    call = ForkedCall(lambda: 1)
+    assert call.result() is None and call.failure is None                       # never started
+
+
+def test_leaving_a_forked_call_early_kills_its_child():
+    import os
+    import time
+    from harmonic_field.fields import ForkedCall
+    with pytest.raises(KeyboardInterrupt):
+        with ForkedCall(lambda: time.sleep(60)) as call:
+            call.start()
+            pid = call.pid
+            raise KeyboardInterrupt
+    with pytest.raises(ChildProcessError):                                      # killed and reaped
+        os.waitpid(pid, os.WNOHANG)
+    assert call.pid is None
+
+
+needs_cvxopt = pytest.mark.skipif(
+    _cvxopt_cholmod() is None,
+    reason='cvxopt (CHOLMOD) is not installed: every solve takes SuperLU')
+
+
+def _without_seconds(stats):
+    return {k: _without_seconds(v) if isinstance(v, dict) else v for k, v in stats.items()
+            if 'seconds' not in k and k not in ('forked', 'available_bytes', 'forked_child_private_bytes')}
+
+
+@needs_cvxopt
+def test_the_forked_cholmod_neumann_solve_equals_the_sequential_one(two_room):
+    """With CHOLMOD the Neumann solve runs in a child forked after the shared analysis: the same fields
+    to the bit, and the same statistics (times aside) as one solve after the other."""
+    forked = compute_fields(two_room.omap, TWO_ROOM_GOAL, solver='cholmod')
+    serial = compute_fields(two_room.omap, TWO_ROOM_GOAL, solver='cholmod', parallel=False)
+    assert forked.stats['neumann']['forked'] is True and 'forked' not in serial.stats['neumann']
+    assert forked.stats['neumann']['analysis_reused'] is True
+    assert forked.stats['memory']['parallel'] is True and serial.stats['memory']['parallel'] is False
+    for name in ('p_dirichlet', 'phi_neumann', 'dir_dirichlet', 'dir_neumann'):
+        assert_array_equal(getattr(forked, name), getattr(serial, name))
+    a, b = _without_seconds(forked.stats), _without_seconds(serial.stats)
+    a['memory'].pop('parallel'), b['memory'].pop('parallel')
+    assert a == b
+
+
+@needs_cvxopt
+def test_a_forked_neumann_solve_that_dies_is_solved_again_in_the_process(two_room, monkeypatch):
+    """A child killed on its way (the kernel's OOM killer, say) costs time, not the fields: the Neumann
+    field is solved in the process, and the stats say why."""
+    import os
+    import signal
+    import harmonic_field.fields as fields_mod
+    parent, solve = os.getpid(), fields_mod.solve_neumann
+
+    def dies_in_the_child(*args, **kwargs):
+        if os.getpid() != parent:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return solve(*args, **kwargs)
+
+    monkeypatch.setattr(fields_mod, 'solve_neumann', dies_in_the_child)
+    f = compute_fields(two_room.omap, TWO_ROOM_GOAL, solver='cholmod')
+    serial = compute_fields(two_room.omap, TWO_ROOM_GOAL, solver='cholmod', parallel=False)
+    assert f.stats['neumann']['forked'] is False
+    assert 'signal 9 (SIGKILL)' in f.stats['neumann']['fork_failure']
+    assert_array_equal(f.phi_neumann, serial.phi_neumann)
+    assert_array_equal(f.dir_neumann, serial.dir_neumann)
+
+
+def test_a_forked_call_that_does_not_answer_in_time_is_killed():
+    import os
+    import time
+    from harmonic_field.fields import ForkedCall
+    with ForkedCall(lambda: time.sleep(60)) as call:
+        call.start()
+        pid = call.pid
+        t = time.monotonic()
+        assert call.result(timeout=0.3) is None
+        assert time.monotonic() - t < 5
+    assert call.failure == 'the forked call gave no answer within 0.3 s and was killed'
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)

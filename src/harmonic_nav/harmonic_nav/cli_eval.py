@@ -248,6 +248,9 @@ def cmd_field(args) -> int:
            'dead_end_cells': int(f.dead_end_cells),
            'solve_seconds': {k: round(v, 6) for k, v in f.solve_seconds.items()},
            'solver': f.stats.get('solver'),
+           # CHOLMOD's Neumann solve in a forked child, and that child's own memory (None: not forked)
+           'neumann_forked': bool(f.stats['neumann'].get('forked', False)),
+           'forked_child_private_bytes': f.stats.get('memory', {}).get('forked_child_private_bytes'),
            'min_gradient_norm': norms,
            'min_dirichlet_p': float(f.p_dirichlet[f.free & ~f.goal].min()),
            'descent_reaches_goal': {w: descent_reaches_goal(f, w) for w in ('dirichlet', 'neumann')}}
