@@ -122,6 +122,22 @@ def test_field_node_rejects_bad_goal_and_keeps_current(context):
         node.destroy_node()
 
 
+@pytest.mark.parametrize('budget_gb,side_by_side', [(None, True), (0.0, False)])
+def test_field_node_solves_side_by_side_within_its_memory_budget(context, budget_gb, side_by_side):
+    """parallel_solve_gb reaches the solve: two_room's two fields fit in the default 1 GB side by side,
+    and 0 solves them one after the other."""
+    env = load_environment('two_room')
+    extra = [] if budget_gb is None else [Parameter('parallel_solve_gb', value=budget_gb)]
+    node = FieldNode(context=context, parameter_overrides=[
+        Parameter('map_yaml', value=str(env.map_yaml)), Parameter('goal', value=list(env.goal))] + extra)
+    try:
+        memory = node.fields.stats['memory']
+        assert memory['parallel'] is side_by_side
+        assert memory['parallel_bytes'] == (1e9 if budget_gb is None else budget_gb * 1e9)
+    finally:
+        node.destroy_node()
+
+
 class SimDriver:
     """The field and sim nodes without a policy node: the test itself is the controller."""
 

@@ -110,3 +110,14 @@ def test_dataclasses_refuse_bad_values_in_one_line(cls, field, bad):
     with pytest.raises(ValueError, match=rf'^{cls.__name__}\.{field} = .* allowed: ') as err:
         cls(**{field: bad})
     assert '\n' not in str(err.value)
+
+
+@pytest.mark.parametrize('budget_gb,side_by_side', [(None, True), (0.0, False)])
+def test_the_headless_world_solves_side_by_side_within_the_field_nodes_budget(budget_gb, side_by_side):
+    """harmonic_field:parallel_solve_gb reaches compute_fields headless as it does in the node."""
+    from harmonic_nav.envs import load_environment
+    from harmonic_nav.headless import build_world
+    over = {} if budget_gb is None else {'harmonic_field': {'parallel_solve_gb': budget_gb}}
+    memory = build_world(load_environment('two_room', over)).fields.stats['memory']
+    assert memory['parallel'] is side_by_side
+    assert memory['parallel_bytes'] == (1e9 if budget_gb is None else budget_gb * 1e9)

@@ -222,7 +222,8 @@ class FieldNode(ManagedNode):
                    f' (direct: the capacitance re-solve fell back: {info["fallback"]})')
         else:
             fields = compute_fields(self.omap, goal_xy, goal_radius=self.p['goal_radius'],
-                                    robot_radius=self.p['robot_radius'], method=self.p['solver'])
+                                    robot_radius=self.p['robot_radius'], method=self.p['solver'],
+                                    parallel_bytes=self.p['parallel_solve_gb'] * 1e9)
             if fields.stats.get('solver') == 'cholmod':     # a large map, cvxopt installed
                 how = ' (CHOLMOD)'
         self.fields = fields

@@ -60,7 +60,8 @@ __all__ = [
 
 _KINDS = ('dirichlet', 'neumann')
 
-#: The two fields are factorised side by side only when their estimated peaks together stay below this.
+#: The two fields are factorised side by side only when their estimated peaks together stay below this
+#: (the default of :func:`compute_fields`' ``parallel_bytes`` and of the field node's ``parallel_solve_gb``).
 PARALLEL_SOLVE_BYTES = 1_000_000_000
 
 #: The forked CHOLMOD Neumann solve is given up (killed, and solved in the process) after five times the
@@ -363,7 +364,8 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
                    robot_radius: float = 0.2, neumann_source=None,
                    method: str = 'direct', wall_slip: bool = True,
                    parallel: bool = True, permc_spec: str = 'MMD_AT_PLUS_A',
-                   stagnation_repair: bool = True, solver: str = 'auto') -> HarmonicFields:
+                   stagnation_repair: bool = True, solver: str = 'auto',
+                   parallel_bytes: float = PARALLEL_SOLVE_BYTES) -> HarmonicFields:
     """Solve both harmonic fields for a goal on a map.
 
     Parameters
@@ -385,10 +387,11 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         Passed to :func:`descent_directions` (default True: directions never
         point into a blocked 4-neighbour).
     parallel : bool
-        Solve the two fields side by side when more than one CPU is available and both
-        factorisations fit in memory: SuperLU's in two threads (it releases the GIL), CHOLMOD's
-        (which holds it) with the Neumann solve in a child process forked once the Dirichlet
-        analysis, which it shares, is done (:class:`ForkedCall`). The results are identical either way.
+        Solve the two fields side by side when more than one CPU is available and the estimated
+        peaks of both fit in ``parallel_bytes`` and in the memory available: SuperLU's in two threads
+        (it releases the GIL), CHOLMOD's (which holds it) with the Neumann solve in a child process
+        forked once the Dirichlet analysis, which it shares, is done (:class:`ForkedCall`). The results
+        are identical either way.
     permc_spec : str
         ``method='direct'`` only: the symmetric ordering (see
         :func:`harmonic_field.laplace.solve_dirichlet`; ``'GRID_ND'`` is the
@@ -400,6 +403,11 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         ``method='direct'`` only: the factorisation
         (:func:`harmonic_field.laplace.direct_solver`; ``'auto'``: CHOLMOD for large maps when cvxopt
         is installed, SuperLU otherwise).
+    parallel_bytes : float
+        The most memory (bytes, the estimate of :func:`harmonic_field.laplace.solve_memory_bytes` for
+        each field) that solving side by side may take; default :data:`PARALLEL_SOLVE_BYTES`. Side by
+        side trades memory for time: on the Nav2 warehouse, both fields in 4.2 s instead of 5.3 s, at a
+        peak of 2.2 GB for both processes instead of 1.3 GB (its estimate: 3.8 GB).
 
     Returns
     -------
@@ -451,16 +459,16 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
                 f'the fields of this map need about {need / 1e9:.1f} GB to solve ({n_free:,} free '
                 f'cells of {free.size:,}) and {avail / 1e9:.1f} GB is available: use a coarser map (a larger '
                 f'resolution; doubling it needs a quarter), crop the map to the area the robot uses, or free memory')
-        # on a large map the second thread saves little (two cores share the memory bandwidth: the Nav2
-        # warehouse solves in 16 s in parallel, 19 s one after the other) and doubles the peak (2.9 GB)
         # decided once here and passed to both solves, so that they and stats['solver'] agree (each
         # solve's own count of unknowns, a goal region smaller, could fall on the other side of the rule)
         stats['solver'] = direct_solver(solver, n_free, permc_spec)
-        # CHOLMOD's Neumann factorisation in a forked child: compute-bound, it halves the factorisations'
-        # wall time on the warehouse, and the child's factor is a process's own (estimate: one field each)
-        fork_neumann = parallel and stats['solver'] == 'cholmod' and 2 * need <= avail
-        parallel = parallel and 2 * need <= min(avail, PARALLEL_SOLVE_BYTES)
-        stats['memory']['parallel'] = bool(fork_neumann if stats['solver'] == 'cholmod' else parallel)
+        # side by side costs a second factorisation's memory: SuperLU's second thread (the Nav2 warehouse
+        # in 16 s instead of 19 s, a peak of 2.9 GB) or CHOLMOD's Neumann solve in a forked child (4.2 s
+        # instead of 5.3 s, 2.2 GB for both processes instead of 1.3 GB); within parallel_bytes only
+        parallel = parallel and 2 * need <= min(avail, parallel_bytes)
+        stats['memory']['parallel'] = bool(parallel)
+        stats['memory']['parallel_bytes'] = parallel_bytes
+        fork_neumann = parallel and stats['solver'] == 'cholmod'
 
     else:
         fork_neumann = False

@@ -11,6 +11,12 @@ PARAMS = (
               range=(0.0, 10.0)),
     ParamSpec('solver', 'direct', 'Laplace solver: sparse direct factorisation or the SOR reference.',
               choices=('direct', 'sor')),
+    ParamSpec('parallel_solve_gb', 1.0,
+              'Solve the two fields side by side (SuperLU in two threads, CHOLMOD with the Neumann solve in a '
+              'forked child) only where the estimate for both is at most this many GB; 0: always one after the '
+              'other. Memory for time: the Nav2 warehouse needs 4 for it and solves in 4.2 s instead of 5.3 s, '
+              'at a peak of 2.2 GB instead of 1.3 GB.',
+              range=(0.0, 1e6)),
     ParamSpec('live_goal_solver', 'capacitance',
               'Re-solve for a new /goal_pose: capacitance (operators factorised once per map; potentials '
               'certified before publishing, the stagnation repair\'s streamline check right after, republished '

@@ -573,3 +573,21 @@ def test_a_forked_call_that_does_not_answer_in_time_is_killed():
     assert call.failure == 'the forked call gave no answer within 0.3 s and was killed'
     with pytest.raises(ChildProcessError):
         os.waitpid(pid, os.WNOHANG)
+
+
+@pytest.mark.parametrize('solver', ['superlu', pytest.param('cholmod', marks=needs_cvxopt)])
+def test_side_by_side_only_within_the_memory_budget(two_room, solver):
+    """parallel_bytes bounds what the two solves side by side may take (the estimate of both): below it
+    they run one after the other, with the same fields to the bit."""
+    from harmonic_field.laplace import solve_memory_bytes
+    both = 2 * solve_memory_bytes(int(two_room.free.sum()))
+    inside = compute_fields(two_room.omap, TWO_ROOM_GOAL, solver=solver, parallel_bytes=both)
+    below = compute_fields(two_room.omap, TWO_ROOM_GOAL, solver=solver, parallel_bytes=both - 1)
+    never = compute_fields(two_room.omap, TWO_ROOM_GOAL, solver=solver, parallel_bytes=0)
+    assert inside.stats['memory']['parallel'] is True
+    assert below.stats['memory']['parallel'] is False and never.stats['memory']['parallel'] is False
+    assert inside.stats['neumann'].get('forked') is (True if solver == 'cholmod' else None)
+    assert 'forked' not in below.stats['neumann'] and 'forked' not in never.stats['neumann']
+    for f in (below, never):
+        assert_array_equal(f.phi_neumann, inside.phi_neumann)
+        assert_array_equal(f.dir_dirichlet, inside.dir_dirichlet)

@@ -55,7 +55,8 @@ def build_world(env: Environment) -> World:
     check_field_params(fp)
     omap = load_map(env.map_yaml)
     fields = compute_fields(omap, env.goal, goal_radius=float(fp['goal_radius']),
-                            robot_radius=float(fp['robot_radius']), method=fp['solver'])
+                            robot_radius=float(fp['robot_radius']), method=fp['solver'],
+                            parallel_bytes=float(fp['parallel_solve_gb']) * 1e9)
     sim_params = SimParams(dt=float(sp['dt']), a_max=float(sp['a_max']), robot_radius=float(sp['robot_radius']),
                            goal_radius=float(sp['goal_radius']), max_steps=int(sp['max_steps']))
     blocked = inflate(obstacle_mask(omap), sim_params.robot_radius, omap.resolution)
