@@ -5,7 +5,10 @@ Usage: scripts/with_env.sh python benchmarks/large_maps.py [--skip-cli]
 
 1. `hnav field --json` on config/maps/nav2/warehouse.yaml (1674 x 1006 at 3 cm, 1.3M free cells), wall
    time, streamline check included (target < 60 s), and the time of both fields (target < 5 s), three
-   runs (`--repeats`) in fresh processes, the run of median both-field time reported; and `hnav eval
+   runs (`--repeats`) in fresh processes, the run of median both-field time reported; alternating with
+   them, the same with the fields solved side by side (`-p harmonic_field:parallel_solve_gb:=8`: CHOLMOD's
+   Neumann solve in a forked child), and for each run the peak of the summed PSS of its process tree
+   (the memory of parent and child together); and `hnav eval
    --policy dirichlet --headless` there, peak RSS of the process (target < 1.5 GB). Each runs in its own
    process. Beside the CLI run (whose factorisation is the default, CHOLMOD where cvxopt is installed),
    both fields of the same map and goal with each factorisation, SuperLU and CHOLMOD, each in a child
@@ -50,6 +53,55 @@ def child(cmd: list[str]) -> tuple[float, float, str]:
     if peak <= before:
         print('warning: peak RSS not above an earlier child; reported as the running maximum', file=sys.stderr)
     return wall, peak * 1024 / 1e9, out.stdout
+
+
+def _tree(pid: int) -> list[int]:
+    """``pid`` and its descendants (from /proc)."""
+    out = [pid]
+    try:
+        for task in os.listdir(f'/proc/{pid}/task'):
+            with open(f'/proc/{pid}/task/{task}/children') as fh:
+                for kid in fh.read().split():
+                    out += _tree(int(kid))
+    except OSError:
+        pass
+    return out
+
+
+def _pss(pid: int) -> int:
+    try:
+        with open(f'/proc/{pid}/smaps_rollup') as fh:
+            for line in fh:
+                if line.startswith('Pss:'):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+def sampled_child(cmd: list[str], every: float = 0.02) -> tuple[float, float, str]:
+    """Run a command; (wall s, the peak of the summed PSS of it and its descendants in GB, stdout). PSS
+    splits the pages a forked child shares with its parent between them, so the sum is the memory of
+    the whole tree; ru_maxrss, a process's own peak, would count the shared pages twice, or leave the child
+    out. Sampled every ``every`` s: a spike shorter than that can be missed."""
+    t = time.perf_counter()
+    with tempfile.TemporaryFile('w+') as out:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.PIPE, text=True)
+        peak = 0
+        while proc.poll() is None:
+            peak = max(peak, sum(_pss(p) for p in _tree(proc.pid)))
+            time.sleep(every)
+        err = proc.stderr.read()
+        proc.stderr.close()
+        if proc.returncode:
+            raise subprocess.CalledProcessError(proc.returncode, cmd, stderr=err)
+        out.seek(0)
+        text = out.read()
+    return time.perf_counter() - t, peak / 1e9, text
+
+
+#: The memory budget that lets the warehouse's two fields solve side by side (its estimate for both: 3.8 GB).
+SIDE_BY_SIDE = ['-p', 'harmonic_field:parallel_solve_gb:=8']
 
 
 PEAK_WRAPPER = ('import resource, subprocess, sys\n'
@@ -157,21 +209,31 @@ def main() -> int:
     out = {'benchmark': 'large_maps'}
     hnav = [str(ROOT / 'hnav')]
     if not args.skip_cli:
-        runs = []
-        for _ in range(args.repeats):             # each a fresh process, as a user runs it
-            wall, _, text = child(hnav + ['field', '--map', str(WAREHOUSE), f'--goal={GOAL}', '--json'])
-            doc = json.loads(text.strip().splitlines()[-1])
-            runs.append({'wall_s': round(wall, 1), 'free_cells': doc['free_cells'], 'solver': doc.get('solver'),
-                         'solve_s': doc['solve_seconds'], 'descent': doc['descent_reaches_goal'],
-                         'streamline': doc['streamline_reaches_goal'], 'stagnation_repair': doc['stagnation_repair']})
-            print(f'hnav field --json, warehouse ({doc["free_cells"]:,} free cells): {wall:.1f} s wall '
-                  f'(target < 60 s), both fields {doc["solve_seconds"]["both_wall"]:.2f} s; '
-                  f'descent {doc["descent_reaches_goal"]}, streamline {doc["streamline_reaches_goal"]}', flush=True)
+        runs = {'default': [], 'side_by_side': []}
+        for _ in range(args.repeats):             # each a fresh process, as a user runs it; the two alternate
+            for how, extra in (('default', []), ('side_by_side', SIDE_BY_SIDE)):
+                wall, peak, text = sampled_child(hnav + ['field', '--map', str(WAREHOUSE), f'--goal={GOAL}', '--json']
+                                                 + extra)
+                doc = json.loads(text.strip().splitlines()[-1])
+                runs[how].append({
+                    'wall_s': round(wall, 1), 'free_cells': doc['free_cells'], 'solver': doc.get('solver'),
+                    'solve_s': doc['solve_seconds'], 'descent': doc['descent_reaches_goal'],
+                    'streamline': doc['streamline_reaches_goal'], 'stagnation_repair': doc['stagnation_repair'],
+                    'peak_total_gb': round(peak, 3), 'neumann_forked': doc.get('neumann_forked'),
+                    'forked_child_private_bytes': doc.get('forked_child_private_bytes')})
+                print(f'hnav field --json{" " + " ".join(extra) if extra else ""}, warehouse ({doc["free_cells"]:,} '
+                      f'free cells): {wall:.1f} s wall (target < 60 s), both fields '
+                      f'{doc["solve_seconds"]["both_wall"]:.2f} s (Neumann forked: {doc.get("neumann_forked")}), '
+                      f'peak {peak:.2f} GB (summed PSS of the process tree); descent {doc["descent_reaches_goal"]}, '
+                      f'streamline {doc["streamline_reaches_goal"]}', flush=True)
         # the run of median both-field time stands for them (a fresh process pays for every new page of
         # memory, and that cost varies from run to run on a shared virtual machine)
-        runs_by_time = sorted(runs, key=lambda r: r['solve_s']['both_wall'])
-        out['field'] = dict(runs_by_time[len(runs) // 2],
-                            both_wall_runs_s=[round(r['solve_s']['both_wall'], 2) for r in runs])
+        for how, key in (('default', 'field'), ('side_by_side', 'field_side_by_side')):
+            by_time = sorted(runs[how], key=lambda r: r['solve_s']['both_wall'])
+            out[key] = dict(by_time[len(by_time) // 2],
+                            both_wall_runs_s=[round(r['solve_s']['both_wall'], 2) for r in runs[how]],
+                            peak_total_gb_max=max(r['peak_total_gb'] for r in runs[how]))
+        out['field_side_by_side']['params'] = SIDE_BY_SIDE[1]
         out['solvers'] = compare_solvers()
         wall, peak, _ = fresh_child(hnav + ['eval', '--map', str(WAREHOUSE), f'--goal={GOAL}', '--policy',
                                             'dirichlet', '--headless', '--seed', '0', '--json'])

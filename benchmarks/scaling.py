@@ -293,8 +293,8 @@ def main(argv=None):
     print(f'# harmonic_field scaling benchmark  python {platform.python_version()}  numpy '
           f'{np.__version__}  cpus {os.cpu_count()}  {platform.machine()}')
     print('# both fields per run; solve s = wall time of both solves (two threads for direct, '
-          'grid_nd and sor where both fit in memory; cholmod: the Neumann solve in a forked child where both '
-          'fit; amg sequential); total s = compute_fields')
+          'grid_nd and sor where both fit in 1 GB; cholmod: the Neumann solve in a forked child where both '
+          'fit in 1 GB; amg sequential); total s = compute_fields')
     header = (f'{"map":>9} {"N":>5} {"method":>8} {"free":>9} {"solve s":>8} {"total s":>8} '
               f'{"desc D":>8} {"desc N":>8} {"undfl":>6} {"min p":>9} {"RSS MB":>8}')
     print(header, flush=True)

@@ -154,3 +154,19 @@ def test_the_live_goal_median_is_shown_to_the_tenth_the_verdict_reads(br):
     assert 'median **99.9 ms**, max 107.4 ms' in text
     lg['results'][0]['latency_ms']['median'] = 100.0
     assert br._live_goal(lg)[1] is False
+
+
+def test_the_warehouse_row_is_judged_on_the_default_solve_and_shows_the_side_by_side_one(br):
+    """The fields solved side by side (a raised parallel_solve_gb) are shown with their memory, but the
+    verdict and the README's figure are the default's: 5.3 s is not met even where 4.6 s is beside it."""
+    res = {'large_maps': warehouse(5.3)}
+    res['large_maps']['field'].update(both_wall_runs_s=[5.3, 5.5, 5.1], peak_total_gb_max=1.29)
+    res['large_maps']['field_side_by_side'] = {
+        'solve_s': {'both_wall': 4.6}, 'both_wall_runs_s': [4.9, 4.6, 4.5], 'neumann_forked': True,
+        'peak_total_gb_max': 2.2, 'params': 'harmonic_field:parallel_solve_gb:=8'}
+    assert row(br, res, 'Both fields, Nav2') == '**not met**'
+    text = br.render(res)
+    assert 'peak 1.29 GB (summed PSS of the process tree)' in text
+    assert 'median 4.6 s (4.9, 4.6, 4.5 s), Neumann solve forked: True, peak 2.20 GB for both processes' in text
+    (line,) = [ln for ln in br.render_summary(res).splitlines() if ln.startswith('| Both fields, Nav2')]
+    assert '| 5.3 s |' in line and '4.6' not in line

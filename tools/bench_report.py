@@ -149,9 +149,17 @@ def _warehouse_fields(lm):
     median = f'median of {len(runs)} fresh processes ({", ".join(f"{r:.1f}" for r in runs)} s); ' if runs else ''
     text = (f'**{sv["both_wall"]:.1f} s** for both with {f.get("solver") or "superlu"} ({median}{parts}; '
             f'{f["free_cells"]:,} free cells)')
+    if 'peak_total_gb_max' in f:
+        text += f', peak {f["peak_total_gb_max"]:.2f} GB (summed PSS of the process tree)'
+    fast = lm.get('field_side_by_side')
+    if fast:
+        runs = ', '.join(f'{r:.1f}' for r in fast['both_wall_runs_s'])
+        text += (f'; solved side by side (`-p {fast["params"]}`, alternating with those runs): median '
+                 f'{fast["solve_s"]["both_wall"]:.1f} s ({runs} s), Neumann solve forked: {fast["neumann_forked"]}, '
+                 f'peak {fast["peak_total_gb_max"]:.2f} GB for both processes')
     side = lm.get('solvers')
     if side:
-        text += (f'; side by side without the repair: SuperLU {side["superlu"]["seconds"]["both_wall"]:.1f} s, '
+        text += (f'; the factorisations compared without the repair: SuperLU {side["superlu"]["seconds"]["both_wall"]:.1f} s, '
                  f'CHOLMOD {side["cholmod"]["seconds"]["both_wall"]:.1f} s ({side["superlu_over_cholmod"]}x)')
     return text, sv['both_wall'] < TARGETS['warehouse_both_fields_s']
 
