@@ -219,11 +219,11 @@ def main() -> int:
                     'wall_s': round(wall, 1), 'free_cells': doc['free_cells'], 'solver': doc.get('solver'),
                     'solve_s': doc['solve_seconds'], 'descent': doc['descent_reaches_goal'],
                     'streamline': doc['streamline_reaches_goal'], 'stagnation_repair': doc['stagnation_repair'],
-                    'peak_total_gb': round(peak, 3), 'neumann_forked': doc.get('neumann_forked'),
-                    'forked_child_private_bytes': doc.get('forked_child_private_bytes')})
+                    'peak_total_gb': round(peak, 3), 'neumann_forked': doc['side_by_side']['neumann_forked'],
+                    'forked_child_private_bytes': doc['side_by_side']['forked_child_private_bytes']})
                 print(f'hnav field --json{" " + " ".join(extra) if extra else ""}, warehouse ({doc["free_cells"]:,} '
                       f'free cells): {wall:.1f} s wall (target < 60 s), both fields '
-                      f'{doc["solve_seconds"]["both_wall"]:.2f} s (Neumann forked: {doc.get("neumann_forked")}), '
+                      f'{doc["solve_seconds"]["both_wall"]:.2f} s (Neumann forked: {doc["side_by_side"]["neumann_forked"]}), '
                       f'peak {peak:.2f} GB (summed PSS of the process tree); descent {doc["descent_reaches_goal"]}, '
                       f'streamline {doc["streamline_reaches_goal"]}', flush=True)
         # the run of median both-field time stands for them (a fresh process pays for every new page of

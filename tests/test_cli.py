@@ -59,6 +59,12 @@ def test_field_json(tmp_path):
     assert out['solver'] == 'superlu'          # a small map: SuperLU, whatever is installed
     assert out['min_gradient_norm']['dirichlet'] > 0
     assert out['dead_regions'] == {'regions': 0, 'source_cells': 0, 'rounds': 0}
+    side = out['side_by_side']
+    assert side['budget_gb'] == 1.0 and 0 < side['needs_gb'] < 1.0 and side['neumann_forked'] is False
+    assert side['solved'] is True and side['forked_child_private_bytes'] is None
+    proc = hnav('field', '--env', 'two_room', '--json', '-p', 'harmonic_field:parallel_solve_gb:=0')
+    assert json.loads(proc.stdout)['side_by_side']['solved'] is False
+    assert 'note' not in proc.stderr            # SuperLU: a second thread would gain little, so no hint
 
 
 def test_custom_map_with_island_warns_and_solves(tmp_path):

@@ -121,3 +121,4 @@ def test_the_headless_world_solves_side_by_side_within_the_field_nodes_budget(bu
     memory = build_world(load_environment('two_room', over)).fields.stats['memory']
     assert memory['parallel'] is side_by_side
     assert memory['parallel_bytes'] == (1e9 if budget_gb is None else budget_gb * 1e9)
+

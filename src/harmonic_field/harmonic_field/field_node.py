@@ -28,7 +28,7 @@ from hnav_ros.ros_params import declare_parameters
 from nav_msgs.msg import OccupancyGrid
 from std_msgs.msg import Float32MultiArray, Float64MultiArray
 
-from .fields import FieldError, compute_fields, neumann_streamline_warning
+from .fields import FieldError, compute_fields, neumann_streamline_warning, side_by_side_hint
 from .resolve import GoalResolver
 from .maps import MapError, load_map
 from .params import PARAMS
@@ -225,7 +225,9 @@ class FieldNode(ManagedNode):
                                     robot_radius=self.p['robot_radius'], method=self.p['solver'],
                                     parallel_bytes=self.p['parallel_solve_gb'] * 1e9)
             if fields.stats.get('solver') == 'cholmod':     # a large map, cvxopt installed
-                how = ' (CHOLMOD)'
+                how = ' (CHOLMOD, the Neumann solve forked)' if fields.stats['neumann'].get('forked') else ' (CHOLMOD)'
+            if (hint := side_by_side_hint(fields)) is not None:
+                self.get_logger().info(hint, once=True)
         self.fields = fields
         if fields.cut_off_cells:
             self.get_logger().warning(f'{fields.cut_off_cells} free cells are not connected to the goal; '

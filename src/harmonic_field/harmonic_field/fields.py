@@ -49,6 +49,8 @@ __all__ = [
     'FieldError',
     'ForkedCall',
     'HarmonicFields',
+    'side_by_side',
+    'side_by_side_hint',
     'compute_fields',
     'dead_region_sources',
     'descent_directions',
@@ -468,6 +470,7 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         parallel = parallel and 2 * need <= min(avail, parallel_bytes)
         stats['memory']['parallel'] = bool(parallel)
         stats['memory']['parallel_bytes'] = parallel_bytes
+        stats['memory']['side_by_side_bytes'] = 2 * need          # the budget that side by side needs
         fork_neumann = parallel and stats['solver'] == 'cholmod'
 
     else:
@@ -530,6 +533,32 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
     analysis = None                               # its factor: the memory goes before the repair
     return finish_fields(omap, free, goal, source, p, phi, stats, seconds, (gx, gy), goal_radius, cut_off,
                          dead_ends, pockets, wall_slip=wall_slip, stagnation_repair=stagnation_repair, dist=dist)
+
+
+def side_by_side(f) -> dict | None:
+    """How the two fields were solved (None for SOR): side by side or not, the Neumann solve forked
+    (CHOLMOD) and that child's own memory, the estimate that side by side needs and the budget
+    (the field node's ``parallel_solve_gb``), in GB."""
+    memory = f.stats.get('memory')
+    if memory is None:
+        return None
+    return {'solved': bool(memory['parallel']), 'neumann_forked': bool(f.stats['neumann'].get('forked', False)),
+            'forked_child_private_bytes': memory.get('forked_child_private_bytes'),
+            'needs_gb': round(memory['side_by_side_bytes'] / 1e9, 2), 'budget_gb': memory['parallel_bytes'] / 1e9,
+            'available_gb': round(memory['available_bytes'] / 1e9, 2)}
+
+
+def side_by_side_hint(f) -> str | None:
+    """One line when CHOLMOD solved the fields one after the other on a machine with the CPUs and the
+    memory to solve them side by side (the budget held them back): the parameter that would."""
+    s = side_by_side(f)
+    if (s is None or s['solved'] or f.stats.get('solver') != 'cholmod' or (os.cpu_count() or 1) < 2
+            or s['needs_gb'] > s['available_gb']):
+        return None
+    gb = math.ceil(f.stats['memory']['side_by_side_bytes'] / 1e8) / 10     # rounded up to 0.1 GB
+    return (f'the two fields were solved one after the other (they need {s["needs_gb"]:g} GB side by side, the '
+            f'budget is {s["budget_gb"]:g} GB): -p harmonic_field:parallel_solve_gb:={gb:g} solves them side by side, '
+            'faster, with a second factorisation in memory')
 
 
 #: At most this many re-solves of :func:`_source_dead_regions`.

@@ -591,3 +591,23 @@ def test_side_by_side_only_within_the_memory_budget(two_room, solver):
     for f in (below, never):
         assert_array_equal(f.phi_neumann, inside.phi_neumann)
         assert_array_equal(f.dir_dirichlet, inside.dir_dirichlet)
+
+
+@needs_cvxopt
+def test_the_hint_names_the_budget_that_solves_cholmods_fields_side_by_side(two_room, monkeypatch):
+    """Where CHOLMOD solved the fields one after the other with memory and CPUs to spare, the hint (which
+    `hnav field` and the field node print) names a parallel_solve_gb that solves them side by side."""
+    import os
+    from harmonic_field.fields import side_by_side, side_by_side_hint
+    monkeypatch.setattr(os, 'cpu_count', lambda: 2)
+    held = compute_fields(two_room.omap, TWO_ROOM_GOAL, solver='cholmod', parallel_bytes=0)
+    hint = side_by_side_hint(held)
+    gb = float(hint.split('parallel_solve_gb:=')[1].split()[0])
+    assert hint.startswith('the two fields were solved one after the other') and '\n' not in hint
+    assert side_by_side(held)['needs_gb'] <= gb
+    again = compute_fields(two_room.omap, TWO_ROOM_GOAL, solver='cholmod', parallel_bytes=gb * 1e9)
+    assert side_by_side(again)['solved'] and side_by_side(again)['neumann_forked']
+    assert side_by_side_hint(again) is None
+    assert side_by_side_hint(compute_fields(two_room.omap, TWO_ROOM_GOAL, parallel_bytes=0)) is None   # SuperLU
+    monkeypatch.setattr(os, 'cpu_count', lambda: 1)
+    assert side_by_side_hint(held) is None                  # one CPU: nothing to gain

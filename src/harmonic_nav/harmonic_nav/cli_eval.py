@@ -239,6 +239,7 @@ def cmd_headroom(args) -> int:
 
 def cmd_field(args) -> int:
     from harmonic_field.checks import descent_reaches_goal, streamline_reaches_goal
+    from harmonic_field.fields import side_by_side, side_by_side_hint
     env = environment(args)
     world = world_of(env)
     f = world.fields
@@ -248,9 +249,7 @@ def cmd_field(args) -> int:
            'dead_end_cells': int(f.dead_end_cells),
            'solve_seconds': {k: round(v, 6) for k, v in f.solve_seconds.items()},
            'solver': f.stats.get('solver'),
-           # CHOLMOD's Neumann solve in a forked child, and that child's own memory (None: not forked)
-           'neumann_forked': bool(f.stats['neumann'].get('forked', False)),
-           'forked_child_private_bytes': f.stats.get('memory', {}).get('forked_child_private_bytes'),
+           'side_by_side': side_by_side(f),
            'min_gradient_norm': norms,
            'min_dirichlet_p': float(f.p_dirichlet[f.free & ~f.goal].min()),
            'descent_reaches_goal': {w: descent_reaches_goal(f, w) for w in ('dirichlet', 'neumann')}}
@@ -263,6 +262,8 @@ def cmd_field(args) -> int:
                                 for k in ('repair_cells', 'points', 'radius')}
     out['goal_pocket_cells'] = int(f.stats.get('goal_pocket_cells', 0))
     out['dead_regions'] = f.stats['neumann'].get('dead_regions')
+    if (hint := side_by_side_hint(f)) is not None:
+        print(f'hnav: note: {hint}', file=sys.stderr)
     if args.json:
         print(json.dumps(out))
     else:
