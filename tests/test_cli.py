@@ -148,7 +148,11 @@ def no_usage_error(proc):
 
 
 def without_wall(doc):
-    return {k: v for k, v in doc.items() if k not in ('wall_s', 'solve_seconds')}
+    """What two runs of one command share: not the times, nor the memory the machine had free."""
+    out = {k: v for k, v in doc.items() if k not in ('wall_s', 'solve_seconds')}
+    if isinstance(out.get('side_by_side'), dict):
+        out['side_by_side'] = {k: v for k, v in out['side_by_side'].items() if k != 'available_gb'}
+    return out
 
 
 def test_negative_goal_works_in_field_as_with_equals():
