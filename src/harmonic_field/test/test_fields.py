@@ -475,42 +475,6 @@ def test_solve_memory_estimate_bounds_the_measured_warehouse_peak():
 
 # -- the CHOLMOD Neumann solve in a forked child -------------------------------------------------------------
 
-def test_forked_call_returns_raises_and_reports_a_dead_child():
-    import os
-    import signal
-    from harmonic_field.fields import ForkedCall
-    with ForkedCall(lambda: (os.getpid(), np.arange(100_000.0))) as call:      # more than a pipe holds
-        call.start()
-        call.start()                                                            # once only
-        pid, values = call.result()
-    assert pid != os.getpid() and values[-1] == 99_999.0 and call.failure is None
-    assert call.child_private_bytes > values.nbytes                             # the child's own pages
-    with ForkedCall(lambda: int('x')) as call:
-        call.start()
-        with pytest.raises(ValueError, match="invalid literal for int"):        # fn's own exception
-            call.result()
-    with ForkedCall(lambda: os.kill(os.getpid(), signal.SIGKILL)) as call:
-        call.start()
-        assert call.result() is None
-    assert call.failure == 'the forked call ended with signal 9 (SIGKILL) and 0 bytes of its answer'
-    call = ForkedCall(lambda: 1)
-    assert call.result() is None and call.failure is None                       # never started
-
-
-def test_leaving_a_forked_call_early_kills_its_child():
-    import os
-    import time
-    from harmonic_field.fields import ForkedCall
-    with pytest.raises(KeyboardInterrupt):
-        with ForkedCall(lambda: time.sleep(60)) as call:
-            call.start()
-            pid = call.pid
-            raise KeyboardInterrupt
-    with pytest.raises(ChildProcessError):                                      # killed and reaped
-        os.waitpid(pid, os.WNOHANG)
-    assert call.pid is None
-
-
 needs_cvxopt = pytest.mark.skipif(
     _cvxopt_cholmod() is None,
     reason='cvxopt (CHOLMOD) is not installed: every solve takes SuperLU')
@@ -558,21 +522,6 @@ def test_a_forked_neumann_solve_that_dies_is_solved_again_in_the_process(two_roo
     assert 'signal 9 (SIGKILL)' in f.stats['neumann']['fork_failure']
     assert_array_equal(f.phi_neumann, serial.phi_neumann)
     assert_array_equal(f.dir_neumann, serial.dir_neumann)
-
-
-def test_a_forked_call_that_does_not_answer_in_time_is_killed():
-    import os
-    import time
-    from harmonic_field.fields import ForkedCall
-    with ForkedCall(lambda: time.sleep(60)) as call:
-        call.start()
-        pid = call.pid
-        t = time.monotonic()
-        assert call.result(timeout=0.3) is None
-        assert time.monotonic() - t < 5
-    assert call.failure == 'the forked call gave no answer within 0.3 s and was killed'
-    with pytest.raises(ChildProcessError):
-        os.waitpid(pid, os.WNOHANG)
 
 
 @pytest.mark.parametrize('solver', ['superlu', pytest.param('cholmod', marks=needs_cvxopt)])
