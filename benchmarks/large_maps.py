@@ -85,16 +85,15 @@ def sampled_child(cmd: list[str], every: float = 0.02) -> tuple[float, float, st
     the whole tree; ru_maxrss, a process's own peak, would count the shared pages twice, or leave the child
     out. Sampled every ``every`` s: a spike shorter than that can be missed."""
     t = time.perf_counter()
-    with tempfile.TemporaryFile('w+') as out:
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.PIPE, text=True)
+    with tempfile.TemporaryFile('w+') as out, tempfile.TemporaryFile('w+') as err:   # files: a full pipe
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=err, text=True)  # would stop the child
         peak = 0
         while proc.poll() is None:
             peak = max(peak, sum(_pss(p) for p in _tree(proc.pid)))
             time.sleep(every)
-        err = proc.stderr.read()
-        proc.stderr.close()
         if proc.returncode:
-            raise subprocess.CalledProcessError(proc.returncode, cmd, stderr=err)
+            err.seek(0)
+            raise subprocess.CalledProcessError(proc.returncode, cmd, stderr=err.read())
         out.seek(0)
         text = out.read()
     return time.perf_counter() - t, peak / 1e9, text

@@ -284,8 +284,8 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
     parallel_bytes : float
         The most memory (bytes, the estimate of :func:`harmonic_field.laplace.solve_memory_bytes` for
         each field) that solving side by side may take; default :data:`PARALLEL_SOLVE_BYTES`. Side by
-        side trades memory for time: on the Nav2 warehouse, both fields in 4.2 s instead of 5.3 s, at a
-        peak of 2.2 GB for both processes instead of 1.3 GB (its estimate: 3.8 GB).
+        side trades memory for time: on the Nav2 warehouse, both fields in 4.2-4.9 s instead of 5.1-5.5 s,
+        at a peak of 2.2 GB for both processes instead of 1.3 GB (its estimate: 3.8 GB).
 
     Returns
     -------
@@ -341,16 +341,12 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
         # solve's own count of unknowns, a goal region smaller, could fall on the other side of the rule)
         stats['solver'] = direct_solver(solver, n_free, permc_spec)
         # side by side costs a second factorisation's memory: SuperLU's second thread (the Nav2 warehouse
-        # in 16 s instead of 19 s, a peak of 2.9 GB) or CHOLMOD's Neumann solve in a forked child (4.2 s
-        # instead of 5.3 s, 2.2 GB for both processes instead of 1.3 GB); within parallel_bytes only
+        # in 16 s instead of 19 s, a peak of 2.9 GB) or CHOLMOD's Neumann solve in a forked child (4.2-4.9 s
+        # instead of 5.1-5.5 s, 2.2 GB for both processes instead of 1.3 GB); within parallel_bytes only
         parallel = parallel and 2 * need <= min(avail, parallel_bytes)
         stats['memory']['parallel'] = bool(parallel)
         stats['memory']['parallel_bytes'] = parallel_bytes
-        stats['memory']['side_by_side_bytes'] = 2 * need          # the budget that side by side needs
-        fork_neumann = parallel and stats['solver'] == 'cholmod'
 
-    else:
-        fork_neumann = False
     order = None
     if method == 'direct' and permc_spec == 'GRID_ND':
         start = time.perf_counter()
@@ -378,7 +374,7 @@ def compute_fields(omap: OccupancyMap, goal_xy, *, goal_radius: float = 0.4,
             p_job = pool.submit(timed, 'dirichlet', solve_dirichlet, free, goal)
             phi_job = pool.submit(timed, 'neumann', solve_neumann, free, goal, source)
             p, phi = p_job.result(), phi_job.result()
-    elif fork_neumann and cpus > 1 and ForkedCall.available():
+    elif parallel and stats.get('solver') == 'cholmod' and cpus > 1 and ForkedCall.available():
         def neumann_in_child():
             return timed('neumann', solve_neumann, free, goal, source), stats['neumann'], seconds['neumann']
 
@@ -420,8 +416,13 @@ def side_by_side(f) -> dict | None:
         return None
     return {'solved': bool(memory['parallel']), 'neumann_forked': bool(f.stats['neumann'].get('forked', False)),
             'forked_child_private_bytes': memory.get('forked_child_private_bytes'),
-            'needs_gb': round(memory['side_by_side_bytes'] / 1e9, 2), 'budget_gb': memory['parallel_bytes'] / 1e9,
+            'needs_gb': round(_side_by_side_bytes(f) / 1e9, 2), 'budget_gb': memory['parallel_bytes'] / 1e9,
             'available_gb': round(memory['available_bytes'] / 1e9, 2)}
+
+
+def _side_by_side_bytes(f) -> int:
+    """The budget that solving ``f``'s two fields side by side needs: the estimate for each, twice."""
+    return 2 * f.stats['memory']['estimated_bytes_per_field']
 
 
 def side_by_side_hint(f) -> str | None:
@@ -431,7 +432,7 @@ def side_by_side_hint(f) -> str | None:
     if (s is None or s['solved'] or f.stats.get('solver') != 'cholmod' or (os.cpu_count() or 1) < 2
             or s['needs_gb'] > s['available_gb']):
         return None
-    gb = math.ceil(f.stats['memory']['side_by_side_bytes'] / 1e8) / 10     # rounded up to 0.1 GB
+    gb = math.ceil(_side_by_side_bytes(f) / 1e8) / 10                     # rounded up to 0.1 GB
     return (f'the two fields were solved one after the other (they need {s["needs_gb"]:g} GB side by side, the '
             f'budget is {s["budget_gb"]:g} GB): -p harmonic_field:parallel_solve_gb:={gb:g} solves them side by side, '
             'faster, with a second factorisation in memory')

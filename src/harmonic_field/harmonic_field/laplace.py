@@ -317,7 +317,7 @@ class CholmodAnalysis:
     unknowns, its source cells as identity rows (:func:`neumann_system_on`), so the two patterns agree.
     Holds the last factor until it is dropped."""
 
-    def __init__(self, on_analysed=None):
+    def __init__(self):
         self.unknown = None          # the cells of the last Dirichlet system (the pattern to pose Neumann on)
         self._pattern = None         # (indptr, indices, lower-triangle mask) of the matrix analysed
         self._lower = None           # that matrix's lower triangle, as CHOLMOD gets it
@@ -325,7 +325,7 @@ class CholmodAnalysis:
         self.reused = 0              # solves that took the factor of an earlier one
         #: called with no argument once a new analysis is done, before its numeric factorisation (what
         #: :func:`harmonic_field.fields.compute_fields` forks the Neumann solve at)
-        self.on_analysed = on_analysed
+        self.on_analysed = None
 
     def prepare(self, matrix, analyse):
         """``(lower, factor, reused)`` for ``matrix``: its lower triangle as a cvxopt matrix and the

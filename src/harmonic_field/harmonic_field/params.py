@@ -14,7 +14,7 @@ PARAMS = (
     ParamSpec('parallel_solve_gb', 1.0,
               'Solve the two fields side by side (SuperLU in two threads, CHOLMOD with the Neumann solve in a '
               'forked child) only where the estimate for both is at most this many GB; 0: always one after the '
-              'other. Memory for time: the Nav2 warehouse needs 4 for it and solves in 4.2 s instead of 5.3 s, '
+              'other. Memory for time: the Nav2 warehouse needs 4 for it and solves in 4.2-4.9 s instead of 5.1-5.5 s, '
               'at a peak of 2.2 GB instead of 1.3 GB.',
               range=(0.0, 1e6)),
     ParamSpec('live_goal_solver', 'capacitance',
