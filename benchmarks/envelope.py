@@ -23,6 +23,25 @@ import json
 import numpy as np
 
 
+def ratio_summary(ratios, outcomes) -> str:
+    """'mean M max X' over the stars that arrived (ratio None: it did not), and how the others ended.
+
+    >>> ratio_summary([1.1, 1.3], ['goal', 'goal'])
+    'mean 1.20 max 1.30'
+    >>> ratio_summary([None, 1.2, None], ['crash', 'goal', 'timeout'])
+    'mean 1.20 max 1.20 (1 of 3 arrived; 1 crash, 1 timeout)'
+    >>> ratio_summary([None, None], ['crash', 'crash'])
+    'no star arrived (0 of 2; 2 crash)'
+    """
+    ok = [x for x in ratios if x is not None]
+    ends = collections.Counter(o for o in outcomes if o != 'goal')
+    how = ', '.join(f'{n} {o}' for o, n in sorted(ends.items()))
+    if not ok:
+        return f'no star arrived (0 of {len(ratios)}; {how})'
+    tail = '' if len(ok) == len(ratios) else f' ({len(ok)} of {len(ratios)} arrived; {how})'
+    return f'mean {float(np.mean(ok)):.2f} max {max(ok):.2f}{tail}'
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--envs', default='two_room,horseshoe')
@@ -57,7 +76,7 @@ def main() -> int:
                     world = build_world(load_environment(name, {'mixing_policy': {'v_max': cap, 'governor': gov}}))
                     sim, smp = world.sim(), world.sampler()
                     ctl = MixedController(smp, dataclasses.replace(world.controller_params, **extra))
-                    times, ratios, paths, modes = [], [], [], collections.Counter()
+                    times, ratios, paths, ends, modes = [], [], [], [], collections.Counter()
                     for star in world.env.starts:
                         sim.reset(np.asarray(star, float), np.zeros(2))
                         length, last = 0.0, np.array(sim.pos, float)
@@ -75,16 +94,16 @@ def main() -> int:
                         s, kap = path_curvature(pts, world.omap.resolution)
                         opt = optimal_profile_time(s, kap, world.sim_params.a_max, world.controller_params.speed_cap)
                         times.append(t)
+                        ends.append(r.event)
                         ratios.append(None if t is None else round(t / opt, 3))
                         # the executed path (sampled every step) against the streamline: where the PD lags
                         # through a curve the robot drives the longer way round
                         paths.append(None if t is None else round(length / float(s[-1]), 3))
                     n = sum(modes.values())
-                    rows[cap] = {'times': times, 'ratio': ratios, 'path_ratio': paths,
+                    rows[cap] = {'times': times, 'ratio': ratios, 'path_ratio': paths, 'outcomes': ends,
                                  'filter_share': round(1 - modes['track'] / n, 4)}
-                    ok = [x for x in ratios if x is not None]
                     print(f'{name:>10} {gov:>11} {pol:>9} cap {cap or "none":>4}: ratio per star '
-                          f'{ratios} mean {np.mean(ok):.2f} max {max(ok):.2f}; filter {100 * rows[cap]["filter_share"]:.1f}%'
+                          f'{ratios} {ratio_summary(ratios, ends)}; filter {100 * rows[cap]["filter_share"]:.1f}%'
                           f' of steps; path / streamline {paths}', flush=True)
                 mono = True
                 for lo, hi in zip(caps, caps[1:]):

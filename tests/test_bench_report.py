@@ -170,3 +170,35 @@ def test_the_warehouse_row_is_judged_on_the_default_solve_and_shows_the_side_by_
     assert 'median 4.6 s (4.9, 4.6, 4.5 s), Neumann solve forked: True, peak 2.20 GB for both processes' in text
     (line,) = [ln for ln in br.render_summary(res).splitlines() if ln.startswith('| Both fields, Nav2')]
     assert '| 5.3 s |' in line and '4.6' not in line
+
+
+def envelope(ratios: dict) -> dict:
+    """benchmarks/envelope.py's JSON for one environment: {governor/policy: ratios per star without a cap}."""
+    return stamp({'envs': {'two_room': {key: {'caps': {'0.0': {'ratio': r}}, 'monotone': True}
+                                        for key, r in ratios.items()}},
+                  'monotone_met': True, 'efficient_met': False})
+
+
+def test_the_envelope_row_says_which_stars_failed_and_never_averages_them_away(br):
+    """A star that did not arrive (None) is not met and is said; a governor that arrived from no star
+    (the straight-ray envelope without the safety filter) is said too, not a ZeroDivisionError."""
+    res = {'envelope': envelope({'streamline/dirichlet': [1.1, None, 1.12], 'streamline/neumann': [1.0, 1.1, 1.14],
+                                 'directional/dirichlet': [None, None, None], 'directional/neumann': [2.0, 3.0, None]})}
+    assert row(br, res, 'Pure controllers') == '**not met**'
+    text = br.render(res)
+    assert 'two_room D mean 1.11, max 1.12 (2 of 3 arrived); two_room N mean 1.08, max 1.14;' in text
+    assert 'straight-ray envelope: two_room D none arrived, two_room N 2.50 (2 of 3 arrived)' in text
+    res['envelope']['envs']['two_room']['streamline/dirichlet']['caps']['0.0']['ratio'] = [1.1, 1.0, 1.12]
+    assert row(br, res, 'Pure controllers') == '**met**'
+
+
+def test_the_envelope_benchmark_summarises_stars_that_did_not_arrive():
+    """benchmarks/envelope.py -p safety_filter:=false: the straight-ray envelope crashes from every star;
+    its line says so instead of stopping the benchmark with max() of nothing."""
+    spec = importlib.util.spec_from_file_location('envelope_bench', ROOT / 'benchmarks' / 'envelope.py')
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.ratio_summary([1.1, 1.3], ['goal', 'goal']) == 'mean 1.20 max 1.30'
+    assert mod.ratio_summary([None, 1.2, None], ['timeout', 'goal', 'crash']) == \
+        'mean 1.20 max 1.20 (1 of 3 arrived; 1 crash, 1 timeout)'
+    assert mod.ratio_summary([None, None], ['crash', 'crash']) == 'no star arrived (0 of 2; 2 crash)'

@@ -265,17 +265,25 @@ def _soak_rss(sk):
             sk['rss_growth_mb_max'] < TARGETS['soak_rss_growth_mb'])
 
 
+def _arrived(ok, ratios) -> str:
+    """'' when every star arrived, else ' (k of n arrived)': a failed star is said, never averaged away."""
+    return '' if len(ok) == len(ratios) else f' ({len(ok)} of {len(ratios)} arrived)'
+
+
 def _envelope(ev):
     parts, ray = [], []
     every = [x for by in ev['envs'].values() for key, v in by.items() if key.startswith('streamline')
              for c in v['caps'].values() for x in c['ratio']]        # every star under every cap
     for env, by in ev['envs'].items():
         for key, label in (('streamline/dirichlet', 'D'), ('streamline/neumann', 'N')):
-            r = [x for x in by[key]['caps']['0.0']['ratio'] if x is not None]
-            parts.append(f'{env} {label} mean {sum(r) / len(r):.2f}, max {max(r):.2f}')
+            r = by[key]['caps']['0.0']['ratio']
+            ok = [x for x in r if x is not None]
+            parts.append(f'{env} {label} mean {sum(ok) / len(ok):.2f}, max {max(ok):.2f}{_arrived(ok, r)}' if ok
+                         else f'{env} {label}: no star arrived')
         for key, label in (('directional/dirichlet', 'D'), ('directional/neumann', 'N')):
-            r = [x for x in by[key]['caps']['0.0']['ratio'] if x is not None]
-            ray.append(f'{env} {label} {sum(r) / len(r):.2f}')
+            r = by[key]['caps']['0.0']['ratio']
+            ok = [x for x in r if x is not None]
+            ray.append(f'{env} {label} {sum(ok) / len(ok):.2f}{_arrived(ok, r)}' if ok else f'{env} {label} none arrived')
     return ('; '.join(parts) + f'; straight-ray envelope: {", ".join(ray)}; monotone in the cap (2, 4, none): '
             f'{ev["monotone_met"]}',
             all(x is not None and x <= TARGETS['envelope_ratio'] for x in every) and ev['monotone_met'])
