@@ -337,6 +337,18 @@ def shm_in_use() -> set[str]:
     return used
 
 
+@pytest.fixture
+def segments_of_the_killed(domain_id):
+    """A SIGKILLed process cannot take its Fast DDS segments out of /dev/shm (a normal exit does): after a
+    test that kills one, the segments made during it on this test's domain that no live process maps or
+    holds open are removed (``fastdds shm clean`` would remove every unused one on the machine)."""
+    before = shm()
+    yield
+    for name in shm() - before - shm_in_use():
+        if of_domain(name, domain_id):
+            Path('/dev/shm', name).unlink(missing_ok=True)
+
+
 def clearance_of(free, res) -> np.ndarray:
     """Metres from each free cell centre to the nearest non-free cell (a ``res`` square) or the map edge (float32).
 

@@ -6,12 +6,10 @@ seed: a fault may cost time (a trial redone), never a change in what is learned.
 import os
 import signal
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from conftest import of_domain, shm, shm_in_use
 from harmonic_nav.envs import load_environment
 from harmonic_nav.runner import start_graph
 from harmonic_nav.training import train
@@ -25,18 +23,6 @@ def learn_args(ckpt):
     return ['-p', 'mixing_policy:mode:=learn', '-p', f'mixing_policy:trials:={TRIALS}',
             '-p', f'mixing_policy:eval_every:={EVAL_EVERY}', '-p', f'mixing_policy:seed:={SEED}',
             '-p', f'mixing_policy:checkpoint:={ckpt}', '-p', 'mixing_policy:stall_timeout:=2.0']
-
-
-@pytest.fixture
-def segments_of_the_killed(domain_id):
-    """A SIGKILLed node cannot take its Fast DDS segments out of /dev/shm (a normal exit does): after the
-    test, the ones made during it on this test's domain that no live process maps or holds open are
-    removed (``fastdds shm clean`` would remove every unused one on the machine)."""
-    before = shm()
-    yield
-    for name in shm() - before - shm_in_use():
-        if of_domain(name, domain_id):
-            Path('/dev/shm', name).unlink(missing_ok=True)
 
 
 @pytest.fixture(scope='module')

@@ -61,7 +61,7 @@ def running(pid: int) -> bool:
 
 
 @pytest.mark.parametrize('pin', [True, False], ids=['pinned', 'no-pin'])
-def test_no_child_outlives_a_killed_runner(tmp_path, domain_id, pin):
+def test_no_child_outlives_a_killed_runner(tmp_path, domain_id, pin, segments_of_the_killed):
     """SIGKILL the runner of a --processes run with a recorder: its nodes and recorder end with it. While
     they run, the recorder has a lower CPU priority than the nodes (RECORDER_NICE), the nodes the runner's;
     the policy runs alone on one CPU and the sim on the others (runner.cpu_pins), field and recorder anywhere;

@@ -46,7 +46,7 @@ def test_short_learning_session_through_ros_equals_headless(tmp_path, domain_id)
     assert session.learn_done == 12 and session.done
 
 
-def test_killed_run_resumes_without_losing_or_repeating_a_trial(tmp_path, domain_id):
+def test_killed_run_resumes_without_losing_or_repeating_a_trial(tmp_path, domain_id, segments_of_the_killed):
     run_dir = tmp_path / 'run'
     envvars = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
     args = ['run', '--env', 'two_room', '--trials', '16', '--eval-every', '8', '--seed', '1', '--quiet', '--no-k-map']
