@@ -101,7 +101,8 @@ def main() -> int:
                         paths.append(None if t is None else round(length / float(s[-1]), 3))
                     n = sum(modes.values())
                     rows[cap] = {'times': times, 'ratio': ratios, 'path_ratio': paths, 'outcomes': ends,
-                                 'filter_share': round(1 - modes['track'] / n, 4)}
+                                 'filter_share': round((modes['turn_brake'] + modes['brake']) / n, 4),
+                                 'creep_share': round(modes['creep'] / n, 4)}
                     print(f'{name:>10} {gov:>11} {pol:>9} cap {cap or "none":>4}: ratio per star '
                           f'{ratios} {ratio_summary(ratios, ends)}; filter {100 * rows[cap]["filter_share"]:.1f}%'
                           f' of steps; path / streamline {paths}', flush=True)

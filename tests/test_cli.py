@@ -485,16 +485,37 @@ def test_field_passes_on_a_speckled_map_with_a_room_behind_one_cell(tmp_path):
     assert 'pure Neumann field' not in proc.stderr, proc.stderr
 
 
+@pytest.mark.parametrize('policy, arrived_without_creep', [('dirichlet', 0), ('neumann', 1)])
+def test_the_creep_takes_both_pure_controllers_into_the_room_behind_a_one_cell_gap(tmp_path, policy,
+                                                                                  arrived_without_creep):
+    """Eighty speckles (seed 0) leave a room behind a one-cell staircase gap (its own Neumann sources make
+    the fields reach the goal from it). At the 0.1 m margin the gap's corner stopped pure Dirichlet from
+    every star and pure Neumann from four of five; near rest the creep margin takes both through from
+    all five, without a crash."""
+    path = speckled_turtlebot3(tmp_path, 80, 0)
+    args = ('eval', '--map', str(path), '--goal=-1.5,0.5', '--policy', policy, '--json', '--headless')
+    creeps = hnav(*args)
+    assert creeps.returncode == 0, creeps.stderr
+    out = json.loads(creeps.stdout)
+    assert out['reached'] == out['starts_total'] == 5 and out['crashes'] == 0, out
+    off = hnav(*args, '-p', 'mixing_policy:creep_margin:=0.1')
+    out = json.loads(off.stdout)
+    assert out['reached'] == arrived_without_creep and out['stalled'] == 5 - arrived_without_creep, out
+    assert out['crashes'] == 0
+
+
 @pytest.mark.parametrize('via', ['headless', pytest.param('ros', marks=pytest.mark.ros)])
 def test_a_timeout_that_stood_still_says_where_and_names_the_margin(tmp_path, domain_id, via):
     """Thirty speckles (seed 1) leave a diagonal gap one cell wide between a pillar and a speckle on pure
-    Dirichlet's way from four of the five stars: the controller, keeping its 0.1 m margin, finds no safe
-    speed in front of it and stands there until the timeout. hnav eval says where, and why; with a margin
-    of one cell (0.05 m) every star arrives, without a crash."""
+    Dirichlet's way from four of the five stars. Keeping its 0.1 m margin the controller finds no safe speed
+    in front of it; without the creep (creep_margin = margin) it stands there until the timeout, and hnav
+    eval says where, and why. With the default creep margin (0.02 m near rest) every star arrives, without
+    a crash."""
     path = speckled_turtlebot3(tmp_path, 30, 1)
     starts = '--starts=0.525,0.425;-0.525,-1.775'
     proc = hnav('eval', '--map', str(path), '--goal=-1.5,0.5', '--policy', 'dirichlet', starts, '--json',
-                *(['--headless'] if via == 'headless' else []), domain_id=domain_id)
+                '-p', 'mixing_policy:creep_margin:=0.1', *(['--headless'] if via == 'headless' else []),
+                domain_id=domain_id)
     assert proc.returncode == 1, proc.stderr
     out = json.loads(proc.stdout)
     stalled, arrived = out['starts']
@@ -503,14 +524,13 @@ def test_a_timeout_that_stood_still_says_where_and_names_the_margin(tmp_path, do
     assert out['stalled'] == 1 and out['crashes'] == 0
     ours = [ln for ln in proc.stderr.splitlines() if 'stood still' in ln]
     assert len(ours) == 1 and '(%.2f, %.2f)' % tuple(stalled['end']) in ours[0], proc.stderr
-    assert 'mixing_policy margin 0.1 m' in ours[0] and 'mixing_policy:margin:=' in ours[0]
+    assert 'mixing_policy margin 0.1 m, creep_margin 0.1 m' in ours[0] and 'mixing_policy:creep_margin:=' in ours[0]
     if via == 'headless':
-        wide = hnav('eval', '--map', str(path), '--goal=-1.5,0.5', '--policy', 'dirichlet', '--json', '--headless',
-                    '-p', 'mixing_policy:margin:=0.05')
-        assert wide.returncode == 0, wide.stderr
-        out = json.loads(wide.stdout)
+        creeps = hnav('eval', '--map', str(path), '--goal=-1.5,0.5', '--policy', 'dirichlet', '--json', '--headless')
+        assert creeps.returncode == 0, creeps.stderr
+        out = json.loads(creeps.stdout)
         assert out['reached'] == out['starts_total'] == 5 and out['crashes'] == 0 and out['stalled'] == 0
-        assert 'stood still' not in wide.stderr
+        assert 'stood still' not in creeps.stderr
 
 
 @pytest.mark.parametrize('via', ['headless', pytest.param('ros', marks=pytest.mark.ros)])

@@ -123,6 +123,19 @@ def test_a_run_json_from_before_the_world_settings_still_resumes(tmp_path):
                                   'robot_sim.max_steps'}
 
 
+def test_a_run_json_from_before_the_creep_margin_is_a_run_without_the_creep(tmp_path):
+    """A run.json written before creep_margin was a setting came from a controller that never crept: it is
+    compared as creep_margin = its margin, so it resumes with the creep off and names the setting if not."""
+    spec = write_run(tmp_path / 'run')
+    saved = json.loads((tmp_path / 'run' / 'run.json').read_text())
+    del saved['controller']['creep_margin']
+    (tmp_path / 'run' / 'run.json').write_text(json.dumps(saved))
+    off = dict(spec, controller=dict(spec['controller'], creep_margin=spec['controller']['margin']))
+    check_resume(tmp_path / 'run', off)
+    with pytest.raises(RunDirError, match=r'other controller settings: creep_margin 0.1 \(now 0.02\)'):
+        check_resume(tmp_path / 'run', spec)
+
+
 def test_the_cli_takes_the_runs_settings_unless_given(tmp_path):
     from harmonic_nav.cli_common import DEFAULT_TRIALS
     from harmonic_nav.cli_learn import take_resumed_settings

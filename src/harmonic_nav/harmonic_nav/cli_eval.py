@@ -46,7 +46,8 @@ def cmd_eval(args) -> int:
     out = eval_summary(env.name, args.policy, via, k, results, args.seed, wall)
     if learned:
         out['run'] = str(run_dir)
-    if (text := stall_warning(out, env.params['mixing_policy']['margin'])) is not None:
+    if (text := stall_warning(out, env.params['mixing_policy']['margin'],
+                              env.params['mixing_policy']['creep_margin'])) is not None:
         warn(text)
     if args.json:
         print(json.dumps(out))
@@ -99,7 +100,7 @@ def check_learned_world(run_dir: Path, env) -> None:
     import json
 
     from .envs import learner_config
-    from .training import _differences, run_spec
+    from .training import _differences, run_spec, saved_controller
     try:
         saved = json.loads((run_dir / 'run.json').read_text())
     except (OSError, ValueError):
@@ -110,8 +111,9 @@ def check_learned_world(run_dir: Path, env) -> None:
         warn(f'{run_dir} learned its k(s) in {saved.get("env")} with the goal {saved.get("goal")}, not in {now["env"]} '
              f'with the goal {now["goal"]}; it stays safe here, but was not learned for it')
     for key, what in (('controller', 'controller settings'), ('world', 'field and sim settings')):
-        if key in saved and saved[key] != now[key]:
-            warn(f'{run_dir} learned its k(s) with other {what}: {_differences(saved[key], now[key])}; it '
+        was = saved_controller(saved) if key == 'controller' else saved.get(key)
+        if key in saved and was != now[key]:
+            warn(f'{run_dir} learned its k(s) with other {what}: {_differences(was, now[key])}; it '
                  'stays safe here, but was not learned for them')
 
 
@@ -132,18 +134,18 @@ def eval_summary(env_name: str, policy: str, via: str, k: float, results: list[d
             'seed': seed, 'wall_s': round(wall, 3)}
 
 
-def stall_warning(out: dict, margin: float) -> str | None:
+def stall_warning(out: dict, margin: float, creep_margin: float) -> str | None:
     """One line when some timeouts of ``out`` (:func:`eval_summary`) stood still at their end, else None.
 
     >>> out = {'stalled': 1, 'timeouts': 2, 'starts': [{'stalled': True, 'end': [1.0, -2.25]},
     ...                                                   {'stalled': False, 'end': [3.0, 4.0]}]}
-    >>> print(stall_warning(out, 0.1))  # doctest: +NORMALIZE_WHITESPACE
+    >>> print(stall_warning(out, 0.1, 0.02))  # doctest: +NORMALIZE_WHITESPACE
     1 of the 2 timeouts stood still, at (1.00, -2.25): the controller found no speed it could keep safe there,
-    as in a passage narrower than its margin (mixing_policy margin 0.1 m) or a corner it cannot slide past;
-    a smaller -p mixing_policy:margin:=VALUE may get through
-    >>> stall_warning({'stalled': 1, 'timeouts': 1, 'starts': [{'stalled': True, 'end': [0.0, 0.0]}]}, 0.1)[:40]
+    as in a passage narrower than its margin (mixing_policy margin 0.1 m, creep_margin 0.02 m near rest) or
+    a corner it cannot slide past; a smaller -p mixing_policy:creep_margin:=VALUE may get through
+    >>> stall_warning({'stalled': 1, 'timeouts': 1, 'starts': [{'stalled': True, 'end': [0.0, 0.0]}]}, 0.1, 0.1)[:40]
     'the timeout stood still, at (0.00, 0.00)'
-    >>> stall_warning({'stalled': 0, 'timeouts': 1, 'starts': [{'stalled': False, 'end': [0.0, 0.0]}]}, 0.1)
+    >>> stall_warning({'stalled': 0, 'timeouts': 1, 'starts': [{'stalled': False, 'end': [0.0, 0.0]}]}, 0.1, 0.02)
     """
     if not out['stalled']:
         return None
@@ -152,8 +154,8 @@ def stall_warning(out: dict, margin: float) -> str | None:
     which = (f'{n} of the {of} timeouts' if n < of else 'the timeout' if n == 1 else f'the {n} timeouts')
     return (f'{which} stood still, at {where}: the controller found no '
             f'speed it could keep safe there, as in a passage narrower than its margin (mixing_policy margin '
-            f'{margin:g} m) or a corner it cannot slide past; a smaller -p mixing_policy:margin:=VALUE may get '
-            f'through')
+            f'{margin:g} m, creep_margin {min(creep_margin, margin):g} m near rest) or a corner it cannot slide '
+            f'past; a smaller -p mixing_policy:creep_margin:=VALUE may get through')
 
 
 def print_eval(out: dict) -> None:

@@ -65,6 +65,22 @@ WORLD_PARAMS = {'harmonic_field': ('robot_radius', 'goal_radius'),
                 'robot_sim': ('dt', 'a_max', 'robot_radius', 'goal_radius', 'max_steps')}
 
 
+def saved_controller(saved: dict) -> dict | None:
+    """The controller settings of a run.json (``saved``), with those that came later given the value that
+    means what the controller did before them: ``creep_margin`` equal to ``margin`` (no creep).
+
+    >>> saved_controller({'controller': {'margin': 0.1, 'kp': 8.0}})
+    {'margin': 0.1, 'kp': 8.0, 'creep_margin': 0.1}
+    """
+    ctrl = saved.get('controller')
+    if not isinstance(ctrl, dict):
+        return ctrl
+    ctrl = dict(ctrl)
+    if 'margin' in ctrl:
+        ctrl.setdefault('creep_margin', ctrl['margin'])
+    return ctrl
+
+
 def _differences(saved: dict, now: dict) -> str:
     """``'kp 8.0 (now 4.0), ...'``: the settings of ``saved`` that ``now`` gives another value (or lacks)."""
     keys = sorted(set(saved) | set(now))
@@ -144,8 +160,9 @@ def check_resume(run_dir: Path, spec: dict) -> dict:
                       ('world', 'field and sim settings')):
         if key == 'world' and key not in saved:      # a run.json from before these were written
             continue
-        if saved.get(key) != spec[key]:
-            raise RunDirError(f'{run_dir} was made with other {what}: {_differences(saved.get(key) or {}, spec[key])}; '
+        was = saved_controller(saved) if key == 'controller' else saved.get(key)
+        if was != spec[key]:
+            raise RunDirError(f'{run_dir} was made with other {what}: {_differences(was or {}, spec[key])}; '
                               'resume with the same settings')
     if saved['session']['seed'] != spec['session']['seed'] or \
             saved['session']['eval_every'] != spec['session']['eval_every']:

@@ -49,6 +49,13 @@ braking. Two independent pieces:
    simulator uses the same ``dt`` and ``a_max`` and its blocked cells lie inside this controller's
    non-free cells (``clearance <= 0``).
 
+3. **Creep** (``creep_margin < margin``). In front of a passage that turns within less than ``margin``
+   (a diagonal gap one cell wide in SLAM speckle) no speed is safe at ``margin``: the reference speed is 0
+   or the filter brakes. Near rest (``|v|`` below the speed that brakes within ``margin - creep_margin``) the
+   command is then that of the same controller with ``creep_margin`` as its margin, when that one moves
+   (``'creep'``); both keep the filter's invariant, with the weaker margin ``creep_margin``, so the induction
+   of 2. holds with it. Everywhere else the command is the same, to the bit, as without the creep.
+
 ``governor='off', safety_filter=False`` tracks ``v_max u`` unguarded (it crashes; kept to show what
 the governor buys); ``'isotropic'`` without the filter reproduces the calibration prototype.
 
@@ -65,7 +72,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from operator import attrgetter
 from typing import NamedTuple
 
@@ -115,7 +122,14 @@ class ControllerParams:
     brake_fraction : float
         Fraction of ``a_max`` the governor plans to brake with (the rest is steering authority).
     margin : float
-        Distance in metres the governor keeps from the first non-free cell.
+        Distance in metres the governor keeps from the first non-free cell (near rest, where no speed is
+        safe at it, ``creep_margin``).
+    creep_margin : float
+        The margin, in metres, kept instead of ``margin`` where no speed is safe at ``margin`` and the robot
+        is nearly at rest (``|v|`` below the speed that brakes within ``margin - creep_margin``): it then
+        creeps through a passage that turns within less than ``margin`` (a diagonal gap one cell wide in
+        SLAM speckle) instead of standing still. Both margins keep the safety filter's invariant. No effect
+        where it is not below ``margin``.
     governor : str
         Speed envelope of the reference: ``'streamline'`` (the default: braking and cornering along the
         streamline the mixed field will take, then the directional slide at walls), ``'directional'``
@@ -149,6 +163,7 @@ class ControllerParams:
     kp: float = setting(8.0, range=(1e-3, 1000.0))
     brake_fraction: float = setting(0.8, range=(0.01, 1.0))
     margin: float = setting(0.1, range=(0.0, 10.0))
+    creep_margin: float = setting(0.02, range=(0.0, 10.0))
     governor: str = setting('streamline', choices=GOVERNOR_MODES)
     safety_filter: bool = setting(True)
     dt: float = setting_of(SimParams, 'dt')
@@ -199,7 +214,8 @@ class ControlInfo(NamedTuple):
     speed_limit: float
     """Reference speed ``|v_ref|`` (m/s): ``v_max`` cut by the governor; 0 where the direction is zero."""
     mode: str
-    """``'track'`` (PD command), ``'turn_brake'`` or ``'brake'`` (the safety filter overrode it)."""
+    """``'track'`` (PD command), ``'turn_brake'`` or ``'brake'`` (the safety filter overrode it), ``'creep'``
+    (the PD command under ``creep_margin``: no speed was safe at ``margin``, near rest)."""
 
 
 def _check_k(k):
@@ -547,6 +563,11 @@ class MixedController:
         # the PD saturates (|kp (s u - v)| >= a_max along v) once the reference is this much above |v|:
         # the streamline envelope need not look further ahead than the braking distance of |v| + probe
         self._probe = p.a_max * (1.0 / p.kp + 2.0 * p.dt)
+        # where no speed is safe at `margin` near rest: the same controller with the creep margin
+        self._creep = None
+        if p.creep_margin < p.margin and p.governor != 'off':
+            self._creep = MixedController(sampler, replace(p, margin=p.creep_margin))
+            self._creep_speed = math.sqrt(self._bfa2 * (p.margin - p.creep_margin))
 
     params = property(attrgetter('_params'), doc='The :class:`ControllerParams`.')
     sampler = property(attrgetter('_sampler'), doc='The :class:`FieldSampler`.')
@@ -595,6 +616,12 @@ class MixedController:
         action = 'track'
         if p.safety_filter and not self._safe(px, py, vx, vy, ax, ay):
             ax, ay, action = self._override(px, py, vx, vy, ax, ay)
+        # no safe progress at `margin` (no reference speed, or the filter brakes) near rest: creep
+        if (s == 0.0 or action == 'brake') and self._creep is not None and (ux != 0.0 or uy != 0.0) \
+                and math.hypot(vx, vy) <= self._creep_speed:
+            acc, info = self._creep.command((px, py), (vx, vy), k)
+            if info.speed_limit > 0.0 and info.mode != 'brake':     # else it stands, as at `margin`
+                return acc, info._replace(mode='creep') if info.mode == 'track' else info
         return np.array([ax, ay]), ControlInfo(k_used, np.array([rx, ry]), s, action)
 
     def _streamline_speed(self, px, py, ux, uy, k, speed, lead):

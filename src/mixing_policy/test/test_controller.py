@@ -1,5 +1,6 @@
 """Unit tests of mixing_policy.controller: sampling, Appendix B mixing, PD law and braking governor."""
 
+import collections
 import math
 import sys
 from pathlib import Path
@@ -378,7 +379,14 @@ def test_acceleration_bounded_and_deterministic(mode, safety_filter):
         assert np.array_equal(acc, acc2) and info2 == info[:1] + info2[1:2] + info[2:]
         modes.add(info.mode)
     # every branch of the filter was exercised, or none when it is off (the streamline envelope brakes
-    # for the turns of these random fields early enough that the filter never needs to keep the turn)
+    # for the turns of these random fields early enough that the filter never needs to keep the turn);
+    # the creep where a wall lies within the margin of a slow robot (the isotropic envelope: a random state
+    # that slow and that close to a wall is rare), never without a margin to give up ('off')
+    if mode in ('streamline', 'directional'):
+        assert 'creep' in modes, modes
+    elif mode == 'off':
+        assert 'creep' not in modes, modes
+    modes.discard('creep')
     if mode == 'streamline' and safety_filter:
         assert {'track', 'brake'} <= modes <= {'track', 'turn_brake', 'brake'}, modes
     else:
@@ -397,16 +405,21 @@ def test_command_refuses_bad_inputs():
 
 # --------------------------------------------------------------------------- governor in closed loop
 @pytest.mark.parametrize('mode', ['directional', 'isotropic', 'off'])
-def test_governor_stops_before_a_dead_end(mode):
-    """Straight field into a dead end: with the safety filter, any envelope stops short of the wall."""
+@pytest.mark.parametrize('creep_margin', [0.1, 0.02])
+def test_governor_stops_before_a_dead_end(mode, creep_margin):
+    """Straight field into a dead end: with the safety filter, any envelope stops short of the wall. It
+    keeps the margin; with the creep (creep_margin below the margin) it then creeps on at walking pace to
+    the creep margin, as it would into a passage that turns there ('off' has no margin to give up)."""
     res = 0.2
-    blocked, ctl = corridor(8, 40, res, mode, end_wall=30)   # wall ahead at x = 6.0
+    blocked, ctl = corridor(8, 40, res, mode, end_wall=30, creep_margin=creep_margin)   # wall ahead at x = 6.0
     sim = PointMassSim(blocked, res, (0.0, 0.0), (7.0, 0.9), SimParams(goal_radius=0.1))
     r, modes = run_episode(ctl, sim, [0.5, 0.9], steps=400)
     assert r.event is None, r
     assert np.linalg.norm(r.vel) < 1e-3
-    assert 6.0 - 0.1 - 0.3 < r.pos[0] < 6.0 - 0.1   # came close, kept the margin
+    kept = 0.1 if mode == 'off' else creep_margin
+    assert 6.0 - kept - 0.3 < r.pos[0] < 6.0 - kept        # came close, kept the (creep) margin
     assert modes[0] == 'track'
+    assert ('creep' in modes) == (kept < 0.1), modes
 
 
 def test_without_governor_the_dead_end_crashes():
@@ -584,3 +597,93 @@ def test_streamline_envelope_loop_gives_the_bits_of_the_plain_loop():
         assert got == want, (px, py, k, speed, got, want)
         outcomes['near_stop'] += got < 0.3                  # a wall (or the mix) stops it within reach
     assert outcomes['vanishing'] > 50 and outcomes['near_stop'] > 50, outcomes
+
+
+# --------------------------------------------------------------------------- the creep
+#: Around the cell R where pure Dirichlet stood still on the TurtleBot3 world with thirty SLAM speckles
+#: (seed 1; tests/test_cli.py), 0.05 m cells, the robot's radius grown in ('#': blocked, top row first):
+#: the passage turns up and to the left within less than the 0.1 m margin.
+SPECKLE_GAP = """\
+.....############
+.....############
+.....############
+......###########
+.......##########
+.........#######.
+..#####.R........
+.#######.........
+.#######.........
+.#######.........
+.#######.........
+.#######.........
+..#####.........."""
+
+
+@pytest.mark.parametrize('direction', [(-0.55, 0.84), (-1.0, 1.0), (-0.3, 1.0)])
+def test_the_creep_gets_through_a_passage_that_turns_within_the_margin(direction):
+    """In front of the speckle gap no speed keeps the 0.1 m margin: at rest the robot stood there until the
+    timeout, from every start and along every direction through it. Near rest it now keeps creep_margin
+    (0.02 m) instead and creeps through (a few steps), without a crash; creep_margin = margin is the old
+    controller, which stands still."""
+    res = 0.05
+    rows = SPECKLE_GAP.splitlines()[::-1]                                    # row 0 = bottom
+    blocked = np.pad(np.array([[ch == '#' for ch in row] for row in rows]), 3)
+    r0 = next(i for i, row in enumerate(rows) if 'R' in row) + 3
+    c0 = rows[r0 - 3].index('R') + 3
+    rx, ry = (c0 + 0.5) * res, (r0 + 0.5) * res
+    free = ~blocked
+    field = uniform_field(free, np.asarray(direction) / np.linalg.norm(direction))
+    sampler = FieldSampler(field, field, clearance_of(free, res), res, (0.0, 0.0))
+    for creep_margin, arrives in ((0.02, True), (0.1, False)):
+        ctl = MixedController(sampler, ControllerParams(creep_margin=creep_margin))
+        sim = PointMassSim(blocked, res, (0.0, 0.0), (rx - 0.35, ry + 0.35), SimParams(goal_radius=0.1))
+        for start in ((rx, ry), (rx + 0.1, ry - 0.1), (rx + 0.2, ry - 0.15), (rx + 0.3, ry)):
+            r, modes = run_episode(ctl, sim, start, steps=300)
+            if arrives:
+                assert r.event == 'goal' and r.t < 6.0, (start, r)
+                assert 1 <= modes.count('creep') <= 10, modes
+            else:
+                assert r.event is None and np.hypot(*r.vel) < 1e-6, (start, r)   # stands for good
+                assert 'creep' not in modes
+
+
+def test_the_creep_never_crashes_on_adversarial_speckle():
+    """SLAM-like speckle on 0.05 m cells (single blocked cells and small clusters, gaps narrower than the
+    margin everywhere), a random direction per cell and a random k every step, starts inside the
+    envelope: the creep margin keeps the safety filter's invariant, so no episode crashes, and the creep
+    is used."""
+    rng = np.random.default_rng(8)
+    res, rows, cols = 0.05, 60, 60
+    free = random_blocks(rng, rows, cols, 160, 2)
+    dd = rng.normal(size=(rows, cols, 2))
+    dn = rng.normal(size=(rows, cols, 2))
+    dd /= np.linalg.norm(dd, axis=-1, keepdims=True)
+    dn /= np.linalg.norm(dn, axis=-1, keepdims=True)
+    dd[~free] = 0
+    dn[~free] = 0
+    s = FieldSampler(dd, dn, clearance_of(free, res), res, (0.0, 0.0))
+    prm = ControllerParams()
+    reserve = prm.a_max * prm.dt ** 2 / 8 + 2e-3 * res
+    sim = PointMassSim(~free, res, (0.0, 0.0), (-1.0, -1.0), SimParams(goal_radius=0.01))
+    for governor in ('streamline', 'directional'):
+        ctl = MixedController(s, ControllerParams(governor=governor, v_max=0.0 if governor == 'streamline' else 2.0))
+        ep_rng = np.random.default_rng(9)
+        crashes, modes = 0, collections.Counter()
+        for _ in range(40):
+            while True:
+                p = ep_rng.uniform(0.0, cols * res, size=2)
+                clr = distance_to_nonfree(p, free, res)
+                if clr > prm.margin + reserve:
+                    break
+            th = ep_rng.uniform(0, 2 * np.pi)
+            speed = ep_rng.uniform() * max_start_speed(clr - prm.margin - reserve, 1.0, 0.8)
+            sim.reset(p, speed * np.array([np.cos(th), np.sin(th)]))
+            for _ in range(150):
+                acc, info = ctl.command(sim.pos, sim.vel, float(ep_rng.uniform()))
+                modes[info.mode] += 1
+                r = sim.step(acc)
+                if r.event:
+                    break
+            crashes += r.event == 'crash'
+        assert crashes == 0, (governor, crashes)
+        assert modes['creep'] >= 20, (governor, modes)
