@@ -46,6 +46,46 @@ def random_blocks(rng, rows, cols, count, longest):
     return free
 
 
+def random_direction_sampler(rng, free, res):
+    """A FieldSampler of a random unit direction per free cell, for either field."""
+    rows, cols = free.shape
+    dd = rng.normal(size=(rows, cols, 2))
+    dn = rng.normal(size=(rows, cols, 2))
+    dd /= np.linalg.norm(dd, axis=-1, keepdims=True)
+    dn /= np.linalg.norm(dn, axis=-1, keepdims=True)
+    dd[~free] = 0
+    dn[~free] = 0
+    return FieldSampler(dd, dn, clearance_of(free, res), res, (0.0, 0.0))
+
+
+def adversarial_episodes(ctl, free, res, ep_rng, episodes, steps=150):
+    """``episodes`` episodes from random starts inside the envelope (a random position with room for the
+    margin, a random velocity from which braking stops before the wall) with a random k every step:
+    (crashes, Counter of the command modes)."""
+    prm = ctl.params
+    rows, cols = free.shape
+    reserve = prm.a_max * prm.dt ** 2 / 8 + 2e-3 * res
+    sim = PointMassSim(~free, res, (0.0, 0.0), (-1.0, -1.0), SimParams(goal_radius=0.01))
+    crashes, modes = 0, collections.Counter()
+    for _ in range(episodes):
+        while True:
+            p = ep_rng.uniform(0.0, cols * res, size=2)
+            clr = distance_to_nonfree(p, free, res)
+            if clr > prm.margin + reserve:
+                break
+        th = ep_rng.uniform(0, 2 * np.pi)
+        speed = ep_rng.uniform() * max_start_speed(clr - prm.margin - reserve, 1.0, 0.8)
+        sim.reset(p, speed * np.array([np.cos(th), np.sin(th)]))
+        for _ in range(steps):
+            acc, info = ctl.command(sim.pos, sim.vel, float(ep_rng.uniform()))
+            modes[info.mode] += 1
+            r = sim.step(acc)
+            if r.event:
+                break
+        crashes += r.event == 'crash'
+    return crashes, modes
+
+
 def uniform_field(free, direction):
     f = np.zeros(free.shape + (2,), np.float32)
     f[free] = np.asarray(direction, np.float32)
@@ -449,39 +489,14 @@ def test_directional_filter_never_crashes_on_adversarial_fields():
     rng = np.random.default_rng(5)
     res, rows, cols = 0.2, 24, 24
     free = random_blocks(rng, rows, cols, 10, 4)
-    dd = rng.normal(size=(rows, cols, 2))
-    dn = rng.normal(size=(rows, cols, 2))
-    dd /= np.linalg.norm(dd, axis=-1, keepdims=True)
-    dn /= np.linalg.norm(dn, axis=-1, keepdims=True)
-    dd[~free] = 0
-    dn[~free] = 0
-    s = FieldSampler(dd, dn, clearance_of(free, res), res, (0.0, 0.0))
-    prm = ControllerParams(v_max=2.0)
-    reserve = prm.a_max * prm.dt ** 2 / 8 + 2e-3 * res
+    s = random_direction_sampler(rng, free, res)
     crashes = {}
     variants = {'streamline': ('streamline', True, 2.0), 'streamline, no cap': ('streamline', True, 0.0),
                 'directional': ('directional', True, 2.0), 'isotropic': ('isotropic', True, 2.0),
                 'filter only': ('off', True, 2.0), 'unguarded': ('off', False, 2.0)}
     for name, (mode, safety, cap) in variants.items():
         ctl = MixedController(s, ControllerParams(v_max=cap, governor=mode, safety_filter=safety))
-        sim = PointMassSim(~free, res, (0.0, 0.0), (-1.0, -1.0), SimParams(goal_radius=0.01))
-        ep_rng = np.random.default_rng(6)
-        crashes[name] = 0
-        for _ in range(25):
-            while True:
-                p = ep_rng.uniform(0.0, cols * res, size=2)
-                clr = distance_to_nonfree(p, free, res)
-                if clr > prm.margin + reserve:
-                    break
-            th = ep_rng.uniform(0, 2 * np.pi)
-            speed = ep_rng.uniform() * max_start_speed(clr - prm.margin - reserve, 1.0, 0.8)
-            sim.reset(p, speed * np.array([np.cos(th), np.sin(th)]))
-            for _ in range(150):
-                acc, _ = ctl.command(sim.pos, sim.vel, float(ep_rng.uniform()))
-                r = sim.step(acc)
-                if r.event:
-                    break
-            crashes[name] += r.event == 'crash'
+        crashes[name], _ = adversarial_episodes(ctl, free, res, np.random.default_rng(6), 25)
     assert crashes['streamline'] == crashes['streamline, no cap'] == 0, crashes
     assert crashes['directional'] == crashes['isotropic'] == crashes['filter only'] == 0, crashes
     assert crashes['unguarded'] >= 5, crashes
@@ -655,35 +670,9 @@ def test_the_creep_never_crashes_on_adversarial_speckle():
     rng = np.random.default_rng(8)
     res, rows, cols = 0.05, 60, 60
     free = random_blocks(rng, rows, cols, 160, 2)
-    dd = rng.normal(size=(rows, cols, 2))
-    dn = rng.normal(size=(rows, cols, 2))
-    dd /= np.linalg.norm(dd, axis=-1, keepdims=True)
-    dn /= np.linalg.norm(dn, axis=-1, keepdims=True)
-    dd[~free] = 0
-    dn[~free] = 0
-    s = FieldSampler(dd, dn, clearance_of(free, res), res, (0.0, 0.0))
-    prm = ControllerParams()
-    reserve = prm.a_max * prm.dt ** 2 / 8 + 2e-3 * res
-    sim = PointMassSim(~free, res, (0.0, 0.0), (-1.0, -1.0), SimParams(goal_radius=0.01))
+    s = random_direction_sampler(rng, free, res)
     for governor in ('streamline', 'directional'):
         ctl = MixedController(s, ControllerParams(governor=governor, v_max=0.0 if governor == 'streamline' else 2.0))
-        ep_rng = np.random.default_rng(9)
-        crashes, modes = 0, collections.Counter()
-        for _ in range(40):
-            while True:
-                p = ep_rng.uniform(0.0, cols * res, size=2)
-                clr = distance_to_nonfree(p, free, res)
-                if clr > prm.margin + reserve:
-                    break
-            th = ep_rng.uniform(0, 2 * np.pi)
-            speed = ep_rng.uniform() * max_start_speed(clr - prm.margin - reserve, 1.0, 0.8)
-            sim.reset(p, speed * np.array([np.cos(th), np.sin(th)]))
-            for _ in range(150):
-                acc, info = ctl.command(sim.pos, sim.vel, float(ep_rng.uniform()))
-                modes[info.mode] += 1
-                r = sim.step(acc)
-                if r.event:
-                    break
-            crashes += r.event == 'crash'
+        crashes, modes = adversarial_episodes(ctl, free, res, np.random.default_rng(9), 40)
         assert crashes == 0, (governor, crashes)
         assert modes['creep'] >= 20, (governor, modes)
