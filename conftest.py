@@ -373,13 +373,8 @@ def clearance_of(free, res) -> np.ndarray:
 def speckled(yaml_path, n: int, seed: int):
     """The Nav2 map at ``yaml_path`` with ``n`` of its free cells turned occupied at random (numpy ``seed``):
     SLAM speckle, free-standing obstacles close together."""
-    from harmonic_field.maps import OccupancyMap, load_map
-    m = load_map(yaml_path)
-    data = m.data.copy()
-    cells = np.argwhere(data == 0)
-    pick = cells[np.random.default_rng(seed).choice(len(cells), n, replace=False)]
-    data[pick[:, 0], pick[:, 1]] = 100
-    return OccupancyMap(data, m.resolution, m.origin)
+    from harmonic_field.maps import load_map, speckle
+    return speckle(load_map(yaml_path), n, seed)
 
 
 def read_rrd(path: Path) -> dict[str, list]:

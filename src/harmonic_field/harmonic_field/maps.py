@@ -48,6 +48,7 @@ __all__ = [
     'occupancy_from_image',
     'pgm_bytes',
     'save_map',
+    'speckle',
 ]
 
 #: Occupancy value from which a cell is an obstacle (Nav2's default ``occupied_thresh`` 0.65).
@@ -228,6 +229,22 @@ def obstacle_mask(omap: OccupancyMap, *, lethal: int = LETHAL_OCCUPANCY) -> np.n
            [ True,  True, False]])
     """
     return (omap.data >= lethal) | (omap.data == -1)
+
+
+def speckle(omap: OccupancyMap, n: int, seed: int) -> OccupancyMap:
+    """``omap`` with ``n`` of its free cells (value 0) turned occupied (100), drawn with numpy ``seed``:
+    SLAM speckle, free-standing obstacles close together (the robustness tests and
+    ``tools/stall_survey.py``).
+
+    >>> m = speckle(OccupancyMap(np.zeros((2, 3), np.int8), 1.0, (0, 0)), 2, 0)
+    >>> int((m.data == 100).sum()), int((m.data == 0).sum())
+    (2, 4)
+    """
+    data = omap.data.copy()
+    cells = np.argwhere(data == 0)
+    pick = cells[np.random.default_rng(seed).choice(len(cells), n, replace=False)]
+    data[pick[:, 0], pick[:, 1]] = 100
+    return OccupancyMap(data, omap.resolution, omap.origin)
 
 
 def _rgb_alpha_q16(image):
