@@ -25,8 +25,8 @@ PARAMS = (
                  'long).'),
     ParamSpec.of(ControllerParams, 'kp', 'PD gain on the velocity error (1/s).'),
     ParamSpec.of(ControllerParams, 'brake_fraction', 'Fraction of a_max the braking governor plans with.'),
-    ParamSpec.of(ControllerParams, 'margin', 'Distance (m) the governor keeps from configuration-space walls (near rest '
-                 'where no speed is safe at it: creep_margin).'),
+    ParamSpec.of(ControllerParams, 'margin', 'Distance (m) the governor keeps from configuration-space walls '
+                 '(near rest where no speed is safe at it: creep_margin).'),
     ParamSpec.of(ControllerParams, 'creep_margin', 'Distance (m) kept instead of margin near rest where no speed '
                  'is safe at margin (a passage that turns within less than margin): the robot creeps through '
                  'instead of standing still; no effect unless below margin.'),
