@@ -3,6 +3,7 @@
 on a map, with the creep margin and without it (``creep_margin = margin``), headless.
 
 Usage: scripts/with_env.sh python tools/stall_survey.py MAP.yaml [--goals 8] [--speckle N --speckle-seed S]
+       [--creep-margin M]
 
 Each goal is a free cell drawn at random (``--seed``); goals the fields refuse (in an obstacle of the
 configuration space, ...) are skipped and counted. From each goal, five stars are drawn as ``hnav run
@@ -29,9 +30,13 @@ def main() -> int:
     parser.add_argument('--seed', type=int, default=0, help='seed of the goal draws (default 0)')
     parser.add_argument('--speckle', type=int, default=0, metavar='N', help='free cells turned occupied first')
     parser.add_argument('--speckle-seed', type=int, default=0)
+    parser.add_argument('--creep-margin', type=float, default=None, metavar='M',
+                        help="the creep's margin in metres (default: mixing_policy's creep_margin)")
     args = parser.parse_args()
     if args.goals < 1 or args.speckle < 0:
         parser.error('--goals must be at least 1 and --speckle at least 0')
+    if args.creep_margin is not None and not 0.0 <= args.creep_margin < 10.0:
+        parser.error(f'--creep-margin must lie in [0, 10) m, got {args.creep_margin}')
     from harmonic_field.maps import FREE_PIXEL, OCCUPIED_PIXEL, UNKNOWN_PIXEL, load_map, save_map, speckle
     from harmonic_nav.cli_common import random_starts
     from harmonic_nav.cli_eval import STALL_SPEED
@@ -64,7 +69,8 @@ def main() -> int:
                 continue
             margin = world.controller_params.margin
             for policy, k in (('dirichlet', 0.0), ('neumann', 1.0)):
-                for label, creep in (('creep', world.controller_params.creep_margin), ('no creep', margin)):
+                creep_margin = world.controller_params.creep_margin if args.creep_margin is None else args.creep_margin
+                for label, creep in (('creep', creep_margin), ('no creep', margin)):
                     ctl = MixedController(world.sampler(), dataclasses.replace(world.controller_params,
                                                                               creep_margin=creep))
                     t = totals.setdefault(f'{policy}, {label}', {'trials': 0, 'goal': 0, 'timeout': 0,
