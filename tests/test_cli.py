@@ -525,12 +525,16 @@ def test_a_timeout_that_stood_still_says_where_and_names_the_margin(tmp_path, do
     ours = [ln for ln in proc.stderr.splitlines() if 'stood still' in ln]
     assert len(ours) == 1 and '(%.2f, %.2f)' % tuple(stalled['end']) in ours[0], proc.stderr
     assert 'mixing_policy margin 0.1 m, creep_margin 0.1 m' in ours[0] and 'mixing_policy:creep_margin:=' in ours[0]
-    if via == 'headless':
-        creeps = hnav('eval', '--map', str(path), '--goal=-1.5,0.5', '--policy', 'dirichlet', '--json', '--headless')
-        assert creeps.returncode == 0, creeps.stderr
-        out = json.loads(creeps.stdout)
-        assert out['reached'] == out['starts_total'] == 5 and out['crashes'] == 0 and out['stalled'] == 0
-        assert 'stood still' not in creeps.stderr
+    creeps = hnav('eval', '--map', str(path), '--goal=-1.5,0.5', '--policy', 'dirichlet', '--json',
+                  *(['--headless'] if via == 'headless' else []), domain_id=domain_id)
+    assert creeps.returncode == 0, creeps.stderr
+    out = json.loads(creeps.stdout)
+    assert out['reached'] == out['starts_total'] == 5 and out['crashes'] == 0 and out['stalled'] == 0
+    assert 'stood still' not in creeps.stderr
+    if via == 'ros':                    # the creep through the graph: the headless run's trials exactly
+        headless = hnav('eval', '--map', str(path), '--goal=-1.5,0.5', '--policy', 'dirichlet', '--json',
+                        '--headless')
+        assert out['starts'] == json.loads(headless.stdout)['starts']
 
 
 @pytest.mark.parametrize('via', ['headless', pytest.param('ros', marks=pytest.mark.ros)])
