@@ -466,11 +466,10 @@ def speckled_turtlebot3(tmp_path, n: int = 15, seed: int = 1):
     """The TurtleBot3 world with ``n`` free pixels turned occupied (SLAM speckle; tests/test_nav2_maps.py:
     with 15 of seed 1 no stagnation repair makes every Neumann streamline reach the goal (-1.5, 0.5); 80 of
     seed 0 leave a room of 930 free cells behind a one-cell gap)."""
-    from harmonic_field.maps import UNKNOWN_PIXEL
+    from harmonic_field.maps import trinary_pixels
     m = speckled(ROOT / 'config' / 'maps' / 'nav2' / 'turtlebot3_world.yaml', n, seed)
-    data = m.data
-    pixels = np.select([data == 0, data == 100], [FREE_PIXEL, OCCUPIED_PIXEL], UNKNOWN_PIXEL).astype(np.uint8)
-    return save_map(tmp_path / 'speckled.yaml', pixels, m.resolution, m.origin, free_thresh=0.196)   # as the original
+    return save_map(tmp_path / 'speckled.yaml', trinary_pixels(m), m.resolution, m.origin,
+                    free_thresh=0.196)                  # as the original
 
 
 def test_field_passes_on_a_speckled_map_with_a_room_behind_one_cell(tmp_path):

@@ -37,7 +37,7 @@ def main() -> int:
         parser.error('--goals must be at least 1 and --speckle at least 0')
     if args.creep_margin is not None and not 0.0 <= args.creep_margin < 10.0:
         parser.error(f'--creep-margin must lie in [0, 10) m, got {args.creep_margin}')
-    from harmonic_field.maps import FREE_PIXEL, OCCUPIED_PIXEL, UNKNOWN_PIXEL, load_map, save_map, speckle
+    from harmonic_field.maps import load_map, save_map, speckle, trinary_pixels
     from harmonic_nav.cli_common import random_starts
     from harmonic_nav.cli_eval import STALL_SPEED
     from harmonic_nav.envs import custom_environment
@@ -50,9 +50,8 @@ def main() -> int:
         path = Path(args.map)
         if args.speckle:
             omap = speckle(omap, args.speckle, args.speckle_seed)
-            pixels = np.select([omap.data == 0, omap.data == 100], [FREE_PIXEL, OCCUPIED_PIXEL],
-                               UNKNOWN_PIXEL).astype(np.uint8)
-            path = save_map(Path(tmp) / 'speckled.yaml', pixels, omap.resolution, omap.origin, free_thresh=0.196)
+            path = save_map(Path(tmp) / 'speckled.yaml', trinary_pixels(omap), omap.resolution, omap.origin,
+                            free_thresh=0.196)         # unknown reads back as unknown, as in the original
         rng = np.random.default_rng(args.seed)
         free = np.argwhere(omap.data == 0)
         totals: dict[str, dict[str, int]] = {}
@@ -68,11 +67,11 @@ def main() -> int:
                 print(f'goal ({goal[0]:.2f}, {goal[1]:.2f}) skipped: {exc}', file=sys.stderr)
                 continue
             margin = world.controller_params.margin
+            creep_margin = world.controller_params.creep_margin if args.creep_margin is None else args.creep_margin
+            sampler = world.sampler()
             for policy, k in (('dirichlet', 0.0), ('neumann', 1.0)):
-                creep_margin = world.controller_params.creep_margin if args.creep_margin is None else args.creep_margin
                 for label, creep in (('creep', creep_margin), ('no creep', margin)):
-                    ctl = MixedController(world.sampler(), dataclasses.replace(world.controller_params,
-                                                                              creep_margin=creep))
+                    ctl = MixedController(sampler, dataclasses.replace(world.controller_params, creep_margin=creep))
                     t = totals.setdefault(f'{policy}, {label}', {'trials': 0, 'goal': 0, 'timeout': 0,
                                                                 'stood_still': 0, 'crash': 0})
                     for res in evaluate_agent(world, FixedMixAgent(ctl, k), starts):

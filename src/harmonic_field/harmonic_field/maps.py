@@ -49,6 +49,7 @@ __all__ = [
     'pgm_bytes',
     'save_map',
     'speckle',
+    'trinary_pixels',
 ]
 
 #: Occupancy value from which a cell is an obstacle (Nav2's default ``occupied_thresh`` 0.65).
@@ -245,6 +246,16 @@ def speckle(omap: OccupancyMap, n: int, seed: int) -> OccupancyMap:
     pick = cells[np.random.default_rng(seed).choice(len(cells), n, replace=False)]
     data[pick[:, 0], pick[:, 1]] = 100
     return OccupancyMap(data, omap.resolution, omap.origin)
+
+
+def trinary_pixels(omap: OccupancyMap) -> np.ndarray:
+    """map_saver's pixels (uint8, row 0 at the bottom) of ``omap``: free (0) as ``FREE_PIXEL``, occupied
+    (100) as ``OCCUPIED_PIXEL``, anything else as ``UNKNOWN_PIXEL``; what :func:`save_map` writes back.
+
+    >>> trinary_pixels(OccupancyMap(np.array([[0, 100, -1]], np.int8), 1.0, (0, 0))).tolist()
+    [[254, 0, 205]]
+    """
+    return np.select([omap.data == 0, omap.data == 100], [FREE_PIXEL, OCCUPIED_PIXEL], UNKNOWN_PIXEL).astype(np.uint8)
 
 
 def _rgb_alpha_q16(image):
