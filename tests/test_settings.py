@@ -93,6 +93,8 @@ def test_node_parameter_and_dataclass_field_agree(node, spec, cls, field):
     (SimParams, 'max_steps', True), (SimParams, 'dt', 'fast'), (SimParams, 'v_max_start', math.inf),
     (ControllerParams, 'v_max', -0.5), (ControllerParams, 'v_max', float('inf')),
     (ControllerParams, 'lat_fraction', 0.0), (ControllerParams, 'lat_fraction', 1.5),
+    (ControllerParams, 'feedforward', -0.1), (ControllerParams, 'feedforward', 2.5),
+    (ControllerParams, 'feedforward', float('nan')),
     (ControllerParams, 'lookahead_points', 3), (ControllerParams, 'lookahead_points', 2.5),
     (ControllerParams, 'a_max', -1.0), (ControllerParams, 'kp', 0.0), (ControllerParams, 'brake_fraction', 0.0),
     (ControllerParams, 'brake_fraction', 1.2), (ControllerParams, 'margin', -0.1), (ControllerParams, 'governor', 'on'),

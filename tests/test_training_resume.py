@@ -123,16 +123,23 @@ def test_a_run_json_from_before_the_world_settings_still_resumes(tmp_path):
                                   'robot_sim.max_steps'}
 
 
-def test_a_run_json_from_before_the_creep_margin_is_a_run_without_the_creep(tmp_path):
-    """A run.json written before creep_margin was a setting came from a controller that never crept: it is
-    compared as creep_margin = its margin, so it resumes with the creep off and names the setting if not."""
+@pytest.mark.parametrize('gone,before,why', [
+    (('creep_margin',), lambda c: {'creep_margin': c['margin']}, r'creep_margin 0.1 \(now 0.02\)'),
+    (('feedforward', 'turn_brake_tries'), lambda c: {'feedforward': 0.0, 'turn_brake_tries': 1},
+     r'feedforward 0.0 \(now 1.0\), turn_brake_tries 1 \(now 3\)'),
+])
+def test_a_run_json_from_before_a_controller_setting_is_a_run_without_it(tmp_path, gone, before, why):
+    """A run.json written before creep_margin (or feedforward and turn_brake_tries) were settings came from a
+    controller that never crept (had the plain PD law and one turn_brake): it is compared as creep_margin =
+    its margin (feedforward 0, turn_brake_tries 1), so it resumes with those and names them if not."""
     spec = write_run(tmp_path / 'run')
     saved = json.loads((tmp_path / 'run' / 'run.json').read_text())
-    del saved['controller']['creep_margin']
+    for name in gone:
+        del saved['controller'][name]
     (tmp_path / 'run' / 'run.json').write_text(json.dumps(saved))
-    off = dict(spec, controller=dict(spec['controller'], creep_margin=spec['controller']['margin']))
+    off = dict(spec, controller=dict(spec['controller'], **before(spec['controller'])))
     check_resume(tmp_path / 'run', off)
-    with pytest.raises(RunDirError, match=r'other controller settings: creep_margin 0.1 \(now 0.02\)'):
+    with pytest.raises(RunDirError, match=r'other controller settings: ' + why):
         check_resume(tmp_path / 'run', spec)
 
 

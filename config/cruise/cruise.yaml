@@ -7,3 +7,6 @@ mixing_policy:
     v_max: 1.0            # m/s cruise cap
     governor: directional # braking distance along the straight ray u
     kp: 3.0               # PD gain of the cruise setup
+    feedforward: 0.0      # the plain PD law, as this setup was measured
+    lat_fraction: 0.6     # unused by its directional envelope; kept as it was
+    turn_brake_tries: 1   # the safety filter's turn_brake as this setup was measured

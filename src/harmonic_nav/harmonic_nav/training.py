@@ -67,10 +67,11 @@ WORLD_PARAMS = {'harmonic_field': ('robot_radius', 'goal_radius'),
 
 def saved_controller(saved: dict) -> dict | None:
     """The controller settings of a run.json (``saved``), with those that came later given the value that
-    means what the controller did before them: ``creep_margin`` equal to ``margin`` (no creep).
+    means what the controller did before them: ``creep_margin`` equal to ``margin`` (no creep),
+    ``feedforward`` 0 (the plain PD law) and ``turn_brake_tries`` 1 (the PD's turn only).
 
     >>> saved_controller({'controller': {'margin': 0.1, 'kp': 8.0}})
-    {'margin': 0.1, 'kp': 8.0, 'creep_margin': 0.1}
+    {'margin': 0.1, 'kp': 8.0, 'creep_margin': 0.1, 'feedforward': 0.0, 'turn_brake_tries': 1}
     """
     ctrl = saved.get('controller')
     if not isinstance(ctrl, dict):
@@ -78,6 +79,9 @@ def saved_controller(saved: dict) -> dict | None:
     ctrl = dict(ctrl)
     if 'margin' in ctrl:
         ctrl.setdefault('creep_margin', ctrl['margin'])
+    if ctrl:
+        ctrl.setdefault('feedforward', 0.0)
+        ctrl.setdefault('turn_brake_tries', 1)
     return ctrl
 
 

@@ -3,10 +3,13 @@
 The robot follows ``u = (1 - k) d_D + k d_N`` (unit-normalised), the mix of the two unit descent
 directions sampled at its position, with a PD law on velocity::
 
-    v_ref = s * u,    a = kp * (v_ref - v),    |a| <= a_max,
+    v_ref = s * u,    a = kp * (v_ref - v) + a_turn,    |a| <= a_max,
 
 where the reference speed ``s <= v_max`` is limited by a braking governor (near a slanted wall the
-directional governor may also turn ``v_ref`` along the wall, see below). ``k`` is what the learner picks.
+directional governor may also turn ``v_ref`` along the wall, see below) and the feed-forward
+``a_turn = feedforward min(s, |v|) (u(x + v dt) - u(x)) / dt`` is the acceleration that turns the velocity
+with the field over the next step (on the streamline, ``|v|^2 kappa`` toward the turn's centre), so the
+robot does not lag outward through a curve. ``k`` is what the learner picks.
 
 Why a *directional* governor
 ----------------------------
@@ -41,7 +44,8 @@ braking. Two independent pieces:
    partial braking step; ``tol`` covers the simulator's 1e-3-cell swept test). A command is accepted only
    if its swept step is free (:meth:`robot_sim.collision.CollisionGrid.path_hits` on the non-free mask)
    and the invariant holds at the predicted next state. Candidates, first accepted wins: ``'track'`` (the
-   PD command), ``'turn_brake'`` (keep the PD's turning component, brake with the rest of ``a_max``),
+   PD command), ``'turn_brake'`` (keep the PD's turning component, brake with the rest of ``a_max``; then
+   half, a quarter, ... of that turn: ``turn_brake_tries`` turns in all),
    ``'brake'`` (``-min(a_max, |v|/dt) v/|v|``, not checked: straight braking at ``a_max >= bf a_max``
    stays on the checked line and preserves the invariant). By induction **no k (constant or not), and no
    direction field at all, can crash** a robot that starts inside the envelope
@@ -102,6 +106,7 @@ ZERO_DIR = 1e-6
 """An interpolated direction shorter than this is noise (float32 unit vectors carry ~1e-7 error): zero."""
 
 
+
 @dataclass(frozen=True)
 class ControllerParams:
     """Settings of :class:`MixedController` (SI units).
@@ -118,7 +123,13 @@ class ControllerParams:
     a_max : float
         Acceleration bound in m/s^2; must equal the simulator's.
     kp : float
-        PD gain on the velocity error in 1/s: ``a = kp (v_ref - v)`` before clipping.
+        PD gain on the velocity error in 1/s: ``a = kp (v_ref - v) + a_turn`` before clipping.
+    feedforward : float
+        Gain of the turn feed-forward ``a_turn = feedforward min(|v_ref|, |v|) (u(x + v dt) - u(x)) / dt``:
+        the acceleration that turns the velocity with the mixed field over the next step, so that the robot
+        stays on the streamline in a turn instead of lagging outward until the velocity error is large
+        enough (``|v|^2 kappa`` toward the turn's centre on the streamline). ``0`` is the plain PD law (the
+        cruise setup).
     brake_fraction : float
         Fraction of ``a_max`` the governor plans to brake with (the rest is steering authority).
     margin : float
@@ -141,6 +152,11 @@ class ControllerParams:
     lookahead_points : int
         Streamline envelope: most samples of the streamline integrated ahead (the step grows with the
         braking distance, never below half a cell).
+    turn_brake_tries : int
+        Safety filter: how many turns its ``'turn_brake'`` override tries before it brakes straight: the PD
+        command's turning part, then half of it, a quarter, ... (``1``: the PD's turn only, as runs made before
+        this setting did), each braking with the rest of ``a_max``, so that a robot that must brake in a
+        curve keeps following it.
     safety_filter : bool
         One-step look-ahead that overrides the PD command with braking whenever straight-line braking from
         the next state could no longer stop before a non-free cell (see the module notes).
@@ -161,13 +177,15 @@ class ControllerParams:
     v_max: float = setting(0.0, range=(0.0, 1000.0), hint=' (0 = no cap)')
     a_max: float = setting_of(SimParams, 'a_max')
     kp: float = setting(8.0, range=(1e-3, 1000.0))
+    feedforward: float = setting(1.0, range=(0.0, 2.0))
     brake_fraction: float = setting(0.8, range=(0.01, 1.0))
     margin: float = setting(0.1, range=(0.0, 10.0))
     creep_margin: float = setting(0.02, range=(0.0, 10.0))
     governor: str = setting('streamline', choices=GOVERNOR_MODES)
     safety_filter: bool = setting(True)
+    turn_brake_tries: int = setting(3, range=(1, 16))
     dt: float = setting_of(SimParams, 'dt')
-    lat_fraction: float = setting(0.6, range=(0.01, 1.0))
+    lat_fraction: float = setting(0.8, range=(0.01, 1.0))
     lookahead_points: int = setting(40, range=(4, 1000))
 
     def __post_init__(self):
@@ -612,7 +630,13 @@ class MixedController:
                 s = p.v_max
             rx = s * ux
             ry = s * uy
-        ax, ay = clip_xy(p.kp * (rx - vx), p.kp * (ry - vy), p.a_max)
+        ax = p.kp * (rx - vx)
+        ay = p.kp * (ry - vy)
+        if p.feedforward != 0.0 and s > 0.0:
+            fx, fy = self._turn_feedforward(px, py, vx, vy, ux, uy, k_used, s)
+            ax += fx
+            ay += fy
+        ax, ay = clip_xy(ax, ay, p.a_max)
         action = 'track'
         if p.safety_filter and not self._safe(px, py, vx, vy, ax, ay):
             ax, ay, action = self._override(px, py, vx, vy, ax, ay)
@@ -623,6 +647,24 @@ class MixedController:
             if info.speed_limit > 0.0 and info.mode != 'brake':     # else it stands, as at `margin`
                 return acc, info._replace(mode='creep') if info.mode == 'track' else info
         return np.array([ax, ay]), ControlInfo(k_used, np.array([rx, ry]), s, action)
+
+    def _turn_feedforward(self, px, py, vx, vy, ux, uy, k, s):
+        """``feedforward min(s, |v|) (u(x + v dt) - u(x)) / dt``: the change of the mixed direction (k held)
+        over the next step's travel, as the acceleration that turns the velocity with it; zero where that
+        point is not free or has no direction."""
+        p = self._params
+        smp = self._sampler
+        dt = p.dt
+        qx = px + vx * dt
+        qy = py + vy * dt
+        if not smp._is_free_xy(qx, qy):
+            return 0.0, 0.0
+        ddx, ddy, dnx, dny, _ = smp._sample_xy(qx, qy)
+        wx, wy, _ = _mix_xy(ddx, ddy, dnx, dny, k, MIN_MIX_NORM)
+        if wx == 0.0 and wy == 0.0:
+            return 0.0, 0.0
+        g = p.feedforward * min(s, math.hypot(vx, vy)) / dt
+        return g * (wx - ux), g * (wy - uy)
 
     def _streamline_speed(self, px, py, ux, uy, k, speed, lead):
         """Braking and cornering envelope along the streamline of the mixed field (k held) from (px, py).
@@ -812,10 +854,16 @@ class MixedController:
         ly = ay - along * ey
         lat = math.hypot(lx, ly)
         if lat > 0.0:
-            brake = min(math.sqrt(max(p.a_max * p.a_max - lat * lat, 0.0)), stop)
-            tx, ty = clip_xy(lx - brake * ex, ly - brake * ey, p.a_max)
-            if self._safe(px, py, vx, vy, tx, ty):
-                return tx, ty, 'turn_brake'
+            # keep turning as the PD asks, braking with the rest of a_max; if that is not safe, half and a
+            # quarter of the turn (more braking), so that a robot braking in a curve keeps following it
+            share = 1.0
+            for _ in range(p.turn_brake_tries):
+                tl = lat * share
+                brake = min(math.sqrt(max(p.a_max * p.a_max - tl * tl, 0.0)), stop)
+                tx, ty = clip_xy(lx * share - brake * ex, ly * share - brake * ey, p.a_max)
+                if self._safe(px, py, vx, vy, tx, ty):
+                    return tx, ty, 'turn_brake'
+                share *= 0.5
         bx, by = clip_xy(-stop * ex, -stop * ey, p.a_max)
         return bx, by, 'brake'
 

@@ -24,6 +24,8 @@ PARAMS = (
     ParamSpec.of(SimParams, 'max_steps', 'The sim\'s timeout in steps (a failed evaluation counts as that '
                  'long).'),
     ParamSpec.of(ControllerParams, 'kp', 'PD gain on the velocity error (1/s).'),
+    ParamSpec.of(ControllerParams, 'feedforward', 'Gain of the turn feed-forward added to the PD law: the '
+                 'acceleration that turns the velocity with the mixed field over the next step (0 = plain PD).'),
     ParamSpec.of(ControllerParams, 'brake_fraction', 'Fraction of a_max the braking governor plans with.'),
     ParamSpec.of(ControllerParams, 'margin', 'Distance (m) the governor keeps from configuration-space walls '
                  '(near rest where no speed is safe at it: creep_margin).'),
@@ -35,6 +37,8 @@ PARAMS = (
                  'off (needs v_max > 0).'),
     ParamSpec.of(ControllerParams, 'lat_fraction', 'streamline envelope: lateral acceleration planned in '
                  'turns, as a fraction of a_max.'),
+    ParamSpec.of(ControllerParams, 'turn_brake_tries', 'Safety filter: turns its turn_brake override tries '
+                 'before braking straight (the PD\'s turning part, then half, a quarter, ...; 1 = the PD\'s only).'),
     ParamSpec.of(ControllerParams, 'lookahead_points', 'streamline envelope: most streamline samples '
                  'integrated ahead.'),
     ParamSpec('mode', 'eval', 'eval: fixed k from each start, then stop; learn: learn k(s) online; '

@@ -105,7 +105,7 @@ def run_episode(ctl, sim, start, vel=(0.0, 0.0), k=0.0, steps=1000):
     return r, modes
 
 
-CRUISE = {'v_max': 1.0, 'kp': 3.0}
+CRUISE = {'v_max': 1.0, 'kp': 3.0, 'feedforward': 0.0}
 """The cruise-capped settings (config/cruise/cruise.yaml) the tests of the older envelopes use."""
 
 
@@ -125,8 +125,9 @@ def corridor(rows, cols, res, mode, end_wall=None, **kw):
 # (bad values, and agreement with the node's table: tests/test_settings.py)
 def test_controller_params_defaults():
     p = ControllerParams()
-    assert (p.v_max, p.a_max, p.kp, p.brake_fraction, p.margin, p.governor, p.safety_filter,
-            p.dt, p.lat_fraction, p.lookahead_points) == (0.0, 1.0, 8.0, 0.8, 0.1, 'streamline', True, 0.1, 0.6, 40)
+    assert (p.v_max, p.a_max, p.kp, p.feedforward, p.brake_fraction, p.margin, p.governor, p.safety_filter,
+            p.dt, p.lat_fraction, p.lookahead_points) == (0.0, 1.0, 8.0, 1.0, 0.8, 0.1, 'streamline', True, 0.1, 0.8,
+                                                          40)
     assert p.speed_cap == math.inf and ControllerParams(v_max=2.0).speed_cap == 2.0
     with pytest.raises(ValueError, match='needs a speed cap'):
         ControllerParams(governor='off')
@@ -365,6 +366,55 @@ def test_pd_law_in_open_space_and_in_the_goal():
     acc, info = ctl0.command([2.0, 2.0], [0.1, -0.2], 0.5)   # no direction: brake to rest
     assert info.speed_limit == 0.0 and not info.v_ref.any()
     assert_allclose(acc, [-0.3, 0.6], atol=1e-15)
+
+
+def vortex_sampler(rows=100, res=0.1):
+    """Open square whose both fields turn counter-clockwise round its centre: streamlines are circles."""
+    free = np.ones((rows, rows), bool)
+    c = (np.arange(rows) + 0.5) * res - rows * res / 2
+    x, y = np.meshgrid(c, c)
+    r = np.hypot(x, y)
+    field = np.stack([-y / r, x / r], axis=-1).astype(np.float32)
+    return FieldSampler(field, field, clearance_of(free, res), res, (0.0, 0.0)), free, rows * res / 2
+
+
+@pytest.mark.parametrize('radius', [1.5, 2.5])
+def test_turn_feedforward_keeps_the_robot_on_a_curved_streamline(radius):
+    """On circular streamlines the plain PD law lags outward until the velocity error pays for the turn;
+    the feed-forward turns the velocity with the field, so the robot stays on its circle."""
+    sampler, free, centre = vortex_sampler()
+    drift = {}
+    for ff in (0.0, 1.0):
+        ctl = MixedController(sampler, ControllerParams(feedforward=ff))
+        sim = PointMassSim(~free, 0.1, (0.0, 0.0), (-1.0, -1.0), SimParams(goal_radius=0.01))
+        sim.reset(np.array([centre + radius, centre]), np.zeros(2))
+        worst = 0.0
+        for _ in range(150):                    # 15 s: up to the turn's speed limit, then round the circle
+            acc, info = ctl.command(sim.pos, sim.vel, 0.0)
+            assert info.mode == 'track' and np.hypot(*acc) <= 1.0 + 1e-12
+            r = sim.step(acc)
+            assert r.event is None
+            worst = max(worst, abs(np.hypot(*(np.asarray(r.pos) - centre)) - radius))
+        drift[ff] = worst
+    # measured: 1.42 m without, 0.05 m (radius 1.5) and 0.07 m (2.5) with the feed-forward
+    assert drift[1.0] < 0.04 * radius and drift[0.0] > 10 * drift[1.0], drift
+
+
+def test_feedforward_zero_is_the_plain_pd_law():
+    """feedforward = 0 adds nothing: the command is kp (s u - v) clipped to a_max, as the cruise setup measured
+    it; the default adds the centripetal |v| min(s, |v|) / r toward the turn's centre."""
+    sampler, _, centre = vortex_sampler()
+    pos = [centre + 2.0, centre]
+    s = MixedController(sampler, ControllerParams()).command(pos, [0.0, 1.0], 0.0)[1].speed_limit
+    vel = [0.0, s]                              # on the circle at the reference speed: the PD asks nothing
+    acc, info = MixedController(sampler, ControllerParams(feedforward=0.0)).command(pos, vel, 0.0)
+    pd = 8.0 * (info.v_ref - vel)
+    assert_allclose(acc, pd / max(1.0, np.hypot(*pd)), atol=1e-12)
+    assert np.hypot(*acc) < 1e-6
+    acc_on, info_on = MixedController(sampler, ControllerParams()).command(pos, vel, 0.0)
+    assert info_on.speed_limit == info.speed_limit == s and info_on.mode == 'track'
+    # (the forward difference over one step also brakes a little: the chord, 1 - cos of the step's turn)
+    assert_allclose(acc_on, [-s * s / 2.0, 0.0], rtol=0.05, atol=0.04 * s * s)
 
 
 def test_streamline_envelope_sets_no_limit_beyond_the_goal_cells():
