@@ -52,7 +52,7 @@ def test_sixty_trials_unchanged_in_every_environment():
     """Each environment's run equals its main golden file or one of its CPU variants (tools/make_golden.py)."""
     # the three runs in parallel: about 20 s on two cores instead of 33
     with tempfile.TemporaryDirectory() as tmp:
-        procs = {env: subprocess.Popen(make_golden.golden_command(env, Path(tmp) / env),
+        procs = {env: subprocess.Popen(make_golden.golden_command(env, Path(tmp) / env), env=make_golden.golden_env(),
                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
                  for env in make_golden.ENVS}
         problems = []

@@ -26,6 +26,18 @@ TRIALS = 60
 VOLATILE = ('wall_s', 'run_dir', 'recordings')
 
 
+#: OpenBLAS's kernels fixed for the golden runs: its Haswell (AVX2) kernels run on every x86_64 CPU these
+#: machines have (AVX-512 Xeons and AMD EPYCs alike), so that a run gives the same bits on either; without
+#: it OpenBLAS picks the CPU's own (SkylakeX on the Xeons), which moves the office's k map (8a78fe7)
+GOLDEN_ENV = {'OPENBLAS_CORETYPE': 'Haswell'}
+
+
+def golden_env() -> dict[str, str]:
+    """The environment of a golden run: this process's, with :data:`GOLDEN_ENV`."""
+    import os
+    return {**os.environ, **GOLDEN_ENV}
+
+
 def golden_command(env: str, out: Path) -> list[str]:
     return [str(ROOT / 'hnav'), 'run', '--env', env, '--trials', str(TRIALS), '--headless', '--seed', '0',
             '--no-figures', '--quiet', '--json', '--out', str(out)]
@@ -38,7 +50,8 @@ def stable(results: dict) -> dict:
 def run_one(env: str) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / env
-        subprocess.run(golden_command(env, out), check=True, stdout=subprocess.DEVNULL, timeout=600)
+        subprocess.run(golden_command(env, out), check=True, stdout=subprocess.DEVNULL, timeout=600,
+                       env=golden_env())
         return stable(json.loads((out / 'results.json').read_text()))
 
 
