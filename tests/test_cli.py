@@ -505,13 +505,12 @@ def test_the_creep_takes_both_pure_controllers_into_the_room_behind_a_one_cell_g
 
 @pytest.mark.parametrize('via', ['headless', pytest.param('ros', marks=pytest.mark.ros)])
 def test_a_timeout_that_stood_still_says_where_and_names_the_margin(tmp_path, domain_id, via):
-    """Thirty speckles (seed 1) leave a diagonal gap one cell wide between a pillar and a speckle on pure
-    Dirichlet's way from four of the five stars. Keeping its 0.1 m margin the controller finds no safe speed
-    in front of it; without the creep (creep_margin = margin) it stands there until the timeout, and hnav
-    eval says where, and why. With the default creep margin (0.02 m near rest) every star arrives, without
-    a crash."""
-    path = speckled_turtlebot3(tmp_path, 30, 1)
-    starts = '--starts=0.525,0.425;-0.525,-1.775'
+    """Eighty speckles (seed 0) leave a one-cell staircase gap on pure Dirichlet's way from (-0.525, -1.775),
+    not from (-1.0, -0.5). Keeping its 0.1 m margin the controller finds no safe speed in front of it;
+    without the creep (creep_margin = margin) it stands there until the timeout, and hnav eval says where,
+    and why. With the default creep margin (0.02 m near rest) every star arrives, without a crash."""
+    path = speckled_turtlebot3(tmp_path, 80, 0)
+    starts = '--starts=-0.525,-1.775;-1.0,-0.5'
     proc = hnav('eval', '--map', str(path), '--goal=-1.5,0.5', '--policy', 'dirichlet', starts, '--json',
                 '-p', 'mixing_policy:creep_margin:=0.1', *(['--headless'] if via == 'headless' else []),
                 domain_id=domain_id)
