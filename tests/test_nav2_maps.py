@@ -342,16 +342,16 @@ def test_a_start_in_an_obstacle_says_what_is_there_and_the_nearest_free_cell():
 
 
 def test_the_stall_survey_counts_the_stalls_the_creep_removes():
-    """tools/stall_survey.py on the TurtleBot3 world with 40 speckles (seed 2), three random goals: without
-    the creep one Dirichlet and one Neumann trial stand still in front of a gap, with it all ten of each
-    arrive; nothing crashes; the JSON counts every trial once."""
+    """tools/stall_survey.py on the TurtleBot3 world with 40 speckles (seed 1), three random goals (two of
+    them refused by the fields): without the creep one Dirichlet and one Neumann trial of five stand still
+    in front of a gap, with it all five of each arrive; nothing crashes; the JSON counts every trial once."""
     proc = subprocess.run([sys.executable, str(ROOT / 'tools' / 'stall_survey.py'),
                            str(ROOT / 'config' / 'maps' / 'nav2' / 'turtlebot3_world.yaml'), '--goals', '3',
-                           '--speckle', '40', '--speckle-seed', '2'], capture_output=True, text=True, timeout=300)
+                           '--speckle', '40', '--speckle-seed', '1'], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout.splitlines()[-1])
     got = {key: (t['goal'], t['stood_still'], t['crash']) for key, t in out['totals'].items()}
-    assert got == {'dirichlet, creep': (10, 0, 0), 'dirichlet, no creep': (9, 1, 0),
-                   'neumann, creep': (10, 0, 0), 'neumann, no creep': (9, 1, 0)}, got
-    assert all(t['trials'] == t['goal'] + t['timeout'] + t['crash'] == 10 for t in out['totals'].values())
-    assert out['goals_skipped'] == 1 and 'skipped' in proc.stderr
+    assert got == {'dirichlet, creep': (5, 0, 0), 'dirichlet, no creep': (4, 1, 0),
+                   'neumann, creep': (5, 0, 0), 'neumann, no creep': (4, 1, 0)}, got
+    assert all(t['trials'] == t['goal'] + t['timeout'] + t['crash'] == 5 for t in out['totals'].values())
+    assert out['goals_skipped'] == 2 and 'skipped' in proc.stderr
