@@ -244,3 +244,21 @@ def test_headroom_schedules_json_and_its_bad_input(tmp_path, bad_input):
             lines = res.stderr.strip().splitlines()
             assert res.returncode == 2 and len(lines) == 1 and needle in lines[0], res.stderr
             assert res.stdout == ''
+
+
+@pytest.mark.parametrize('env, star', [('two_room', (2.0, 2.0)), ('horseshoe', (12.8, 11.0))])
+def test_the_graded_turn_brake_keeps_neumann_on_its_curve_into_the_goal(env, star):
+    """Where the PD's whole turn is not safe, the filter tries half and a quarter of it before braking
+    straight. Braking straight gave up the last curve into the goal: pure Neumann missed the goal disc
+    and came back to it (benchmarks/envelope.py, turn_brake_tries 1: 1.39 and 1.46 of the optimal
+    profile's time from these stars). With the graded turn_brake it stays within 15% of that time."""
+    times = {}
+    for tries in (1, 3):
+        world = build_world(load_environment(env, {'mixing_policy': {'turn_brake_tries': tries}}))
+        result, = evaluate(world, 1.0, [star])
+        assert result.outcome == 'goal', (tries, result)
+        times[tries] = result.time_to_goal
+    pts = field_streamline(world.sampler(), star, 1.0, world.fields.goal_xy, world.sim_params.goal_radius)
+    s, kap = path_curvature(pts, world.omap.resolution)
+    optimal = optimal_profile_time(s, kap, world.sim_params.a_max)
+    assert times[3] <= 1.15 * optimal < 1.3 * optimal < times[1], (times, optimal)
