@@ -14,6 +14,7 @@ whose run equals none of the files there. Without it the main files are rewritte
 those environments are deleted: they pinned the behaviour that the change replaces.
 """
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -34,7 +35,6 @@ GOLDEN_ENV = {'OPENBLAS_CORETYPE': 'Haswell'}
 
 def golden_env() -> dict[str, str]:
     """The environment of a golden run: this process's, with :data:`GOLDEN_ENV`."""
-    import os
     return {**os.environ, **GOLDEN_ENV}
 
 

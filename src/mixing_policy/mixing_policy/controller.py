@@ -106,7 +106,6 @@ ZERO_DIR = 1e-6
 """An interpolated direction shorter than this is noise (float32 unit vectors carry ~1e-7 error): zero."""
 
 
-
 @dataclass(frozen=True)
 class ControllerParams:
     """Settings of :class:`MixedController` (SI units).
